@@ -1,0 +1,367 @@
+"""Assembly of the lambda manipulator as an Exudyn multibody model.
+
+Planar model inside Exudyn's 3D code:
+
+- movers: ``NodePoint2D`` mass points; y held by a coordinate constraint, x is the drive
+  coordinate (mover 1: x1 = -s1, mover 2: x2 = s2 relative to the rail centres);
+- long link: ``ObjectFFRFreducedOrder`` (reduced basis of :mod:`.reduction`), frame at P1;
+  with ``node_type="planar"`` a ``RotationRxyz`` frame node whose z, phi_x, phi_y are
+  held by coordinate constraints, with ``"3d"`` Euler parameters and a generic planar
+  joint; ``flexible=False`` replaces it by a rigid body of the same mass properties;
+- short link: ``RigidBody2D``; revolute joints ``RevoluteJoint2D`` at P1, P2 and J (only
+  the in-plane constraints, no redundant 3D joint equations);
+- end-effector mass inside the FE mass matrix (E section); optional extra load the same
+  way at its position.
+
+Actuation ``"position"`` prescribes s(t) through ``offsetUserFunction`` of the mover
+constraints; ``"force"`` applies mover forces that a Python callback sets once per step
+(zero-order hold, the controller hook).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Callable
+
+import exudyn as exu
+import exudyn.itemInterface as eii
+import numpy as np
+from exudyn.FEM import ObjectFFRFreducedOrderInterface
+
+from . import kinematics
+from .fe import planar_rigid_inertia
+from .parameters import ManipulatorParameters
+from .reduction import INTERFACES, ReducedLink, reduce_link
+
+MoverMotionFn = Callable[[float], "tuple[float, float]"]
+ForceCallback = Callable[["Model", float], "tuple[float, float]"]
+
+
+@dataclass
+class Model:
+    """Handles of an assembled manipulator model.
+
+    Attributes
+    ----------
+    SC, mbs : exudyn SystemContainer and MainSystem
+    params : ManipulatorParameters
+    reduced : ReducedLink or None
+        None for the rigid long link.
+    actuation : str
+        ``"position"`` or ``"force"``.
+    mover_nodes : tuple
+        Node indices of mover 1 and 2.
+    mover_constraints : tuple
+        Drive constraints (position actuation), else empty.
+    mover_loads : tuple
+        Coordinate loads (force actuation), else empty.
+    frame_node, modal_node, long_link : node/object indices of the long link
+    short_link_node, short_link : node/object indices of the short link
+    markers : dict
+        Named markers (``"E"``, ``"J"``, ``"P1"``, ``"marker1"``, ``"marker2"`` ...).
+    sensors : dict
+        Named sensors storing their data internally.
+    stiffness_damping : float
+        Stiffness-proportional damping factor beta of the elastic coordinates [s].
+    load_mass : float
+        Extra load mass in this model [kg].
+    """
+
+    SC: exu.SystemContainer
+    mbs: exu.MainSystem
+    params: ManipulatorParameters
+    reduced: ReducedLink | None
+    actuation: str
+    mover_nodes: tuple
+    frame_node: int
+    long_link: int
+    short_link_node: int
+    short_link: int
+    modal_node: int | None = None
+    mover_constraints: tuple = ()
+    mover_loads: tuple = ()
+    markers: dict = field(default_factory=dict)
+    sensors: dict = field(default_factory=dict)
+    stiffness_damping: float = 0.0
+    load_mass: float = 0.0
+    initial_s: tuple = (0.0, 0.0)
+    mover_indices: tuple = ()
+    """Global ODE2 indices of the drive coordinates (x of each mover)."""
+
+    @property
+    def n_modes(self) -> int:
+        return 0 if self.reduced is None else self.reduced.n_modes
+
+    def set_mover_forces(self, F1: float, F2: float) -> None:
+        """Set the mover forces along s1, s2 [N] (force actuation only)."""
+        self.mbs.SetLoadParameter(self.mover_loads[0], "load", -F1)
+        self.mbs.SetLoadParameter(self.mover_loads[1], "load", F2)
+
+    def mover_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Current (s, v) of both movers [m, m/s]."""
+        sd = self.mbs.systemData
+        q = sd.GetODE2Coordinates()
+        qt = sd.GetODE2Coordinates_t()
+        i1, i2 = self.mover_indices
+        return (np.array([-q[i1], q[i2]]), np.array([-qt[i1], qt[i2]]))
+
+    def curvature(self, q_modal: np.ndarray) -> np.ndarray:
+        """Gauge curvature [1/m] from modal coordinates (..., n_modes)."""
+        if self.reduced is None:
+            return np.zeros(np.shape(q_modal)[:-1])
+        return np.asarray(q_modal) @ self.reduced.gauge_row
+
+
+def _ground_coordinate_marker(mbs: exu.MainSystem) -> int:
+    n = mbs.AddNode(eii.NodePointGround())
+    return mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
+
+
+def _fix_coordinate(mbs, m_ground, node, coordinate, offset=0.0, **kw):
+    m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=node, coordinate=coordinate))
+    return mbs.AddObject(eii.CoordinateConstraint(markerNumbers=[m_ground, m], offset=offset,
+                                                  **kw))
+
+
+def _rotation_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@lru_cache(maxsize=8)
+def stiffness_damping(params: ManipulatorParameters, method: str = "gramian") -> float:
+    """Stiffness-proportional damping beta [s] giving ``params.long_link.damping_ratio``
+    on the first mode with movers locked at ``params.long_link.damping_pose``.
+
+    For D = beta K the modal damping ratio is zeta_k = beta omega_k / 2.
+    """
+    from .linear import locked_frequencies  # linear analysis builds models itself
+
+    pose = kinematics.inverse(params, params.long_link.damping_pose)
+    f1 = locked_frequencies(params, float(pose.s1), float(pose.s2), damping=0.0,
+                            method=method, n=1)[0]
+    return 2.0 * params.long_link.damping_ratio / (2.0 * np.pi * f1)
+
+
+def build_model(params: ManipulatorParameters | None = None, *,
+                s0: tuple[float, float] | None = None,
+                actuation: str = "position",
+                motion: MoverMotionFn | None = None,
+                motion_t: MoverMotionFn | None = None,
+                controller: ForceCallback | None = None,
+                flexible: bool = True,
+                load: float | bool = 0.0,
+                method: str = "gramian",
+                reduced: ReducedLink | None = None,
+                node_type: str = "planar",
+                damping: float | None = None,
+                sensors: bool = True) -> Model:
+    """Build the Exudyn model of the manipulator.
+
+    Parameters
+    ----------
+    params : ManipulatorParameters, optional
+        Defaults to the reference rig.
+    s0 : (float, float), optional
+        Initial mover positions [m]; default: the pose with E at the damping pose
+        (-0.6, -0.5). The initial state is the undeformed rest pose, which is static
+        equilibrium (gravity acts out of plane).
+    actuation : {"position", "force"}
+    motion : callable, optional
+        ``motion(t) -> (s1, s2)`` [m] for position actuation; None locks the movers at s0.
+    motion_t : callable, optional
+        ``motion_t(t) -> (v1, v2)`` [m/s]; only needed by index-2 integrators.
+    controller : callable, optional
+        ``controller(model, t) -> (F1, F2)`` [N] along s1, s2, called once per step
+        before the step (force actuation). None applies zero force.
+    flexible : bool
+        False replaces the long link by a rigid body with the FE mass properties.
+    load : float or bool
+        Extra load mass at ``params.extra_load.position`` [kg]; True means
+        ``params.extra_load.mass``.
+    method : str
+        Reduction method passed to :func:`reduce_link` (ignored with ``reduced``).
+    reduced : ReducedLink, optional
+        Use this reduced body instead of :func:`reduce_link` ``(params, method)``.
+    node_type : {"planar", "3d"}
+        Frame node of the flexible link (see module docstring).
+    damping : float, optional
+        Stiffness-proportional damping beta [s]; default from :func:`stiffness_damping`.
+    sensors : bool
+        Add the standard sensors.
+    """
+    params = ManipulatorParameters() if params is None else params
+    if actuation not in ("position", "force"):
+        raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
+    if node_type not in ("planar", "3d"):
+        raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
+    load_mass = params.extra_load.mass if load is True else float(load)
+    if not load_mass >= 0.0:
+        raise ValueError(f"load = {load!r} kg must be >= 0")
+    if s0 is None:
+        pose = kinematics.inverse(params, params.long_link.damping_pose)
+        s0 = (float(pose.s1), float(pose.s2))
+    pose = kinematics.forward(params, s0[0], s0[1])
+    ll, sl, rails = params.long_link, params.short_link, params.rails
+
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    m_ground = _ground_coordinate_marker(mbs)
+    o_ground = mbs.AddObject(eii.ObjectGround())
+
+    # movers: drive coordinate is x relative to the rail centre
+    mover_nodes, mover_markers = [], []
+    for centre, x0 in ((rails.center1, -s0[0]), (rails.center2, s0[1])):
+        n = mbs.AddNode(eii.NodePoint2D(referenceCoordinates=[centre, 0.0],
+                                        initialCoordinates=[x0, 0.0]))
+        mbs.AddObject(eii.MassPoint2D(physicsMass=rails.mover_mass, nodeNumber=n))
+        _fix_coordinate(mbs, m_ground, n, 1)
+        mover_nodes.append(n)
+        mover_markers.append(mbs.AddMarker(eii.MarkerNodePosition(nodeNumber=n)))
+
+    # long link
+    P1 = np.array([*pose.P1, 0.0])
+    rot = _rotation_z(float(pose.alpha1))
+    red = None
+    modal_node = None
+    markers = {}
+    beta = 0.0
+    if flexible:
+        red = reduced if reduced is not None else reduce_link(params, method)
+        if damping is None:
+            beta = stiffness_damping(params, method) if reduced is None else 0.0
+        else:
+            beta = float(damping)
+        if not beta >= 0.0:
+            raise ValueError(f"damping = {damping!r} s must be >= 0")
+        M_fe = red.mass_matrix
+        if load_mass > 0:
+            M_fe = red.mesh.with_point_masses([(params.extra_load.position, load_mass)],
+                                              base=M_fe)
+        fem = red.fem_interface(M_fe)
+        node_kind = "NodeType.RotationRxyz" if node_type == "planar" \
+            else "NodeType.RotationEulerParameters"
+        cms = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=node_kind)
+        ffrf = cms.AddObjectFFRFreducedOrder(mbs, positionRef=P1, rotationMatrixRef=rot,
+                                             stiffnessProportionalDamping=beta,
+                                             name="longLink")
+        o_long, n_frame = ffrf["oFFRFreducedOrder"], ffrf["nRigidBody"]
+        modal_node = ffrf["nGenericODE2"]
+        for name in INTERFACES:
+            nodes = red.interfaces[name]
+            markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
+                bodyNumber=o_long, meshNodeNumbers=nodes,
+                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
+        half = params.end_effector.marker_spacing / 2
+        for k, off in (("marker1", -half), ("marker2", half)):
+            nodes = red.interfaces["E"]
+            markers[k] = mbs.AddMarker(eii.MarkerSuperElementRigid(
+                bodyNumber=o_long, meshNodeNumbers=nodes, offset=[off, 0.0, 0.0],
+                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
+        if node_type == "planar":
+            for c in (2, 3, 4):  # z, phi_x, phi_y of the Rxyz frame node
+                _fix_coordinate(mbs, m_ground, n_frame, c)
+        else:
+            m_g = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=o_ground, localPosition=P1))
+            mbs.AddObject(eii.GenericJoint(markerNumbers=[m_g, markers["P1"]],
+                                           constrainedAxes=[0, 0, 1, 1, 1, 0],
+                                           rotationMarker0=rot))
+    else:
+        from .fe import build_mesh  # rigid link: mass properties of the same FE model
+        mesh = build_mesh(ll)
+        masses = [(ll.length, params.end_effector.mass)]
+        if load_mass > 0:
+            masses.append((params.extra_load.position, load_mass))
+        m, xc, I_P1 = planar_rigid_inertia(mesh, mesh.with_point_masses(masses))
+        n_frame = mbs.AddNode(eii.NodeRigidBody2D(
+            referenceCoordinates=[P1[0], P1[1], float(pose.alpha1)]))
+        o_long = mbs.AddObject(eii.RigidBody2D(physicsMass=m,
+                                               physicsInertia=I_P1 - m * xc**2,
+                                               physicsCenterOfMass=[xc, 0.0],
+                                               nodeNumber=n_frame))
+        half = params.end_effector.marker_spacing / 2
+        for name, x in (("P1", 0.0), ("J", ll.joint_position), ("E", ll.length),
+                        ("marker1", ll.length - half), ("marker2", ll.length + half)):
+            markers[name] = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=o_long,
+                                                                 localPosition=[x, 0, 0]))
+
+    # short link, frame at its centre
+    centre = 0.5 * (pose.P2 + pose.J)
+    n_short = mbs.AddNode(eii.NodeRigidBody2D(
+        referenceCoordinates=[centre[0], centre[1], float(pose.alpha2)]))
+    o_short = mbs.AddObject(eii.RigidBody2D(physicsMass=sl.mass, physicsInertia=sl.inertia,
+                                            nodeNumber=n_short))
+    m_s2 = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=o_short,
+                                                localPosition=[-sl.length / 2, 0, 0]))
+    m_sJ = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=o_short,
+                                                localPosition=[sl.length / 2, 0, 0]))
+    for pair in ((mover_markers[0], markers["P1"]), (mover_markers[1], m_s2),
+                 (m_sJ, markers["J"])):
+        mbs.AddObject(eii.RevoluteJoint2D(markerNumbers=list(pair)))
+
+    model = Model(SC, mbs, params, red, actuation, tuple(mover_nodes), n_frame, o_long,
+                  n_short, o_short, modal_node=modal_node, markers=markers,
+                  stiffness_damping=beta, load_mass=load_mass, initial_s=tuple(s0))
+
+    # actuation
+    if actuation == "position":
+        cons = []
+        for k, sign in ((0, -1.0), (1, 1.0)):
+            kw = {}
+            if motion is not None:
+                kw["offsetUserFunction"] = lambda mbs_, t, item, off, k=k, sign=sign: \
+                    sign * motion(t)[k]
+            if motion_t is not None:
+                kw["offsetUserFunction_t"] = lambda mbs_, t, item, off, k=k, sign=sign: \
+                    sign * motion_t(t)[k]
+            cons.append(_fix_coordinate(mbs, m_ground, mover_nodes[k], 0,
+                                        offset=sign * s0[k], **kw))
+        model.mover_constraints = tuple(cons)
+    else:
+        loads = []
+        for n in mover_nodes:
+            m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
+            loads.append(mbs.AddLoad(eii.LoadCoordinate(markerNumber=m, load=0.0)))
+        model.mover_loads = tuple(loads)
+        if controller is not None:
+            def pre_step(mbs_, t):
+                F1, F2 = controller(model, t)
+                model.set_mover_forces(F1, F2)
+                return True
+            mbs.SetPreStepUserFunction(pre_step)
+
+    if sensors:
+        _add_sensors(model)
+    mbs.Assemble()
+    sd = mbs.systemData
+    model.mover_indices = tuple(int(sd.GetNodeLTGODE2(n)[0]) for n in mover_nodes)
+    return model
+
+
+def _add_sensors(model: Model) -> None:
+    mbs = model.mbs
+    ovt = exu.OutputVariableType
+    s = model.sensors
+    for name in ("E", "J", "marker1", "marker2"):
+        s[name] = mbs.AddSensor(eii.SensorMarker(markerNumber=model.markers[name],
+                                                 outputVariableType=ovt.Position,
+                                                 storeInternal=True, writeToFile=False))
+    for k, n in enumerate(model.mover_nodes):
+        s[f"mover{k + 1}"] = mbs.AddSensor(eii.SensorNode(
+            nodeNumber=n, outputVariableType=ovt.Coordinates, storeInternal=True,
+            writeToFile=False))
+        s[f"mover{k + 1}_t"] = mbs.AddSensor(eii.SensorNode(
+            nodeNumber=n, outputVariableType=ovt.Coordinates_t, storeInternal=True,
+            writeToFile=False))
+    for k, c in enumerate(model.mover_constraints):
+        s[f"force{k + 1}"] = mbs.AddSensor(eii.SensorObject(
+            objectNumber=c, outputVariableType=ovt.Force, storeInternal=True,
+            writeToFile=False))
+    for k, ld in enumerate(model.mover_loads):
+        s[f"force{k + 1}"] = mbs.AddSensor(eii.SensorLoad(loadNumber=ld, storeInternal=True,
+                                                          writeToFile=False))
+    if model.modal_node is not None:
+        s["modal"] = mbs.AddSensor(eii.SensorNode(
+            nodeNumber=model.modal_node, outputVariableType=ovt.Coordinates,
+            storeInternal=True, writeToFile=False))

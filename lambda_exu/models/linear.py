@@ -1,0 +1,149 @@
+"""Linear analysis of the assembled manipulator at a rest pose.
+
+The Exudyn model is linearised with ``ComputeLinearizedSystem`` and projected into the
+nullspace N of the constraint Jacobian (minimal coordinates). Inputs are the two mover
+forces (along s1, s2), outputs the end-effector position and the gauge curvature.
+Transmission zeros are computed from the descriptor pencil with QZ, never through an
+explicit inverse mass matrix (C M^-1 B is nearly zero for fine models).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import exudyn as exu
+import numpy as np
+import scipy.linalg as sla
+
+from .parameters import ManipulatorParameters
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """Projected second-order model M x'' + D x' + K x = B u, y = C x.
+
+    Attributes
+    ----------
+    M, K, D : ndarray, shape (n, n)
+    B : ndarray, shape (n, 2)
+        Mover forces along s1, s2 [N].
+    C_E : ndarray, shape (2, n)
+        End-effector position (x, y) [m].
+    C_kappa : ndarray, shape (1, n)
+        Gauge curvature [1/m].
+    N : ndarray, shape (n_ode2, n)
+        Nullspace basis: ODE2 coordinates = N x.
+    """
+
+    M: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    B: np.ndarray
+    C_E: np.ndarray
+    C_kappa: np.ndarray
+    N: np.ndarray
+
+    def frequencies(self, n: int | None = None) -> np.ndarray:
+        """Undamped eigenfrequencies [Hz], ascending (rigid modes included as ~0)."""
+        w = sla.eigh(self.K, self.M, eigvals_only=True)
+        f = np.sqrt(np.abs(w)) / (2 * np.pi)
+        return f if n is None else f[:n]
+
+    def modes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Undamped frequencies [Hz] and mode shapes in ODE2 coordinates (columns)."""
+        w, X = sla.eigh(self.K, self.M)
+        return np.sqrt(np.abs(w)) / (2 * np.pi), self.N @ X
+
+    def poles(self) -> np.ndarray:
+        """Eigenvalues of the damped system [1/s]."""
+        n = self.M.shape[0]
+        A = np.block([[np.zeros((n, n)), np.eye(n)], [-self.K, -self.D]])
+        E = sla.block_diag(np.eye(n), self.M)
+        return sla.eig(A, E, right=False)
+
+    def zeros(self, outputs: str = "E") -> np.ndarray:
+        """Finite transmission zeros [1/s] from the mover forces to ``outputs``
+        (``"E"``: end-effector x, y), sorted by modulus."""
+        if outputs != "E":
+            raise ValueError(f"outputs = {outputs!r}; allowed: 'E'")
+        n, m = self.M.shape[0], self.B.shape[1]
+        A = np.block([[np.zeros((n, n)), np.eye(n), np.zeros((n, m))],
+                      [-self.K, -self.D, self.B],
+                      [self.C_E, np.zeros((m, n)), np.zeros((m, m))]])
+        E = sla.block_diag(np.eye(n), self.M, np.zeros((m, m)))
+        z = sla.eig(A, E, right=False)
+        z = z[np.isfinite(z) & (np.abs(z) < 1e9)]
+        return z[np.argsort(np.abs(z))]
+
+    def static_compliance(self) -> np.ndarray:
+        """E displacement per force at E, 2 x 2 [m/N] (requires locked movers)."""
+        return self.C_E @ np.linalg.solve(self.K, self.C_E.T)
+
+
+def _position_jacobian(mbs: exu.MainSystem, marker: int, q0: np.ndarray,
+                       h: float = 1e-6) -> np.ndarray:
+    """d(marker position x, y)/d(ODE2 coordinates) by central differences."""
+    sd = mbs.systemData
+    cfg = exu.ConfigurationType.Current
+    J = np.zeros((2, q0.size))
+    for i in range(q0.size):
+        for sign in (1.0, -1.0):
+            q = q0.copy()
+            q[i] += sign * h
+            sd.SetODE2Coordinates(q, configuration=cfg)
+            p = mbs.GetMarkerOutput(marker, exu.OutputVariableType.Position,
+                                    configuration=cfg)
+            J[:, i] += sign * np.asarray(p[:2]) / (2 * h)
+    sd.SetODE2Coordinates(q0, configuration=cfg)
+    return J
+
+
+def linearize_model(model) -> LinearSystem:
+    """Linearise an assembled :class:`~lambda_exu.models.assembly.Model` at its
+    initial state (movers locked in position actuation, free in force actuation)."""
+    mbs = model.mbs
+    sd = mbs.systemData
+    q0 = np.asarray(sd.GetODE2Coordinates(configuration=exu.ConfigurationType.Initial))
+    sd.SetODE2Coordinates(q0, configuration=exu.ConfigurationType.Current)
+    M, K, D, _, N = mbs.ComputeLinearizedSystem(projectIntoConstraintNullspace=True,
+                                                returnConstraintNullspace=True)
+    N = np.asarray(N).T if np.shape(N)[0] != q0.size else np.asarray(N)
+    Bq = np.zeros((q0.size, 2))
+    i1, i2 = model.mover_indices
+    Bq[i1, 0], Bq[i2, 1] = -1.0, 1.0  # force along s1 acts towards -x
+    JE = _position_jacobian(mbs, model.markers["E"], q0)
+    Ck = np.zeros((1, q0.size))
+    if model.modal_node is not None:
+        idx = np.asarray(sd.GetNodeLTGODE2(model.modal_node))
+        Ck[0, idx] = model.reduced.gauge_row
+    # stiffness from Exudyn is the Jacobian of the residual: symmetrise round-off
+    M, K, D = (0.5 * (X + X.T) for X in (np.asarray(M), np.asarray(K), np.asarray(D)))
+    return LinearSystem(M, K, D, N.T @ Bq, JE @ N, Ck @ N, N)
+
+
+def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
+              movers: str = "locked", **build_kw) -> LinearSystem:
+    """Linear model at the rest pose (s1, s2) [m].
+
+    Parameters
+    ----------
+    movers : {"locked", "free"}
+        Locked: drive coordinates constrained; free: mover forces are the inputs.
+    **build_kw
+        Passed to :func:`~lambda_exu.models.assembly.build_model` (``method``, ``load``,
+        ``damping``, ``reduced``, ``flexible`` ...).
+    """
+    from .assembly import build_model
+
+    if movers not in ("locked", "free"):
+        raise ValueError(f"movers = {movers!r}; allowed: 'locked', 'free'")
+    model = build_model(params, s0=(s1, s2),
+                        actuation="position" if movers == "locked" else "force",
+                        sensors=False, **build_kw)
+    return linearize_model(model)
+
+
+def locked_frequencies(params: ManipulatorParameters, s1: float, s2: float,
+                       n: int = 6, **build_kw) -> np.ndarray:
+    """Lowest ``n`` eigenfrequencies [Hz] with both movers locked at (s1, s2)."""
+    return linearize(params, s1, s2, movers="locked", **build_kw).frequencies(n)

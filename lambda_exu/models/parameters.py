@@ -1,0 +1,418 @@
+"""Parameter sets of the reference lambda manipulator.
+
+This module is the single place where the physical numbers of the reference rig live
+(see ``shared/design/parameters.md``). Every other module receives a
+:class:`ManipulatorParameters` instance; override values with
+:func:`dataclasses.replace` or :meth:`ManipulatorParameters.from_dict`.
+
+All values are SI (m, kg, s, N, A, V, Pa); angles in rad.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+def _check(owner: str, name: str, value: float, low: float = 0.0,
+           high: float = math.inf, low_open: bool = True,
+           high_open: bool = True) -> None:
+    """Raise ``ValueError`` naming ``owner.name`` when ``value`` is outside the range."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and not math.isnan(value)
+    if ok:
+        ok = (value > low if low_open else value >= low) and \
+             (value < high if high_open else value <= high)
+    if not ok:
+        lb = "(" if low_open else "["
+        hb = ")" if high_open else "]"
+        raise ValueError(f"{owner}.{name} = {value!r} is outside the allowed range "
+                         f"{lb}{low:g}, {high:g}{hb}")
+
+
+def _check_int(owner: str, name: str, value: int, low: int) -> None:
+    if not isinstance(value, int) or value < low:
+        raise ValueError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
+
+
+@dataclass(frozen=True)
+class LongLink:
+    """Flexible aluminium flat bar from the P1 joint through J to the end-effector E.
+
+    Attributes
+    ----------
+    length : float
+        Distance P1 -> E along the link axis [m].
+    joint_position : float
+        Distance P1 -> J along the link axis [m]; must lie in (0, length).
+    youngs_modulus : float
+        [Pa].
+    poissons_ratio : float
+        [-], in [0, 0.5).
+    density : float
+        [kg/m^3].
+    thickness : float
+        In-plane (bending) thickness [m].
+    height : float
+        Out-of-plane height (z) [m].
+    n_length, n_thickness, n_height : int
+        Hexahedral elements along the length, thickness and height.
+    damping_ratio : float
+        Modal damping ratio of the first mode with movers locked at ``damping_pose``;
+        realised as stiffness-proportional damping [-].
+    damping_pose : tuple of float
+        End-effector position (x, y) [m] at which ``damping_ratio`` is met.
+    """
+
+    length: float = 1.0
+    joint_position: float = 0.6
+    youngs_modulus: float = 70e9
+    poissons_ratio: float = 0.33
+    density: float = 2700.0
+    thickness: float = 0.004
+    height: float = 0.040
+    n_length: int = 100
+    n_thickness: int = 2
+    n_height: int = 4
+    damping_ratio: float = 0.005
+    damping_pose: tuple[float, float] = (-0.6, -0.5)
+
+    def __post_init__(self) -> None:
+        o = "LongLink"
+        for n in ("length", "youngs_modulus", "density", "thickness", "height"):
+            _check(o, n, getattr(self, n))
+        _check(o, "joint_position", self.joint_position, 0.0, self.length)
+        _check(o, "poissons_ratio", self.poissons_ratio, 0.0, 0.5, low_open=False)
+        _check(o, "damping_ratio", self.damping_ratio, 0.0, 1.0, low_open=False)
+        _check_int(o, "n_length", self.n_length, 2)
+        _check_int(o, "n_thickness", self.n_thickness, 1)
+        _check_int(o, "n_height", self.n_height, 2)
+        if self.n_height % 2:
+            raise ValueError(f"LongLink.n_height = {self.n_height} must be even so that "
+                             "the mid-plane z = 0 carries nodes")
+        for n, pos in (("joint_position", self.joint_position), ("length", self.length)):
+            cells = pos / self.length * self.n_length
+            if abs(cells - round(cells)) > 1e-9:
+                raise ValueError(f"LongLink.{n} = {pos} does not fall on a mesh node "
+                                 f"(n_length = {self.n_length})")
+
+    @property
+    def mass(self) -> float:
+        """Mass of the bar [kg]."""
+        return self.density * self.length * self.thickness * self.height
+
+    @property
+    def bending_stiffness(self) -> float:
+        """In-plane bending stiffness E I_z [N m^2]."""
+        return self.youngs_modulus * self.height * self.thickness**3 / 12.0
+
+
+@dataclass(frozen=True)
+class ShortLink:
+    """Rigid short link from the mover-2 joint P2 to J (uniform slender bar).
+
+    Attributes
+    ----------
+    length : float
+        Joint-to-joint distance [m].
+    mass : float
+        [kg].
+    """
+
+    length: float = 0.375
+    mass: float = 0.25
+
+    def __post_init__(self) -> None:
+        _check("ShortLink", "length", self.length)
+        _check("ShortLink", "mass", self.mass)
+
+    @property
+    def inertia(self) -> float:
+        """Moment of inertia about the centre of mass, z axis [kg m^2]."""
+        return self.mass * self.length**2 / 12.0
+
+
+@dataclass(frozen=True)
+class Rails:
+    """Two parallel linear drives on the x axis (y = 0).
+
+    Attributes
+    ----------
+    center1 : float
+        x of the centre of drive 1; P1 = (center1 - s1, 0) [m].
+    center2 : float
+        x of the centre of drive 2; P2 = (center2 + s2, 0) [m].
+    stroke : float
+        Half stroke: s1, s2 in [-stroke, stroke] [m].
+    mover_mass : float
+        Mass of each mover [kg].
+    """
+
+    center1: float = 0.30
+    center2: float = -0.59
+    stroke: float = 0.3
+    mover_mass: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check("Rails", "stroke", self.stroke)
+        _check("Rails", "mover_mass", self.mover_mass)
+        if not self.center1 > self.center2:
+            raise ValueError(f"Rails.center1 = {self.center1} must be greater than "
+                             f"Rails.center2 = {self.center2} (drive 1 right of drive 2)")
+
+
+@dataclass(frozen=True)
+class EndEffector:
+    """End-effector point mass at E with two tracking markers on the link axis.
+
+    Attributes
+    ----------
+    mass : float
+        [kg].
+    marker_spacing : float
+        Distance between the two markers, centred on E [m].
+    """
+
+    mass: float = 0.25
+    marker_spacing: float = 0.040
+
+    def __post_init__(self) -> None:
+        _check("EndEffector", "mass", self.mass, low_open=False)
+        _check("EndEffector", "marker_spacing", self.marker_spacing)
+
+
+@dataclass(frozen=True)
+class ExtraLoad:
+    """Uncertain load of the paper's section 4.2 (never in the design models).
+
+    Attributes
+    ----------
+    mass : float
+        [kg]; the load is only added when a model is built with ``load=True`` or a
+        load mass.
+    position : float
+        Distance from P1 along the link [m].
+    """
+
+    mass: float = 0.4
+    position: float = 0.98
+
+    def __post_init__(self) -> None:
+        _check("ExtraLoad", "mass", self.mass, low_open=False)
+        _check("ExtraLoad", "position", self.position)
+
+
+@dataclass(frozen=True)
+class StrainGauge:
+    """Full Wheatstone bridge on both faces of the long link.
+
+    Attributes
+    ----------
+    position : float
+        Distance from P1 along the link [m].
+    distance : float
+        |d_n|, distance of the gauges from the neutral axis [m].
+    gauge_factor : float
+        k [-].
+    excitation : float
+        Bridge input voltage U_i [V].
+    amplifier_gain : float
+        [-].
+    noise_rms : float
+        Amplifier output noise [V rms].
+    adc_resolution : float
+        Quantisation step of the amplified signal [V].
+    """
+
+    position: float = 0.5
+    distance: float = 0.002
+    gauge_factor: float = 2.0
+    excitation: float = 5.0
+    amplifier_gain: float = 1000.0
+    noise_rms: float = 1e-3
+    adc_resolution: float = 10.0 / 2**15
+
+    def __post_init__(self) -> None:
+        for n in ("position", "distance", "gauge_factor", "excitation", "amplifier_gain",
+                  "adc_resolution"):
+            _check("StrainGauge", n, getattr(self, n))
+        _check("StrainGauge", "noise_rms", self.noise_rms, low_open=False)
+
+
+@dataclass(frozen=True)
+class Drive:
+    """Linear direct drive of one mover.
+
+    Attributes
+    ----------
+    force_constant : float
+        k_F, force per current [N/A].
+    current_limit : float
+        |i| <= current_limit [A].
+    current_time_constant : float
+        First-order current loop lag [s]; 0 means ideal.
+    sample_time : float
+        Controller sample time (zero-order hold) [s].
+    encoder_resolution : float
+        Position quantisation [m].
+    """
+
+    force_constant: float = 60.0
+    current_limit: float = 15.0
+    current_time_constant: float = 0.5e-3
+    sample_time: float = 1e-3
+    encoder_resolution: float = 1e-6
+
+    def __post_init__(self) -> None:
+        for n in ("force_constant", "current_limit", "sample_time"):
+            _check("Drive", n, getattr(self, n))
+        _check("Drive", "current_time_constant", self.current_time_constant,
+               low_open=False)
+        _check("Drive", "encoder_resolution", self.encoder_resolution, low_open=False)
+
+
+@dataclass(frozen=True)
+class Friction:
+    """Stribeck rail friction F(v) = [Fc + (Fs - Fc) exp(-(v/vs)^2)] sgn(v) + dv v.
+
+    Attributes
+    ----------
+    coulomb : float
+        F_c [N].
+    static : float
+        F_s >= F_c [N].
+    stribeck_velocity : float
+        v_s [m/s].
+    viscous : float
+        d_v [N s/m].
+    regularisation : float
+        sgn(v) ~ tanh(v / regularisation) [m/s].
+    identified_fraction : float
+        The compensation uses the plant values scaled by this factor [-].
+    """
+
+    coulomb: float = 10.0
+    static: float = 15.0
+    stribeck_velocity: float = 0.02
+    viscous: float = 15.0
+    regularisation: float = 1e-4
+    identified_fraction: float = 0.9
+
+    def __post_init__(self) -> None:
+        o = "Friction"
+        _check(o, "coulomb", self.coulomb, low_open=False)
+        _check(o, "static", self.static, self.coulomb, low_open=False)
+        _check(o, "stribeck_velocity", self.stribeck_velocity)
+        _check(o, "viscous", self.viscous, low_open=False)
+        _check(o, "regularisation", self.regularisation)
+        _check(o, "identified_fraction", self.identified_fraction, 0.0, 2.0)
+
+
+@dataclass(frozen=True)
+class Reduction:
+    """Settings of the Craig-Bampton + Gramian reduction of the long link.
+
+    Attributes
+    ----------
+    n_elastic : int
+        Elastic coordinates kept after the Gramian stage (the paper: 6).
+    n_fixed_interface : int
+        In-plane fixed-interface normal modes of the Craig-Bampton stage.
+    f_max : float
+        Upper end of the frequency band of the Gramians [Hz].
+    n_quadrature : int
+        Quadrature points of the frequency-limited Gramians.
+    """
+
+    n_elastic: int = 6
+    n_fixed_interface: int = 14
+    f_max: float = 200.0
+    n_quadrature: int = 400
+
+    def __post_init__(self) -> None:
+        _check_int("Reduction", "n_elastic", self.n_elastic, 1)
+        _check_int("Reduction", "n_fixed_interface", self.n_fixed_interface, 0)
+        _check("Reduction", "f_max", self.f_max)
+        _check_int("Reduction", "n_quadrature", self.n_quadrature, 10)
+
+
+@dataclass(frozen=True)
+class ManipulatorParameters:
+    """Complete parameter set of the lambda manipulator (reference rig by default)."""
+
+    long_link: LongLink = field(default_factory=LongLink)
+    short_link: ShortLink = field(default_factory=ShortLink)
+    rails: Rails = field(default_factory=Rails)
+    end_effector: EndEffector = field(default_factory=EndEffector)
+    extra_load: ExtraLoad = field(default_factory=ExtraLoad)
+    gauge: StrainGauge = field(default_factory=StrainGauge)
+    drive: Drive = field(default_factory=Drive)
+    friction: Friction = field(default_factory=Friction)
+    reduction: Reduction = field(default_factory=Reduction)
+
+    def __post_init__(self) -> None:
+        ll, sl, rails = self.long_link, self.short_link, self.rails
+        if not sl.length < ll.joint_position:
+            raise ValueError(
+                f"ShortLink.length = {sl.length} must be shorter than "
+                f"LongLink.joint_position = {ll.joint_position}: the working assembly "
+                "mode needs the toggle d_rev = sqrt(a^2 - b^2)")
+        # mover distance d = center1 - center2 - (s1 + s2) must meet |a - b| < d < a + b
+        d_lo = rails.center1 - rails.center2 - 2 * rails.stroke
+        d_hi = rails.center1 - rails.center2 + 2 * rails.stroke
+        lo, hi = ll.joint_position - sl.length, ll.joint_position + sl.length
+        if d_hi <= lo or d_lo >= hi:
+            raise ValueError(
+                f"ShortLink.length = {sl.length} cannot close the loop: mover distances "
+                f"[{d_lo:g}, {d_hi:g}] m lie outside the closable range ({lo:g}, {hi:g}) m")
+        _check("StrainGauge", "position", self.gauge.position, 0.0, ll.length)
+        _check("ExtraLoad", "position", self.extra_load.position, 0.0, ll.length,
+               high_open=False)
+        _check("StrainGauge", "distance", self.gauge.distance, 0.0, ll.thickness / 2,
+               high_open=False)
+
+    # -- serialisation -------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-serialisable)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ManipulatorParameters":
+        """Build from a (possibly partial) nested dict; missing entries keep defaults.
+
+        Raises
+        ------
+        ValueError
+            For an unknown group or field name.
+        """
+        kwargs = {}
+        groups = {f.name: f for f in dataclasses.fields(cls)}
+        for group, values in data.items():
+            if group not in groups:
+                raise ValueError(f"unknown parameter group {group!r}; allowed: "
+                                 f"{sorted(groups)}")
+            sub_cls = groups[group].default_factory
+            names = {f.name for f in dataclasses.fields(sub_cls)}
+            unknown = set(values) - names
+            if unknown:
+                raise ValueError(f"unknown field(s) {sorted(unknown)} in group {group!r}; "
+                                 f"allowed: {sorted(names)}")
+            vals = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+            kwargs[group] = sub_cls(**vals)
+        return cls(**kwargs)
+
+    def to_json(self, **kwargs: Any) -> str:
+        """JSON text of :meth:`to_dict`."""
+        return json.dumps(self.to_dict(), **kwargs)
+
+    @classmethod
+    def from_json(cls, text: str) -> "ManipulatorParameters":
+        """Inverse of :meth:`to_json`."""
+        return cls.from_dict(json.loads(text))
+
+    def replace(self, **groups: Any) -> "ManipulatorParameters":
+        """Copy with whole groups replaced, e.g. ``p.replace(rails=Rails(stroke=0.2))``."""
+        return dataclasses.replace(self, **groups)
