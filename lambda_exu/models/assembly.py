@@ -215,7 +215,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
     for centre, x0 in ((rails.center1, -s0[0]), (rails.center2, s0[1])):
         n = mbs.AddNode(eii.NodePoint2D(referenceCoordinates=[centre, 0.0],
                                         initialCoordinates=[x0, 0.0]))
-        mbs.AddObject(eii.MassPoint2D(physicsMass=rails.mover_mass, nodeNumber=n))
+        mbs.AddObject(eii.MassPoint2D(mass=rails.mover_mass, nodeNumber=n))
         _fix_coordinate(mbs, m_ground, n, 1)
         mover_nodes.append(n)
         mover_markers.append(mbs.AddMarker(eii.MarkerNodePosition(nodeNumber=n)))
@@ -276,9 +276,9 @@ def build_model(params: ManipulatorParameters | None = None, *,
         m, xc, I_P1 = planar_rigid_inertia(mesh, mesh.with_point_masses(masses))
         n_frame = mbs.AddNode(eii.NodeRigidBody2D(
             referenceCoordinates=[P1[0], P1[1], float(pose.alpha1)]))
-        o_long = mbs.AddObject(eii.RigidBody2D(physicsMass=m,
-                                               physicsInertia=I_P1 - m * xc**2,
-                                               physicsCenterOfMass=[xc, 0.0],
+        o_long = mbs.AddObject(eii.RigidBody2D(mass=m,
+                                               inertia=I_P1 - m * xc**2,
+                                               centerOfMass=[xc, 0.0],
                                                nodeNumber=n_frame))
         half = params.end_effector.marker_spacing / 2
         for name, x in (("P1", 0.0), ("J", ll.joint_position), ("E", ll.length),
@@ -290,12 +290,13 @@ def build_model(params: ManipulatorParameters | None = None, *,
     centre = 0.5 * (pose.P2 + pose.J)
     n_short = mbs.AddNode(eii.NodeRigidBody2D(
         referenceCoordinates=[centre[0], centre[1], float(pose.alpha2)]))
-    o_short = mbs.AddObject(eii.RigidBody2D(physicsMass=sl.mass, physicsInertia=sl.inertia,
+    o_short = mbs.AddObject(eii.RigidBody2D(mass=sl.mass, inertia=sl.inertia,
                                             nodeNumber=n_short))
     m_s2 = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=o_short,
                                                 localPosition=[-sl.length / 2, 0, 0]))
     m_sJ = mbs.AddMarker(eii.MarkerBodyPosition(bodyNumber=o_short,
                                                 localPosition=[sl.length / 2, 0, 0]))
+    markers["J_short"] = m_sJ
     for pair in ((mover_markers[0], markers["P1"]), (mover_markers[1], m_s2),
                  (m_sJ, markers["J"])):
         mbs.AddObject(eii.RevoluteJoint2D(markerNumbers=list(pair)))
@@ -343,7 +344,7 @@ def _add_sensors(model: Model) -> None:
     mbs = model.mbs
     ovt = exu.OutputVariableType
     s = model.sensors
-    for name in ("E", "J", "marker1", "marker2"):
+    for name in ("E", "J", "J_short", "marker1", "marker2"):
         s[name] = mbs.AddSensor(eii.SensorMarker(markerNumber=model.markers[name],
                                                  outputVariableType=ovt.Position,
                                                  storeInternal=True, writeToFile=False))

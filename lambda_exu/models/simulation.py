@@ -1,0 +1,174 @@
+"""Time integration of an assembled model and its recorded signals.
+
+Only implicit integrators handle the constraints; ``TrapezoidalIndex2`` ignores
+``offsetUserFunction``, so generalized-alpha (index 3) is used throughout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import exudyn as exu
+import numpy as np
+
+from .assembly import Model
+
+#: default step size [s]; chosen from benchmarks/bench_model.py (README, performance)
+DEFAULT_STEP = 1e-3
+#: generalized-alpha spectral radius at infinity (light numerical damping of the
+#: discretisation-dependent high modes)
+DEFAULT_SPECTRAL_RADIUS = 0.8
+
+
+def solver_settings(t_end: float, step: float = DEFAULT_STEP,
+                    spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
+                    t_start: float = 0.0) -> exu.SimulationSettings:
+    """Generalized-alpha settings used by all simulations of the toolkit."""
+    if not step > 0:
+        raise ValueError(f"step = {step!r} s must be > 0")
+    if not t_end > t_start:
+        raise ValueError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
+    ss = exu.SimulationSettings()
+    ti = ss.timeIntegration
+    ti.startTime = t_start
+    ti.endTime = t_end
+    ti.numberOfSteps = int(round((t_end - t_start) / step))
+    ti.generalizedAlpha.spectralRadius = spectral_radius
+    ti.newton.useModifiedNewton = True
+    ti.verboseMode = 0
+    ss.solutionSettings.writeSolutionToFile = False
+    ss.solutionSettings.sensorsWritePeriod = step
+    ss.displayComputationTime = False
+    ss.displayStatistics = False
+    ss.linearSolverType = exu.LinearSolverType.EigenSparse
+    return ss
+
+
+@dataclass
+class SimulationResult:
+    """Signals of one simulation, sampled at every step.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Time [s].
+    E, J, marker1, marker2 : ndarray, shape (n, 2)
+        Positions [m].
+    J_short : ndarray, shape (n, 2)
+        J as seen by the short link (loop closure check) [m].
+    s, v : ndarray, shape (n, 2)
+        Mover positions [m] and velocities [m/s].
+    F : ndarray, shape (n, 2)
+        Mover forces along s1, s2 [N] (constraint forces in position actuation).
+    q_modal : ndarray, shape (n, n_modes)
+        Elastic coordinates.
+    kappa : ndarray, shape (n,)
+        Gauge curvature [1/m].
+    meta : dict
+        Parameters and versions of the run.
+    """
+
+    t: np.ndarray
+    E: np.ndarray
+    J: np.ndarray
+    J_short: np.ndarray
+    marker1: np.ndarray
+    marker2: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    F: np.ndarray
+    q_modal: np.ndarray
+    kappa: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write an ``.npz`` atomically (temporary file, then rename) with ``meta`` as
+        JSON inside."""
+        arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
+        return save_npz_atomic(path, arrays, self.meta)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "SimulationResult":
+        with np.load(path) as data:
+            kw = {k: data[k] for k in data.files if k != "meta"}
+            meta = json.loads(str(data["meta"]))
+        return cls(meta=meta, **kw)
+
+
+def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
+    """Write arrays plus a JSON ``meta`` entry to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def run_meta(model: Model, **extra) -> dict:
+    """Parameters and versions recorded beside every result."""
+    from .. import __version__
+
+    return {"package": "lambda-exu", "version": __version__,
+            "exudyn": exu.__version__, "params": model.params.to_dict(),
+            "flexible": model.reduced is not None, "load_mass": model.load_mass,
+            "stiffness_damping": model.stiffness_damping, **extra}
+
+
+def simulate(model: Model, t_end: float, step: float = DEFAULT_STEP,
+             spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
+             t_start: float = 0.0) -> SimulationResult:
+    """Integrate ``model`` from its initial state and collect the sensor signals.
+
+    Raises
+    ------
+    RuntimeError
+        If Exudyn's solver does not converge.
+    """
+    ss = solver_settings(t_end, step, spectral_radius, t_start)
+    try:
+        ok = model.mbs.SolveDynamic(ss)
+    except exu.SolverError as err:
+        ok = False
+        reason = str(err)
+    else:
+        reason = ""
+    if ok is False:
+        raise RuntimeError(f"time integration did not converge (step {step} s, "
+                           f"t_end {t_end} s) {reason}".strip())
+    return collect(model, meta=run_meta(model, step=step, t_end=t_end))
+
+
+def collect(model: Model, meta: dict | None = None) -> SimulationResult:
+    """Read the stored sensor data of ``model`` into a :class:`SimulationResult`."""
+    get = model.mbs.GetSensorStoredData
+    sens = model.sensors
+    E = get(sens["E"])
+    t = E[:, 0]
+    pos = {k: get(sens[k])[:, 1:3] for k in ("E", "J", "J_short", "marker1", "marker2")}
+    x1, x2 = get(sens["mover1"])[:, 1], get(sens["mover2"])[:, 1]
+    v1, v2 = get(sens["mover1_t"])[:, 1], get(sens["mover2_t"])[:, 1]
+    s = np.column_stack([-x1, x2])
+    v = np.column_stack([-v1, v2])
+    f1, f2 = get(sens["force1"])[:, 1], get(sens["force2"])[:, 1]
+    # drive coordinates are x1 = -s1, x2 = s2; the constraint force comes with the
+    # opposite sign convention from an applied load
+    sign = 1.0 if model.actuation == "position" else -1.0
+    F = sign * np.column_stack([f1, -f2])
+    if "modal" in sens:
+        q = get(sens["modal"])[:, 1:]
+    else:
+        q = np.zeros((t.size, 0))
+    return SimulationResult(t, pos["E"], pos["J"], pos["J_short"], pos["marker1"],
+                            pos["marker2"], s, v, F, q, model.curvature(q)
+                            if q.shape[1] else np.zeros(t.size), meta or {})

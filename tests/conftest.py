@@ -1,0 +1,22 @@
+import pytest
+
+from lambda_exu.models import kinematics
+from lambda_exu.models.parameters import ManipulatorParameters
+
+# the three reference poses of shared/design/parameters.md
+POSES = [(-0.6, -0.5), (-0.8, -0.3), (-0.75, -0.25)]
+
+
+@pytest.fixture(scope="session")
+def params():
+    return ManipulatorParameters()
+
+
+@pytest.fixture(scope="session")
+def pose_s(params):
+    """Mover positions (s1, s2) of the three reference poses."""
+    out = []
+    for E in POSES:
+        p = kinematics.inverse(params, E)
+        out.append((float(p.s1), float(p.s2)))
+    return out

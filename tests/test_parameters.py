@@ -1,0 +1,73 @@
+import dataclasses
+import json
+
+import pytest
+
+from lambda_exu.models.parameters import (Drive, EndEffector, Friction, LongLink,
+                                          ManipulatorParameters, Rails, ShortLink)
+
+
+def test_reference_values_and_derived(params):
+    ll = params.long_link
+    assert ll.mass == pytest.approx(2700 * 1.0 * 0.004 * 0.04)
+    assert ll.bending_stiffness == pytest.approx(70e9 * 0.04 * 0.004**3 / 12)
+    assert params.short_link.inertia == pytest.approx(0.25 * 0.375**2 / 12)
+
+
+def test_round_trip_dict_and_json(params):
+    p2 = ManipulatorParameters.from_json(params.to_json())
+    assert p2 == params
+    d = params.to_dict()
+    d["rails"]["mover_mass"] = 3.5
+    assert ManipulatorParameters.from_dict(d).rails.mover_mass == 3.5
+    # partial dicts keep the defaults
+    assert ManipulatorParameters.from_dict({"drive": {"sample_time": 2e-3}}).drive == \
+        Drive(sample_time=2e-3)
+    json.dumps(d)
+
+
+@pytest.mark.parametrize("factory, field, value", [
+    (LongLink, "length", -1.0),
+    (LongLink, "density", 0.0),
+    (LongLink, "youngs_modulus", float("nan")),
+    (LongLink, "joint_position", 1.2),
+    (LongLink, "joint_position", 0.0),
+    (LongLink, "damping_ratio", -0.01),
+    (LongLink, "poissons_ratio", 0.5),
+    (ShortLink, "mass", -0.25),
+    (Rails, "mover_mass", 0.0),
+    (EndEffector, "mass", -1.0),
+    (Friction, "viscous", -1.0),
+    (Friction, "static", 5.0),  # below the Coulomb level
+    (Drive, "sample_time", 0.0),
+])
+def test_bad_values_name_field_and_range(factory, field, value):
+    with pytest.raises(ValueError) as err:
+        factory(**{field: value})
+    msg = str(err.value)
+    assert field in msg and "range" in msg
+
+
+def test_short_link_that_cannot_close_the_loop():
+    with pytest.raises(ValueError, match="cannot close the loop"):
+        ManipulatorParameters(short_link=ShortLink(length=0.05),
+                              rails=Rails(center1=1.5, center2=-0.5, stroke=0.1))
+    with pytest.raises(ValueError, match="toggle"):
+        ManipulatorParameters(short_link=ShortLink(length=0.7))
+
+
+def test_unknown_names_rejected():
+    with pytest.raises(ValueError, match="unknown parameter group"):
+        ManipulatorParameters.from_dict({"motor": {}})
+    with pytest.raises(ValueError, match="mover_mas"):
+        ManipulatorParameters.from_dict({"rails": {"mover_mas": 3.0}})
+
+
+def test_joint_must_lie_on_mesh_node():
+    with pytest.raises(ValueError, match="mesh node"):
+        LongLink(joint_position=0.605)
+
+
+def test_frozen(params):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        params.rails.stroke = 0.5
