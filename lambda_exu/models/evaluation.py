@@ -25,7 +25,7 @@ class SystemEvaluator:
         self.model = model
         self._solver = exu.MainSolverImplicitSecondOrder()
         ss = exu.SimulationSettings()
-        ss.linearSolverType = exu.LinearSolverType.EXUdense
+        ss.linearSolver.solverType = exu.LinearSolverType.EXUdense
         self._solver.InitializeSolver(model.mbs, ss)
         self.n = self._solver.GetODE2size()
         sd = model.mbs.systemData

@@ -147,3 +147,23 @@ def locked_frequencies(params: ManipulatorParameters, s1: float, s2: float,
                        n: int = 6, **build_kw) -> np.ndarray:
     """Lowest ``n`` eigenfrequencies [Hz] with both movers locked at (s1, s2)."""
     return linearize(params, s1, s2, movers="locked", **build_kw).frequencies(n)
+
+
+def feasible_sum_range(params: ManipulatorParameters, margin: float = 0.005
+                       ) -> tuple[float, float]:
+    """Range of s1 + s2 [m] over which the loop closes inside the stroke, shrunk by
+    ``margin`` at the stretched/folded ends."""
+    r = params.rails
+    a, b = params.long_link.joint_position, params.short_link.length
+    span = r.center1 - r.center2
+    lo = max(-2 * r.stroke, span - (a + b) + margin)
+    hi = min(2 * r.stroke, span - abs(a - b) - margin)
+    return lo, hi
+
+
+def frequencies_over_stroke(params: ManipulatorParameters, sums: np.ndarray,
+                            n: int = 3, **build_kw) -> np.ndarray:
+    """Locked-mover frequencies [Hz], shape (len(sums), n), over s1 + s2 [m]
+    (movers placed symmetrically, s1 = s2; the shape depends on the sum only)."""
+    return np.array([locked_frequencies(params, s / 2, s / 2, n=n, **build_kw)
+                     for s in np.asarray(sums, dtype=float)])

@@ -40,11 +40,11 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
     ti.generalizedAlpha.spectralRadius = spectral_radius
     ti.newton.useModifiedNewton = True
     ti.verboseMode = 0
-    ss.solutionSettings.writeSolutionToFile = False
-    ss.solutionSettings.sensorsWritePeriod = step
-    ss.displayComputationTime = False
-    ss.displayStatistics = False
-    ss.linearSolverType = exu.LinearSolverType.EigenSparse
+    ss.solution.file.write = False
+    ss.solution.sensors.writePeriod = step
+    ss.show.computationTime = False
+    ss.show.statistics = False
+    ss.linearSolver.solverType = exu.LinearSolverType.EigenSparse
     return ss
 
 

@@ -1,0 +1,91 @@
+"""Command-line interface: ``lambda-exu <command> ...``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .models.parameters import ManipulatorParameters
+
+
+def _params(args) -> ManipulatorParameters:
+    if getattr(args, "params", None):
+        with open(args.params) as f:
+            return ManipulatorParameters.from_json(f.read())
+    return ManipulatorParameters()
+
+
+def _cmd_demo(args) -> int:
+    from .experiments.demo import run_demo
+
+    summary = run_demo(args.out, _params(args))
+    print(json.dumps(summary, indent=2) if args.json else
+          f"demo written to {args.out}/ (max gauge curvature "
+          f"{summary['kappa_max']:.3g} 1/m)")
+    return 0
+
+
+def _cmd_modes(args) -> int:
+    import numpy as np
+
+    from .models import kinematics
+    from .models.linear import feasible_sum_range, frequencies_over_stroke, linearize
+
+    params = _params(args)
+    kinematics.forward(params, args.s1, args.s2)  # clear error for bad poses
+    lin = linearize(params, args.s1, args.s2, movers="locked", load=args.load)
+    f = lin.frequencies(args.n)
+    poles = lin.poles()
+    poles = poles[poles.imag > 0]
+    poles = poles[np.argsort(np.abs(poles))][:args.n]
+    out = {"s1": args.s1, "s2": args.s2, "f_hz": f.tolist(),
+           "damping_ratio": (-poles.real / np.abs(poles)).tolist()}
+    if args.plot:
+        from .experiments.plots import plot_frequencies_over_stroke
+
+        lo, hi = feasible_sum_range(params)
+        sums = np.linspace(lo, hi, args.points)
+        freqs = frequencies_over_stroke(params, sums, n=3)
+        plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot)
+        out["plot"] = args.plot
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print("locked-mover eigenfrequencies [Hz]: " + ", ".join(f"{x:.3f}" for x in f))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
+    p.add_argument("--params", help="JSON file with parameter overrides")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="run the headline demonstration, results under --out")
+    d.add_argument("--out", default="results")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=_cmd_demo)
+
+    m = sub.add_parser("modes", help="eigenfrequencies with movers locked at (s1, s2)")
+    m.add_argument("--s1", type=float, required=True, help="mover 1 position [m]")
+    m.add_argument("--s2", type=float, required=True, help="mover 2 position [m]")
+    m.add_argument("--n", type=int, default=6, help="number of frequencies")
+    m.add_argument("--load", type=float, default=0.0, help="extra load mass [kg]")
+    m.add_argument("--plot", help="also plot f1..f3 over s1+s2 to this PNG")
+    m.add_argument("--points", type=int, default=25, help="poses of the plot")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=_cmd_modes)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:  # bad input: a clear message, no traceback
+        print(f"lambda-exu: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""Figures written by the experiments and the CLI (matplotlib, no display needed)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _save(fig, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_frequencies_over_stroke(sums: np.ndarray, freqs: np.ndarray, toggle: float,
+                                 path: str | Path) -> Path:
+    """f1..fn with movers locked over s1 + s2."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for k in range(freqs.shape[1]):
+        ax.plot(sums, freqs[:, k], label=f"f{k + 1}")
+    ax.axvline(toggle, color="grey", ls="--", lw=0.8, label="toggle")
+    ax.set_xlabel("s1 + s2 [m]")
+    ax.set_ylabel("frequency [Hz]")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_motion_response(result, path: str | Path, E_desired: np.ndarray | None = None
+                         ) -> Path:
+    """E path, gauge curvature and modal coordinates of a simulation."""
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    axs[0].plot(result.E[:, 0], result.E[:, 1], label="E (simulated)")
+    if E_desired is not None:
+        axs[0].plot(E_desired[:, 0], E_desired[:, 1], "--", label="E (desired)")
+    axs[0].set_xlabel("x [m]")
+    axs[0].set_ylabel("y [m]")
+    axs[0].axis("equal")
+    axs[0].legend()
+    axs[1].plot(result.t, result.kappa)
+    axs[1].set_xlabel("t [s]")
+    axs[1].set_ylabel("gauge curvature [1/m]")
+    axs[2].plot(result.t, result.q_modal)
+    axs[2].set_xlabel("t [s]")
+    axs[2].set_ylabel("elastic coordinates [-]")
+    for ax in axs:
+        ax.grid(True, alpha=0.3)
+    return _save(fig, path)

@@ -1,0 +1,226 @@
+"""End-effector trajectories: rest-to-rest time law, paths, the paper's reference set.
+
+A trajectory is a path r(sigma), sigma in [0, 1], traversed with the C3 rest-to-rest
+law sigma(tau) = 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7, tau = (t - t0) / T, with rest
+phases before (t < t0) and after (t > t0 + T). Everything is analytic up to the third
+time derivative and vectorised over time grids.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..models import kinematics
+from ..models.parameters import ManipulatorParameters
+
+#: default rest before the motion [s] (the motion starts at t0)
+REST_BEFORE = 1.0
+#: default rest after the motion [s]
+REST_AFTER = 1.5
+
+PathFn = Callable[[np.ndarray], "tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]"]
+
+
+class TrajectoryError(ValueError):
+    """A trajectory is ill-defined or leaves the workspace."""
+
+
+def rest_to_rest(tau: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """C3 rest-to-rest law and its first three derivatives with respect to tau."""
+    tau = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
+    t2 = tau * tau
+    t3 = t2 * tau
+    s = t3 * tau * (35 - 84 * tau + 70 * t2 - 20 * t3)
+    ds = t3 * (140 - 420 * tau + 420 * t2 - 140 * t3)
+    dds = t2 * (420 - 1680 * tau + 2100 * t2 - 840 * t3)
+    ddds = tau * (840 - 5040 * tau + 8400 * t2 - 4200 * t3)
+    return s, ds, dds, ddds
+
+
+def line_path(start: ArrayLike, end: ArrayLike) -> PathFn:
+    """Straight path from ``start`` to ``end`` [m]."""
+    a = np.asarray(start, dtype=float)
+    b = np.asarray(end, dtype=float)
+
+    def path(sig):
+        sig = np.asarray(sig, dtype=float)[..., None]
+        z = np.zeros_like(sig) * a
+        return a + sig * (b - a), z + (b - a), z, z
+    return path
+
+
+def ellipse_path(center: ArrayLike, semi_x: float, semi_y: float,
+                 phase0: float = np.pi, turns: float = 1.0) -> PathFn:
+    """Ellipse, counter-clockwise from phase ``phase0`` [rad] through ``turns`` turns."""
+    c = np.asarray(center, dtype=float)
+    w = 2 * np.pi * turns
+
+    def path(sig):
+        ph = phase0 + w * np.asarray(sig, dtype=float)
+        cp, sp = np.cos(ph), np.sin(ph)
+        r = np.stack([semi_x * cp, semi_y * sp], axis=-1)
+        d1 = np.stack([-semi_x * sp, semi_y * cp], axis=-1) * w
+        return c + r, d1, -r * w**2, -d1 * w**2
+    return path
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A timed end-effector trajectory.
+
+    Attributes
+    ----------
+    name : str
+    path : callable
+        ``path(sigma) -> (r, r', r'', r''')``, derivatives with respect to sigma, each of
+        shape (..., 2) [m].
+    T : float
+        Motion duration [s].
+    t0 : float
+        Start of the motion [s]; the trajectory rests on [0, t0].
+    rest_after : float
+        Rest after the motion [s].
+    kind : str
+        ``"line"``, ``"ellipse"`` or ``"custom"`` (selects e.g. the camera frame rate).
+    """
+
+    name: str
+    path: PathFn
+    T: float
+    t0: float = REST_BEFORE
+    rest_after: float = REST_AFTER
+    kind: str = "custom"
+
+    def __post_init__(self) -> None:
+        for field, value in (("T", self.T), ("t0", self.t0), ("rest_after", self.rest_after)):
+            if not (isinstance(value, (int, float)) and np.isfinite(value)):
+                raise TrajectoryError(f"{field} = {value!r} s must be a finite number")
+        if not self.T > 0:
+            raise TrajectoryError(f"T = {self.T!r} s must be > 0")
+        if self.t0 < 0 or self.rest_after < 0:
+            raise TrajectoryError(f"rest phases t0 = {self.t0} s, rest_after = "
+                                  f"{self.rest_after} s must be >= 0")
+        r = np.asarray(self.path(np.linspace(0, 1, 11))[0])
+        if r.shape != (11, 2) or not np.all(np.isfinite(r)):
+            raise TrajectoryError(f"path of {self.name!r} must return finite (n, 2) "
+                                  f"points, got shape {r.shape}")
+
+    @property
+    def window(self) -> tuple[float, float]:
+        """Motion window [t0, t0 + T] [s]."""
+        return self.t0, self.t0 + self.T
+
+    @property
+    def t_end(self) -> float:
+        """End of the trajectory including the rest after the motion [s]."""
+        return self.t0 + self.T + self.rest_after
+
+    def time_grid(self, dt: float = 1e-3) -> np.ndarray:
+        """Uniform grid from 0 to :attr:`t_end` [s]."""
+        if not dt > 0:
+            raise TrajectoryError(f"dt = {dt!r} s must be > 0")
+        n = int(round(self.t_end / dt))
+        return np.linspace(0.0, n * dt, n + 1)
+
+    def sigma(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
+        """Path parameter and its time derivatives at ``t``."""
+        tau = (np.asarray(t, dtype=float) - self.t0) / self.T
+        s, ds, dds, ddds = rest_to_rest(tau)  # derivatives vanish at both rests
+        return s, ds / self.T, dds / self.T**2, ddds / self.T**3
+
+    def evaluate(self, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """r, r', r'', r''' [m, m/s, m/s^2, m/s^3] at times ``t``, shape (..., 2)."""
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)):
+            raise TrajectoryError("time samples contain NaN or inf")
+        s, ds, dds, ddds = (x[..., None] for x in self.sigma(t))
+        r, r1, r2, r3 = self.path(s[..., 0])
+        return (r, r1 * ds, r2 * ds**2 + r1 * dds,
+                r3 * ds**3 + 3 * r2 * ds * dds + r1 * ddds)
+
+    def position(self, t: ArrayLike) -> np.ndarray:
+        """Desired end-effector position at ``t`` [m]."""
+        s = self.sigma(t)[0]
+        return self.path(s)[0]
+
+
+def line(start: ArrayLike, end: ArrayLike, T: float, name: str | None = None,
+         **kw) -> Trajectory:
+    """Rest-to-rest straight line."""
+    return Trajectory(name or f"line-{T:g}", line_path(start, end), T, kind="line", **kw)
+
+
+def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
+            name: str | None = None, phase0: float = np.pi, **kw) -> Trajectory:
+    """Rest-to-rest ellipse, one counter-clockwise turn from ``phase0``."""
+    return Trajectory(name or f"ellipse-{T:g}", ellipse_path(center, semi_x, semi_y, phase0),
+                      T, kind="ellipse", **kw)
+
+
+REFERENCE_LINE = ((-0.6, -0.5), (-0.75, -0.25))
+REFERENCE_ELLIPSE = ((-0.65, -0.30), 0.15, 0.10)
+
+_NAMED: dict[str, Callable[[], Trajectory]] = {
+    "line-0.5": lambda: line(*REFERENCE_LINE, 0.5, name="line-0.5"),
+    "line-2": lambda: line(*REFERENCE_LINE, 2.0, name="line-2"),
+    "ellipse-2": lambda: ellipse(*REFERENCE_ELLIPSE, 2.0, name="ellipse-2"),
+}
+
+TRAJECTORY_NAMES = tuple(_NAMED)
+
+
+def get_trajectory(name: str) -> Trajectory:
+    """One of the paper's reference trajectories by name.
+
+    Raises
+    ------
+    TrajectoryError
+        For an unknown name (the message lists the known ones).
+    """
+    if isinstance(name, Trajectory):
+        return name
+    if name not in _NAMED:
+        raise TrajectoryError(f"unknown trajectory {name!r}; known: {', '.join(_NAMED)}")
+    return _NAMED[name]()
+
+
+def check_workspace(params: ManipulatorParameters, traj: Trajectory, dt: float = 1e-3,
+                    margin: float = 0.01) -> kinematics.Pose:
+    """Check that the whole trajectory is feasible for the rigid mechanism.
+
+    Every point must be reachable in the working assembly mode, both movers inside the
+    stroke, and the mover distance d at least ``margin`` [m] away from the toggle
+    d_rev and from the stretched pose a + b.
+
+    Returns
+    -------
+    Pose
+        The rigid inverse kinematics on the grid.
+
+    Raises
+    ------
+    TrajectoryError
+        Naming the time, the point and the violated limit.
+    """
+    t = traj.time_grid(dt)
+    E = traj.position(t)
+    try:
+        pose = kinematics.inverse(params, E, t=t)
+    except kinematics.KinematicsError as err:
+        raise TrajectoryError(f"trajectory {traj.name!r}: {err}") from None
+    d = kinematics.mover_distance(params, pose.s1 + pose.s2)
+    d_rev = kinematics.toggle_distance(params)
+    d_max = params.long_link.joint_position + params.short_link.length
+    for bad, what in ((d < d_rev + margin, f"toggle d_rev = {d_rev:.4f} m"),
+                      (d > d_max - margin, f"stretched pose d = {d_max:.4f} m")):
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise TrajectoryError(
+                f"trajectory {traj.name!r}: E = ({E[k, 0]:.4g}, {E[k, 1]:.4g}) m at "
+                f"t = {t[k]:.4g} s has mover distance d = {d[k]:.4f} m within the margin "
+                f"{margin} m of the {what}")
+    return pose

@@ -1,0 +1,52 @@
+"""Regenerate the reference solutions under tests/reference/.
+
+Run from the repository root:  python tests/reference/make_reference.py [name ...]
+
+Each entry writes one small npz; the tests compare against them with stated
+tolerances. Regenerate only for an intended change of the model, and say why in the
+commit message.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+POSES = [(-0.6, -0.5), (-0.8, -0.3), (-0.75, -0.25)]
+
+
+def model_frequencies():
+    from lambda_exu.models import kinematics
+    from lambda_exu.models.linear import linearize
+    from lambda_exu.models.parameters import ManipulatorParameters
+
+    p = ManipulatorParameters()
+    rows = []
+    for E in POSES:
+        pose = kinematics.inverse(p, E)
+        rows.append(linearize(p, float(pose.s1), float(pose.s2)).frequencies(6))
+    np.savez(HERE / "model_frequencies.npz", poses=np.array(POSES), f_hz=np.array(rows))
+
+
+def example_motion():
+    from lambda_exu.experiments.demo import example_mover_motion
+    from lambda_exu.models.assembly import build_model
+    from lambda_exu.models.parameters import ManipulatorParameters
+    from lambda_exu.models.simulation import simulate
+
+    p = ManipulatorParameters()
+    s0, motion = example_mover_motion(p)
+    res = simulate(build_model(p, s0=s0, motion=motion), 2.0)
+    k = slice(None, None, 10)  # 10 ms samples keep the file small
+    np.savez(HERE / "example_motion.npz", t=res.t[k], E=res.E[k], kappa=res.kappa[k])
+
+
+GENERATORS = {"model_frequencies": model_frequencies, "example_motion": example_motion}
+
+if __name__ == "__main__":
+    for name in sys.argv[1:] or GENERATORS:
+        GENERATORS[name]()
+        print("wrote", name)

@@ -1,0 +1,135 @@
+"""The assembled Exudyn model: statics, loop closure, energy, references, bad input."""
+from pathlib import Path
+
+import exudyn as exu
+import numpy as np
+import pytest
+
+from lambda_exu.experiments.demo import example_mover_motion
+from lambda_exu.models import kinematics
+from lambda_exu.models.assembly import build_model
+from lambda_exu.models.evaluation import SystemEvaluator
+from lambda_exu.models.linear import linearize, linearize_model
+from lambda_exu.models.simulation import SimulationResult, simulate
+
+REF = Path(__file__).parent / "reference"
+
+
+@pytest.fixture(scope="module")
+def example_run(params):
+    s0, motion = example_mover_motion(params)
+    return simulate(build_model(params, s0=s0, motion=motion), 2.0)
+
+
+def test_rest_with_locked_movers(params, pose_s):
+    model = build_model(params, s0=pose_s[1])
+    res = simulate(model, 0.5)
+    E0 = kinematics.forward(params, *pose_s[1]).E
+    assert np.abs(res.E - E0).max() < 1e-9  # issue 2: E stays put to 1e-9 m
+    assert np.abs(res.q_modal).max() < 1e-9
+
+
+def test_initial_state_matches_kinematics(params, pose_s):
+    model = build_model(params, s0=pose_s[2], actuation="force")
+    res = simulate(model, 0.01)
+    pose = kinematics.forward(params, *pose_s[2])
+    assert np.abs(res.E[0] - pose.E).max() < 1e-12
+    assert np.abs(res.J[0] - pose.J).max() < 1e-12
+    assert np.abs(res.s[0] - pose_s[2]).max() < 1e-12
+    # markers 40 mm apart on the link axis, centred on E
+    assert np.linalg.norm(res.marker2[0] - res.marker1[0]) == pytest.approx(0.04)
+    assert np.abs(0.5 * (res.marker1[0] + res.marker2[0]) - pose.E).max() < 1e-12
+
+
+def test_loop_closure_during_motion(params, example_run):
+    res = example_run
+    assert np.abs(res.J - res.J_short).max() < 1e-9  # issue 2 bound
+    # the motion really bends the link and the movers follow the prescription
+    assert np.abs(res.kappa).max() > 1e-3
+    s0, motion = example_mover_motion(params)
+    expected = np.array([motion(t) for t in res.t])
+    assert np.abs(res.s - expected).max() < 1e-12
+
+
+def test_energy_conservation_without_damping(params, pose_s):
+    model = build_model(params, s0=pose_s[0], damping=0.0)
+    lin = linearize_model(model)
+    _, X = lin.modes()
+    sd = model.mbs.systemData
+    q0 = np.array(sd.GetODE2Coordinates(exu.ConfigurationType.Initial))
+    # first locked mode, 2 mm at E: constraint violation is second order (~1e-6 m)
+    x = np.linalg.lstsq(lin.N, X[:, 0], rcond=None)[0]
+    amp = 2e-3 / np.abs(lin.C_E @ x).max()
+    sd.SetODE2Coordinates(q0 + amp * X[:, 0], exu.ConfigurationType.Initial)
+    states = []
+    model.mbs.SetPreStepUserFunction(lambda mbs, t: states.append(
+        (np.array(sd.GetODE2Coordinates()), np.array(sd.GetODE2Coordinates_t()))) or True)
+    simulate(model, 2.0)
+    ev = SystemEvaluator(model)
+    energy = np.array([ev.mechanical_energy(q, qt) for q, qt in states[1::10]])
+    assert energy[0] > 1e-5
+    assert np.ptp(energy) / energy[0] < 0.005  # issue 2: drift below 0.5 % over 2 s
+
+
+def test_damping_ratio_of_first_mode(params, pose_s):
+    lin = linearize(params, *pose_s[0])
+    p = lin.poles()
+    p = p[p.imag > 1.0]
+    first = p[np.argmin(np.abs(p))]
+    assert -first.real / abs(first) == pytest.approx(params.long_link.damping_ratio, rel=1e-3)
+
+
+def test_reference_frequencies(params):
+    ref = np.load(REF / "model_frequencies.npz")
+    for E, f_ref in zip(ref["poses"], ref["f_hz"]):
+        pose = kinematics.inverse(params, E)
+        f = linearize(params, float(pose.s1), float(pose.s2)).frequencies(6)
+        # deterministic model: only eigen-solver round-off differs between machines
+        np.testing.assert_allclose(f, f_ref, rtol=1e-6)
+
+
+def test_reference_example_motion(example_run):
+    ref = np.load(REF / "example_motion.npz")
+    res = example_run
+    np.testing.assert_allclose(res.t[::10], ref["t"], atol=1e-12)
+    # 0.1 um / 1e-7 1/m: round-off of the sparse solves and of the CB eigenvectors
+    np.testing.assert_allclose(res.E[::10], ref["E"], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(res.kappa[::10], ref["kappa"], rtol=0, atol=1e-7)
+
+
+def test_result_save_load_round_trip(tmp_path, example_run):
+    path = example_run.save(tmp_path / "run.npz")
+    back = SimulationResult.load(path)
+    np.testing.assert_array_equal(back.E, example_run.E)
+    assert back.meta["params"]["rails"]["stroke"] == 0.3
+    assert "version" in back.meta
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_extra_load_lowers_first_frequency(params, pose_s):
+    f0 = linearize(params, *pose_s[0]).frequencies(1)[0]
+    f1 = linearize(params, *pose_s[0], load=True).frequencies(1)[0]
+    assert f1 < 0.9 * f0
+
+
+def test_rigid_model_has_same_mass_properties(params, pose_s):
+    # same mass: the rigid and the flexible model carry the same mover-force load
+    # under a slow pure translation (s1 + s2 constant)
+    flex = build_model(params, s0=pose_s[0])
+    rig = build_model(params, s0=pose_s[0], flexible=False)
+    Mf = SystemEvaluator(flex).mass_matrix(flex.mbs.systemData.GetODE2Coordinates())
+    Mr = SystemEvaluator(rig).mass_matrix(rig.mbs.systemData.GetODE2Coordinates())
+    assert np.trace(Mf[:2, :2]) == pytest.approx(np.trace(Mr[:2, :2]))
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"actuation": "torque"}, "actuation"),
+    ({"node_type": "2d"}, "node_type"),
+    ({"load": -0.1}, "load"),
+    ({"damping": -1e-4}, "damping"),
+    ({"s0": (0.4, 0.0)}, "stroke"),
+    ({"method": "pod"}, "method"),
+])
+def test_bad_build_arguments(params, kw, match):
+    with pytest.raises(ValueError, match=match):
+        build_model(params, **kw)
