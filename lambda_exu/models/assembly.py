@@ -13,9 +13,9 @@ Planar model inside Exudyn's 3D code:
 - end-effector mass inside the FE mass matrix (E section); optional extra load the same
   way at its position.
 
-Actuation ``"position"`` prescribes s(t) through ``offsetUserFunction`` of the mover
-constraints; ``"force"`` applies mover forces that a Python callback sets once per step
-(zero-order hold, the controller hook).
+Actuation ``"position"`` prescribes s(t) through the offsets of the mover constraints,
+updated once per step by a pre-step user function; ``"force"`` applies mover forces
+that a Python callback sets once per step (zero-order hold, the controller hook).
 """
 
 from __future__ import annotations
@@ -148,7 +148,6 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 s0: tuple[float, float] | None = None,
                 actuation: str = "position",
                 motion: MoverMotionFn | None = None,
-                motion_t: MoverMotionFn | None = None,
                 controller: ForceCallback | None = None,
                 flexible: bool = True,
                 load: float | bool = 0.0,
@@ -170,8 +169,6 @@ def build_model(params: ManipulatorParameters | None = None, *,
     actuation : {"position", "force"}
     motion : callable, optional
         ``motion(t) -> (s1, s2)`` [m] for position actuation; None locks the movers at s0.
-    motion_t : callable, optional
-        ``motion_t(t) -> (v1, v2)`` [m/s]; only needed by index-2 integrators.
     controller : callable, optional
         ``controller(model, t) -> (F1, F2)`` [N] along s1, s2, called once per step
         before the step (force actuation). None applies zero force.
@@ -307,18 +304,21 @@ def build_model(params: ManipulatorParameters | None = None, *,
 
     # actuation
     if actuation == "position":
-        cons = []
-        for k, sign in ((0, -1.0), (1, 1.0)):
-            kw = {}
-            if motion is not None:
-                kw["offsetUserFunction"] = lambda mbs_, t, item, off, k=k, sign=sign: \
-                    sign * motion(t)[k]
-            if motion_t is not None:
-                kw["offsetUserFunction_t"] = lambda mbs_, t, item, off, k=k, sign=sign: \
-                    sign * motion_t(t)[k]
-            cons.append(_fix_coordinate(mbs, m_ground, mover_nodes[k], 0,
-                                        offset=sign * s0[k], **kw))
-        model.mover_constraints = tuple(cons)
+        model.mover_constraints = tuple(
+            _fix_coordinate(mbs, m_ground, mover_nodes[k], 0, offset=sign * s0[k])
+            for k, sign in ((0, -1.0), (1, 1.0)))
+        if motion is not None:
+            c1, c2 = model.mover_constraints
+
+            def pre_step(mbs_, t):
+                # t is the time the step solves for; an index-3 position constraint
+                # only needs s(t) there: one Python call per step instead of one per
+                # Newton iteration and mover (offsetUserFunction: ~14 calls per step)
+                s1, s2 = motion(t)
+                mbs_.SetObjectParameter(c1, "offset", -s1)
+                mbs_.SetObjectParameter(c2, "offset", s2)
+                return True
+            mbs.SetPreStepUserFunction(pre_step)
     else:
         loads = []
         for n in mover_nodes:

@@ -1,7 +1,8 @@
 """Time integration of an assembled model and its recorded signals.
 
-Only implicit integrators handle the constraints; ``TrapezoidalIndex2`` ignores
-``offsetUserFunction``, so generalized-alpha (index 3) is used throughout.
+Only implicit integrators handle the constraints; generalized-alpha with index-3
+constraints is used throughout (``TrapezoidalIndex2`` would need velocity-level
+constraint offsets).
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
     ti.numberOfSteps = int(round((t_end - t_start) / step))
     ti.generalizedAlpha.spectralRadius = spectral_radius
     ti.newton.useModifiedNewton = True
+    # the loop geometry changes along a motion: one Jacobian per step halves the
+    # Newton iterations of a stale one (benchmarks/bench_model.py)
+    ti.newton.modifiedNewtonJacUpdatePerStep = True
     ti.verboseMode = 0
     ss.solution.file.write = False
     ss.solution.sensors.writePeriod = step
