@@ -5,7 +5,7 @@ Run:  python examples/simulate_mover_motion.py   (writes results/example_motion.
 
 import numpy as np
 
-from lambda_exu.experiments.plots import plot_motion_response
+from lambda_exu.plotting import plot_motion_response
 from lambda_exu.inversion.trajectories import rest_to_rest
 from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model

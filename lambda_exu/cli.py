@@ -42,7 +42,7 @@ def _cmd_modes(args) -> int:
     out = {"s1": args.s1, "s2": args.s2, "f_hz": f.tolist(),
            "damping_ratio": (-poles.real / np.abs(poles)).tolist()}
     if args.plot:
-        from .experiments.plots import plot_frequencies_over_stroke
+        from .plotting import plot_frequencies_over_stroke
 
         lo, hi = feasible_sum_range(params)
         sums = np.linspace(lo, hi, args.points)
@@ -53,6 +53,26 @@ def _cmd_modes(args) -> int:
         print(json.dumps(out))
     else:
         print("locked-mover eigenfrequencies [Hz]: " + ", ".join(f"{x:.3f}" for x in f))
+    return 0
+
+
+def _cmd_feedforward(args) -> int:
+    from .inversion.rigid import rigid_feedforward
+
+    params = _params(args)
+    ff = rigid_feedforward(params, args.trajectory, dt=args.dt, friction=args.friction)
+    if args.out:
+        ff.save(args.out)
+    if args.plot:
+        ff.plot(args.plot)
+    summary = {"trajectory": ff.trajectory, "model": ff.model, "dt": args.dt,
+               "peak": ff.peaks(), "out": args.out}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        pk = summary["peak"]
+        print(f"{ff.model} feedforward of {ff.trajectory}: peak |s| {pk['s']} m, "
+              f"|v| {pk['v']} m/s, |F| {pk['F']} N, |i| {pk['i']} A")
     return 0
 
 
@@ -75,6 +95,18 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--points", type=int, default=25, help="poses of the plot")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_cmd_modes)
+
+    f = sub.add_parser("feedforward", help="precompute the feedforward of a trajectory")
+    f.add_argument("--trajectory", required=True,
+                   help="reference trajectory: line-0.5, line-2 or ellipse-2")
+    f.add_argument("--model", choices=["rigid"], default="rigid",
+                   help="inversion model")
+    f.add_argument("--dt", type=float, default=1e-3, help="grid spacing [s]")
+    f.add_argument("--friction", action="store_true", help="add the rail friction")
+    f.add_argument("--out", help="write the feedforward to this .npz")
+    f.add_argument("--plot", help="plot s, v, F, i to this PNG")
+    f.add_argument("--json", action="store_true")
+    f.set_defaults(func=_cmd_feedforward)
     return p
 
 

@@ -102,7 +102,7 @@ def test_result_save_load_round_trip(tmp_path, example_run):
     back = SimulationResult.load(path)
     np.testing.assert_array_equal(back.E, example_run.E)
     assert back.meta["params"]["rails"]["stroke"] == 0.3
-    assert "version" in back.meta
+    assert "lambda-exu" in back.meta["versions"]
     assert not list(tmp_path.glob("*.tmp"))
 
 

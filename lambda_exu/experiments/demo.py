@@ -12,7 +12,7 @@ from ..models import kinematics
 from ..models.assembly import build_model
 from ..models.parameters import ManipulatorParameters
 from ..models.simulation import SimulationResult, simulate
-from . import plots
+from .. import plotting as plots
 
 
 def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,

@@ -30,7 +30,7 @@ import numpy as np
 from exudyn.FEM import ObjectFFRFreducedOrderInterface
 
 from . import kinematics
-from .fe import planar_rigid_inertia
+from .fe import rigid_link_inertia
 from .parameters import ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
@@ -149,6 +149,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 actuation: str = "position",
                 motion: MoverMotionFn | None = None,
                 controller: ForceCallback | None = None,
+                forces: MoverMotionFn | None = None,
                 flexible: bool = True,
                 load: float | bool = 0.0,
                 method: str = "gramian",
@@ -171,7 +172,11 @@ def build_model(params: ManipulatorParameters | None = None, *,
         ``motion(t) -> (s1, s2)`` [m] for position actuation; None locks the movers at s0.
     controller : callable, optional
         ``controller(model, t) -> (F1, F2)`` [N] along s1, s2, called once per step
-        before the step (force actuation). None applies zero force.
+        before the step (force actuation, zero-order hold). None applies zero force.
+    forces : callable, optional
+        ``forces(t) -> (F1, F2)`` [N], a continuous-time force signal evaluated inside
+        the integrator (force actuation, e.g. open-loop feedforward replay); added to
+        the controller's forces.
     flexible : bool
         False replaces the long link by a rigid body with the FE mass properties.
     load : float or bool
@@ -265,16 +270,11 @@ def build_model(params: ManipulatorParameters | None = None, *,
                                            constrainedAxes=[0, 0, 1, 1, 1, 0],
                                            rotationMarker0=rot))
     else:
-        from .fe import build_mesh  # rigid link: mass properties of the same FE model
-        mesh = build_mesh(ll)
-        masses = [(ll.length, params.end_effector.mass)]
-        if load_mass > 0:
-            masses.append((params.extra_load.position, load_mass))
-        m, xc, I_P1 = planar_rigid_inertia(mesh, mesh.with_point_masses(masses))
+        m, xc, I_P1 = rigid_link_inertia(params, load_mass)
         n_frame = mbs.AddNode(eii.NodeRigidBody2D(
             referenceCoordinates=[P1[0], P1[1], float(pose.alpha1)]))
         o_long = mbs.AddObject(eii.RigidBody2D(mass=m,
-                                               inertia=I_P1 - m * xc**2,
+                                               inertia=I_P1,  # about the node (P1)
                                                centerOfMass=[xc, 0.0],
                                                nodeNumber=n_frame))
         half = params.end_effector.marker_spacing / 2
@@ -321,9 +321,13 @@ def build_model(params: ManipulatorParameters | None = None, *,
             mbs.SetPreStepUserFunction(pre_step)
     else:
         loads = []
-        for n in mover_nodes:
+        for k, (n, sign) in enumerate(zip(mover_nodes, (-1.0, 1.0))):
             m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
             loads.append(mbs.AddLoad(eii.LoadCoordinate(markerNumber=m, load=0.0)))
+            if forces is not None:
+                mbs.AddLoad(eii.LoadCoordinate(
+                    markerNumber=m, loadUserFunction=lambda mbs_, t, load, k=k, sign=sign:
+                    sign * forces(t)[k]))
         model.mover_loads = tuple(loads)
         if controller is not None:
             def pre_step(mbs_, t):

@@ -19,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.sparse as sp
 
-from .parameters import LongLink
+from .parameters import LongLink, ManipulatorParameters
 
 # corner order of the Hex8 element used by Exudyn's FEMinterface (bottom face, top face)
 _CORNERS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
@@ -211,3 +211,17 @@ def planar_rigid_inertia(mesh: BeamMesh, M: sp.spmatrix) -> tuple[float, float, 
     MR = R.T @ (M @ R)
     m = MR[0, 0]
     return float(m), float(MR[1, 2] / m), float(MR[2, 2])
+
+
+@lru_cache(maxsize=16)
+def rigid_link_inertia(params: ManipulatorParameters, load_mass: float = 0.0
+                       ) -> tuple[float, float, float]:
+    """Planar mass properties of the long link with the end-effector mass (and an extra
+    load of ``load_mass`` kg) treated as one rigid body: mass [kg], centre-of-mass
+    distance from P1 [m], inertia about P1 [kg m^2]. Same FE mass as the flexible body."""
+    link = params.long_link
+    mesh = build_mesh(link)
+    masses = [(link.length, params.end_effector.mass)]
+    if load_mass > 0:
+        masses.append((params.extra_load.position, load_mass))
+    return planar_rigid_inertia(mesh, mesh.with_point_masses(masses))

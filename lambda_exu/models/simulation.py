@@ -7,15 +7,14 @@ constraint offsets).
 
 from __future__ import annotations
 
-import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import exudyn as exu
 import numpy as np
 
+from ..storage import load_npz, save_npz_atomic, versions
 from .assembly import Model
 
 #: default step size [s]; chosen from benchmarks/bench_model.py (README, performance)
@@ -97,34 +96,13 @@ class SimulationResult:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
-        with np.load(path) as data:
-            kw = {k: data[k] for k in data.files if k != "meta"}
-            meta = json.loads(str(data["meta"]))
-        return cls(meta=meta, **kw)
-
-
-def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
-    """Write arrays plus a JSON ``meta`` entry to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+        arrays, meta = load_npz(path)
+        return cls(meta=meta, **arrays)
 
 
 def run_meta(model: Model, **extra) -> dict:
     """Parameters and versions recorded beside every result."""
-    from .. import __version__
-
-    return {"package": "lambda-exu", "version": __version__,
-            "exudyn": exu.__version__, "params": model.params.to_dict(),
+    return {"versions": versions(), "params": model.params.to_dict(),
             "flexible": model.reduced is not None, "load_mass": model.load_mass,
             "stiffness_damping": model.stiffness_damping, **extra}
 

@@ -44,7 +44,28 @@ def example_motion():
     np.savez(HERE / "example_motion.npz", t=res.t[k], E=res.E[k], kappa=res.kappa[k])
 
 
-GENERATORS = {"model_frequencies": model_frequencies, "example_motion": example_motion}
+def rigid_replay():
+    """Rigid feedforward replayed on the flexible model (positions prescribed)."""
+    from lambda_exu.inversion.replay import path_error, replay
+    from lambda_exu.inversion.rigid import rigid_feedforward
+    from lambda_exu.inversion.trajectories import TRAJECTORY_NAMES
+    from lambda_exu.models.parameters import ManipulatorParameters
+
+    p = ManipulatorParameters()
+    out = {}
+    for name in TRAJECTORY_NAMES:
+        ff = rigid_feedforward(p, name)
+        res = replay(p, ff)
+        e = path_error(res, ff)
+        key = name.replace("-", "_").replace(".", "p")
+        out[f"{key}_t"] = res.t[::10]
+        out[f"{key}_E"] = res.E[::10]
+        out[f"{key}_e_max"] = e.max()
+    np.savez(HERE / "rigid_replay.npz", **out)
+
+
+GENERATORS = {"model_frequencies": model_frequencies, "example_motion": example_motion,
+              "rigid_replay": rigid_replay}
 
 if __name__ == "__main__":
     for name in sys.argv[1:] or GENERATORS:

@@ -1,4 +1,4 @@
-"""Figures written by the experiments and the CLI (matplotlib, no display needed)."""
+"""Figures (matplotlib, Agg backend: no display needed)."""
 
 from __future__ import annotations
 
@@ -54,4 +54,21 @@ def plot_motion_response(result, path: str | Path, E_desired: np.ndarray | None 
     axs[2].set_ylabel("elastic coordinates [-]")
     for ax in axs:
         ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_feedforward(ff, path: str | Path) -> Path:
+    """Mover positions, velocities, forces and currents of a feedforward."""
+    fig, axs = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for ax, key, label in ((axs[0, 0], "s", "s [m]"), (axs[0, 1], "v", "v [m/s]"),
+                           (axs[1, 0], "F", "F [N]"), (axs[1, 1], "i", "i [A]")):
+        y = getattr(ff, key)
+        ax.plot(ff.t, y[:, 0], label="mover 1")
+        ax.plot(ff.t, y[:, 1], label="mover 2")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axs[0, 0].legend()
+    axs[0, 0].set_title(f"{ff.model} feedforward, {ff.trajectory}")
+    for ax in axs[1]:
+        ax.set_xlabel("t [s]")
     return _save(fig, path)

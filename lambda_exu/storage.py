@@ -1,0 +1,49 @@
+"""Atomic result files: arrays plus a JSON ``meta`` record in one ``.npz``."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+
+def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
+    """Write ``arrays`` and ``meta`` (JSON) to ``path`` via a temporary file and a
+    rename, so a killed process never leaves a partial file under the final name."""
+    import numpy as np
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_npz(path: str | os.PathLike) -> tuple[dict, dict]:
+    """Inverse of :func:`save_npz_atomic`: (arrays, meta)."""
+    import numpy as np
+
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files if k != "meta"}
+        meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+    return arrays, meta
+
+
+def versions() -> dict:
+    """Package versions recorded beside results."""
+    import exudyn
+    import numpy
+    import scipy
+
+    from . import __version__
+
+    return {"lambda-exu": __version__, "exudyn": exudyn.__version__,
+            "numpy": numpy.__version__, "scipy": scipy.__version__}

@@ -1,0 +1,53 @@
+"""The console script as a user runs it."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from lambda_exu.cli import main
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "lambda_exu.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_modes_json(capsys):
+    assert main(["modes", "--s1", "0.034", "--s2", "0.1114", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["f_hz"]) == 6
+    assert out["f_hz"][0] == pytest.approx(4.86, rel=0.01)
+    assert out["damping_ratio"][0] == pytest.approx(0.005, rel=0.01)
+
+
+def test_modes_plot(tmp_path, capsys):
+    png = tmp_path / "f.png"
+    assert main(["modes", "--s1", "0", "--s2", "0", "--n", "3", "--plot", str(png),
+                 "--points", "4", "--json"]) == 0
+    assert png.stat().st_size > 1000
+
+
+def test_modes_bad_pose_is_a_clear_error():
+    r = run_cli("modes", "--s1", "0.5", "--s2", "0")
+    assert r.returncode == 2
+    assert "s1 = 0.5 m exceeds the stroke [-0.3, 0.3] m" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_params_override(tmp_path, capsys):
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps({"end_effector": {"mass": 0.5}}))
+    assert main(["--params", str(f), "modes", "--s1", "0.034", "--s2", "0.1114",
+                 "--n", "1", "--json"]) == 0
+    heavier = json.loads(capsys.readouterr().out)["f_hz"][0]
+    assert heavier < 4.8
+
+
+def test_demo_writes_results(tmp_path):
+    r = run_cli("demo", "--out", str(tmp_path / "res"), "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    for name in summary["files"]:
+        assert (tmp_path / "res" / name).stat().st_size > 1000
+    assert summary["loop_closure_max"] < 1e-9

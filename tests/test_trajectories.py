@@ -1,0 +1,91 @@
+import numpy as np
+import pytest
+
+from lambda_exu.inversion import trajectories as tr
+from lambda_exu.inversion.trajectories import TrajectoryError
+
+
+def test_rest_to_rest_law():
+    s, ds, dds, ddds = tr.rest_to_rest(np.array([0.0, 0.5, 1.0]))
+    np.testing.assert_allclose(s, [0.0, 0.5, 1.0], atol=1e-15)
+    for d in (ds, dds, ddds):
+        assert d[0] == 0.0 and abs(d[2]) < 1e-12  # C3 at both rests
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_reference_trajectories(name):
+    traj = tr.get_trajectory(name)
+    t0, t1 = traj.window
+    assert t0 == 1.0 and traj.t_end == pytest.approx(t1 + 1.5)
+    assert traj.T == float(name.split("-")[1])
+    r, r1, r2, r3 = traj.evaluate(np.array([0.0, t1 + 0.1]))
+    start = (-0.6, -0.5) if name.startswith("line") else (-0.8, -0.3)
+    np.testing.assert_allclose(r[0], start, atol=1e-15)
+    assert np.all(r1 == 0) and np.all(r2 == 0) and np.all(r3 == 0)
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_derivatives_match_finite_differences(name):
+    traj = tr.get_trajectory(name)
+    # inside the motion window: the jerk has a corner at the rests (C3, not C4)
+    t0, t1 = traj.window
+    t = np.linspace(t0 + 1e-3, t1 - 1e-3, 4001)
+    dt = t[1] - t[0]
+    r, r1, r2, r3 = traj.evaluate(t)
+    for y, dy in ((r, r1), (r1, r2), (r2, r3)):
+        fd = (y[2:] - y[:-2]) / (2 * dt)
+        # central differences: O(dt^2) ~ 1e-7 relative on this grid
+        assert np.abs(fd - dy[1:-1]).max() <= 1e-5 * np.abs(dy).max()
+
+
+def test_ellipse_geometry():
+    traj = tr.get_trajectory("ellipse-2")
+    r = traj.position(np.linspace(1.0, 3.0, 2001))
+    c = np.array([-0.65, -0.30])
+    q = ((r[:, 0] - c[0]) / 0.15) ** 2 + ((r[:, 1] - c[1]) / 0.10) ** 2
+    np.testing.assert_allclose(q, 1.0, atol=1e-12)
+    # counter-clockwise: from the left end the path goes down first
+    assert r[100, 1] < -0.3
+    np.testing.assert_allclose(r[-1], r[0], atol=1e-12)
+
+
+def test_custom_path():
+    traj = tr.Trajectory("custom", tr.line_path((-0.7, -0.4), (-0.7, -0.35)), T=1.0)
+    assert traj.kind == "custom"
+    assert traj.time_grid(0.01).size == int(round(traj.t_end / 0.01)) + 1
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: tr.get_trajectory("line-9"), "unknown trajectory 'line-9'; known"),
+    (lambda: tr.line((-0.6, -0.5), (-0.75, -0.25), T=0.0), "T = 0.0 s must be > 0"),
+    (lambda: tr.line((-0.6, -0.5), (-0.75, -0.25), T=float("nan")), "finite"),
+    (lambda: tr.line((np.nan, -0.5), (-0.75, -0.25), T=1.0), "finite"),
+    (lambda: tr.get_trajectory("line-2").time_grid(-1e-3), "dt"),
+])
+def test_invalid_trajectories(make, match):
+    with pytest.raises(TrajectoryError, match=match):
+        make()
+
+
+def test_workspace_errors_name_time_point_and_limit(params):
+    far = tr.line((-0.6, -0.5), (-0.3, -0.2), T=1.0, name="far")
+    with pytest.raises(TrajectoryError, match=r"'far'.*s1 = .* m at t = .* s exceeds the "
+                                             r"stroke \[-0.3, 0.3\] m"):
+        tr.check_workspace(params, far)
+    high = tr.line((-0.6, -0.5), (-0.6, 0.1), T=1.0, name="high")
+    with pytest.raises(TrajectoryError, match=r"E = \(-0.6, .*\) m at t = .* s is unreachable"):
+        tr.check_workspace(params, high)
+    toggle = tr.line((-0.6, -0.5), (-0.5, -0.62), T=1.0, name="toggle")
+    with pytest.raises(TrajectoryError, match="toggle"):
+        tr.check_workspace(params, toggle)
+    stretched = tr.line((-0.8, -0.3), (-0.98, -0.15), T=1.0, name="stretched")
+    with pytest.raises(TrajectoryError, match="stretched|stroke"):
+        tr.check_workspace(params, stretched)
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_reference_trajectories_in_workspace(params, name):
+    pose = tr.check_workspace(params, tr.get_trajectory(name))
+    s_sum = pose.s1 + pose.s2
+    # parameters.md: along the reference trajectories s1 + s2 stays in [-0.06, 0.15] m
+    assert s_sum.min() > -0.065 and s_sum.max() < 0.155
