@@ -57,22 +57,47 @@ def _cmd_modes(args) -> int:
 
 
 def _cmd_feedforward(args) -> int:
+    from .inversion.elastic import elastic_feedforward
     from .inversion.rigid import rigid_feedforward
 
     params = _params(args)
-    ff = rigid_feedforward(params, args.trajectory, dt=args.dt, friction=args.friction)
+    invert = rigid_feedforward if args.model == "rigid" else elastic_feedforward
+    ff = invert(params, args.trajectory, dt=args.dt, friction=args.friction)
     if args.out:
         ff.save(args.out)
     if args.plot:
         ff.plot(args.plot)
     summary = {"trajectory": ff.trajectory, "model": ff.model, "dt": args.dt,
                "peak": ff.peaks(), "out": args.out}
+    if "bvp" in ff.meta:
+        summary["bvp"] = ff.meta["bvp"]
     if args.json:
         print(json.dumps(summary))
     else:
         pk = summary["peak"]
         print(f"{ff.model} feedforward of {ff.trajectory}: peak |s| {pk['s']} m, "
               f"|v| {pk['v']} m/s, |F| {pk['F']} N, |i| {pk['i']} A")
+    return 0
+
+
+def _cmd_zero_dynamics(args) -> int:
+    import numpy as np
+
+    from .inversion.elastic import zero_dynamics
+
+    zd = zero_dynamics(_params(args), tuple(args.point))
+    ev = zd.eigenvalues
+    hz = np.abs(ev) / (2 * np.pi)
+    out = {"point": args.point,
+           "eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
+           "unstable": [[float(e.real), float(e.imag)] for e in zd.unstable],
+           "modulus_hz": hz.tolist()}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"internal dynamics at E = {tuple(args.point)} m (1/s):")
+        for e in ev:
+            print(f"  {e.real:10.2f} {e.imag:+10.2f}j" + ("   unstable" if e.real > 0 else ""))
     return 0
 
 
@@ -99,14 +124,22 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("feedforward", help="precompute the feedforward of a trajectory")
     f.add_argument("--trajectory", required=True,
                    help="reference trajectory: line-0.5, line-2 or ellipse-2")
-    f.add_argument("--model", choices=["rigid"], default="rigid",
-                   help="inversion model")
+    f.add_argument("--model", choices=["rigid", "elastic"], default="elastic",
+                   help="inversion model: algebraic rigid, or stable inversion of the "
+                        "flexible model")
     f.add_argument("--dt", type=float, default=1e-3, help="grid spacing [s]")
     f.add_argument("--friction", action="store_true", help="add the rail friction")
     f.add_argument("--out", help="write the feedforward to this .npz")
     f.add_argument("--plot", help="plot s, v, F, i to this PNG")
     f.add_argument("--json", action="store_true")
     f.set_defaults(func=_cmd_feedforward)
+
+    z = sub.add_parser("zero-dynamics",
+                       help="eigenvalues of the linearised internal dynamics at rest")
+    z.add_argument("--point", type=float, nargs=2, required=True, metavar=("X", "Y"),
+                   help="end-effector position [m]")
+    z.add_argument("--json", action="store_true")
+    z.set_defaults(func=_cmd_zero_dynamics)
     return p
 
 
@@ -117,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:  # bad input: a clear message, no traceback
         print(f"lambda-exu: error: {err}", file=sys.stderr)
         return 2
+    except RuntimeError as err:  # a solver that did not converge, with its diagnostics
+        print(f"lambda-exu: failed: {err}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -97,6 +97,10 @@ class Feedforward:
         """``motion(t) -> (s1, s2)`` [m], linear between samples, held at the ends."""
         return self._interp(self.s)
 
+    def velocity(self) -> Callable[[float], tuple[float, float]]:
+        """``velocity(t) -> (v1, v2)`` [m/s], linear between samples."""
+        return self._interp(self.v)
+
     def forces(self) -> Callable[[float], tuple[float, float]]:
         """``forces(t) -> (F1, F2)`` [N], linear between samples."""
         return self._interp(self.F)

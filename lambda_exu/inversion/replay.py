@@ -11,19 +11,36 @@ from .feedforward import Feedforward
 
 
 def replay(params: ManipulatorParameters, ff: Feedforward, *, actuation: str = "position",
-           flexible: bool = True, step: float = DEFAULT_STEP, **build_kw
-           ) -> SimulationResult:
-    """Apply a feedforward open loop to the model.
+           flexible: bool = True, step: float = DEFAULT_STEP,
+           pd: tuple[float, float] | None = None, **build_kw) -> SimulationResult:
+    """Apply a feedforward to the model.
 
-    ``actuation="position"`` prescribes the mover motion s(t); ``"force"`` applies the
-    forces F(t) as a continuous-time signal, without any feedback.
+    Parameters
+    ----------
+    actuation : {"position", "force"}
+        ``"position"`` prescribes the mover motion s(t); ``"force"`` applies the forces
+        F(t) as a continuous-time signal.
+    pd : (kp, kd), optional
+        With force actuation: add a mover PD on the feedforward motion, kp [N/m] and
+        kd [N s/m], sampled once per step (to stop the drift of an open-loop double
+        integrator); None is pure open loop.
     """
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
     if actuation == "position":
         model = build_model(params, s0=s0, motion=ff.motion(), flexible=flexible, **build_kw)
     else:
+        controller = None
+        if pd is not None:
+            kp, kd = pd
+            ref_s, ref_v = ff.motion(), ff.velocity()
+
+            def controller(model, t):
+                s, v = model.mover_state()
+                sr, vr = ref_s(t), ref_v(t)
+                return (kp * (sr[0] - s[0]) + kd * (vr[0] - v[0]),
+                        kp * (sr[1] - s[1]) + kd * (vr[1] - v[1]))
         model = build_model(params, s0=s0, actuation=actuation, forces=ff.forces(),
-                            flexible=flexible, **build_kw)
+                            controller=controller, flexible=flexible, **build_kw)
     res = simulate(model, float(ff.t[-1]), step, t_start=float(ff.t[0]))
     res.meta.update(feedforward=ff.model, trajectory=ff.trajectory, replay=actuation)
     return res

@@ -172,7 +172,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
         ``motion(t) -> (s1, s2)`` [m] for position actuation; None locks the movers at s0.
     controller : callable, optional
         ``controller(model, t) -> (F1, F2)`` [N] along s1, s2, called once per step
-        before the step (force actuation, zero-order hold). None applies zero force.
+        with the state and time at the start of the step; the forces are held over the
+        step (force actuation, zero-order hold). None applies zero force.
     forces : callable, optional
         ``forces(t) -> (F1, F2)`` [N], a continuous-time force signal evaluated inside
         the integrator (force actuation, e.g. open-loop feedforward replay); added to
@@ -330,8 +331,12 @@ def build_model(params: ManipulatorParameters | None = None, *,
                     sign * forces(t)[k]))
         model.mover_loads = tuple(loads)
         if controller is not None:
+            start = exu.ConfigurationType.StartOfStep
+
             def pre_step(mbs_, t):
-                F1, F2 = controller(model, t)
+                # t is the end of the step; the state the controller samples (and its
+                # clock) is the one at the start: a zero-order hold over the step
+                F1, F2 = controller(model, mbs_.systemData.GetTime(start))
                 model.set_mover_forces(F1, F2)
                 return True
             mbs.SetPreStepUserFunction(pre_step)

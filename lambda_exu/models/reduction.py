@@ -143,7 +143,7 @@ def craig_bampton(mesh: BeamMesh, M: sp.spmatrix, interfaces: dict,
     if in_plane.size < n_fixed_interface:
         raise RuntimeError(f"only {in_plane.size} in-plane fixed-interface modes found, "
                            f"{n_fixed_interface} requested")
-    return np.hstack([V[:, static], eig[:, in_plane[:n_fixed_interface]]])
+    return _fix_signs(mesh, np.hstack([V[:, static], eig[:, in_plane[:n_fixed_interface]]]))
 
 
 def _position_gramian(Mr, Kr, Dr, B, f_max, n_q):
@@ -184,7 +184,16 @@ def _psd_factor(P: np.ndarray) -> np.ndarray:
     return V[:, keep] * np.sqrt(w[keep])
 
 
-@lru_cache(maxsize=8)
+def _fix_signs(mesh: BeamMesh, V: np.ndarray) -> np.ndarray:
+    """Make the sign of every column deterministic (eigen-solvers return either sign):
+    positive x-weighted sum of u_y (bending), else of u_x (axial)."""
+    x = mesh.nodes[:, 0]
+    w_y = V[1::3].T @ x
+    w_x = V[0::3].T @ (1.0 + x)
+    key = np.where(np.abs(w_y) > 1e-8 * np.abs(V).max(axis=0), w_y, w_x)
+    return V * np.where(key < 0, -1.0, 1.0)
+
+
 def reduce_link(params: ManipulatorParameters, method: str = "gramian",
                 n_fixed_interface: int | None = None) -> ReducedLink:
     """Reduced long link for a parameter set (cached).
@@ -202,14 +211,21 @@ def reduce_link(params: ManipulatorParameters, method: str = "gramian",
     """
     if method not in ("gramian", "cb", "modal"):
         raise ValueError(f"method = {method!r}; allowed: 'gramian', 'cb', 'modal'")
+    if n_fixed_interface is None:
+        n_fixed_interface = params.reduction.n_fixed_interface
+    return _reduce_link(params, method, int(n_fixed_interface))
+
+
+@lru_cache(maxsize=8)
+def _reduce_link(params: ManipulatorParameters, method: str,
+                 n_fixed_interface: int) -> ReducedLink:
     red = params.reduction
     link = params.long_link
     mesh = build_mesh(link)
     M = mesh.with_point_masses([(link.length, params.end_effector.mass)])
     xs = {"P1": 0.0, "J": link.joint_position, "E": link.length}
     interfaces = {n: mesh.section_nodes(xs[n]) for n in INTERFACES}
-    nfi = red.n_fixed_interface if n_fixed_interface is None else n_fixed_interface
-    Vcb = craig_bampton(mesh, M, interfaces, nfi)
+    Vcb = craig_bampton(mesh, M, interfaces, n_fixed_interface)
     Mr, Kr = Vcb.T @ (M @ Vcb), Vcb.T @ (mesh.K @ Vcb)
     g = gauge_operator(mesh, params.gauge.position)
     if method == "cb":
@@ -224,5 +240,6 @@ def reduce_link(params: ManipulatorParameters, method: str = "gramian",
                       + [link.length**2 * (g @ Vcb)])
         T = gramian_reduce(Mr, Kr, B, C, red.n_elastic, red.f_max, red.n_quadrature)
         basis = Vcb @ T
+    basis = _fix_signs(mesh, basis)
     gauge_row = np.asarray(g @ basis).ravel()
     return ReducedLink(mesh, M, basis, interfaces, gauge_row, method)

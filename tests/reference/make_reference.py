@@ -64,7 +64,17 @@ def rigid_replay():
     np.savez(HERE / "rigid_replay.npz", **out)
 
 
-GENERATORS = {"model_frequencies": model_frequencies, "example_motion": example_motion,
+def elastic_line():
+    """Elastic feedforward of line-0.5 (10 ms samples)."""
+    from lambda_exu.inversion.elastic import elastic_feedforward
+    from lambda_exu.models.parameters import ManipulatorParameters
+
+    ff = elastic_feedforward(ManipulatorParameters(), "line-0.5")
+    k = slice(None, None, 10)
+    np.savez(HERE / "elastic_line_0p5.npz", t=ff.t[k], s=ff.s[k], kappa=ff.kappa[k])
+
+
+GENERATORS = {"elastic_line": elastic_line, "model_frequencies": model_frequencies, "example_motion": example_motion,
               "rigid_replay": rigid_replay}
 
 if __name__ == "__main__":

@@ -1,0 +1,201 @@
+"""Vectorised planar equations of motion of the flexible manipulator.
+
+The same model as :func:`~lambda_exu.models.assembly.build_model` builds in Exudyn (same
+reduced link, FE mass matrix with the end-effector mass, stiffness-proportional
+damping), written in the paper's dependent coordinates
+
+    z = [s1, s2, alpha1, alpha2, q_e (n)],
+
+with alpha1 the angle of the long link's floating frame (at P1) and alpha2 the angle of
+the short link. Positions on the long link are r = P1 + A(alpha1) (x + Phi q_e). Its
+planar floating-frame inertia follows from invariants of the consistent FE mass matrix
+(which is m (x) I3, so the in-plane rotation commutes with it):
+
+    m, s(q) = s0 + S q, J(q) = J0 + J1 q + q^T J2 q, g(q) = G0 + G1 q, M_qq,
+
+where s is the first moment, J the polar moment about P1 and g the rotation-elastic
+coupling. All functions broadcast over leading axes (time samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..models.assembly import stiffness_damping
+from ..models.fe import rigid_fields
+from ..models.parameters import ManipulatorParameters
+from ..models.reduction import ReducedLink, reduce_link
+
+N_RIGID = 4  # s1, s2, alpha1, alpha2
+
+
+def _rot(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    return c, s
+
+
+def _apply(c, s, v):
+    """A(theta) v for v (..., 2) with c, s (...,)."""
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
+def _perp(v):
+    """I~ v: rotation by +90 deg."""
+    return np.stack([-v[..., 1], v[..., 0]], -1)
+
+
+@dataclass(frozen=True)
+class PlanarModel:
+    """Planar invariants and equations of the manipulator (see module docstring)."""
+
+    params: ManipulatorParameters
+    n: int
+    m_l: float
+    s0: np.ndarray
+    S: np.ndarray
+    J0: float
+    J1: np.ndarray
+    J2: np.ndarray
+    G0: np.ndarray
+    G1: np.ndarray
+    Mqq: np.ndarray
+    Kqq: np.ndarray
+    Dqq: np.ndarray
+    xJ: np.ndarray
+    PhiJ: np.ndarray
+    xE: np.ndarray
+    PhiE: np.ndarray
+    gauge: np.ndarray
+
+    @classmethod
+    def from_params(cls, params: ManipulatorParameters, reduced: ReducedLink | None = None,
+                    damping: float | None = None) -> "PlanarModel":
+        """Invariants of the reduced link used by :func:`build_model` for ``params``."""
+        red = reduce_link(params) if reduced is None else reduced
+        beta = (stiffness_damping(params) if reduced is None else 0.0) \
+            if damping is None else float(damping)
+        mesh, M, Phi = red.mesh, red.mass_matrix, red.basis
+        R = rigid_fields(mesh)  # x, y translation and z rotation fields
+        L = R[:, :2]
+        xbar = np.zeros(mesh.n_dof)
+        xbar[0::3], xbar[1::3] = mesh.nodes[:, 0], mesh.nodes[:, 1]
+        # in-plane components only (the z rotation acts on x, y)
+        P = np.zeros(mesh.n_dof)
+        P[0::3] = P[1::3] = 1.0
+        Phi_xy = Phi * P[:, None]
+        rot_x = R[:, 2]  # I~ xbar field
+        perp_Phi = np.zeros_like(Phi)
+        perp_Phi[0::3], perp_Phi[1::3] = -Phi[1::3], Phi[0::3]
+        MPhi = M @ Phi_xy
+        Mx = M @ xbar
+        Mqq, Kqq = red.reduced_matrices()
+
+        def mean_rows(nodes):
+            rows = np.stack([Phi[3 * nodes + k].mean(axis=0) for k in range(2)])
+            return mesh.nodes[nodes, :2].mean(axis=0), rows
+        xJ, PhiJ = mean_rows(red.interfaces["J"])
+        xE, PhiE = mean_rows(red.interfaces["E"])
+        return cls(params=params, n=red.n_modes, m_l=float(L[:, 0] @ (M @ L[:, 0])),
+                   s0=L.T @ Mx, S=L.T @ MPhi, J0=float(xbar @ Mx), J1=2 * Mx @ Phi_xy,
+                   J2=Phi_xy.T @ MPhi, G0=MPhi.T @ rot_x, G1=Phi_xy.T @ (M @ perp_Phi),
+                   Mqq=Mqq, Kqq=Kqq, Dqq=beta * Kqq, xJ=xJ, PhiJ=PhiJ, xE=xE, PhiE=PhiE,
+                   gauge=red.gauge_row)
+
+    @property
+    def nz(self) -> int:
+        return N_RIGID + self.n
+
+    # -- kinematics ----------------------------------------------------------------
+    def point(self, z: np.ndarray, x: np.ndarray, Phi: np.ndarray) -> np.ndarray:
+        """Position of a long-link point with local (x + Phi q) [m]."""
+        c, s = _rot(z[..., 2])
+        P1 = np.stack([self.params.rails.center1 - z[..., 0], np.zeros_like(c)], -1)
+        return P1 + _apply(c, s, x + z[..., N_RIGID:] @ Phi.T)
+
+    def end_effector(self, z: np.ndarray) -> np.ndarray:
+        """E position (..., 2) [m]."""
+        return self.point(z, self.xE, self.PhiE)
+
+    def _point_jac(self, z, zd, x, Phi):
+        """Jacobian (..., 2, nz) and convective acceleration (..., 2) of a link point."""
+        c, s = _rot(z[..., 2])
+        q, qd, th_d = z[..., N_RIGID:], zd[..., N_RIGID:], zd[..., 2]
+        u = x + q @ Phi.T
+        Au = _apply(c, s, u)
+        C = np.zeros(z.shape[:-1] + (2, self.nz))
+        C[..., 0, 0] = -1.0
+        C[..., :, 2] = _perp(Au)
+        APhi = np.stack([c[..., None] * Phi[0] - s[..., None] * Phi[1],
+                         s[..., None] * Phi[0] + c[..., None] * Phi[1]], -2)
+        C[..., :, N_RIGID:] = APhi
+        APhiqd = np.einsum("...ij,...j->...i", APhi, qd)
+        gamma = -th_d[..., None] ** 2 * Au + 2 * th_d[..., None] * _perp(APhiqd)
+        return C, gamma
+
+    def loop(self, z: np.ndarray, zd: np.ndarray):
+        """Loop closure at J: residual c (..., 2), Jacobian C (..., 2, nz) and convective
+        term gamma with c'' = C z'' + gamma."""
+        C, gamma = self._point_jac(z, zd, self.xJ, self.PhiJ)
+        b = self.params.short_link.length
+        ca, sa = np.cos(z[..., 3]), np.sin(z[..., 3])
+        J_short = np.stack([self.params.rails.center2 + z[..., 1] + b * ca, b * sa], -1)
+        c = self.point(z, self.xJ, self.PhiJ) - J_short
+        C[..., 0, 1] = -1.0
+        C[..., 0, 3] = b * sa
+        C[..., 1, 3] = -b * ca
+        gamma = gamma + b * zd[..., 3, None] ** 2 * np.stack([ca, sa], -1)
+        return c, C, gamma
+
+    def servo(self, z: np.ndarray, zd: np.ndarray):
+        """E Jacobian (..., 2, nz) and convective term: E'' = C_E z'' + gamma_E."""
+        return self._point_jac(z, zd, self.xE, self.PhiE)
+
+    # -- dynamics ------------------------------------------------------------------
+    def mass_and_forces(self, z: np.ndarray, zd: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """Mass matrix M(z) (..., nz, nz) and forces f(z, z') (..., nz) with
+        M z'' = f + B u + C^T lambda (f: quadratic velocity, elastic and damping terms;
+        u: mover forces along s1, s2 act on the first two coordinates)."""
+        p = self.params
+        n, nz = self.n, self.nz
+        q, qd = z[..., N_RIGID:], zd[..., N_RIGID:]
+        th_d, a2, a2_d = zd[..., 2], z[..., 3], zd[..., 3]
+        c, s = _rot(z[..., 2])
+        sq = self.s0 + q @ self.S.T
+        g = self.G0 + q @ self.G1.T
+        Jq = self.J0 + q @ self.J1 + np.einsum("...i,ij,...j->...", q, self.J2, q)
+        dJ = 0.5 * self.J1 + q @ self.J2.T  # (1/2) dJ/dq
+        AIs = _apply(c, s, _perp(sq))
+        AS = np.stack([c[..., None] * self.S[0] - s[..., None] * self.S[1],
+                       s[..., None] * self.S[0] + c[..., None] * self.S[1]], -2)
+        M = np.zeros(z.shape[:-1] + (nz, nz))
+        f = np.zeros(z.shape[:-1] + (nz,))
+        # long link; frame origin P1 = (c1 - s1, 0): dp = (-ds1, 0)
+        M[..., 0, 0] = self.m_l + p.rails.mover_mass
+        M[..., 0, 2] = M[..., 2, 0] = -AIs[..., 0]
+        M[..., 0, N_RIGID:] = -AS[..., 0, :]
+        M[..., N_RIGID:, 0] = -AS[..., 0, :]
+        M[..., 2, 2] = Jq
+        M[..., 2, N_RIGID:] = g
+        M[..., N_RIGID:, 2] = g
+        M[..., N_RIGID:, N_RIGID:] = self.Mqq
+        ASqd = np.einsum("...ij,...j->...i", AS, qd)
+        h_p = -th_d[..., None] ** 2 * _apply(c, s, sq) + 2 * th_d[..., None] * _perp(ASqd)
+        f[..., 0] = h_p[..., 0]  # -(-h_p,x)
+        f[..., 2] = -2 * th_d * np.einsum("...i,...i->...", dJ, qd)
+        f[..., N_RIGID:] = (th_d[..., None] ** 2 * dJ - 2 * th_d[..., None] * (qd @ self.G1.T)
+                            - q @ self.Kqq.T - qd @ self.Dqq.T)
+        # mover 2 and the short link (centre P2 + b/2 u(alpha2))
+        sl = p.short_link
+        hb = sl.length / 2
+        M[..., 1, 1] = p.rails.mover_mass + sl.mass
+        M[..., 1, 3] = M[..., 3, 1] = -sl.mass * hb * np.sin(a2)
+        M[..., 3, 3] = sl.mass * hb**2 + sl.inertia
+        f[..., 1] = sl.mass * hb * a2_d**2 * np.cos(a2)
+        return M, f
+
+    def curvature(self, q: np.ndarray) -> np.ndarray:
+        """Gauge curvature [1/m] from elastic coordinates."""
+        return q @ self.gauge

@@ -1,0 +1,179 @@
+"""Elastic feedforward by stable inversion (issue 4)."""
+from pathlib import Path
+
+import exudyn as exu
+import numpy as np
+import pytest
+
+from lambda_exu.cli import main
+from lambda_exu.inversion import trajectories as tr
+from lambda_exu.inversion.elastic import (InversionError, elastic_feedforward,
+                                          zero_dynamics)
+from lambda_exu.inversion.planar import PlanarModel
+from lambda_exu.inversion.replay import path_error, replay
+from lambda_exu.inversion.rigid import rigid_feedforward
+from lambda_exu.inversion.trajectories import TrajectoryError
+from lambda_exu.models import kinematics
+from lambda_exu.models.assembly import build_model
+from lambda_exu.models.evaluation import SystemEvaluator
+from lambda_exu.models.linear import linearize
+
+REF = Path(__file__).parent / "reference"
+
+
+@pytest.fixture(scope="module")
+def planar(params):
+    return PlanarModel.from_params(params)
+
+
+@pytest.fixture(scope="module")
+def feedforwards(params):
+    return {name: (elastic_feedforward(params, name), rigid_feedforward(params, name))
+            for name in tr.TRAJECTORY_NAMES}
+
+
+def test_planar_equations_match_exudyn(params, planar):
+    """M(z) and f(z, z') of the planar formulation against Exudyn's, 20 random states."""
+    s0 = kinematics.inverse(params, (-0.7, -0.4))
+    model = build_model(params, s0=(float(s0.s1), float(s0.s2)), actuation="force")
+    sd = model.mbs.systemData
+    ev = SystemEvaluator(model)
+    ref = np.array(sd.GetODE2Coordinates(exu.ConfigurationType.Reference))
+    idx = {k: np.array(sd.GetNodeLTGODE2(n)) for k, n in
+           (("m1", model.mover_nodes[0]), ("m2", model.mover_nodes[1]),
+            ("fr", model.frame_node), ("q", model.modal_node), ("sh", model.short_link_node))}
+    b, c1, c2 = params.short_link.length, params.rails.center1, params.rails.center2
+    pose = kinematics.forward(params, float(s0.s1), float(s0.s2))
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        z = np.concatenate([[s0.s1 + 0.02 * rng.normal(), s0.s2 + 0.02 * rng.normal(),
+                             pose.alpha1 + 0.05 * rng.normal(),
+                             pose.alpha2 + 0.05 * rng.normal()], 0.01 * rng.normal(size=6)])
+        zd = rng.normal(size=10)
+        # coordinate map z -> Exudyn ODE2 coordinates (and its Jacobian G)
+        q = np.zeros(ev.n)
+        G = np.zeros((ev.n, 10))
+        q[idx["m1"][0]], G[idx["m1"][0], 0] = -z[0], -1
+        q[idx["m2"][0]], G[idx["m2"][0], 1] = z[1], 1
+        q[idx["fr"][0]], G[idx["fr"][0], 0] = c1 - z[0] - ref[idx["fr"][0]], -1
+        q[idx["fr"][1]] = -ref[idx["fr"][1]]
+        q[idx["fr"][5]], G[idx["fr"][5], 2] = z[2] - ref[idx["fr"][5]], 1
+        q[idx["q"]], G[idx["q"], 4:] = z[4:], np.eye(6)
+        sh = idx["sh"]
+        q[sh[0]] = c2 + z[1] + b / 2 * np.cos(z[3]) - ref[sh[0]]
+        q[sh[1]] = b / 2 * np.sin(z[3]) - ref[sh[1]]
+        q[sh[2]] = z[3] - ref[sh[2]]
+        G[sh[0], 1], G[sh[0], 3], G[sh[1], 3], G[sh[2], 3] = \
+            1, -b / 2 * np.sin(z[3]), b / 2 * np.cos(z[3]), 1
+        conv = np.zeros(ev.n)  # G' z' (short-link centre)
+        conv[sh[0]] = -b / 2 * zd[3] ** 2 * np.cos(z[3])
+        conv[sh[1]] = -b / 2 * zd[3] ** 2 * np.sin(z[3])
+        Me, fe = ev.mass_matrix(q), ev.rhs(q, G @ zd)
+        M, f = planar.mass_and_forces(z, zd)
+        Mz, fz = G.T @ Me @ G, G.T @ (fe - Me @ conv)
+        # issue 4: 1e-8 relative
+        assert np.abs(M - Mz).max() < 1e-8 * np.abs(Mz).max()
+        assert np.abs(f - fz).max() < 1e-8 * np.abs(fz).max()
+        sd.SetODE2Coordinates(q, configuration=exu.ConfigurationType.Current)
+        E = model.mbs.GetMarkerOutput(model.markers["E"], exu.OutputVariableType.Position,
+                                      configuration=exu.ConfigurationType.Current)
+        assert np.abs(planar.end_effector(z) - np.asarray(E)[:2]).max() < 1e-12
+
+
+def test_zero_dynamics_equal_transmission_zeros(params):
+    """Two independent routes: internal dynamics of the planar inversion model and the
+    transmission zeros of Exudyn's linearisation."""
+    zd = zero_dynamics(params, (-0.6, -0.5))
+    pose = kinematics.inverse(params, (-0.6, -0.5))
+    z = linearize(params, float(pose.s1), float(pose.s2), movers="free").zeros()
+    z = z[np.abs(z) < 1000]
+    for ev in z:
+        assert np.min(np.abs(zd.eigenvalues - ev)) < 1e-4 * abs(ev)  # FD linearisation
+    assert zd.unstable.size == 3 and zd.unstable.real.min() == pytest.approx(186.4, abs=0.2)
+
+
+def test_undamped_model_is_refused(params):
+    undamped = PlanarModel.from_params(params, damping=0.0)
+    with pytest.raises(InversionError, match="not hyperbolic.*damping"):
+        elastic_feedforward(params, "line-0.5", model=undamped)
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_converged_with_diagnostics(feedforwards, name):
+    bvp = feedforwards[name][0].meta["bvp"]
+    assert bvp["success"] and bvp["max_residual"] <= 1e-8 and bvp["bc_residual"] <= 1e-8
+    assert bvp["nodes"] > 100 and bvp["iterations"] >= 1
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_replay_positions_on_exudyn(params, feedforwards, name):
+    ff, rigid = feedforwards[name]
+    e_el = path_error(replay(params, ff), ff).max()
+    e_rig = path_error(replay(params, rigid), rigid).max()
+    assert e_el <= 0.01 * e_rig  # issue 4: at most 1 % of the rigid feedforward
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_replay_forces_with_weak_pd(params, feedforwards, name):
+    ff, rigid = feedforwards[name]
+    pd = (2000.0, 100.0)  # N/m, N s/m: ~4 Hz on a 3 kg mover, far below the link modes
+    e_el = path_error(replay(params, ff, actuation="force", pd=pd), ff).max()
+    e_rig = path_error(replay(params, rigid, actuation="force", pd=pd), rigid).max()
+    assert e_el <= 0.05 * e_rig  # issue 4: at most 5 %
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_rest_at_both_ends_and_preactuation(feedforwards, name):
+    ff = feedforwards[name][0]
+    ta, tb = ff.meta["interval"]
+    t0, t1 = ff.meta["window"]
+    for k in (np.searchsorted(ff.t, ta), np.searchsorted(ff.t, tb) - 1, -1):
+        assert np.abs(ff.q_e_t[k]).max() < 1e-6 and np.abs(ff.v[k]).max() < 1e-6
+    before = (ff.t > ta) & (ff.t < t0)
+    # the movers and the curvature move before t0 while E rests; slow trajectories need
+    # little pre-actuation, so the bound is "far above round-off" (1e-15 m) for all and
+    # micrometres for the fast line
+    visible = 1e-6 if name == "line-0.5" else 1e-10
+    assert np.abs(ff.s[before] - ff.s[0]).max() > visible
+    assert np.abs(ff.kappa[before]).max() > visible
+    assert np.abs(ff.E[before] - ff.E[0]).max() == 0.0
+    # and the movers keep moving after the motion ends (post-actuation)
+    after = ff.t > t1 + 0.1
+    assert np.abs(ff.v[after]).max() > visible
+
+
+def test_elastic_differs_from_rigid(feedforwards):
+    ff, rigid = feedforwards["line-0.5"]
+    s_r = np.column_stack([np.interp(ff.t, rigid.t, rigid.s[:, k]) for k in range(2)])
+    assert np.abs(ff.s - s_r).max() > 1e-3  # mm-level corrections for the vibration
+    assert np.abs(ff.kappa).max() > 0.01
+
+
+def test_reference_line(feedforwards):
+    ref = np.load(REF / "elastic_line_0p5.npz")
+    ff = feedforwards["line-0.5"][0]
+    np.testing.assert_allclose(ff.t[::10], ref["t"], atol=1e-12)
+    # BVP tolerance 1e-8 on a cubic interpolant: 1e-8 m / 1e-7 1/m leave margin
+    np.testing.assert_allclose(ff.s[::10], ref["s"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(ff.kappa[::10], ref["kappa"], rtol=0, atol=1e-7)
+
+
+def test_too_fast_and_unreachable(params):
+    fast = tr.line(*tr.REFERENCE_LINE, T=0.05, name="fast")
+    with pytest.raises(TrajectoryError, match="exceeds the limit"):
+        elastic_feedforward(params, fast)
+    far = tr.line((-0.6, -0.5), (-0.3, -0.2), T=1.0, name="far")
+    with pytest.raises(TrajectoryError, match="stroke"):
+        elastic_feedforward(params, far)
+
+
+def test_non_converged_bvp_raises_with_diagnostics(params):
+    with pytest.raises(InversionError, match=r"did not converge.*nodes.*iterations.*residual"):
+        elastic_feedforward(params, "line-2", max_nodes=300)
+
+
+def test_cli_zero_dynamics(capsys):
+    assert main(["zero-dynamics", "--point", "-0.6", "-0.5", "--json"]) == 0
+    import json
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["eigenvalues"]) == 12 and len(out["unstable"]) == 3
