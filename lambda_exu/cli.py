@@ -101,6 +101,23 @@ def _cmd_zero_dynamics(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from .controllers.closed_loop import simulate
+
+    run = simulate(args.case, args.trajectory, load=args.load, params=_params(args))
+    if args.out:
+        run.save(args.out)
+    m = run.metrics
+    if args.json:
+        print(json.dumps(dict(m, case=args.case, trajectory=args.trajectory,
+                              load=args.load, out=args.out)))
+    else:
+        print(f"case {args.case}, {args.trajectory}, load {args.load} kg: e_rms "
+              f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
+              f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
     p.add_argument("--params", help="JSON file with parameter overrides")
@@ -140,6 +157,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="end-effector position [m]")
     z.add_argument("--json", action="store_true")
     z.set_defaults(func=_cmd_zero_dynamics)
+
+    c = sub.add_parser("simulate", help="closed-loop run of a Table 1 case")
+    c.add_argument("--case", type=int, default=1, choices=[1, 2, 3, 4])
+    c.add_argument("--trajectory", default="line-0.5",
+                   help="line-0.5, line-2 or ellipse-2")
+    c.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
+    c.add_argument("--out", help="folder for run.npz, run.json and PNGs")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=_cmd_simulate)
     return p
 
 

@@ -72,3 +72,36 @@ def plot_feedforward(ff, path: str | Path) -> Path:
     for ax in axs[1]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)
+
+
+def plot_run(run, out_dir: str | Path) -> list[Path]:
+    """E path vs desired, E error over time and mover errors of a closed-loop run."""
+    out = Path(out_dir)
+    r = run.result
+    title = f"case {run.meta.get('case')}, {run.meta.get('trajectory')}"
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    ax.plot(run.E_desired[:, 0], run.E_desired[:, 1], "k--", lw=1, label="desired")
+    ax.plot(r.E[:, 0], r.E[:, 1], label="simulated")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.axis("equal")
+    ax.legend()
+    ax.set_title(title)
+    paths = [_save(fig, out / "path.png")]
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.plot(r.t, run.e * 1e3)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("|E - E_d| [mm]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    paths.append(_save(fig, out / "error.png"))
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    me = run.mover_error * 1e6
+    ax.plot(r.t, me[:, 0], label="mover 1")
+    ax.plot(r.t, me[:, 1], label="mover 2")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("s - s_ff [um]")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    paths.append(_save(fig, out / "mover_error.png"))
+    return paths

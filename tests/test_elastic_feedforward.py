@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from lambda_exu.cli import main
+from lambda_exu.controllers.closed_loop import cached_feedforward
 from lambda_exu.inversion import trajectories as tr
 from lambda_exu.inversion.elastic import (InversionError, elastic_feedforward,
                                           zero_dynamics)
@@ -28,8 +29,9 @@ def planar(params):
 
 @pytest.fixture(scope="module")
 def feedforwards(params):
-    return {name: (elastic_feedforward(params, name), rigid_feedforward(params, name))
-            for name in tr.TRAJECTORY_NAMES}
+    # the per-process cache the closed-loop tests use too: each BVP is solved once
+    return {name: (cached_feedforward(params, name, "elastic", 1e-3),
+                   rigid_feedforward(params, name)) for name in tr.TRAJECTORY_NAMES}
 
 
 def test_planar_equations_match_exudyn(params, planar):

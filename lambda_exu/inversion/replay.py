@@ -12,7 +12,8 @@ from .feedforward import Feedforward
 
 def replay(params: ManipulatorParameters, ff: Feedforward, *, actuation: str = "position",
            flexible: bool = True, step: float = DEFAULT_STEP,
-           pd: tuple[float, float] | None = None, **build_kw) -> SimulationResult:
+           pd: tuple[float, float] | None = None, t_end: float | None = None,
+           **build_kw) -> SimulationResult:
     """Apply a feedforward to the model.
 
     Parameters
@@ -41,7 +42,8 @@ def replay(params: ManipulatorParameters, ff: Feedforward, *, actuation: str = "
                         kp * (sr[1] - s[1]) + kd * (vr[1] - v[1]))
         model = build_model(params, s0=s0, actuation=actuation, forces=ff.forces(),
                             controller=controller, flexible=flexible, **build_kw)
-    res = simulate(model, float(ff.t[-1]), step, t_start=float(ff.t[0]))
+    t_end = float(ff.t[-1]) if t_end is None else float(t_end)
+    res = simulate(model, t_end, step, t_start=float(ff.t[0]))
     res.meta.update(feedforward=ff.model, trajectory=ff.trajectory, replay=actuation)
     return res
 

@@ -117,3 +117,30 @@ def rigid_feedforward(params: ManipulatorParameters, trajectory: Trajectory | st
         trajectory=traj.name,
         meta={"dt": dt, "friction": friction, "window": list(traj.window),
               "params": params.to_dict(), "versions": versions()})
+
+
+def rigid_mass_matrix(params: ManipulatorParameters, s_sum: np.ndarray) -> np.ndarray:
+    """Mass matrix of the rigid model in the mover coordinates, shape (..., 2, 2) [kg],
+    over s1 + s2 (movers placed symmetrically; the mechanism's shape depends on the
+    sum only)."""
+    s_sum = np.asarray(s_sum, dtype=float)
+    pose = kinematics.forward(params, s_sum / 2, s_sum / 2)
+    Ja = angle_jacobians(params, pose)
+    m_l, xc, I_P1 = rigid_link_inertia(params)
+    I_lc = I_P1 - m_l * xc**2
+    sl = params.short_link
+    _, n1 = _perp(pose.alpha1)
+    _, n2 = _perp(pose.alpha2)
+    M = np.zeros(s_sum.shape + (2, 2))
+    dP = {0: (np.array([-1.0, 0.0]), np.zeros(2)), 1: (np.zeros(2), np.array([1.0, 0.0]))}
+    dr_l = [dP[k][0] + xc * Ja[..., 0, k, None] * n1 for k in range(2)]
+    dr_s = [dP[k][1] + sl.length / 2 * Ja[..., 1, k, None] * n2 for k in range(2)]
+    for i in range(2):
+        for j in range(2):
+            M[..., i, j] = (m_l * np.sum(dr_l[i] * dr_l[j], -1)
+                            + I_lc * Ja[..., 0, i] * Ja[..., 0, j]
+                            + sl.mass * np.sum(dr_s[i] * dr_s[j], -1)
+                            + sl.inertia * Ja[..., 1, i] * Ja[..., 1, j])
+    M[..., 0, 0] += params.rails.mover_mass
+    M[..., 1, 1] += params.rails.mover_mass
+    return M

@@ -31,7 +31,8 @@ from exudyn.FEM import ObjectFFRFreducedOrderInterface
 
 from . import kinematics
 from .fe import rigid_link_inertia
-from .parameters import ManipulatorParameters
+from .friction import stribeck_scalar
+from .parameters import Friction, ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
 MoverMotionFn = Callable[[float], "tuple[float, float]"]
@@ -150,6 +151,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 motion: MoverMotionFn | None = None,
                 controller: ForceCallback | None = None,
                 forces: MoverMotionFn | None = None,
+                friction: Friction | None = None,
+                lock: tuple[int, ...] = (),
                 flexible: bool = True,
                 load: float | bool = 0.0,
                 method: str = "gramian",
@@ -173,11 +176,18 @@ def build_model(params: ManipulatorParameters | None = None, *,
     controller : callable, optional
         ``controller(model, t) -> (F1, F2)`` [N] along s1, s2, called once per step
         with the state and time at the start of the step; the forces are held over the
-        step (force actuation, zero-order hold). None applies zero force.
+        step (force actuation, zero-order hold). Returning None stops the simulation.
+        None (no controller) applies zero force.
     forces : callable, optional
         ``forces(t) -> (F1, F2)`` [N], a continuous-time force signal evaluated inside
         the integrator (force actuation, e.g. open-loop feedforward replay); added to
         the controller's forces.
+    friction : Friction, optional
+        Stribeck friction on both rails, a connector inside the integrator (so the
+        implicit solver sees its steep regularised sign); None: frictionless rails.
+    lock : tuple of int
+        Movers (1, 2) held at s0 in force actuation, e.g. ``(2,)`` for single-drive
+        tests.
     flexible : bool
         False replaces the long link by a rigid body with the FE mass properties.
     load : float or bool
@@ -330,16 +340,32 @@ def build_model(params: ManipulatorParameters | None = None, *,
                     markerNumber=m, loadUserFunction=lambda mbs_, t, load, k=k, sign=sign:
                     sign * forces(t)[k]))
         model.mover_loads = tuple(loads)
+        for k in lock:
+            if k not in (1, 2):
+                raise ValueError(f"lock = {lock!r}: movers are numbered 1 and 2")
+            _fix_coordinate(mbs, m_ground, mover_nodes[k - 1], 0,
+                            offset=(-s0[0], s0[1])[k - 1])
         if controller is not None:
             start = exu.ConfigurationType.StartOfStep
 
             def pre_step(mbs_, t):
                 # t is the end of the step; the state the controller samples (and its
                 # clock) is the one at the start: a zero-order hold over the step
-                F1, F2 = controller(model, mbs_.systemData.GetTime(start))
-                model.set_mover_forces(F1, F2)
+                F = controller(model, mbs_.systemData.GetTime(start))
+                if F is None:  # the controller asks to stop the simulation
+                    return False
+                model.set_mover_forces(*F)
                 return True
             mbs.SetPreStepUserFunction(pre_step)
+
+    if friction is not None:
+        for n in mover_nodes:
+            m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
+            # the connector's force acts against its "spring force": return +F(v)
+            mbs.AddObject(eii.CoordinateSpringDamper(
+                markerNumbers=[m_ground, m],
+                springForceUserFunction=lambda mbs_, t, i, d, v, k, c, o, f=friction:
+                stribeck_scalar(f, v)))
 
     if sensors:
         _add_sensors(model)

@@ -23,6 +23,7 @@ from functools import lru_cache
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from exudyn.FEM import FEMinterface, HCBstaticModeSelection
 
 from .fe import BeamMesh, build_mesh, in_plane_fraction, rigid_fields
@@ -126,16 +127,29 @@ def _interface_operator(mesh: BeamMesh, nodes: np.ndarray) -> np.ndarray:
 
 def craig_bampton(mesh: BeamMesh, M: sp.spmatrix, interfaces: dict,
                   n_fixed_interface: int) -> np.ndarray:
-    """In-plane Craig-Bampton basis (6 static + ``n_fixed_interface`` normal modes)."""
+    """In-plane Craig-Bampton basis (6 static + ``n_fixed_interface`` normal modes).
+
+    Exudyn's ``ComputeHurtyCraigBamptonModes`` provides the RBE2 static modes; the
+    fixed-interface modes are solved here with a fixed ARPACK start vector, so the
+    basis is bit-reproducible across processes (ARPACK's own random start vector
+    changes the modes at the 1e-9 level from one call to the next).
+    """
     fem = _fem_interface(mesh, M, interfaces)
+    fem.ComputeHurtyCraigBamptonModes(
+        boundaryNodesList=[interfaces[n] for n in INTERFACES], nEigenModes=0,
+        computationMode=HCBstaticModeSelection.RBE2, excludeRigidBodyMotion=True)
+    V = fem.modeBasis["matrix"]
+    static = np.array([6 * b + k for b in range(2) for k in _IN_PLANE_STATIC])
+    boundary = np.concatenate([interfaces[n] for n in INTERFACES])
+    dof_b = (3 * boundary[:, None] + np.arange(3)).ravel()
+    dof_i = np.setdiff1d(np.arange(mesh.n_dof), dof_b)
+    Kii = mesh.K[dof_i][:, dof_i].tocsc()
+    Mii = sp.csr_matrix(M)[dof_i][:, dof_i].tocsc()
     n_try = 3 * n_fixed_interface + 6
     while True:
-        fem.ComputeHurtyCraigBamptonModes(
-            boundaryNodesList=[interfaces[n] for n in INTERFACES], nEigenModes=n_try,
-            computationMode=HCBstaticModeSelection.RBE2, excludeRigidBodyMotion=True)
-        V = fem.modeBasis["matrix"]
-        static = np.array([6 * b + k for b in range(2) for k in _IN_PLANE_STATIC])
-        eig = V[:, 12:]
+        w, X = spla.eigsh(Kii, k=n_try, M=Mii, sigma=0.0, v0=np.ones(dof_i.size))
+        eig = np.zeros((mesh.n_dof, n_try))
+        eig[dof_i] = X[:, np.argsort(w)]
         in_plane = np.flatnonzero(in_plane_fraction(mesh, eig) > 0.99)
         if in_plane.size >= n_fixed_interface or n_try > 400:
             break

@@ -74,7 +74,18 @@ def elastic_line():
     np.savez(HERE / "elastic_line_0p5.npz", t=ff.t[k], s=ff.s[k], kappa=ff.kappa[k])
 
 
-GENERATORS = {"elastic_line": elastic_line, "model_frequencies": model_frequencies, "example_motion": example_motion,
+def closed_loop_case1():
+    """Closed loop, case 1, line-0.5 (10 ms samples)."""
+    from lambda_exu.controllers.closed_loop import simulate
+
+    run = simulate(1, "line-0.5")
+    k = slice(None, None, 10)
+    np.savez(HERE / "closed_loop_case1_line_0p5.npz", t=run.t[k], E=run.result.E[k],
+             mover_error=run.mover_error[k], e_rms=run.metrics["e_rms"],
+             e_max=run.metrics["e_max"])
+
+
+GENERATORS = {"closed_loop": closed_loop_case1, "elastic_line": elastic_line, "model_frequencies": model_frequencies, "example_motion": example_motion,
               "rigid_replay": rigid_replay}
 
 if __name__ == "__main__":

@@ -1,0 +1,130 @@
+"""Discrete cascade drive controller of one mover (section 2.3, Fig. 2 of the paper).
+
+Per sample (zero-order hold, sample time h):
+
+    s_meas = encoder(s)                        quantised position
+    v_hat  = low-pass((s_meas - s_prev) / h)    velocity the way a drive estimates it
+    v_ff^  = the same estimator applied to s_ff velocity feedforward with the same lag
+    v_cmd  = v_ff^ + Pp (s_ff - s_meas)         P position loop
+    i_cmd  = i_ff + i_fc + Pv e_v + Iv int(e_v) PI velocity loop, e_v = v_cmd - v_hat
+
+The estimator lags the true velocity by about h/2 + its filter time constant (1.5 ms);
+feeding the reference velocity through the same estimator keeps that lag out of e_v
+(otherwise the PI loop fights the feedforward during accelerations).
+    i_cmd  clipped to the current limit; the integrator stops while the output is
+           saturated in the direction of the error (conditional anti-windup)
+
+The user-function hot path is scalar Python with no allocations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..models.parameters import Drive
+
+#: time constant of the velocity-estimate low-pass [s] (160 Hz, well above the
+#: velocity loop, well below the 500 Hz Nyquist frequency of 1 ms sampling)
+VELOCITY_FILTER_TAU = 1e-3
+
+
+@dataclass(frozen=True)
+class CascadeGains:
+    """Gains of the cascade.
+
+    Attributes
+    ----------
+    Pp : float
+        Position loop gain [1/s] (the paper writes "Hz").
+    Pv : float
+        Velocity loop proportional gain [A s/m].
+    Iv : float
+        Velocity loop integral gain [A/m].
+    """
+
+    Pp: float
+    Pv: float
+    Iv: float
+
+    def __post_init__(self) -> None:
+        for name in ("Pp", "Pv", "Iv"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"CascadeGains.{name} = {v!r} must be finite and >= 0")
+
+
+class CurrentLoop:
+    """First-order current loop (time constant ``tau``; 0 = ideal), exact over a step
+    with a held command: returns the mean current over the step."""
+
+    def __init__(self, tau: float, h: float) -> None:
+        self.i = 0.0
+        if tau > 0:
+            self._decay = math.exp(-h / tau)
+            self._mean = tau / h * (1.0 - self._decay)
+        else:
+            self._decay = self._mean = 0.0
+
+    def step(self, i_cmd: float) -> float:
+        i0 = self.i
+        self.i = i_cmd + (i0 - i_cmd) * self._decay
+        return i_cmd + (i0 - i_cmd) * self._mean
+
+
+class DriveController:
+    """Cascade controller plus current loop of one drive.
+
+    Parameters
+    ----------
+    drive : Drive
+        Force constant, current limit and loop, encoder resolution.
+    h : float
+        Sample time [s].
+    s0 : float
+        Initial position [m] (the drive starts at rest there).
+    quantise : bool
+        Apply the encoder resolution.
+    anti_windup : bool
+        Conditional integration while saturated (off only for demonstrations).
+    """
+
+    def __init__(self, drive: Drive, h: float, s0: float, quantise: bool = True,
+                 anti_windup: bool = True) -> None:
+        self.anti_windup = anti_windup
+        self.h = h
+        self.limit = drive.current_limit
+        self.kF = drive.force_constant
+        self.q = drive.encoder_resolution if quantise else 0.0
+        self.a = h / (VELOCITY_FILTER_TAU + h)
+        self.current = CurrentLoop(drive.current_time_constant, h)
+        self.s_prev = self._measure(s0)
+        self.v_hat = 0.0
+        self.r_prev = s0
+        self.v_ref_hat = 0.0
+        self.integral = 0.0
+        self.saturated_steps = 0
+        self.i_cmd = 0.0
+
+    def _measure(self, s: float) -> float:
+        return round(s / self.q) * self.q if self.q > 0 else s
+
+    def update(self, s: float, s_ref: float, i_ff: float, gains: CascadeGains) -> float:
+        """One sample: returns the mover force over the next step [N]."""
+        sm = self._measure(s)
+        self.v_hat += self.a * ((sm - self.s_prev) / self.h - self.v_hat)
+        self.s_prev = sm
+        self.v_ref_hat += self.a * ((s_ref - self.r_prev) / self.h - self.v_ref_hat)
+        self.r_prev = s_ref
+        e_v = self.v_ref_hat + gains.Pp * (s_ref - sm) - self.v_hat
+        i_u = i_ff + gains.Pv * e_v + gains.Iv * (self.integral + self.h * e_v)
+        if abs(i_u) > self.limit:
+            self.saturated_steps += 1
+            if not self.anti_windup or i_u * e_v < 0:  # error pulls out: integrate
+                self.integral += self.h * e_v
+            i_cmd = math.copysign(self.limit, i_u)
+        else:
+            self.integral += self.h * e_v
+            i_cmd = i_u
+        self.i_cmd = i_cmd
+        return self.kF * self.current.step(i_cmd)

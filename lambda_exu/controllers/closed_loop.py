@@ -1,0 +1,283 @@
+"""Closed-loop simulation: feedforward + cascade drive control inside Exudyn's integration.
+
+The two drive controllers run in a pre-step user function (sampled with zero-order hold
+at the controller sample time = the integration step); the rail friction of the plant
+is a connector inside the implicit integrator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from ..inversion.elastic import elastic_feedforward
+from ..inversion.feedforward import Feedforward
+from ..inversion.rigid import rigid_feedforward
+from ..inversion.trajectories import Trajectory, get_trajectory
+from ..models.assembly import build_model
+from ..models.friction import stribeck_scalar
+from ..models.parameters import ManipulatorParameters
+from ..models.simulation import SimulationResult, simulate as integrate
+from ..storage import save_npz_atomic, versions
+from .cascade import CascadeGains, DriveController
+from .cases import ControlCase, get_case
+from .scheduling import gain_schedule
+
+#: a mover error beyond this is an unstable or hopeless control loop [m]
+UNSTABLE_ERROR = 0.05
+#: the evaluation window ends this long after the motion [s] (parameters.md)
+EVALUATION_TAIL = 0.5
+
+
+class ControlError(RuntimeError):
+    """The closed loop went unstable (or ran into the stroke) and was stopped."""
+
+
+@lru_cache(maxsize=32)
+def cached_feedforward(params: ManipulatorParameters, trajectory: str, model: str,
+                       dt: float) -> Feedforward:
+    """Feedforward of a named reference trajectory, computed once per process."""
+    invert = elastic_feedforward if model == "elastic" else rigid_feedforward
+    return invert(params, trajectory, dt=dt)
+
+
+def tracking_window(traj: Trajectory) -> tuple[float, float]:
+    """Evaluation window [t0, t0 + T + 0.5 s] of e_rms and e_max."""
+    t0, t1 = traj.window
+    return t0, t1 + EVALUATION_TAIL
+
+
+def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> dict:
+    """rms and max of an error signal (..., k) over ``window``."""
+    m = (t >= window[0]) & (t <= window[1])
+    if not m.any():
+        raise ValueError(f"evaluation window {window} s holds no samples")
+    ew = e[m]
+    return {"rms": np.sqrt(np.mean(ew**2, axis=0)).tolist(),
+            "max": np.abs(ew).max(axis=0).tolist()}
+
+
+@dataclass
+class Run:
+    """Result of one closed-loop simulation.
+
+    Attributes
+    ----------
+    result : SimulationResult
+        Raw signals of the model.
+    ff : Feedforward
+    E_desired : ndarray, shape (n, 2) [m]
+    e : ndarray, shape (n,)
+        |E - E_desired| [m].
+    s_ff : ndarray, shape (n, 2)
+        Mover references [m].
+    i : ndarray, shape (n, 2)
+        Current commands [A].
+    metrics : dict
+        e_rms, e_max [m], mover e_rms / e_max [m], peak currents [A].
+    meta : dict
+        Case, trajectory, parameters, versions.
+    """
+
+    result: SimulationResult
+    ff: Feedforward
+    E_desired: np.ndarray
+    e: np.ndarray
+    s_ff: np.ndarray
+    i: np.ndarray
+    metrics: dict
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.result.t
+
+    @property
+    def mover_error(self) -> np.ndarray:
+        return self.result.s - self.s_ff
+
+    def save(self, out_dir: str | os.PathLike, plots: bool = True) -> Path:
+        """Write ``run.npz`` (atomic, meta inside), ``run.json`` and PNGs to a folder."""
+        out = Path(out_dir)
+        r = self.result
+        arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
+                  "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
+                  "kappa": r.kappa, "q_modal": r.q_modal, "marker1": r.marker1,
+                  "marker2": r.marker2}
+        meta = dict(self.meta, metrics=self.metrics)
+        save_npz_atomic(out / "run.npz", arrays, meta)
+        tmp = out / "run.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=2))
+        os.replace(tmp, out / "run.json")
+        if plots:
+            from ..plotting import plot_run
+
+            plot_run(self, out)
+        return out
+
+
+class CascadePair:
+    """Both drive controllers with their references, as a model controller callback."""
+
+    def __init__(self, params: ManipulatorParameters, case: ControlCase,
+                 ff: Feedforward, h: float, quantise: bool = True,
+                 anti_windup: bool = True) -> None:
+        self.case = case
+        self.h = h
+        self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
+                                      anti_windup) for k in range(2)]
+        self.nominal = case.gains
+        self.t_ff0 = float(ff.t[0])
+        self.dt_ff = float(ff.t[1] - ff.t[0])
+        n = ff.t.size
+        self.n_ff = n
+        # references as plain lists: scalar indexing in the hot path
+        self.s_ref = ff.s.tolist()
+        self.v_ref = ff.v.tolist()
+        # current feedforward for the middle of the held step, advanced by the current
+        # loop's lag
+        lead = h / 2 + params.drive.current_time_constant
+        self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
+                                      for k in range(2)]).tolist()
+        self.stroke = params.rails.stroke
+        self.schedule = None
+        if case.gain_scheduling:
+            gs = gain_schedule(params)
+            self.schedule = [gs.factors(k) for k in range(2)]
+        self.friction = params.friction if case.friction_compensation else None
+        self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
+        self.failure: str | None = None
+        self.log_t: list[float] = []
+        self.log_i: list[tuple[float, float]] = []
+        self.last_sample = -1
+        self.held = (0.0, 0.0)
+
+    def gains(self, k: int, s_sum: float) -> CascadeGains:
+        if self.schedule is None:
+            return self.nominal
+        sums, factor = self.schedule[k]
+        r = float(np.interp(s_sum, sums, factor))
+        return CascadeGains(self.nominal.Pp / r, self.nominal.Pv, self.nominal.Iv * r)
+
+    def __call__(self, model, t: float) -> tuple[float, float] | None:
+        sample = int(math.floor((t - self.t_ff0) / self.h + 1e-6))
+        if sample == self.last_sample:  # between samples: hold (integration substep)
+            return self.held
+        self.last_sample = sample
+        j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
+        s, _ = model.mover_state()
+        s_sum = s[0] + s[1]
+        out = []
+        for k in range(2):
+            i_ff = self.i_ref[j][k]
+            if self.friction is not None:
+                # compensation from the desired velocity: smooth, and the well-tuned
+                # cascade keeps the mover close to it; the measured velocity would
+                # flip the friction sign on encoder noise at rest
+                i_ff += self.fc_scale * stribeck_scalar(self.friction, self.v_ref[j][k])
+            out.append(self.drive[k].update(s[k], self.s_ref[j][k], i_ff,
+                                            self.gains(k, s_sum)))
+            err = abs(s[k] - self.s_ref[j][k])
+            if err > UNSTABLE_ERROR or abs(s[k]) > self.stroke:
+                self.failure = (f"mover {k + 1} error {err:.3g} m at t = {t:.4g} s "
+                                f"(s = {s[k]:.4g} m, stroke +-{self.stroke:g} m, error "
+                                f"bound {UNSTABLE_ERROR:g} m): closed loop unstable or "
+                                "out of the stroke; stopped")
+                return None
+        self.log_t.append(t)
+        self.log_i.append((self.drive[0].i_cmd, self.drive[1].i_cmd))
+        self.held = (out[0], out[1])
+        return self.held
+
+
+def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float = 0.0,
+             params: ManipulatorParameters | None = None, *,
+             feedforward: Feedforward | None = None, step: float | None = None,
+             friction: bool = True, quantise: bool = True, flexible: bool = True,
+             t_end: float | None = None, anti_windup: bool = True,
+             substeps: int = 1) -> Run:
+    """Closed-loop run of a Table 1 case on a trajectory.
+
+    Parameters
+    ----------
+    case : int or ControlCase
+        1-4 (Table 1) or a custom case.
+    trajectory : str or Trajectory
+    load : float
+        Extra load mass at 0.98 m [kg], unknown to the feedforward.
+    params : ManipulatorParameters, optional
+    feedforward : Feedforward, optional
+        Precomputed feedforward; default: the case's model (cached per process).
+    step : float, optional
+        Controller sample time [s]; default ``params.drive.sample_time``.
+    substeps : int
+        Integration steps per controller sample. The generalized-alpha integrator
+        blends the accelerations of consecutive steps, so a force held per step acts
+        about half a step late; substeps resolve the zero-order hold (1 = fastest).
+    friction : bool
+        Rail friction in the plant.
+    quantise : bool
+        Encoder quantisation.
+    flexible : bool
+        Flexible (default) or rigid plant model.
+    t_end : float, optional
+        End time [s]; default the trajectory's end.
+    anti_windup : bool
+        Conditional integration of the velocity PI while saturated.
+
+    Raises
+    ------
+    ControlError
+        The loop went unstable; the simulation is stopped at that point.
+    """
+    params = ManipulatorParameters() if params is None else params
+    case = get_case(case)
+    traj = get_trajectory(trajectory)
+    h = params.drive.sample_time if step is None else float(step)
+    if feedforward is None:
+        if not isinstance(trajectory, str):
+            feedforward = (elastic_feedforward if case.feedforward == "elastic"
+                           else rigid_feedforward)(params, traj, dt=h)
+        else:
+            feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
+    ff = feedforward
+    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup)
+    model = build_model(params, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
+                        actuation="force", controller=ctrl, load=load, flexible=flexible,
+                        friction=params.friction if friction else None)
+    t_end = traj.t_end if t_end is None else t_end
+    try:
+        res = integrate(model, t_end, h / substeps)
+    except RuntimeError:
+        if ctrl.failure is None:
+            raise
+    if ctrl.failure is not None:
+        raise ControlError(ctrl.failure)
+    t = res.t
+    E_d = traj.position(t)
+    e = np.linalg.norm(res.E - E_d, axis=1)
+    s_ff = np.column_stack([np.interp(t, ff.t, ff.s[:, k]) for k in range(2)])
+    # current commands are held from each sample: align to the result's time grid
+    log_t = np.asarray(ctrl.log_t)
+    log_i = np.asarray(ctrl.log_i)
+    i = np.column_stack([np.interp(t, log_t, log_i[:, k], left=0.0) for k in range(2)])
+    window = tracking_window(traj)
+    em = error_metrics(t, e, window)
+    mm = error_metrics(t, res.s - s_ff, window)
+    metrics = {"e_rms": em["rms"], "e_max": em["max"], "mover_e_rms": mm["rms"],
+               "mover_e_max": mm["max"], "peak_current": np.abs(i).max(axis=0).tolist(),
+               "saturated_steps": [d.saturated_steps for d in ctrl.drive],
+               "window": list(window)}
+    meta = {"case": case.number, "trajectory": traj.name, "load": load,
+            "feedforward": ff.model, "step": h, "friction": friction,
+            "gain_scheduling": case.gain_scheduling,
+            "friction_compensation": case.friction_compensation,
+            "gains": case.gains.__dict__, "params": params.to_dict(),
+            "versions": versions()}
+    return Run(res, ff, E_d, e, s_ff, i, metrics, meta)

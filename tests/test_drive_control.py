@@ -1,0 +1,153 @@
+"""Drive control inside Exudyn (issue 5)."""
+import dataclasses
+import json
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+
+from lambda_exu.cli import main
+from lambda_exu.controllers.cascade import CascadeGains
+from lambda_exu.controllers.cases import CASES, ControlCase, get_case
+from lambda_exu.controllers.closed_loop import (CascadePair, ControlError, Run,
+                                                cached_feedforward, simulate)
+from lambda_exu.controllers.scheduling import gain_schedule, velocity_loop_poles
+from lambda_exu.inversion import trajectories as tr
+from lambda_exu.inversion.feedforward import Feedforward
+from lambda_exu.inversion.rigid import rigid_feedforward, rigid_mass_matrix
+from lambda_exu.models.assembly import build_model
+from lambda_exu.models.parameters import Drive
+from lambda_exu.models.simulation import simulate as integrate
+
+REF = Path(__file__).parent / "reference"
+
+
+def _reference(t, s):
+    z = np.zeros((t.size, 2))
+    return Feedforward(t=t, s=s, v=z.copy(), a=z.copy(), F=z.copy(), i=z.copy(),
+                       alpha=z.copy(), E=z.copy(), model="test", trajectory="test")
+
+
+@pytest.mark.parametrize("shape", ["step", "ramp"])
+def test_single_drive_matches_linear_closed_loop(params, pose_s, shape):
+    """Mover 1 on the rigid mechanism with mover 2 locked, friction and quantisation
+    off, against the discrete closed loop T = L / (1 + L), L = G C_v (E + Pp)."""
+    h, tau = params.drive.sample_time, params.drive.current_time_constant
+    kF = params.drive.force_constant
+    gains = CascadeGains(Pp=18.33, Pv=5.0, Iv=400.0)
+    case = ControlCase(0, False, False, gains, "rigid")
+    s0 = pose_s[0]
+    t = np.arange(0, 0.6 + h / 2, h)
+    r = (1e-3 * (t >= 0.1)) if shape == "step" else 0.01 * np.clip(t - 0.1, 0, None)
+    s_ref = np.column_stack([s0[0] + r, np.full(t.size, s0[1])])
+    ctrl = CascadePair(params, case, _reference(t, s_ref), h, quantise=False)
+    model = build_model(params, s0=s0, actuation="force", controller=ctrl, flexible=False,
+                        lock=(2,))
+    res = integrate(model, t[-1], h / 10)  # substeps resolve the zero-order hold
+    m = rigid_mass_matrix(params, np.array(s0[0] + s0[1]))[0, 0]  # mover 2 locked
+    G = control.c2d(control.tf([kF], [m * tau, m, 0, 0]), h, "zoh")
+    z = control.tf([1, 0], [1], h)
+    a = h / (1e-3 + h)
+    Est = a * (1 - z**-1) / h / (1 - (1 - a) * z**-1)
+    Cv = gains.Pv + gains.Iv * h * z / (z - 1)
+    L = G * Cv * (Est + gains.Pp)
+    T = control.feedback(L, 1)
+    _, y = control.forced_response(T, t, r)
+    on_samples = np.isin(np.round(res.t / h, 6), np.round(t / h, 6))
+    err = np.abs((res.s[on_samples, 0] - s0[0]) - y[:on_samples.sum()]).max()
+    scale = np.abs(r).max()
+    # issue 5: within 2 % (the held mean current vs the continuous lag differs slightly)
+    assert err < 0.02 * scale
+
+
+def test_scheduled_velocity_loop_keeps_its_poles(params):
+    gs = gain_schedule(params)
+    g = CASES[1].gains
+    ref = np.abs(velocity_loop_poles(params, g, gs.nominal_mass[0])).max()
+    window = (gs.sums > -0.06) & (gs.sums < 0.45)  # the stroke away from stretched pose
+    sched, fixed = [], []
+    for s_sum, m in zip(gs.sums[window], gs.mass[window, 0]):
+        sched.append(np.abs(velocity_loop_poles(params, gs.gains(g, 0, s_sum), m)).max())
+        fixed.append(np.abs(velocity_loop_poles(params, g, m)).max())
+    sched, fixed = np.array(sched) / ref, np.array(fixed) / ref
+    # scheduled: natural frequency within +-1 %; fixed gains leave that band
+    assert np.all(np.abs(sched - 1) < 0.01)
+    assert np.abs(fixed - 1).max() > 0.05
+
+
+@pytest.fixture(scope="module")
+def runs(params):
+    out = {}
+    for name in tr.TRAJECTORY_NAMES:
+        for case in (1, 2):
+            out[case, name] = simulate(case, name, params=params)
+        comp_only = dataclasses.replace(CASES[1], gain_scheduling=False)
+        out["comp", name] = simulate(comp_only, name, params=params)
+    return out
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_case1_movers_beat_case2_with_friction(runs, name):
+    c1 = np.array(runs[1, name].metrics["mover_e_rms"])
+    c2 = np.array(runs[2, name].metrics["mover_e_rms"])
+    comp = np.array(runs["comp", name].metrics["mover_e_rms"])
+    assert np.all(c1 < c2)
+    assert np.all(comp < c2)  # friction compensation alone already helps
+
+
+def test_elastic_beats_rigid_feedforward(params, runs):
+    r4 = simulate(4, "line-0.5", params=params)
+    assert runs[1, "line-0.5"].metrics["e_max"] < 0.1 * r4.metrics["e_max"]
+
+
+def test_reference_closed_loop(runs):
+    ref = np.load(REF / "closed_loop_case1_line_0p5.npz")
+    run = runs[1, "line-0.5"]
+    np.testing.assert_allclose(run.t[::10], ref["t"], atol=1e-12)
+    # deterministic (no noise); 0.1 um for solver round-off over 3000 steps
+    np.testing.assert_allclose(run.result.E[::10], ref["E"], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(run.mover_error[::10], ref["mover_error"], rtol=0,
+                               atol=1e-7)
+
+
+def test_saturation_and_anti_windup(params):
+    """A trajectory too fast for the 15 A limit: the feedforward is made with a larger
+    limit, the drives saturate, and anti-windup limits the damage."""
+    fast = tr.line(*tr.REFERENCE_LINE, T=0.08, name="too-fast")
+    big = params.replace(drive=Drive(current_limit=100.0))
+    ff = rigid_feedforward(big, fast)
+    assert np.abs(ff.i).max() > params.drive.current_limit
+    case = get_case(4)
+    kw = dict(params=params, feedforward=ff, flexible=False, friction=False)
+    with_aw = simulate(case, fast, **kw)
+    without = simulate(case, fast, anti_windup=False, **kw)
+    assert max(with_aw.metrics["saturated_steps"]) > 5
+    assert np.abs(with_aw.i).max() == pytest.approx(params.drive.current_limit)
+    e_aw = max(with_aw.metrics["mover_e_max"])
+    e_no = max(without.metrics["mover_e_max"])
+    assert e_aw < e_no  # windup overshoots after the saturation
+
+
+def test_unstable_loop_is_stopped_and_reported(params):
+    wild = ControlCase(9, False, False, CascadeGains(Pp=3000.0, Pv=60.0, Iv=0.0), "rigid")
+    with pytest.raises(ControlError, match=r"mover \d error .* unstable .* stopped"):
+        simulate(wild, "line-2", params=params, friction=False)
+
+
+def test_bad_case_is_rejected():
+    with pytest.raises(ValueError, match="case = 7; allowed: 1, 2, 3, 4"):
+        get_case(7)
+    with pytest.raises(ValueError, match="Pv"):
+        CascadeGains(Pp=1.0, Pv=-1.0, Iv=0.0)
+
+
+def test_run_save_and_cli(tmp_path, capsys, runs):
+    out = runs[1, "line-0.5"].save(tmp_path / "run")
+    for f in ("run.npz", "run.json", "path.png", "error.png", "mover_error.png"):
+        assert (out / f).stat().st_size > 100
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["case"] == 1 and "lambda-exu" in meta["versions"]
+    assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert set(m) >= {"e_rms", "e_max", "mover_e_rms", "mover_e_max", "peak_current"}
