@@ -104,10 +104,16 @@ def _cmd_zero_dynamics(args) -> int:
 def _cmd_simulate(args) -> int:
     from .controllers.closed_loop import simulate
 
-    run = simulate(args.case, args.trajectory, load=args.load, params=_params(args))
+    from .experiments.scoring import score
+
+    runs = [simulate(args.case, args.trajectory, load=args.load, params=_params(args),
+                     measure=args.measure, seed=seed) for seed in range(args.seeds)]
+    run = runs[0]
     if args.out:
         run.save(args.out)
-    m = run.metrics
+    m = dict(run.metrics)
+    if len(runs) > 1:
+        m["score"] = score(runs)
     if args.json:
         print(json.dumps(dict(m, case=args.case, trajectory=args.trajectory,
                               load=args.load, out=args.out)))
@@ -163,7 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--trajectory", default="line-0.5",
                    help="line-0.5, line-2 or ellipse-2")
     c.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
-    c.add_argument("--out", help="folder for run.npz, run.json and PNGs")
+    c.add_argument("--measure", choices=["ideal", "camera"], default="ideal",
+                   help="how E is measured for e_rms / e_max")
+    c.add_argument("--seeds", type=int, default=1,
+                   help="runs with noise seeds 0..N-1 (the paper reports means of 3)")
+    c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed)")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=_cmd_simulate)
     return p

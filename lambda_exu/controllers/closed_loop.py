@@ -19,10 +19,11 @@ import numpy as np
 from ..inversion.elastic import elastic_feedforward
 from ..inversion.feedforward import Feedforward
 from ..inversion.rigid import rigid_feedforward
-from ..inversion.trajectories import Trajectory, get_trajectory
+from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
 from ..models.parameters import ManipulatorParameters
+from ..models.sensors import calibrate_camera, camera_measurement
 from ..models.simulation import SimulationResult, simulate as integrate
 from ..storage import save_npz_atomic, versions
 from .cascade import CascadeGains, DriveController
@@ -58,6 +59,8 @@ def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> 
     m = (t >= window[0]) & (t <= window[1])
     if not m.any():
         raise ValueError(f"evaluation window {window} s holds no samples")
+    if not np.all(np.isfinite(e[m])):
+        raise ValueError(f"error signal has NaN samples inside the window {window} s")
     ew = e[m]
     return {"rms": np.sqrt(np.mean(ew**2, axis=0)).tolist(),
             "max": np.abs(ew).max(axis=0).tolist()}
@@ -196,12 +199,29 @@ class CascadePair:
         return self.held
 
 
+def camera_error(params: ManipulatorParameters, traj: Trajectory, res: SimulationResult,
+                 E_desired: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """|E_camera - E_desired| on the result's time grid, as the paper measures it: a
+    reference calibration on the reference line's end points, then the run's video."""
+    cam = params.camera
+    fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
+    cal = calibrate_camera(cam, REFERENCE_LINE, rng)
+    meas = camera_measurement(cam, fps, res.t, res.marker1, res.marker2, cal,
+                              traj.position(0.0), res.t, E_desired, traj.window[0], rng,
+                              clock_offset=float(rng.uniform(0.0, 1.0 / fps)))
+    inside = (res.t >= meas.t_frames[0] - meas.offset) & \
+        (res.t <= meas.t_frames[-1] - meas.offset)
+    e = np.full(res.t.size, np.nan)
+    e[inside] = np.linalg.norm(meas.at(res.t[inside]) - E_desired[inside], axis=1)
+    return e
+
+
 def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float = 0.0,
              params: ManipulatorParameters | None = None, *,
              feedforward: Feedforward | None = None, step: float | None = None,
              friction: bool = True, quantise: bool = True, flexible: bool = True,
              t_end: float | None = None, anti_windup: bool = True,
-             substeps: int = 1) -> Run:
+             substeps: int = 1, measure: str = "ideal", seed: int = 0) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
@@ -216,6 +236,11 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         Precomputed feedforward; default: the case's model (cached per process).
     step : float, optional
         Controller sample time [s]; default ``params.drive.sample_time``.
+    measure : {"ideal", "camera"}
+        How E is measured for e_rms / e_max: exactly, or by the emulated camera
+        (calibration, exposure, pixels, centroid noise, 2 mm synchronisation).
+    seed : int
+        Seed of the measurement noise (same seed, bit-identical result).
     substeps : int
         Integration steps per controller sample. The generalized-alpha integrator
         blends the accelerations of consecutive steps, so a force held per step acts
@@ -237,6 +262,8 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         The loop went unstable; the simulation is stopped at that point.
     """
     params = ManipulatorParameters() if params is None else params
+    if measure not in ("ideal", "camera"):
+        raise ValueError(f"measure = {measure!r}; allowed: 'ideal', 'camera'")
     case = get_case(case)
     traj = get_trajectory(trajectory)
     h = params.drive.sample_time if step is None else float(step)
@@ -268,13 +295,18 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     log_i = np.asarray(ctrl.log_i)
     i = np.column_stack([np.interp(t, log_t, log_i[:, k], left=0.0) for k in range(2)])
     window = tracking_window(traj)
+    ideal = error_metrics(t, e, window)
+    if measure == "camera":
+        e = camera_error(params, traj, res, E_d, np.random.default_rng(seed))
     em = error_metrics(t, e, window)
     mm = error_metrics(t, res.s - s_ff, window)
     metrics = {"e_rms": em["rms"], "e_max": em["max"], "mover_e_rms": mm["rms"],
                "mover_e_max": mm["max"], "peak_current": np.abs(i).max(axis=0).tolist(),
                "saturated_steps": [d.saturated_steps for d in ctrl.drive],
-               "window": list(window)}
+               "window": list(window), "measure": measure, "seed": seed,
+               "ideal_e_rms": ideal["rms"], "ideal_e_max": ideal["max"]}
     meta = {"case": case.number, "trajectory": traj.name, "load": load,
+            "measure": measure, "seed": seed,
             "feedforward": ff.model, "step": h, "friction": friction,
             "gain_scheduling": case.gain_scheduling,
             "friction_compensation": case.friction_compensation,

@@ -225,6 +225,10 @@ class StrainGauge:
         Amplifier output noise [V rms].
     adc_resolution : float
         Quantisation step of the amplified signal [V].
+    drift_rate : float
+        Slow offset drift of the amplified signal [V/s] (after zeroing).
+    calibration_strain : float
+        Equivalent strain of the additive (shunt) calibration signal [-].
     """
 
     position: float = 0.5
@@ -234,12 +238,52 @@ class StrainGauge:
     amplifier_gain: float = 1000.0
     noise_rms: float = 1e-3
     adc_resolution: float = 10.0 / 2**15
+    drift_rate: float = 2e-3
+    calibration_strain: float = 5e-4
 
     def __post_init__(self) -> None:
         for n in ("position", "distance", "gauge_factor", "excitation", "amplifier_gain",
                   "adc_resolution"):
             _check("StrainGauge", n, getattr(self, n))
         _check("StrainGauge", "noise_rms", self.noise_rms, low_open=False)
+        _check("StrainGauge", "drift_rate", self.drift_rate, -math.inf, math.inf)
+        _check("StrainGauge", "calibration_strain", self.calibration_strain)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Video tracking of the two end-effector markers (camera above the plane).
+
+    Attributes
+    ----------
+    fps_line, fps_ellipse : float
+        Frame rates for line and ellipse trajectories [1/s].
+    exposure : float
+        Exposure time; positions are averaged over it [s].
+    pixel_size : float
+        Size of one pixel in the plane [m].
+    centroid_noise : float
+        Marker centroid noise [pixel rms].
+    rotation : float
+        Rotation of the camera frame against the inertial frame [rad] (unknown to
+        the evaluation, found by the calibration).
+    """
+
+    fps_line: float = 100.0
+    fps_ellipse: float = 70.0
+    exposure: float = 3.5e-3
+    pixel_size: float = 0.33e-3
+    centroid_noise: float = 0.1
+    rotation: float = 0.02
+
+    def __post_init__(self) -> None:
+        for n in ("fps_line", "fps_ellipse", "pixel_size"):
+            _check("Camera", n, getattr(self, n))
+        _check("Camera", "exposure", self.exposure, 0.0, 1.0 / max(self.fps_line,
+                                                                    self.fps_ellipse),
+               low_open=False)
+        _check("Camera", "centroid_noise", self.centroid_noise, low_open=False)
+        _check("Camera", "rotation", self.rotation, -math.pi, math.pi)
 
 
 @dataclass(frozen=True)
@@ -349,6 +393,7 @@ class ManipulatorParameters:
     end_effector: EndEffector = field(default_factory=EndEffector)
     extra_load: ExtraLoad = field(default_factory=ExtraLoad)
     gauge: StrainGauge = field(default_factory=StrainGauge)
+    camera: Camera = field(default_factory=Camera)
     drive: Drive = field(default_factory=Drive)
     friction: Friction = field(default_factory=Friction)
     reduction: Reduction = field(default_factory=Reduction)

@@ -1,0 +1,38 @@
+"""Scoring as the paper reports it: e_rms and e_max of E, each figure the mean of
+three runs with different measurement-noise seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..controllers.closed_loop import Run, simulate
+
+#: runs per reported figure (paper: "each bar represents the average of three
+#: measurements")
+DEFAULT_SEEDS = (0, 1, 2)
+_KEYS = ("e_rms", "e_max", "mover_e_rms", "mover_e_max", "peak_current")
+
+
+def score(runs: list[Run]) -> dict:
+    """Mean, standard deviation, min and max over runs of each metric.
+
+    Raises
+    ------
+    ValueError
+        For an empty list.
+    """
+    if not runs:
+        raise ValueError("score() needs at least one run, got an empty list")
+    out = {"n": len(runs), "seeds": [r.meta.get("seed") for r in runs]}
+    for k in _KEYS:
+        x = np.array([r.metrics[k] for r in runs], dtype=float)
+        out[k] = {"mean": x.mean(axis=0).tolist(), "std": x.std(axis=0).tolist(),
+                  "min": x.min(axis=0).tolist(), "max": x.max(axis=0).tolist()}
+    return out
+
+
+def scored_runs(case, trajectory, seeds=DEFAULT_SEEDS, measure: str = "camera",
+                **kw) -> tuple[dict, list[Run]]:
+    """Run a case once per seed and score the runs."""
+    runs = [simulate(case, trajectory, measure=measure, seed=s, **kw) for s in seeds]
+    return score(runs), runs

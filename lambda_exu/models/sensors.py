@@ -1,0 +1,247 @@
+"""Measurement emulation: strain-gauge bridge (curvature) and camera tracking (E).
+
+Both follow sections 2.1 and 2.2 of the paper and the values of ``params.gauge`` and
+``params.camera``. Noise comes from a ``numpy.random.Generator`` passed in by the
+caller: the same seed gives bit-identical measurements.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from .parameters import Camera, StrainGauge
+
+
+class MeasurementError(ValueError):
+    """Invalid input to a sensor emulation."""
+
+
+def _finite(name: str, x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        raise MeasurementError(f"{name} is empty")
+    if not np.all(np.isfinite(x)):
+        k = int(np.argmax(~np.isfinite(x.reshape(x.shape[0], -1)).any(axis=1)))
+        raise MeasurementError(f"{name} contains NaN/inf (first at sample {k})")
+    return x
+
+
+# -- strain-gauge bridge ---------------------------------------------------------------
+class StrainGaugeBridge:
+    """Full Wheatstone bridge on both faces with amplifier, drift, noise and ADC.
+
+    Signal chain: kappa -> surface strain eps = -kappa d_n (the gauge face at +d_n) ->
+    bridge output U_o = k eps U_i (four active arms) -> amplified U = G U_o + offset(t)
+    + noise, quantised. The inverse is eq. (1): kappa = -U_o / (k d_n U_i) with the
+    gain from the additive calibration signal and the offset from sensor zeroing.
+
+    Parameters
+    ----------
+    gauge : StrainGauge
+    rng : numpy.random.Generator, optional
+        Noise source; None gives the noise-free chain.
+    h : float
+        Sample time [s] (drift integrates over it).
+    """
+
+    def __init__(self, gauge: StrainGauge, rng: np.random.Generator | None = None,
+                 h: float = 1e-3) -> None:
+        self.g = gauge
+        self.rng = rng
+        self.h = h
+        self._bridge = -gauge.gauge_factor * gauge.distance * gauge.excitation  # U_o/kappa
+        self.offset = 0.0
+        self.gain_estimate = gauge.amplifier_gain
+        self.offset_estimate = 0.0
+
+    def _adc(self, U: float) -> float:
+        q = self.g.adc_resolution
+        return round(U / q) * q
+
+    def output(self, kappa: float, u_add: float = 0.0) -> float:
+        """One amplified, quantised sample [V] for a curvature [1/m], with an optional
+        additive signal ``u_add`` at the bridge output [V] (the calibration signal).
+        Noise and drift are on only with a random generator."""
+        g = self.g
+        noise = 0.0
+        if self.rng is not None:
+            self.offset += g.drift_rate * self.h
+            noise = g.noise_rms * self.rng.standard_normal()
+        return self._adc(g.amplifier_gain * (self._bridge * kappa + u_add) + self.offset
+                         + noise)
+
+    def calibrate(self, n: int = 200) -> float:
+        """Zero the sensor at rest and estimate the amplifier gain with the additive
+        calibration signal (means over ``n`` samples each); returns the gain."""
+        g = self.g
+        u_cal = g.gauge_factor * g.calibration_strain * g.excitation
+        zero = np.mean([self.output(0.0) for _ in range(n)])
+        cal = np.mean([self.output(0.0, u_cal) for _ in range(n)])
+        self.offset_estimate = float(zero)
+        self.gain_estimate = float((cal - zero) / u_cal)
+        return self.gain_estimate
+
+    def to_curvature(self, U: float | np.ndarray) -> float | np.ndarray:
+        """Eq. (1) with the calibrated gain and offset [1/m]."""
+        g = self.g
+        U_o = (np.asarray(U) - self.offset_estimate) / self.gain_estimate
+        return -U_o / (g.gauge_factor * g.distance * g.excitation)
+
+    def measure(self, kappa: float) -> float:
+        """Curvature as the controller sees it, one sample [1/m] (online use)."""
+        return float(self.to_curvature(self.output(kappa)))
+
+    def measure_signal(self, kappa: np.ndarray) -> np.ndarray:
+        """Curvature samples as measured, for a whole signal [1/m] (offline use)."""
+        kappa = _finite("kappa", kappa)
+        return np.array([self.measure(k) for k in kappa])
+
+
+# -- camera ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CameraMeasurement:
+    """Calibrated, synchronised camera estimate of E.
+
+    Attributes
+    ----------
+    t_frames : ndarray
+        Frame times (on the simulation clock) [s].
+    E_frames : ndarray, shape (n, 2)
+        Calibrated E of each frame [m].
+    offset : float
+        Time offset found by the 2 mm rule (measurement minus reference) [s].
+    spline : CubicSpline
+        E(t) on the synchronised clock.
+    """
+
+    t_frames: np.ndarray
+    E_frames: np.ndarray
+    offset: float
+    spline: CubicSpline
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """E at evaluation times of the reference clock [m]."""
+        return self.spline(np.asarray(t) + self.offset)
+
+
+def motion_onset(t: np.ndarray, E: np.ndarray, distance: float = 2e-3) -> float:
+    """First time at which E is ``distance`` [m] from its start, linearly interpolated."""
+    d = np.linalg.norm(E - E[0], axis=1)
+    k = int(np.argmax(d >= distance))
+    if d[k] < distance:
+        raise MeasurementError(f"E never moves {distance * 1e3:g} mm from its start")
+    if k == 0:
+        return float(t[0])
+    return float(t[k - 1] + (distance - d[k - 1]) / (d[k] - d[k - 1]) * (t[k] - t[k - 1]))
+
+
+def _rot(phi: float) -> np.ndarray:
+    c, s = math.cos(phi), math.sin(phi)
+    return np.array([[c, -s], [s, c]])
+
+
+def _pixels(camera: Camera, P: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """Camera image of plane points (..., 2) [m]: rotated camera axes, whole-pixel
+    centroids, centroid noise [pixel]."""
+    R = _rot(camera.rotation).T  # inertial -> camera axes
+    px = np.round(P @ R.T / camera.pixel_size)
+    if rng is not None and camera.centroid_noise > 0:
+        px = px + camera.centroid_noise * rng.standard_normal(px.shape)
+    return px
+
+
+def camera_frames(camera: Camera, fps: float, t: np.ndarray, marker1: np.ndarray,
+                  marker2: np.ndarray, rng: np.random.Generator | None = None,
+                  clock_offset: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel coordinates of both markers per frame, exposure-averaged.
+
+    Parameters
+    ----------
+    fps : float
+        Frame rate [1/s].
+    t, marker1, marker2 : ndarray
+        Simulation time [s] and marker positions (n, 2) [m] in the inertial frame.
+    clock_offset : float
+        Camera clock minus simulation clock [s] (unknown to the evaluation).
+
+    Returns
+    -------
+    t_frames : ndarray
+        Frame times on the camera clock [s].
+    px1, px2 : ndarray, shape (n_frames, 2)
+    """
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise MeasurementError(f"frame rate {fps!r} 1/s must be > 0")
+    if not 0 <= camera.exposure < 1.0 / fps:
+        raise MeasurementError(f"exposure {camera.exposure:g} s must be shorter than the "
+                               f"frame period {1.0 / fps:g} s")
+    t = _finite("time", t)
+    if t.size < 2:
+        raise MeasurementError(f"run has {t.size} sample(s); at least two are needed")
+    m1, m2 = _finite("marker1", marker1), _finite("marker2", marker2)
+    half = camera.exposure / 2
+    ts = np.arange(t[0] + half, t[-1] - half, 1.0 / fps)
+    sub = ts[:, None] + np.linspace(-half, half, 8)[None, :]  # exposure sub-samples
+    out = []
+    for m in (m1, m2):
+        avg = np.stack([np.interp(sub, t, m[:, k]).mean(axis=1) for k in range(2)], -1)
+        out.append(_pixels(camera, avg, rng))
+    return ts + clock_offset, out[0], out[1]
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """Rotation [rad] and scale [m/pixel] of the camera, from a reference measurement."""
+
+    rotation: float
+    scale: float
+
+    def to_plane(self, px: np.ndarray) -> np.ndarray:
+        """Pixel coordinates to plane coordinates up to a translation [m]."""
+        return self.scale * px @ _rot(self.rotation).T
+
+
+def calibrate_camera(camera: Camera, points: tuple[np.ndarray, np.ndarray],
+                     rng: np.random.Generator | None = None, frames: int = 50
+                     ) -> CameraCalibration:
+    """Reference measurement of section 2.2: E held at rest at two known points (the
+    start and end of a reference move), each averaged over ``frames`` frames; rotation
+    and scale fit the measured to the theoretical displacement."""
+    a, b = (np.asarray(p, dtype=float) for p in points)
+    pa = _pixels(camera, np.repeat(a[None], frames, 0), rng).mean(axis=0)
+    pb = _pixels(camera, np.repeat(b[None], frames, 0), rng).mean(axis=0)
+    d_px, d_m = pb - pa, b - a
+    if np.linalg.norm(d_m) < 0.05:
+        raise MeasurementError("calibration points must be at least 50 mm apart")
+    return CameraCalibration(math.atan2(d_m[1], d_m[0]) - math.atan2(d_px[1], d_px[0]),
+                             float(np.linalg.norm(d_m) / np.linalg.norm(d_px)))
+
+
+def camera_measurement(camera: Camera, fps: float, t: np.ndarray, marker1: np.ndarray,
+                       marker2: np.ndarray, calibration: CameraCalibration,
+                       E_start: np.ndarray, t_ref: np.ndarray, E_ref: np.ndarray,
+                       t_motion: float, rng: np.random.Generator | None = None,
+                       clock_offset: float = 0.0) -> CameraMeasurement:
+    """Emulate the video tracking and its evaluation (section 2.2).
+
+    E is the mid-point of the two markers, converted with the calibration, translated
+    so that the initial rest (frames before ``t_motion`` on the simulation clock) sits
+    on the theoretical start ``E_start``, and interpolated with a cubic spline. The
+    clock offset is found where E has moved 2 mm, in the measurement and in the
+    reference (``t_ref``, ``E_ref``).
+    """
+    tf, p1, p2 = camera_frames(camera, fps, t, marker1, marker2, rng, clock_offset)
+    if tf.size < 4:
+        raise MeasurementError(f"only {tf.size} camera frames in the run")
+    E_px = calibration.to_plane(0.5 * (p1 + p2))
+    offset = motion_onset(tf, E_px) - motion_onset(t_ref, E_ref)
+    rest = tf - offset < t_motion
+    if not rest.any():
+        raise MeasurementError("the run needs a rest phase before the motion")
+    E_meas = E_px - E_px[rest].mean(axis=0) + np.asarray(E_start)
+    return CameraMeasurement(tf, E_meas, offset, CubicSpline(tf, E_meas))
