@@ -1,0 +1,117 @@
+"""Strain-gauge bridge, camera emulation and scoring (issue 6)."""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from lambda_exu.controllers.closed_loop import simulate
+from lambda_exu.experiments.scoring import score, scored_runs
+from lambda_exu.inversion.trajectories import REFERENCE_LINE, get_trajectory
+from lambda_exu.models.parameters import Camera, StrainGauge
+from lambda_exu.models.sensors import (MeasurementError, StrainGaugeBridge,
+                                       calibrate_camera, camera_frames,
+                                       camera_measurement)
+
+
+def test_bridge_round_trip_without_noise(params):
+    gauge = dataclasses.replace(params.gauge, adc_resolution=1e-15)  # ADC out of the way
+    bridge = StrainGaugeBridge(gauge)
+    bridge.calibrate()
+    kappa = np.linspace(-0.05, 0.05, 11)
+    # eq. (1) inverts the chain exactly: round-off only
+    np.testing.assert_allclose(bridge.measure_signal(kappa), kappa, rtol=0, atol=1e-12)
+    # the sign convention of eq. (1): compression at the +d_n face is kappa > 0
+    U_o = bridge.output(0.01) / gauge.amplifier_gain
+    assert U_o == pytest.approx(-0.01 * gauge.gauge_factor * gauge.distance
+                                * gauge.excitation)
+
+
+def test_bridge_with_noise_within_three_sigma(params):
+    gauge = dataclasses.replace(params.gauge, drift_rate=0.0)
+    bridge = StrainGaugeBridge(gauge, np.random.default_rng(3))
+    bridge.calibrate(n=2000)
+    assert bridge.gain_estimate == pytest.approx(gauge.amplifier_gain, rel=0.01)
+    sigma = gauge.noise_rms / (gauge.amplifier_gain * gauge.gauge_factor * gauge.distance
+                               * gauge.excitation)
+    kappa = 0.02 * np.sin(np.linspace(0, 20, 3000))
+    err = bridge.measure_signal(kappa) - kappa
+    # Gaussian noise: 99.7 % inside 3 sigma; calibration and ADC add a little
+    assert np.mean(np.abs(err) < 3 * sigma + gauge.adc_resolution / 1e-3) > 0.99
+    assert err.std() == pytest.approx(sigma, rel=0.1)
+
+
+@pytest.fixture(scope="module")
+def line_run(params):
+    return simulate(1, "line-0.5", params=params)
+
+
+def test_camera_without_noise_below_quantisation_bound(params, line_run):
+    cam = dataclasses.replace(params.camera, centroid_noise=0.0)
+    traj = get_trajectory("line-0.5")
+    r = line_run.result
+    cal = calibrate_camera(cam, REFERENCE_LINE)
+    meas = camera_measurement(cam, cam.fps_line, r.t, r.marker1, r.marker2, cal,
+                              traj.position(0.0), r.t, line_run.E_desired, traj.window[0])
+    window = (r.t >= 1.0) & (r.t <= 2.0)
+    e_cam = np.linalg.norm(meas.at(r.t[window]) - r.E[window], axis=1)
+    # rounding to whole pixels: 0.5 px per axis for the E mid-point (0.71 px), the same
+    # for the translation from the start rest, and for each calibration point over the
+    # 0.29 m calibration baseline scaled to the largest distance from the start
+    baseline = np.linalg.norm(np.subtract(*REFERENCE_LINE))
+    reach = np.linalg.norm(r.E[window] - r.E[0], axis=1).max()
+    bound = cam.pixel_size * math.sqrt(0.5) * (2 + 2 * reach / baseline)
+    assert e_cam.max() < bound
+    assert e_cam.max() > 0  # the quantisation is really there
+
+
+def test_time_offset_recovered_within_one_frame(params, line_run):
+    cam = params.camera
+    traj = get_trajectory("line-0.5")
+    r = line_run.result
+    cal = calibrate_camera(cam, REFERENCE_LINE)
+    for shift in (0.0, 0.0137, 0.25):
+        meas = camera_measurement(cam, cam.fps_line, r.t, r.marker1, r.marker2, cal,
+                                  traj.position(0.0), r.t, line_run.E_desired,
+                                  traj.window[0], np.random.default_rng(1),
+                                  clock_offset=shift)
+        assert abs(meas.offset - shift) < 1.0 / cam.fps_line
+
+
+def test_seeds_mean_spread_and_reproducibility(params):
+    summary, runs = scored_runs(1, "line-2", params=params)
+    assert summary["n"] == 3 and summary["seeds"] == [0, 1, 2]
+    assert summary["e_rms"]["std"] > 0  # different seeds differ
+    assert summary["e_rms"]["min"] <= summary["e_rms"]["mean"] <= summary["e_rms"]["max"]
+    again = simulate(1, "line-2", params=params, measure="camera", seed=1)
+    assert again.metrics["e_rms"] == runs[1].metrics["e_rms"]  # bit-identical
+    assert again.metrics["e_max"] == runs[1].metrics["e_max"]
+    # the camera sees more error than the ideal measurement of the same run
+    assert runs[0].metrics["e_rms"] > runs[0].metrics["ideal_e_rms"]
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda c, r: camera_frames(c, -100.0, r.t, r.marker1, r.marker2), "frame rate"),
+    (lambda c, r: camera_frames(c, 500.0, r.t, r.marker1, r.marker2),
+     "exposure .* shorter than the frame period"),
+    (lambda c, r: camera_frames(c, 100.0, r.t[:0], r.marker1[:0], r.marker2[:0]),
+     "empty"),
+    (lambda c, r: camera_frames(c, 100.0, r.t, np.where(r.t[:, None] > 1.2, np.nan,
+                                                        r.marker1), r.marker2), "NaN"),
+])
+def test_bad_camera_input(params, line_run, make, match):
+    with pytest.raises(MeasurementError, match=match):
+        make(params.camera, line_run.result)
+
+
+def test_bad_parameters_and_scoring_input():
+    with pytest.raises(ValueError, match="Camera.exposure"):
+        Camera(exposure=0.02)
+    with pytest.raises(ValueError, match="Camera.fps_line"):
+        Camera(fps_line=-1.0)
+    with pytest.raises(ValueError, match="StrainGauge.noise_rms"):
+        StrainGauge(noise_rms=-1e-3)
+    with pytest.raises(ValueError, match="empty list"):
+        score([])
+    with pytest.raises(MeasurementError, match="NaN"):
+        StrainGaugeBridge(StrainGauge()).measure_signal(np.array([0.0, np.nan]))
