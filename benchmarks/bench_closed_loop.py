@@ -35,14 +35,25 @@ def main():
     closed = best_of(lambda: simulate(1, "ellipse-2", params=params, feedforward=ff))
     prescribed = best_of(lambda: replay(params, ff, friction=params.friction, t_end=t_end))
     ratio = closed / prescribed
+    with_lqr = best_of(lambda: simulate(1, "ellipse-2", params=params, feedforward=ff,
+                                        curvature="lqr"))
+    from lambda_exu.controllers.curvature import curvature_schedule
+
+    t = time.perf_counter()
+    curvature_schedule.__wrapped__(params)  # uncached: the 101-point design + LQR
+    t_schedule = time.perf_counter() - t
     print(f"closed loop (case 1, ellipse-2, {t_end:.1f} s): {closed:.2f} s, "
           f"{t_end / closed:.1f}x real time")
     print(f"movers prescribed, same model:        {prescribed:.2f} s")
     print(f"controller overhead ratio: {ratio:.2f}")
+    print(f"with curvature LQR: {with_lqr:.2f} s, {with_lqr / closed:.2f}x the run "
+          f"without; 101-point schedule {t_schedule:.2f} s")
     out = Path(__file__).parent / "results" / "bench_closed_loop.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"closed_s": closed, "prescribed_s": prescribed,
-                               "ratio": ratio, "t_end": t_end}, indent=2))
+                               "ratio": ratio, "t_end": t_end, "lqr_s": with_lqr,
+                               "lqr_ratio": with_lqr / closed,
+                               "schedule_s": t_schedule}, indent=2))
 
 
 if __name__ == "__main__":

@@ -107,7 +107,8 @@ def _cmd_simulate(args) -> int:
     from .experiments.scoring import score
 
     runs = [simulate(args.case, args.trajectory, load=args.load, params=_params(args),
-                     measure=args.measure, seed=seed) for seed in range(args.seeds)]
+                     measure=args.measure, seed=seed, curvature=args.curvature,
+                     Pcc=args.pcc) for seed in range(args.seeds)]
     run = runs[0]
     if args.out:
         run.save(args.out)
@@ -121,6 +122,30 @@ def _cmd_simulate(args) -> int:
         print(f"case {args.case}, {args.trajectory}, load {args.load} kg: e_rms "
               f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
               f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
+    return 0
+
+
+def _cmd_schedule(args) -> int:
+    from .controllers.curvature import curvature_schedule
+    from .models.kinematics import toggle_sum
+
+    params = _params(args)
+    sched = curvature_schedule(params, args.pcc)
+    table = sched.as_table()
+    if args.plot:
+        from .plotting import plot_schedule
+
+        plot_schedule(sched.mode, toggle_sum(params), args.plot)
+        table["plot"] = args.plot
+    if args.json:
+        print(json.dumps(table))
+    else:
+        print(" s1+s2 [m]  f1 [Hz]    d_m      k_m      c_m       r      Q11     Q21"
+              "    k_lqr")
+        for row in zip(*(table[k] for k in ("s_sum", "f1_hz", "d_m", "k_m", "c_m", "r",
+                                            "Q11", "Q21")), table["k_lqr"]):
+            *vals, k = row
+            print(" ".join(f"{v:8.4g}" for v in vals) + f"  {k[0]:.4g}, {k[1]:.4g}")
     return 0
 
 
@@ -169,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--trajectory", default="line-0.5",
                    help="line-0.5, line-2 or ellipse-2")
     c.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
+    c.add_argument("--curvature", choices=["off", "p", "lqr"], default="off",
+                   help="curvature control on top of the drives")
+    c.add_argument("--pcc", type=float, default=1.0, help="P curvature gain [m^2/s]")
     c.add_argument("--measure", choices=["ideal", "camera"], default="ideal",
                    help="how E is measured for e_rms / e_max")
     c.add_argument("--seeds", type=int, default=1,
@@ -176,6 +204,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed)")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=_cmd_simulate)
+
+    sc = sub.add_parser("schedule", help="curvature-controller design tables over s1+s2")
+    sc.add_argument("--pcc", type=float, default=1.0, help="P gain the LQR matches")
+    sc.add_argument("--plot", default=None, help="plot Q11, Q21 over s1+s2 (Fig. 8)")
+    sc.add_argument("--json", action="store_true")
+    sc.set_defaults(func=_cmd_schedule)
     return p
 
 

@@ -105,3 +105,17 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out / "mover_error.png"))
     return paths
+
+
+def plot_schedule(mode, toggle: float, path: str | Path) -> Path:
+    """Q11 and Q21 of the curvature controller over s1 + s2 (the paper's Fig. 8)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(mode.sums, mode.Q11, label="Q11 (mover 1)")
+    ax.plot(mode.sums, mode.Q21, label="Q21 (mover 2)")
+    ax.axvline(toggle, color="grey", ls="--", lw=0.8, label="toggle")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("s1 + s2 [m]")
+    ax.set_ylabel("gain [-]")
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)

@@ -23,17 +23,21 @@ from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
 from ..models.parameters import ManipulatorParameters
-from ..models.sensors import calibrate_camera, camera_measurement
+from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
 from ..models.simulation import SimulationResult, simulate as integrate
 from ..storage import save_npz_atomic, versions
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
+from .curvature import CurvatureController
 from .scheduling import gain_schedule
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
 #: the evaluation window ends this long after the motion [s] (parameters.md)
 EVALUATION_TAIL = 0.5
+#: residual vibration has settled once |kappa - kappa_end| stays below this share of
+#: the peak curvature during the motion
+SETTLE_FRACTION = 0.1
 
 
 class ControlError(RuntimeError):
@@ -96,6 +100,8 @@ class Run:
     i: np.ndarray
     metrics: dict
     meta: dict = field(default_factory=dict)
+    s_cc: np.ndarray | None = None
+    """Curvature-controller corrections of the mover references [m]."""
 
     @property
     def t(self) -> np.ndarray:
@@ -113,6 +119,8 @@ class Run:
                   "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
                   "kappa": r.kappa, "q_modal": r.q_modal, "marker1": r.marker1,
                   "marker2": r.marker2}
+        if self.s_cc is not None:
+            arrays["s_cc"] = self.s_cc
         meta = dict(self.meta, metrics=self.metrics)
         save_npz_atomic(out / "run.npz", arrays, meta)
         tmp = out / "run.json.tmp"
@@ -130,7 +138,11 @@ class CascadePair:
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
-                 anti_windup: bool = True) -> None:
+                 anti_windup: bool = True, curvature: CurvatureController | None = None
+                 ) -> None:
+        self.curvature = curvature
+        gs = gain_schedule(params)
+        self.mass_over_kF = gs.nominal_mass / params.drive.force_constant
         self.case = case
         self.h = h
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
@@ -176,17 +188,24 @@ class CascadePair:
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
         s, _ = model.mover_state()
         s_sum = s[0] + s[1]
+        s_ref = self.s_ref[j]
+        if self.curvature is not None:
+            s_cc = self.curvature.update(j, model.current_curvature(), s_ref, s_sum)
+            s_ref = (s_ref[0] + s_cc[0], s_ref[1] + s_cc[1])
         out = []
         for k in range(2):
             i_ff = self.i_ref[j][k]
+            if self.curvature is not None:
+                # the drives follow the corrections as position actuators: give them the
+                # corrective acceleration as current feedforward too
+                i_ff += self.mass_over_kF[k] * self.curvature.a[k]
             if self.friction is not None:
                 # compensation from the desired velocity: smooth, and the well-tuned
                 # cascade keeps the mover close to it; the measured velocity would
                 # flip the friction sign on encoder noise at rest
                 i_ff += self.fc_scale * stribeck_scalar(self.friction, self.v_ref[j][k])
-            out.append(self.drive[k].update(s[k], self.s_ref[j][k], i_ff,
-                                            self.gains(k, s_sum)))
-            err = abs(s[k] - self.s_ref[j][k])
+            out.append(self.drive[k].update(s[k], s_ref[k], i_ff, self.gains(k, s_sum)))
+            err = abs(s[k] - s_ref[k])
             if err > UNSTABLE_ERROR or abs(s[k]) > self.stroke:
                 self.failure = (f"mover {k + 1} error {err:.3g} m at t = {t:.4g} s "
                                 f"(s = {s[k]:.4g} m, stroke +-{self.stroke:g} m, error "
@@ -221,7 +240,8 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
              feedforward: Feedforward | None = None, step: float | None = None,
              friction: bool = True, quantise: bool = True, flexible: bool = True,
              t_end: float | None = None, anti_windup: bool = True,
-             substeps: int = 1, measure: str = "ideal", seed: int = 0) -> Run:
+             substeps: int = 1, measure: str = "ideal", seed: int = 0,
+             curvature: str = "off", Pcc: float = 1.0, aggressiveness: float = 1.0) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
@@ -241,6 +261,13 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         (calibration, exposure, pixels, centroid noise, 2 mm synchronisation).
     seed : int
         Seed of the measurement noise (same seed, bit-identical result).
+    curvature : {"off", "p", "lqr"}
+        Curvature control on top of the drives (section 4), from the emulated
+        strain-gauge bridge (noise seeded with ``seed``).
+    Pcc : float
+        P gain of the curvature controller, and the LQR's matching target [m^2/s].
+    aggressiveness : float
+        LQR velocity gain relative to the P controller's (1 = alike).
     substeps : int
         Integration steps per controller sample. The generalized-alpha integrator
         blends the accelerations of consecutive steps, so a force held per step acts
@@ -274,7 +301,15 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         else:
             feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
     ff = feedforward
-    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup)
+    if curvature not in ("off", "p", "lqr"):
+        raise ValueError(f"curvature = {curvature!r}; allowed: 'off', 'p', 'lqr'")
+    if curvature != "off" and not flexible:
+        raise ValueError("curvature control needs the flexible model (flexible=True)")
+    cc = None
+    if curvature != "off":
+        bridge = StrainGaugeBridge(params.gauge, np.random.default_rng([seed, 1]), h)
+        cc = CurvatureController(params, curvature, ff, bridge, h, Pcc, aggressiveness)
+    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup, cc)
     model = build_model(params, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=load, flexible=flexible,
                         friction=params.friction if friction else None)
@@ -300,16 +335,31 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         e = camera_error(params, traj, res, E_d, np.random.default_rng(seed))
     em = error_metrics(t, e, window)
     mm = error_metrics(t, res.s - s_ff, window)
+    kappa = res.kappa
+    after = t > traj.window[1]
+    peak = np.abs(kappa[(t >= traj.window[0]) & ~after]).max() if kappa.any() else 0.0
+    outside = after & (np.abs(kappa - kappa[-1]) > SETTLE_FRACTION * peak)
+    settling = float(t[outside][-1] - traj.window[1]) if outside.any() else 0.0
+    s_cc = np.zeros((t.size, 2))
+    if cc is not None and cc.log:
+        log = np.asarray(cc.log)
+        for k in range(2):
+            s_cc[:, k] = np.interp(t, log_t[:len(log)], log[:, 2 + k])
     metrics = {"e_rms": em["rms"], "e_max": em["max"], "mover_e_rms": mm["rms"],
                "mover_e_max": mm["max"], "peak_current": np.abs(i).max(axis=0).tolist(),
                "saturated_steps": [d.saturated_steps for d in ctrl.drive],
                "window": list(window), "measure": measure, "seed": seed,
-               "ideal_e_rms": ideal["rms"], "ideal_e_max": ideal["max"]}
+               "ideal_e_rms": ideal["rms"], "ideal_e_max": ideal["max"],
+               "curvature_settling_time": settling,
+               "kappa_max": float(np.abs(kappa).max()),
+               "clipped_corrections": [] if cc is None else list(cc.clipped),
+               "max_correction": np.abs(s_cc).max(axis=0).tolist()}
     meta = {"case": case.number, "trajectory": traj.name, "load": load,
-            "measure": measure, "seed": seed,
+            "measure": measure, "seed": seed, "curvature": curvature, "Pcc": Pcc,
+            "aggressiveness": aggressiveness,
             "feedforward": ff.model, "step": h, "friction": friction,
             "gain_scheduling": case.gain_scheduling,
             "friction_compensation": case.friction_compensation,
             "gains": case.gains.__dict__, "params": params.to_dict(),
             "versions": versions()}
-    return Run(res, ff, E_d, e, s_ff, i, metrics, meta)
+    return Run(res, ff, E_d, e, s_ff, i, metrics, meta, s_cc)

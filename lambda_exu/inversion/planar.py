@@ -199,3 +199,93 @@ class PlanarModel:
     def curvature(self, q: np.ndarray) -> np.ndarray:
         """Gauge curvature [1/m] from elastic coordinates."""
         return q @ self.gauge
+
+
+@dataclass(frozen=True)
+class FirstMode:
+    """Decoupled first elastic mode with the movers as position actuators (eqs. 4-6).
+
+    q_m'' + d_m q_m' + k_m q_m = b_m . (a1, a2),  kappa' = c_m q_m',  and the QR
+    decomposition b_m^T = (Q11, Q21)^T r. Arrays run over ``sums``.
+
+    Attributes
+    ----------
+    sums : ndarray
+        s1 + s2 [m].
+    f_hz, d_m, k_m, c_m, r, Q11, Q21 : ndarray
+        First-mode frequency [Hz], damping [1/s], stiffness [1/s^2], curvature per
+        modal coordinate [1/m], QR factor and the two mover gains.
+    b_m : ndarray, shape (n, 2)
+    projection : ndarray, shape (n, n_modes)
+        Row mapping the elastic coordinates q_e to q_m.
+    """
+
+    sums: np.ndarray
+    f_hz: np.ndarray
+    d_m: np.ndarray
+    k_m: np.ndarray
+    c_m: np.ndarray
+    r: np.ndarray
+    Q11: np.ndarray
+    Q21: np.ndarray
+    b_m: np.ndarray
+    projection: np.ndarray
+
+    def at(self, name: str, s_sum: float) -> float:
+        """Linear interpolation of one attribute at s1 + s2 [m]."""
+        return float(np.interp(s_sum, self.sums, getattr(self, name)))
+
+
+def first_mode(pm: PlanarModel, sums: np.ndarray) -> FirstMode:
+    """Design model of the curvature controller over s1 + s2 (movers placed
+    symmetrically; the shape depends on the sum only).
+
+    The loop constraint eliminates (alpha1, alpha2); with s prescribed the elastic
+    equations at rest are M_e q'' + D_e q' + K_e q = B_e a. Cholesky of M_e, modal
+    transformation of the undamped system, the diagonal of the transformed damping
+    (decoupling approximation), first mode kept; its sign makes c_m > 0 and the QR
+    sign r > 0.
+    """
+    from ..models import kinematics
+
+    sums = np.atleast_1d(np.asarray(sums, dtype=float))
+    pose = kinematics.forward(pm.params, sums / 2, sums / 2, check=False)
+    n, k = pm.n, N_RIGID
+    z = np.zeros((sums.size, pm.nz))
+    z[:, 0], z[:, 1] = sums / 2, sums / 2
+    z[:, 2], z[:, 3] = pose.alpha1, pose.alpha2
+    M, _ = pm.mass_and_forces(z, np.zeros_like(z))
+    _, C, _ = pm.loop(z, np.zeros_like(z))
+    out = {key: [] for key in ("f", "d", "kk", "c", "r", "Q11", "Q21", "b", "proj")}
+    for j in range(sums.size):
+        Cd_inv = np.linalg.inv(C[j][:, 2:4])
+        Tq = np.zeros((pm.nz, n))
+        Tq[2:4] = -Cd_inv @ C[j][:, k:]
+        Tq[k:] = np.eye(n)
+        Ts = np.zeros((pm.nz, 2))
+        Ts[:2] = np.eye(2)
+        Ts[2:4] = -Cd_inv @ C[j][:, :2]
+        Me = Tq.T @ M[j] @ Tq
+        Be = -Tq.T @ M[j] @ Ts
+        L = np.linalg.cholesky(Me)
+        Li = np.linalg.inv(L)
+        w2, Phi = np.linalg.eigh(Li @ pm.Kqq @ Li.T)
+        V = Li.T @ Phi  # q = V eta (mass-normalised modes)
+        v = V[:, 0]
+        c = pm.gauge @ v
+        if c < 0:
+            v, c = -v, -c
+        b = v @ Be
+        out["f"].append(np.sqrt(w2[0]) / (2 * np.pi))
+        out["d"].append(v @ pm.Dqq @ v)
+        out["kk"].append(w2[0])
+        out["c"].append(c)
+        rb = np.linalg.norm(b)
+        out["r"].append(rb)
+        out["Q11"].append(b[0] / rb)
+        out["Q21"].append(b[1] / rb)
+        out["b"].append(b)
+        out["proj"].append(v @ Me)  # eta = v^T M_e q
+    a = {key: np.array(val) for key, val in out.items()}
+    return FirstMode(sums, a["f"], a["d"], a["kk"], a["c"], a["r"], a["Q11"], a["Q21"],
+                     a["b"], a["proj"])

@@ -107,6 +107,15 @@ class Model:
         i1, i2 = self.mover_indices
         return (np.array([-q[i1], q[i2]]), np.array([-qt[i1], qt[i2]]))
 
+    def current_curvature(self) -> float:
+        """Gauge curvature of the current state [1/m] (0 for a rigid link)."""
+        if self.reduced is None:
+            return 0.0
+        if not hasattr(self, "_modal_idx"):
+            self._modal_idx = np.asarray(self.mbs.systemData.GetNodeLTGODE2(self.modal_node))
+        q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self._modal_idx]
+        return float(q @ self.reduced.gauge_row)
+
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
         """Gauge curvature [1/m] from modal coordinates (..., n_modes)."""
         if self.reduced is None:

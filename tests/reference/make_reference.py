@@ -85,7 +85,17 @@ def closed_loop_case1():
              e_max=run.metrics["e_max"])
 
 
-GENERATORS = {"closed_loop": closed_loop_case1, "elastic_line": elastic_line, "model_frequencies": model_frequencies, "example_motion": example_motion,
+def curvature_p_load():
+    """P curvature control, case 1, line-0.5 with the 0.4 kg load (10 ms samples)."""
+    from lambda_exu.controllers.closed_loop import simulate
+
+    run = simulate(1, "line-0.5", load=0.4, curvature="p")
+    k = slice(None, None, 10)
+    np.savez(HERE / "curvature_p_load_line_0p5.npz", t=run.t[k], E=run.result.E[k],
+             kappa=run.result.kappa[k])
+
+
+GENERATORS = {"curvature": curvature_p_load, "closed_loop": closed_loop_case1, "elastic_line": elastic_line, "model_frequencies": model_frequencies, "example_motion": example_motion,
               "rigid_replay": rigid_replay}
 
 if __name__ == "__main__":

@@ -1,0 +1,212 @@
+"""Curvature control of the long link (section 4 of the paper).
+
+Design (eqs. 4-10): the first elastic mode with the movers as position actuators,
+scheduled over s1 + s2 (:func:`~lambda_exu.inversion.planar.first_mode`);
+
+- P:   u_cc = Pcc (kappa_ff' - kappa')                     (eq. 8)
+- LQR: u_cc = -k_lqr(s1 + s2) . (q~_m, q~_m'), q~_m = (kappa_ff - kappa) / c_m,
+       on x' = [[0, 1], [-k_m, -d_m]] x + [0, -r]^T u_cc    (eq. 10)
+
+and the mover accelerations a_cc = (Q11, Q21) u_cc (eq. 5). Online, at the controller
+rate: band-passed gauge curvature (the feedforward curvature through the same filter),
+its rate by differences, u_cc, then the high-pass + double integration
+s_cc'' + 2 w s_cc' + w^2 s_cc = a_cc (drift-free position and velocity corrections)
+added to the drive references; a correction that would push a mover past its stroke
+is clipped and counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import control
+import numpy as np
+
+from ..inversion.feedforward import Feedforward
+from ..inversion.planar import FirstMode, PlanarModel, first_mode
+from ..models.linear import feasible_sum_range
+from ..models.parameters import ManipulatorParameters
+from ..models.sensors import StrainGaugeBridge
+
+#: number of design points over s1 + s2 (paper: 101)
+N_SCHEDULE = 101
+#: band-pass of the gauge signal [Hz] (light, the curvature is tracked)
+BAND = (0.1, 50.0)
+#: corner of the high-pass on the corrective accelerations [Hz]
+HIGH_PASS = 0.5
+#: distance from the stroke end below which a correction is clipped [m]
+STROKE_MARGIN = 1e-3
+
+
+@dataclass(frozen=True)
+class CurvatureSchedule:
+    """First-mode design data and LQR gains over s1 + s2."""
+
+    mode: FirstMode
+    k_lqr: np.ndarray  # (n, 2)
+    R: float
+    x_max: tuple[float, float]
+
+    def as_table(self) -> dict:
+        m = self.mode
+        return {"s_sum": m.sums.tolist(), "f1_hz": m.f_hz.tolist(), "d_m": m.d_m.tolist(),
+                "k_m": m.k_m.tolist(), "c_m": m.c_m.tolist(), "r": m.r.tolist(),
+                "Q11": m.Q11.tolist(), "Q21": m.Q21.tolist(),
+                "k_lqr": self.k_lqr.tolist(), "R": self.R, "x_max": list(self.x_max)}
+
+
+def _lqr_gains(mode: FirstMode, Q: np.ndarray, R: float) -> np.ndarray:
+    k = []
+    for j in range(mode.sums.size):
+        A = np.array([[0.0, 1.0], [-mode.k_m[j], -mode.d_m[j]]])
+        B = np.array([[0.0], [-mode.r[j]]])
+        K, _, _ = control.lqr(A, B, Q, np.array([[R]]))
+        k.append(np.asarray(K).ravel())
+    return np.array(k)
+
+
+def p_closed_loop_damping(mode: FirstMode, Pcc: float) -> tuple[np.ndarray, np.ndarray]:
+    """Damping ratios of the first mode without and with the P controller (eq. 9)."""
+    w = np.sqrt(mode.k_m)
+    return mode.d_m / (2 * w), (mode.d_m + mode.r * Pcc * mode.c_m) / (2 * w)
+
+
+@lru_cache(maxsize=8)
+def curvature_schedule(params: ManipulatorParameters, Pcc: float = 1.0,
+                       aggressiveness: float = 1.0,
+                       x_max: tuple[float, float] = (2e-3, 0.1)) -> CurvatureSchedule:
+    """Design model at ``N_SCHEDULE`` values of s1 + s2 and the LQR gains.
+
+    Parameters
+    ----------
+    Pcc : float
+        P gain the LQR is matched to [m^2/s].
+    aggressiveness : float
+        1: LQR velocity gain equal to the P controller's Pcc c_m at the nominal pose,
+        so the mover corrections are alike; > 1 scales that gain up (the paper's more
+        aggressive LQR for the ellipse).
+    x_max : (float, float)
+        Largest expected |q~_m| and |q~_m'| for Bryson's weights Q = diag(1/x_max^2).
+    """
+    lo, hi = feasible_sum_range(params)
+    mode = first_mode(PlanarModel.from_params(params), np.linspace(lo, hi, N_SCHEDULE))
+    Q = np.diag([1.0 / x_max[0] ** 2, 1.0 / x_max[1] ** 2])
+    from ..models import kinematics
+
+    pose = kinematics.inverse(params, params.long_link.damping_pose)
+    s_n = float(pose.s1 + pose.s2)
+    target = aggressiveness * Pcc * mode.at("c_m", s_n)
+    nominal = first_mode(PlanarModel.from_params(params), np.array([s_n]))
+
+    def k_vel(logR):
+        return abs(_lqr_gains(nominal, Q, 10.0**logR)[0, 1])
+    lo_r, hi_r = -8.0, 8.0  # |k2| falls monotonically with R: bisection in log10 R
+    for _ in range(60):
+        mid = 0.5 * (lo_r + hi_r)
+        lo_r, hi_r = (mid, hi_r) if k_vel(mid) > target else (lo_r, mid)
+    R = 10.0 ** (0.5 * (lo_r + hi_r))
+    return CurvatureSchedule(mode, _lqr_gains(mode, Q, R), R, x_max)
+
+
+class _FirstOrder:
+    """Discrete first-order low- or high-pass (bilinear transform)."""
+
+    def __init__(self, f_c: float, h: float, kind: str) -> None:
+        k = math.tan(math.pi * f_c * h)
+        if kind == "low":
+            self.b0 = self.b1 = k / (1 + k)
+        else:
+            self.b0, self.b1 = 1 / (1 + k), -1 / (1 + k)
+        self.a1 = (k - 1) / (k + 1)
+        self.x = self.y = 0.0
+
+    def __call__(self, x: float) -> float:
+        y = self.b0 * x + self.b1 * self.x - self.a1 * self.y
+        self.x, self.y = x, y
+        return y
+
+
+class _BandRate:
+    """Band-pass (high-pass then low-pass) and the rate of the filtered signal."""
+
+    def __init__(self, h: float) -> None:
+        self.hp = _FirstOrder(BAND[0], h, "high")
+        self.lp = _FirstOrder(BAND[1], h, "low")
+        self.h = h
+        self.prev = 0.0
+
+    def __call__(self, x: float) -> tuple[float, float]:
+        y = self.lp(self.hp(x))
+        rate = (y - self.prev) / self.h
+        self.prev = y
+        return y, rate
+
+
+class CurvatureController:
+    """Online curvature controller for both movers (one call per controller sample).
+
+    Parameters
+    ----------
+    kind : {"p", "lqr"}
+    ff : Feedforward
+        Supplies kappa_ff (zero for a rigid feedforward).
+    bridge : StrainGaugeBridge
+        Measurement chain (calibrated here).
+    """
+
+    def __init__(self, params: ManipulatorParameters, kind: str, ff: Feedforward,
+                 bridge: StrainGaugeBridge, h: float, Pcc: float = 1.0,
+                 aggressiveness: float = 1.0) -> None:
+        if kind not in ("p", "lqr"):
+            raise ValueError(f"curvature = {kind!r}; allowed: 'off', 'p', 'lqr'")
+        if not (math.isfinite(Pcc) and Pcc >= 0):
+            raise ValueError(f"Pcc = {Pcc!r} m^2/s must be finite and >= 0")
+        self.kind = kind
+        self.Pcc = Pcc
+        self.schedule = curvature_schedule(params, Pcc, aggressiveness)
+        m = self.schedule.mode
+        self._sums = m.sums
+        self._tables = (m.c_m, m.Q11, m.Q21, self.schedule.k_lqr[:, 0],
+                        self.schedule.k_lqr[:, 1])
+        self.h = h
+        self.bridge = bridge
+        bridge.calibrate()
+        self.kappa_ff = (np.zeros(ff.t.size) if ff.kappa is None else ff.kappa).tolist()
+        self.meas = _BandRate(h)
+        self.ref = _BandRate(h)
+        w = 2 * math.pi * HIGH_PASS
+        self.w2, self.two_w = w * w, 2 * w
+        self.s = [0.0, 0.0]
+        self.v = [0.0, 0.0]
+        self.a = [0.0, 0.0]
+        self.stroke = params.rails.stroke - STROKE_MARGIN
+        self.clipped = [0, 0]
+        self.log: list[tuple[float, float, float, float]] = []
+
+    def update(self, j: int, kappa: float, s_ff: tuple[float, float], s_sum: float
+               ) -> tuple[float, float]:
+        """Corrections (s_cc1, s_cc2) [m] for sample ``j`` of the feedforward."""
+        k_m, kd_m = self.meas(self.bridge.measure(kappa))
+        k_r, kd_r = self.ref(self.kappa_ff[j])
+        c_m, q11, q21, k1, k2 = (float(np.interp(s_sum, self._sums, tab))
+                                 for tab in self._tables)
+        if self.kind == "p":
+            u = self.Pcc * (kd_r - kd_m)
+        else:
+            u = -(k1 * (k_r - k_m) + k2 * (kd_r - kd_m)) / c_m
+        h = self.h
+        for i, q in enumerate((q11, q21)):
+            # s'' + 2 w s' + w^2 s = a_cc: high-pass and double integration in one,
+            # semi-implicit Euler (stable for w h << 1)
+            self.a[i] = q * u - self.two_w * self.v[i] - self.w2 * self.s[i]
+            self.v[i] += h * self.a[i]
+            s_new = self.s[i] + h * self.v[i]
+            if abs(s_ff[i] + s_new) > self.stroke:
+                s_new = math.copysign(self.stroke, s_ff[i] + s_new) - s_ff[i]
+                self.v[i] = self.a[i] = 0.0
+                self.clipped[i] += 1
+            self.s[i] = s_new
+        self.log.append((k_m, u, self.s[0], self.s[1]))
+        return self.s[0], self.s[1]

@@ -1,0 +1,112 @@
+"""Curvature control (issue 7)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lambda_exu.cli import main
+from lambda_exu.controllers.closed_loop import simulate
+from lambda_exu.controllers.curvature import (STROKE_MARGIN, CurvatureController,
+                                              curvature_schedule, p_closed_loop_damping)
+from lambda_exu.inversion.rigid import rigid_feedforward
+from lambda_exu.models.sensors import StrainGaugeBridge
+from lambda_exu.models.kinematics import toggle_sum
+from lambda_exu.models.linear import locked_frequencies
+
+REF = Path(__file__).parent / "reference"
+
+
+@pytest.fixture(scope="module")
+def schedule(params):
+    return curvature_schedule(params)
+
+
+def test_decoupled_frequency_matches_full_linearisation(params, schedule):
+    m = schedule.mode
+    assert m.sums.size == 101
+    for k in (0, 25, 50, 75, 100):
+        s = m.sums[k]
+        f_full = locked_frequencies(params, s / 2, s / 2, n=1)[0]  # Exudyn, movers locked
+        assert m.f_hz[k] == pytest.approx(f_full, rel=0.01)  # issue 7: within 1 %
+
+
+def test_q21_changes_sign_at_the_toggle(params, schedule):
+    m = schedule.mode
+    crossings = m.sums[:-1][np.diff(np.sign(m.Q21)) != 0]
+    assert crossings.size == 1
+    # mover 2 has no first-order influence on J (and so on the link) at the toggle
+    assert abs(crossings[0] - toggle_sum(params)) < 0.03
+    np.testing.assert_allclose(m.Q11**2 + m.Q21**2, 1.0, rtol=1e-12)  # QR: unit column
+    assert np.all(m.r > 0) and np.all(m.c_m > 0) and np.all(m.d_m > 0)
+
+
+def test_p_control_raises_damping_tenfold(schedule):
+    m = schedule.mode
+    along = (m.sums >= -0.06) & (m.sums <= 0.15)  # s1 + s2 of the reference trajectories
+    zeta0, zeta = p_closed_loop_damping(m, 1.0)
+    assert np.all(zeta[along] >= 10 * zeta0[along])
+    # near critical at the stretched end of the stroke (large r)
+    assert zeta[0] > 0.7
+
+
+def test_lqr_gains_negative_and_scheduled(schedule):
+    k = schedule.k_lqr
+    assert np.all(k < 0)  # as in the paper
+    assert np.ptp(k[:, 0]) > 0.1 * np.abs(k[:, 0]).max()  # really scheduled
+
+
+@pytest.fixture(scope="module")
+def loaded(params):
+    return {cc: simulate(1, "line-0.5", load=0.4, curvature=cc, params=params)
+            for cc in ("off", "p", "lqr")}
+
+
+def test_curvature_control_cuts_residual_vibration(loaded):
+    off = loaded["off"].metrics
+    for cc in ("p", "lqr"):
+        m = loaded[cc].metrics
+        assert m["curvature_settling_time"] < 0.3 * off["curvature_settling_time"]
+        assert m["kappa_max"] < 0.7 * off["kappa_max"]
+        late = loaded[cc].t > 2.5
+        assert loaded[cc].e[late].max() < loaded["off"].e[late].max()
+        assert m["clipped_corrections"] == [0, 0]
+
+
+def test_corrections_clipped_at_the_stroke(params):
+    """Mover 1 parked 1.5 mm from its stroke end, a curvature rate error pushing it
+    out: the correction stops at the margin and is counted."""
+    ff = rigid_feedforward(params, "line-2")
+    ctrl = CurvatureController(params, "p", ff, StrainGaugeBridge(params.gauge), 1e-3,
+                               Pcc=5.0)
+    s_ff = (params.rails.stroke - 1.5e-3, 0.0)
+    direction = np.sign(ctrl.schedule.mode.at("Q11", 0.0))
+    for j in range(400):
+        kappa = -direction * 0.05 * j * 1e-3  # a steady curvature rate, sign chosen
+        s1, _ = ctrl.update(j, kappa, s_ff, 0.0)  # so that mover 1 moves outwards
+        assert abs(s_ff[0] + s1) <= params.rails.stroke - STROKE_MARGIN + 1e-15
+    assert ctrl.clipped[0] > 0
+
+
+def test_reference_p_control_with_load(loaded):
+    ref = np.load(REF / "curvature_p_load_line_0p5.npz")
+    run = loaded["p"]
+    np.testing.assert_allclose(run.t[::10], ref["t"], atol=1e-12)
+    # seeded gauge noise: deterministic; 0.1 um / 1e-6 1/m for solver round-off
+    np.testing.assert_allclose(run.result.E[::10], ref["E"], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(run.result.kappa[::10], ref["kappa"], rtol=0, atol=1e-6)
+
+
+def test_bad_curvature_settings(params):
+    with pytest.raises(ValueError, match="curvature = 'pid'"):
+        simulate(1, "line-2", curvature="pid", params=params)
+    with pytest.raises(ValueError, match="Pcc = -1"):
+        simulate(1, "line-2", curvature="p", Pcc=-1.0, params=params)
+
+
+def test_cli_schedule(tmp_path, capsys):
+    png = tmp_path / "fig8.png"
+    assert main(["schedule", "--json", "--plot", str(png)]) == 0
+    table = json.loads(capsys.readouterr().out)
+    assert len(table["s_sum"]) == 101 and len(table["k_lqr"]) == 101
+    assert png.stat().st_size > 1000
