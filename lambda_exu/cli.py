@@ -149,6 +149,15 @@ def _cmd_schedule(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .experiments.sweep import run_sweep
+
+    summary = run_sweep(args.spec, backend=args.backend, workers=args.workers,
+                        scheduler=args.scheduler, progress=not args.quiet)
+    print(summary)
+    return 1 if summary.failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
     p.add_argument("--params", help="JSON file with parameter overrides")
@@ -210,6 +219,15 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--plot", default=None, help="plot Q11, Q21 over s1+s2 (Fig. 8)")
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=_cmd_schedule)
+
+    sw = sub.add_parser("sweep", help="run or resume a parameter sweep from a TOML spec")
+    sw.add_argument("spec", help="sweep spec (TOML)")
+    sw.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
+    sw.add_argument("--workers", type=int, default=None)
+    sw.add_argument("--scheduler", default=None,
+                    help="Dask scheduler address (default: a LocalCluster)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=_cmd_sweep)
     return p
 
 
