@@ -20,9 +20,14 @@ def _cmd_demo(args) -> int:
     from .experiments.demo import run_demo
 
     summary = run_demo(args.out, _params(args))
-    print(json.dumps(summary, indent=2) if args.json else
-          f"demo written to {args.out}/ (max gauge curvature "
-          f"{summary['kappa_max']:.3g} 1/m)")
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print("line-0.5, closed loop with drive control (ideal measurement):")
+        for r in summary["rows"]:
+            print(f"  case {r['case']} ({r['feedforward']} feedforward): e_rms "
+                  f"{r['e_rms_mm']:.3f} mm, e_max {r['e_max_mm']:.3f} mm")
+        print(f"results under {args.out}/")
     return 0
 
 
@@ -158,6 +163,15 @@ def _cmd_sweep(args) -> int:
     return 1 if summary.failed else 0
 
 
+def _cmd_reproduce(args) -> int:
+    from .experiments.paper import reproduce
+
+    out = reproduce(args.out, quick=args.quick, params=_params(args))
+    print(f"report {out['report']}; {len(out['figures'])} figures, {len(out['tables'])} "
+          f"tables under {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
     p.add_argument("--params", help="JSON file with parameter overrides")
@@ -228,6 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Dask scheduler address (default: a LocalCluster)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=_cmd_sweep)
+
+    rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
+    rp.add_argument("--out", default="results/paper")
+    rp.add_argument("--quick", action="store_true", help="one seed instead of three")
+    rp.set_defaults(func=_cmd_reproduce)
     return p
 
 

@@ -119,3 +119,89 @@ def plot_schedule(mode, toggle: float, path: str | Path) -> Path:
     ax.legend()
     ax.grid(True, alpha=0.3)
     return _save(fig, path)
+
+
+def plot_paths(runs: dict, title: str, path: str | Path) -> Path:
+    """Desired and simulated E paths of several runs (Figs. 3 and 9)."""
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    first = next(iter(runs.values()))
+    ax.plot(first.E_desired[:, 0], first.E_desired[:, 1], "k--", lw=1, label="desired")
+    for label, run in runs.items():
+        ax.plot(run.result.E[:, 0], run.result.E[:, 1], label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.axis("equal")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_bars(rows: list[dict], key: str, path: str | Path, title: str) -> Path:
+    """e_rms and e_max bars per trajectory and ``key`` (Figs. 4 and 5)."""
+    trajs = list(dict.fromkeys(r["trajectory"] for r in rows))
+    groups = list(dict.fromkeys(r[key] for r in rows))
+    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
+    w = 0.8 / len(groups)
+    for ax, metric in zip(axs, ("e_rms", "e_max")):
+        for g_i, g in enumerate(groups):
+            vals = [next(r for r in rows if r["trajectory"] == t and r[key] == g)
+                    for t in trajs]
+            ax.bar(np.arange(len(trajs)) + g_i * w, [v[metric] * 1e3 for v in vals], w,
+                   yerr=[v.get(metric + "_std", 0.0) * 1e3 for v in vals],
+                   label=f"{key} {g}")
+        ax.set_xticks(np.arange(len(trajs)) + w * (len(groups) - 1) / 2, trajs)
+        ax.set_ylabel(f"{metric} [mm]")
+        ax.set_yscale("log")
+        ax.grid(True, axis="y", alpha=0.3)
+    axs[0].legend()
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_mover_bars(rows: list[dict], path: str | Path) -> Path:
+    """Mover rms errors, cases 1-3 (Fig. 6)."""
+    trajs = list(dict.fromkeys(r["trajectory"] for r in rows))
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    w = 0.8 / (2 * len(cases))
+    for c_i, c in enumerate(cases):
+        for m in (1, 2):
+            vals = [next(r for r in rows if r["trajectory"] == t and r["case"] == c)
+                    [f"mover{m}_e_rms"] * 1e6 for t in trajs]
+            ax.bar(np.arange(len(trajs)) + (2 * c_i + m - 1) * w, vals, w,
+                   label=f"case {c}, mover {m}")
+    ax.set_xticks(np.arange(len(trajs)) + w * (2 * len(cases) - 1) / 2, trajs)
+    ax.set_ylabel("mover e_rms [um]")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.grid(True, axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_curvature_runs(runs: dict, path: str | Path) -> Path:
+    """Curvature, E y error and mover corrections without / with curvature control
+    (Fig. 10)."""
+    fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for label, run in runs.items():
+        axs[0].plot(run.t, run.result.kappa, label=label)
+        axs[1].plot(run.t, (run.result.E[:, 1] - run.E_desired[:, 1]) * 1e3, label=label)
+        if run.s_cc is not None and np.any(run.s_cc):
+            axs[2].plot(run.t, run.s_cc[:, 0] * 1e3, label=f"{label}, mover 1")
+            axs[2].plot(run.t, run.s_cc[:, 1] * 1e3, "--", label=f"{label}, mover 2")
+    axs[0].set_ylabel("kappa [1/m]")
+    axs[1].set_ylabel("E_y error [mm]")
+    axs[2].set_ylabel("s_cc [mm]")
+    axs[2].set_xlabel("t [s]")
+    for ax in axs:
+        ax.legend(fontsize=8)
+        ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_curvature_bars(rows: list[dict], path: str | Path) -> Path:
+    """e_rms / e_max without, with P and with LQR curvature control (Fig. 11)."""
+    labelled = [dict(r, trajectory=f"{r['trajectory']}" + (f" +{r['load']:g} kg"
+                                                             if r["load"] else ""))
+                for r in rows]
+    return plot_bars(labelled, "curvature", path, "Fig. 11: curvature control")

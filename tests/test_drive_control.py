@@ -10,8 +10,7 @@ import pytest
 from lambda_exu.cli import main
 from lambda_exu.controllers.cascade import CascadeGains
 from lambda_exu.controllers.cases import CASES, ControlCase, get_case
-from lambda_exu.controllers.closed_loop import (CascadePair, ControlError, Run,
-                                                cached_feedforward, simulate)
+from lambda_exu.controllers.closed_loop import (CascadePair, ControlError, simulate)
 from lambda_exu.controllers.scheduling import gain_schedule, velocity_loop_poles
 from lambda_exu.inversion import trajectories as tr
 from lambda_exu.inversion.feedforward import Feedforward

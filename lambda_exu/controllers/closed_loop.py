@@ -221,12 +221,15 @@ class CascadePair:
 def camera_error(params: ManipulatorParameters, traj: Trajectory, res: SimulationResult,
                  E_desired: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """|E_camera - E_desired| on the result's time grid, as the paper measures it: a
-    reference calibration on the reference line's end points, then the run's video."""
+    reference calibration on the reference line's end points, then the run's video,
+    synchronised where E has moved 2 mm in the video and in the simulation (section
+    2.2; against the desired path instead, a sluggish loop that starts late would be
+    shifted by its whole lag)."""
     cam = params.camera
     fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
     cal = calibrate_camera(cam, REFERENCE_LINE, rng)
     meas = camera_measurement(cam, fps, res.t, res.marker1, res.marker2, cal,
-                              traj.position(0.0), res.t, E_desired, traj.window[0], rng,
+                              traj.position(0.0), res.t, res.E, traj.window[0], rng,
                               clock_offset=float(rng.uniform(0.0, 1.0 / fps)))
     inside = (res.t >= meas.t_frames[0] - meas.offset) & \
         (res.t <= meas.t_frames[-1] - meas.offset)

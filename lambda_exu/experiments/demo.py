@@ -1,17 +1,15 @@
-"""The headline demonstration: a smooth prescribed mover motion of the flexible model."""
+"""The headline demonstration, and the example mover motion used by the model checks."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
-import numpy as np
 
 from ..inversion.trajectories import rest_to_rest
 from ..models import kinematics
-from ..models.assembly import build_model
 from ..models.parameters import ManipulatorParameters
-from ..models.simulation import SimulationResult, simulate
 from .. import plotting as plots
 
 
@@ -28,21 +26,38 @@ def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,
     return s0, motion
 
 
-def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | None = None,
-             t_end: float = 2.0) -> dict:
-    """Simulate the example motion and write ``demo.npz``, ``demo.png`` and
-    ``demo.json`` (summary) under ``out_dir``."""
+def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | None = None
+             ) -> dict:
+    """The headline experiment: line-0.5 with elastic (case 1) and rigid (case 4)
+    feedforward, closed loop with drive control.
+
+    Writes ``demo_case1/`` and ``demo_case4/`` (npz, json, PNGs), ``demo_paths.png``
+    and ``demo_table.csv`` / ``demo.json`` under ``out_dir`` and returns the summary.
+    """
+    from ..controllers.closed_loop import simulate
+    from .cache import feedforward
+    from .paper import _write_csv
+
     params = ManipulatorParameters() if params is None else params
-    s0, motion = example_mover_motion(params)
-    model = build_model(params, s0=s0, motion=motion)
-    res: SimulationResult = simulate(model, t_end)
     out = Path(out_dir)
-    res.meta["experiment"] = "demo: prescribed mover-1 motion"
-    res.save(out / "demo.npz")
-    plots.plot_motion_response(res, out / "demo.png")
-    summary = {"t_end": t_end, "E_end": res.E[-1].tolist(),
-               "kappa_max": float(np.abs(res.kappa).max()),
-               "loop_closure_max": float(np.abs(res.J - res.J_short).max()),
-               "files": ["demo.npz", "demo.png"]}
-    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    runs = {}
+    for case, model in ((1, "elastic"), (4, "rigid")):
+        ff = feedforward(params, "line-0.5", model)
+        runs[case] = simulate(case, "line-0.5", params=params, feedforward=ff)
+        runs[case].save(out / f"demo_case{case}")
+    plots.plot_paths({"case 1 (elastic feedforward)": runs[1],
+                      "case 4 (rigid feedforward)": runs[4]}, "line-0.5",
+                     out / "demo_paths.png")
+    rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics["e_rms"] * 1e3,
+             "e_max_mm": r.metrics["e_max"] * 1e3,
+             "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,
+             "mover2_e_rms_um": r.metrics["mover_e_rms"][1] * 1e6}
+            for c, r in runs.items()]
+    _write_csv(out / "demo_table.csv", rows)
+    summary = {"trajectory": "line-0.5", "rows": rows,
+               "files": ["demo_paths.png", "demo_table.csv", "demo_case1/run.npz",
+                         "demo_case4/run.npz"]}
+    tmp = out / "demo.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2))
+    os.replace(tmp, out / "demo.json")
     return summary

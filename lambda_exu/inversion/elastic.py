@@ -280,7 +280,13 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
 
     mesh = np.linspace(ta, tb, int(np.ceil((tb - ta) / mesh_step)) + 1)
     clock = time.perf_counter()
-    sol = solve_bvp(dyn.rhs, bc, mesh, np.zeros((n2, mesh.size)), bc_jac=bc_jac, tol=tol, bc_tol=tol, max_nodes=max_nodes)
+    try:
+        sol = solve_bvp(dyn.rhs, bc, mesh, np.zeros((n2, mesh.size)), bc_jac=bc_jac,
+                        tol=tol, bc_tol=tol, max_nodes=max_nodes)
+    except InversionError as err:
+        raise InversionError(f"stable inversion of {traj.name!r} diverged: a Newton "
+                             f"iterate left the workspace ({err}); initial mesh "
+                             f"{mesh.size} nodes on [{ta:.4g}, {tb:.4g}] s") from None
     wall = time.perf_counter() - clock
     report = BVPReport(bool(sol.success), str(sol.message), int(sol.x.size),
                        int(sol.niter), float(np.max(sol.rms_residuals)),

@@ -159,7 +159,7 @@ class PlanarModel:
         M z'' = f + B u + C^T lambda (f: quadratic velocity, elastic and damping terms;
         u: mover forces along s1, s2 act on the first two coordinates)."""
         p = self.params
-        n, nz = self.n, self.nz
+        nz = self.nz
         q, qd = z[..., N_RIGID:], zd[..., N_RIGID:]
         th_d, a2, a2_d = zd[..., 2], z[..., 3], zd[..., 3]
         c, s = _rot(z[..., 2])

@@ -1,0 +1,232 @@
+"""Reproduce the paper's experiments in simulation (figures, tables, REPORT.md).
+
+Figure numbers follow the paper. Measured quantities use the camera emulation; each
+bar is the mean of the seeds (three by default) with the spread as error bars. Runs
+without curvature control are deterministic, so they are simulated once and measured
+with every seed; curvature control sees seeded gauge noise and is simulated per seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .. import plotting
+from ..controllers.closed_loop import Run, camera_error, error_metrics, simulate, \
+    tracking_window
+from ..controllers.curvature import curvature_schedule
+from ..inversion.replay import path_error
+from ..inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
+from ..models.assembly import build_model
+from ..models.kinematics import toggle_sum
+from ..models.parameters import ManipulatorParameters
+from ..models.simulation import simulate as integrate
+from ..storage import versions
+from .cache import feedforward
+from .scoring import DEFAULT_SEEDS
+
+CASES = (1, 2, 3, 4)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    tmp = path.with_suffix(".csv.tmp")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def _camera_scores(params, run: Run, seeds) -> dict:
+    traj = get_trajectory(run.meta["trajectory"])
+    window = tracking_window(traj)
+    vals = [error_metrics(run.t, camera_error(params, traj, run.result, run.E_desired,
+                                              np.random.default_rng(s)), window)
+            for s in seeds]
+    rms = np.array([v["rms"] for v in vals])
+    mx = np.array([v["max"] for v in vals])
+    return {"e_rms": rms.mean(), "e_rms_std": rms.std(), "e_max": mx.mean(),
+            "e_max_std": mx.std()}
+
+
+def replay_movers(params: ManipulatorParameters, run: Run) -> dict:
+    """rms and max of the E error when the closed-loop mover trajectories are
+    prescribed on the model (the paper's Fig. 5: what the mover accuracy alone gives)."""
+    s = run.result.s
+    t = run.t
+
+    def motion(tt):
+        return float(np.interp(tt, t, s[:, 0])), float(np.interp(tt, t, s[:, 1]))
+    model = build_model(params, s0=(float(s[0, 0]), float(s[0, 1])), motion=motion)
+    res = integrate(model, float(t[-1]), float(t[1] - t[0]))
+    window = tracking_window(get_trajectory(run.meta["trajectory"]))
+    return error_metrics(res.t, path_error(res, run.ff), window)
+
+
+def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
+              params: ManipulatorParameters | None = None, progress: bool = True) -> dict:
+    """Run all experiments and write figures (PNG), tables (CSV) and REPORT.md.
+
+    Parameters
+    ----------
+    quick : bool
+        One seed (instead of three); everything else is produced the same way.
+    """
+    params = ManipulatorParameters() if params is None else params
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = DEFAULT_SEEDS[:1] if quick else DEFAULT_SEEDS
+    ffs = {}
+    jobs = [(name, model) for name in TRAJECTORY_NAMES for model in ("elastic", "rigid")]
+    for name, model in tqdm(jobs, desc="feedforward", disable=not progress):
+        ffs[name, model] = feedforward(params, name, model)
+
+    runs: dict = {}
+    for name in tqdm(TRAJECTORY_NAMES, desc="Table 1 cases", disable=not progress):
+        for case in CASES:
+            ff = ffs[name, "rigid" if case == 4 else "elastic"]
+            runs[case, name] = simulate(case, name, params=params, feedforward=ff)
+    table1, fig5, fig6 = [], [], []
+    for (case, name), run in runs.items():
+        sc = _camera_scores(params, run, seeds)
+        table1.append({"trajectory": name, "case": case, **sc,
+                       "ideal_e_rms": run.metrics["e_rms"],
+                       "ideal_e_max": run.metrics["e_max"]})
+        rep = replay_movers(params, run)
+        fig5.append({"trajectory": name, "case": case, "e_rms": rep["rms"],
+                     "e_max": rep["max"]})
+        if case in (1, 2, 3):
+            me = run.metrics["mover_e_rms"]
+            fig6.append({"trajectory": name, "case": case, "mover1_e_rms": me[0],
+                         "mover2_e_rms": me[1]})
+    _write_csv(out / "table1_fig4.csv", table1)
+    _write_csv(out / "fig5_replayed_movers.csv", fig5)
+    _write_csv(out / "fig6_mover_errors.csv", fig6)
+
+    # curvature control: line-0.5 with and without load, ellipse with an aggressive LQR
+    cc_runs: dict = {}
+    cc_jobs = [("line-0.5", 0.4), ("line-0.5", 0.0), ("ellipse-2", 0.0)]
+    for name, load in tqdm(cc_jobs, desc="curvature control", disable=not progress):
+        for cc in ("off", "p", "lqr"):
+            aggr = 3.0 if name == "ellipse-2" and cc == "lqr" else 1.0
+            cc_runs[name, load, cc] = [
+                simulate(1, name, load=load, params=params,
+                         feedforward=ffs[name, "elastic"], curvature=cc,
+                         aggressiveness=aggr, measure="camera", seed=s) for s in seeds]
+    fig11 = []
+    for (name, load, cc), rs in cc_runs.items():
+        e_rms = np.array([r.metrics["e_rms"] for r in rs])
+        e_max = np.array([r.metrics["e_max"] for r in rs])
+        fig11.append({"trajectory": name, "load": load, "curvature": cc,
+                      "e_rms": e_rms.mean(), "e_rms_std": e_rms.std(),
+                      "e_max": e_max.mean(), "e_max_std": e_max.std(),
+                      "ideal_e_max": np.mean([r.metrics["ideal_e_max"] for r in rs]),
+                      "settling_time": rs[0].metrics["curvature_settling_time"],
+                      "kappa_max": rs[0].metrics["kappa_max"]})
+    _write_csv(out / "fig11_curvature_control.csv", fig11)
+
+    figs = [plotting.plot_paths({f"case {c}": runs[c, n] for c in (1, 4)}, n,
+                                out / f"fig3_{n}.png") for n in ("line-0.5", "ellipse-2")]
+    figs.append(plotting.plot_bars(table1, "case", out / "fig4_errors.png",
+                                   "Fig. 4: E tracking errors (camera)"))
+    figs.append(plotting.plot_bars(fig5, "case", out / "fig5_replayed_movers.png",
+                                   "Fig. 5: closed-loop mover motion replayed"))
+    figs.append(plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png"))
+    sched = curvature_schedule(params)
+    figs.append(plotting.plot_schedule(sched.mode, toggle_sum(params),
+                                       out / "fig8_Q11_Q21.png"))
+    loaded = {cc: cc_runs["line-0.5", 0.4, cc][0] for cc in ("off", "p", "lqr")}
+    figs.append(plotting.plot_paths(loaded, "line-0.5 + 0.4 kg", out / "fig9_load_path.png"))
+    figs.append(plotting.plot_curvature_runs(loaded, out / "fig10_load_curvature.png"))
+    figs.append(plotting.plot_curvature_bars(fig11, out / "fig11_curvature_control.png"))
+    report = write_report(out, table1, fig5, fig6, fig11, seeds, params)
+    return {"figures": [str(f) for f in figs], "report": str(report),
+            "tables": sorted(str(p) for p in out.glob("*.csv"))}
+
+
+def _get(rows, **kw):
+    for r in rows:
+        if all(r[k] == v for k, v in kw.items()):
+            return r
+    raise KeyError(kw)
+
+
+def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params) -> Path:
+    """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers."""
+    mm = 1e3
+    lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
+             "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
+             "video tracking) unless marked 'ideal'. All numbers in mm.", "",
+             "## Table 1 cases (Fig. 4)", "",
+             "| trajectory | case | e_rms | e_max | ideal e_rms | ideal e_max |",
+             "|---|---|---|---|---|---|"]
+    for r in table1:
+        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f} +- "
+                     f"{r['e_rms_std'] * mm:.3f} | {r['e_max'] * mm:.3f} | "
+                     f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
+    claims = []
+
+    def claim(text, ok, numbers):
+        claims.append(f"- **{'agrees' if ok else 'does not agree'}**: {text} ({numbers})")
+
+    for name in ("line-0.5", "ellipse-2"):
+        c1, c4 = _get(table1, trajectory=name, case=1), _get(table1, trajectory=name, case=4)
+        claim(f"elastic feedforward (case 1) beats rigid (case 4) on {name}",
+              c1["e_rms"] < c4["e_rms"], f"e_rms {c1['e_rms'] * mm:.3f} vs "
+              f"{c4['e_rms'] * mm:.3f}")
+        c3 = _get(table1, trajectory=name, case=3)
+        claim(f"even the badly tuned elastic case 3 beats the rigid case 4 on {name}",
+              c3["e_rms"] < c4["e_rms"], f"e_rms {c3['e_rms'] * mm:.3f} vs "
+              f"{c4['e_rms'] * mm:.3f}")
+    l05, l2 = _get(table1, trajectory="line-0.5", case=1), _get(table1, trajectory="line-2",
+                                                                 case=1)
+    claim("the slow line-2 has smaller errors than line-0.5", l2["e_rms"] < l05["e_rms"],
+          f"case 1 e_rms {l2['e_rms'] * mm:.3f} vs {l05['e_rms'] * mm:.3f}")
+    c4, c3 = _get(table1, trajectory="line-2", case=4), _get(table1, trajectory="line-2",
+                                                             case=3)
+    claim("on the slow line-2 the rigid case 4 beats the elastic case 3 and is close to "
+          "cases 1 and 2", c4["e_rms"] < c3["e_rms"],
+          f"e_rms case 4 {c4['e_rms'] * mm:.3f}, case 3 {c3['e_rms'] * mm:.3f}, case 1 "
+          f"{_get(table1, trajectory='line-2', case=1)['e_rms'] * mm:.3f}")
+    for name in TRAJECTORY_NAMES:
+        m1, m2 = _get(fig6, trajectory=name, case=1), _get(fig6, trajectory=name, case=2)
+        claim(f"friction compensation and gain scheduling improve the movers (case 1 vs "
+              f"2, {name})", m1["mover1_e_rms"] < m2["mover1_e_rms"] and
+              m1["mover2_e_rms"] < m2["mover2_e_rms"],
+              f"mover e_rms {m1['mover1_e_rms'] * 1e6:.1f}/{m1['mover2_e_rms'] * 1e6:.1f} "
+              f"vs {m2['mover1_e_rms'] * 1e6:.1f}/{m2['mover2_e_rms'] * 1e6:.1f} um")
+        r1, r2 = _get(fig5, trajectory=name, case=1), _get(fig5, trajectory=name, case=2)
+        claim(f"replaying the closed-loop mover motion, case 1 outperforms case 2 ({name}, "
+              "Fig. 5)", r1["e_rms"] < r2["e_rms"], f"e_rms {r1['e_rms'] * mm:.4f} vs "
+              f"{r2['e_rms'] * mm:.4f}")
+    off = _get(fig11, trajectory="line-0.5", load=0.4, curvature="off")
+    for cc in ("p", "lqr"):
+        r = _get(fig11, trajectory="line-0.5", load=0.4, curvature=cc)
+        claim(f"with the 0.4 kg load, {cc.upper()} curvature control reduces e_max",
+              r["e_max"] < off["e_max"], f"{r['e_max'] * mm:.2f} vs {off['e_max'] * mm:.2f}")
+        claim(f"with the 0.4 kg load, {cc.upper()} curvature control shortens the residual "
+              "vibration", r["settling_time"] < off["settling_time"],
+              f"settling {r['settling_time']:.2f} s vs {off['settling_time']:.2f} s")
+    lines += ["", "## Claims of sections 3.2 and 4.2", ""] + claims + [
+        "", "## Where and why the simulation differs", "",
+        "- The simulation has no modelling error between feedforward and plant, so the "
+        "elastic cases are limited by the drives and the camera, not by model "
+        "inaccuracies as in the paper's measurements (section 3.2).",
+        "- Curvature control damps the residual vibration by orders of magnitude, but "
+        "its position corrections move E: with the 0.4 kg load on the fast line the "
+        "largest E error grows rather than shrinks in this model. The paper's rig "
+        "shows the opposite; the curvature controller's objective is the curvature, "
+        "not E, and the result depends on filters and gains the paper does not print.",
+        "- Camera quantisation (0.33 mm/pixel, whole-pixel centroids) dominates the "
+        "measured errors of the well-tuned elastic cases.", ""]
+    path = out / "REPORT.md"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+    return path
