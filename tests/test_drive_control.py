@@ -150,3 +150,7 @@ def test_run_save_and_cli(tmp_path, capsys, runs):
     assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
     assert set(m) >= {"e_rms", "e_max", "mover_e_rms", "mover_e_max", "peak_current"}
+    assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--measure",
+                 "camera", "--seeds", "2", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["measure"] == "camera" and m["score"]["n"] == 2

@@ -144,6 +144,17 @@ def test_rest_at_both_ends_and_preactuation(feedforwards, name):
     assert np.abs(ff.v[after]).max() > visible
 
 
+def test_first_mode_coordinate(params, planar, feedforwards):
+    from lambda_exu.inversion.planar import first_mode
+
+    ff = feedforwards["line-0.5"][0]
+    k = int(np.argmax(np.abs(ff.q_m)))
+    fm = first_mode(planar, np.array([ff.s[k].sum()]))
+    assert ff.q_m[k] == pytest.approx(fm.projection[0] @ ff.q_e[k], rel=1e-6)
+    # the first mode carries most of the gauge curvature on this trajectory
+    assert np.abs(fm.c_m[0] * ff.q_m[k] - ff.kappa[k]) < 0.2 * abs(ff.kappa[k])
+
+
 def test_elastic_differs_from_rigid(feedforwards):
     ff, rigid = feedforwards["line-0.5"]
     s_r = np.column_stack([np.interp(ff.t, rigid.t, rigid.s[:, k]) for k in range(2)])

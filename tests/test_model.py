@@ -97,6 +97,17 @@ def test_reference_example_motion(example_run):
     np.testing.assert_allclose(res.kappa[::10], ref["kappa"], rtol=0, atol=1e-7)
 
 
+def test_example_script_runs(tmp_path):
+    import subprocess
+    import sys
+
+    script = Path(__file__).parents[1] / "examples" / "simulate_mover_motion.py"
+    r = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "results" / "example_motion.png").stat().st_size > 1000
+
+
 def test_result_save_load_round_trip(tmp_path, example_run):
     path = example_run.save(tmp_path / "run.npz")
     back = SimulationResult.load(path)

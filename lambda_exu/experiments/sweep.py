@@ -299,7 +299,10 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        ctx = multiprocessing.get_context("spawn")
+        # fork (where there is one) hands the workers the warm caches (reduced link,
+        # feedforwards); spawn would rebuild them in every worker
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        ctx = multiprocessing.get_context(method)
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
             futs = {pool.submit(_execute, s): (k, s) for k, s in todo}
             for fut in as_completed(futs):

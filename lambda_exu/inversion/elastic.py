@@ -27,7 +27,7 @@ from scipy.integrate import solve_bvp
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
 from .feedforward import Feedforward
-from .planar import N_RIGID, PlanarModel
+from .planar import N_RIGID, PlanarModel, first_mode
 from .rigid import check_current, rigid_feedforward
 from .trajectories import Trajectory, check_workspace, get_trajectory
 
@@ -316,10 +316,16 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
     i = F / params.drive.force_constant
     check_current(params, i, t, f"elastic feedforward of {traj.name!r}")
     q, qd = y[:, :pm.n], y[:, pm.n:]
+    # first-mode coordinate of the curvature controller's design model, at each pose
+    s_sum = s[:, 0] + s[:, 1]
+    grid = np.linspace(s_sum.min() - 1e-6, s_sum.max() + 1e-6, 21)
+    proj = first_mode(pm, grid).projection
+    q_m = np.einsum("ij,ij->i", np.column_stack(
+        [np.interp(s_sum, grid, proj[:, k]) for k in range(pm.n)]), q)
     return Feedforward(
         t=t, s=s, v=v, a=a, F=F, i=i, alpha=out["z"][:, 2:4], E=out["r"], model="elastic",
         trajectory=traj.name, q_e=q, q_e_t=qd, lam=out["lam"], kappa=pm.curvature(q),
-        kappa_t=pm.curvature(qd),
+        kappa_t=pm.curvature(qd), q_m=q_m,
         meta={"dt": dt, "friction": friction, "window": [t0, t1], "interval": [ta, tb],
               "bvp": report.as_dict(),
               "zero_dynamics_start": [complex(x).__repr__() for x in zd_a.eigenvalues],

@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..models.assembly import stiffness_damping
 from ..models.fe import rigid_fields
@@ -70,6 +71,7 @@ class PlanarModel:
     gauge: np.ndarray
 
     @classmethod
+    @threadpool_limits.wrap(limits=1)  # reproducible round-off, see build_model
     def from_params(cls, params: ManipulatorParameters, reduced: ReducedLink | None = None,
                     damping: float | None = None) -> "PlanarModel":
         """Invariants of the reduced link used by :func:`build_model` for ``params``."""

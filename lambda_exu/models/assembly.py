@@ -28,6 +28,7 @@ import exudyn as exu
 import exudyn.itemInterface as eii
 import numpy as np
 from exudyn.FEM import ObjectFFRFreducedOrderInterface
+from threadpoolctl import threadpool_limits
 
 from . import kinematics
 from .fe import rigid_link_inertia
@@ -154,6 +155,7 @@ def stiffness_damping(params: ManipulatorParameters, method: str = "gramian") ->
     return 2.0 * params.long_link.damping_ratio / (2.0 * np.pi * f1)
 
 
+@threadpool_limits.wrap(limits=1)
 def build_model(params: ManipulatorParameters | None = None, *,
                 s0: tuple[float, float] | None = None,
                 actuation: str = "position",
@@ -212,6 +214,14 @@ def build_model(params: ManipulatorParameters | None = None, *,
         Stiffness-proportional damping beta [s]; default from :func:`stiffness_damping`.
     sensors : bool
         Add the standard sensors.
+
+    Notes
+    -----
+    Model construction runs BLAS single-threaded: the thread count changes the
+    round-off of the FFRF invariants (dense products over 4545 dofs), and stick-slip
+    friction amplifies such 1e-16 differences to 1e-8 in closed-loop results, so
+    results would otherwise depend on the machine's core count and on what ran
+    before in the process.
     """
     params = ManipulatorParameters() if params is None else params
     if actuation not in ("position", "force"):

@@ -25,6 +25,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from exudyn.FEM import FEMinterface, HCBstaticModeSelection
+from threadpoolctl import threadpool_limits
 
 from .fe import BeamMesh, build_mesh, in_plane_fraction, rigid_fields
 from .parameters import ManipulatorParameters
@@ -231,6 +232,7 @@ def reduce_link(params: ManipulatorParameters, method: str = "gramian",
 
 
 @lru_cache(maxsize=8)
+@threadpool_limits.wrap(limits=1)  # reproducible round-off, see build_model
 def _reduce_link(params: ManipulatorParameters, method: str,
                  n_fixed_interface: int) -> ReducedLink:
     red = params.reduction
