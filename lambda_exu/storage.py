@@ -37,6 +37,25 @@ def load_npz(path: str | os.PathLike) -> tuple[dict, dict]:
     return arrays, meta
 
 
+def write_csv_atomic(path: str | os.PathLike, rows: list[dict]) -> Path:
+    """Write dict rows (columns from their union, in order of appearance) atomically."""
+    import csv
+    import io
+
+    cols: list[str] = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols)
+    w.writeheader()
+    w.writerows(rows)
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
 def versions() -> dict:
     """Package versions recorded beside results."""
     import exudyn

@@ -36,7 +36,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     """
     from ..controllers.closed_loop import simulate
     from .cache import feedforward
-    from .paper import _write_csv
+    from ..storage import write_csv_atomic
 
     params = ManipulatorParameters() if params is None else params
     out = Path(out_dir)
@@ -53,7 +53,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
              "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,
              "mover2_e_rms_um": r.metrics["mover_e_rms"][1] * 1e6}
             for c, r in runs.items()]
-    _write_csv(out / "demo_table.csv", rows)
+    write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": "line-0.5", "rows": rows,
                "files": ["demo_paths.png", "demo_table.csv", "demo_case1/run.npz",
                          "demo_case4/run.npz"]}

@@ -8,8 +8,6 @@ with every seed; curvature control sees seeded gauge noise and is simulated per 
 
 from __future__ import annotations
 
-import csv
-import io
 import os
 from pathlib import Path
 
@@ -26,21 +24,11 @@ from ..models.assembly import build_model
 from ..models.kinematics import toggle_sum
 from ..models.parameters import ManipulatorParameters
 from ..models.simulation import simulate as integrate
-from ..storage import versions
+from ..storage import versions, write_csv_atomic
 from .cache import feedforward
 from .scoring import DEFAULT_SEEDS
 
 CASES = (1, 2, 3, 4)
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    tmp = path.with_suffix(".csv.tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
 
 
 def _camera_scores(params, run: Run, seeds) -> dict:
@@ -105,9 +93,9 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
             me = run.metrics["mover_e_rms"]
             fig6.append({"trajectory": name, "case": case, "mover1_e_rms": me[0],
                          "mover2_e_rms": me[1]})
-    _write_csv(out / "table1_fig4.csv", table1)
-    _write_csv(out / "fig5_replayed_movers.csv", fig5)
-    _write_csv(out / "fig6_mover_errors.csv", fig6)
+    write_csv_atomic(out / "table1_fig4.csv", table1)
+    write_csv_atomic(out / "fig5_replayed_movers.csv", fig5)
+    write_csv_atomic(out / "fig6_mover_errors.csv", fig6)
 
     # curvature control: line-0.5 with and without load, ellipse with an aggressive LQR
     cc_runs: dict = {}
@@ -129,7 +117,7 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
                       "ideal_e_max": np.mean([r.metrics["ideal_e_max"] for r in rs]),
                       "settling_time": rs[0].metrics["curvature_settling_time"],
                       "kappa_max": rs[0].metrics["kappa_max"]})
-    _write_csv(out / "fig11_curvature_control.csv", fig11)
+    write_csv_atomic(out / "fig11_curvature_control.csv", fig11)
 
     figs = [plotting.plot_paths({f"case {c}": runs[c, n] for c in (1, 4)}, n,
                                 out / f"fig3_{n}.png") for n in ("line-0.5", "ellipse-2")]

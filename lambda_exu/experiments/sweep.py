@@ -26,10 +26,8 @@ recomputed; a failing case is recorded with its error and the others go on.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
-import io
 import itertools
 import json
 import os
@@ -43,7 +41,7 @@ from tqdm import tqdm
 
 from ..inversion.trajectories import TRAJECTORY_NAMES
 from ..models.parameters import ManipulatorParameters
-from ..storage import versions
+from ..storage import versions, write_csv_atomic
 
 SETTINGS: dict[str, tuple[type, ...]] = {
     "case": (int,), "trajectory": (str,), "load": (int, float), "curvature": (str,),
@@ -345,13 +343,4 @@ def write_table(sp: SweepSpec) -> Path:
         row = {"key": key, "status": rec["status"], **settings,
                **rec.get("metrics", {}), "error": rec.get("error", "")}
         rows.append(row)
-    cols: list[str] = []
-    for r in rows:
-        cols += [c for c in r if c not in cols]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols)
-    w.writeheader()
-    w.writerows(rows)
-    path = sp.out / "results.csv"
-    _write_atomic(path, buf.getvalue())
-    return path
+    return write_csv_atomic(sp.out / "results.csv", rows)

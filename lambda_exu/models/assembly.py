@@ -90,6 +90,8 @@ class Model:
     initial_s: tuple = (0.0, 0.0)
     mover_indices: tuple = ()
     """Global ODE2 indices of the drive coordinates (x of each mover)."""
+    modal_indices: np.ndarray | None = None
+    """Global ODE2 indices of the elastic coordinates (None for a rigid link)."""
 
     @property
     def n_modes(self) -> int:
@@ -112,9 +114,7 @@ class Model:
         """Gauge curvature of the current state [1/m] (0 for a rigid link)."""
         if self.reduced is None:
             return 0.0
-        if not hasattr(self, "_modal_idx"):
-            self._modal_idx = np.asarray(self.mbs.systemData.GetNodeLTGODE2(self.modal_node))
-        q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self._modal_idx]
+        q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self.modal_indices]
         return float(q @ self.reduced.gauge_row)
 
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
@@ -391,6 +391,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
     mbs.Assemble()
     sd = mbs.systemData
     model.mover_indices = tuple(int(sd.GetNodeLTGODE2(n)[0]) for n in mover_nodes)
+    if modal_node is not None:
+        model.modal_indices = np.asarray(sd.GetNodeLTGODE2(modal_node))
     return model
 
 
