@@ -26,6 +26,7 @@ class SystemEvaluator:
         self._solver = exu.MainSolverImplicitSecondOrder()
         ss = exu.SimulationSettings()
         ss.linearSolver.solverType = exu.LinearSolverType.EXUdense
+        ss.solution.file.write = False  # InitializeSolver would open a solution file
         self._solver.InitializeSolver(model.mbs, ss)
         self.n = self._solver.GetODE2size()
         sd = model.mbs.systemData
