@@ -35,11 +35,6 @@ class ControlCase:
             raise ValueError(f"feedforward = {self.feedforward!r}; allowed: 'elastic', "
                              "'rigid'")
 
-    def with_feedforward(self, feedforward: str) -> "ControlCase":
-        from dataclasses import replace
-
-        return replace(self, feedforward=feedforward)
-
 
 _WELL_TUNED = CascadeGains(Pp=18.33, Pv=5.0, Iv=400.0)
 CASES = {

@@ -161,10 +161,7 @@ class CascadePair:
         self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
                                       for k in range(2)]).tolist()
         self.stroke = params.rails.stroke
-        self.schedule = None
-        if case.gain_scheduling:
-            gs = gain_schedule(params)
-            self.schedule = [gs.factors(k) for k in range(2)]
+        self.schedule = gain_schedule(params) if case.gain_scheduling else None
         self.friction = params.friction if case.friction_compensation else None
         self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
         self.failure: str | None = None
@@ -176,9 +173,7 @@ class CascadePair:
     def gains(self, k: int, s_sum: float) -> CascadeGains:
         if self.schedule is None:
             return self.nominal
-        sums, factor = self.schedule[k]
-        r = float(np.interp(s_sum, sums, factor))
-        return CascadeGains(self.nominal.Pp / r, self.nominal.Pv, self.nominal.Iv * r)
+        return self.schedule.gains(self.nominal, k, s_sum)
 
     def __call__(self, model, t: float) -> tuple[float, float] | None:
         sample = int(math.floor((t - self.t_ff0) / self.h + 1e-6))

@@ -45,10 +45,6 @@ class GainSchedule:
         r = m / self.nominal_mass[mover]
         return CascadeGains(nominal.Pp / r, nominal.Pv, nominal.Iv * r)
 
-    def factors(self, mover: int) -> tuple[np.ndarray, np.ndarray]:
-        """(sums, m / m_nominal) of one mover, for fast scalar interpolation."""
-        return self.sums, self.mass[:, mover] / self.nominal_mass[mover]
-
 
 @lru_cache(maxsize=8)
 def gain_schedule(params: ManipulatorParameters, n: int = 101) -> GainSchedule:
