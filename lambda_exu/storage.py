@@ -37,6 +37,17 @@ def load_npz(path: str | os.PathLike) -> tuple[dict, dict]:
     return arrays, meta
 
 
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write text via a temporary file (unique per process) and a rename, so a killed
+    process never leaves a partial file under the final name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
 def write_csv_atomic(path: str | os.PathLike, rows: list[dict]) -> Path:
     """Write dict rows (columns from their union, in order of appearance) atomically."""
     import csv
@@ -49,11 +60,7 @@ def write_csv_atomic(path: str | os.PathLike, rows: list[dict]) -> Path:
     w = csv.DictWriter(buf, fieldnames=cols)
     w.writeheader()
     w.writerows(rows)
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, buf.getvalue())
 
 
 def versions() -> dict:

@@ -25,7 +25,7 @@ from ..models.friction import stribeck_scalar
 from ..models.parameters import ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
 from ..models.simulation import SimulationResult, simulate as integrate
-from ..storage import save_npz_atomic, versions
+from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from .curvature import CurvatureController
@@ -123,9 +123,7 @@ class Run:
             arrays["s_cc"] = self.s_cc
         meta = dict(self.meta, metrics=self.metrics)
         save_npz_atomic(out / "run.npz", arrays, meta)
-        tmp = out / "run.json.tmp"
-        tmp.write_text(json.dumps(meta, indent=2))
-        os.replace(tmp, out / "run.json")
+        write_text_atomic(out / "run.json", json.dumps(meta, indent=2))
         if plots:
             from ..plotting import plot_run
 
@@ -141,8 +139,8 @@ class CascadePair:
                  anti_windup: bool = True, curvature: CurvatureController | None = None
                  ) -> None:
         self.curvature = curvature
-        gs = gain_schedule(params)
-        self.mass_over_kF = gs.nominal_mass / params.drive.force_constant
+        schedule = gain_schedule(params)
+        self.mass_over_kF = schedule.nominal_mass / params.drive.force_constant
         self.case = case
         self.h = h
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
@@ -150,8 +148,7 @@ class CascadePair:
         self.nominal = case.gains
         self.t_ff0 = float(ff.t[0])
         self.dt_ff = float(ff.t[1] - ff.t[0])
-        n = ff.t.size
-        self.n_ff = n
+        self.n_ff = ff.t.size
         # references as plain lists: scalar indexing in the hot path
         self.s_ref = ff.s.tolist()
         self.v_ref = ff.v.tolist()
@@ -161,7 +158,7 @@ class CascadePair:
         self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
                                       for k in range(2)]).tolist()
         self.stroke = params.rails.stroke
-        self.schedule = gain_schedule(params) if case.gain_scheduling else None
+        self.schedule = schedule if case.gain_scheduling else None
         self.friction = params.friction if case.friction_compensation else None
         self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
         self.failure: str | None = None

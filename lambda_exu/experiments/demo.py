@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 
@@ -36,7 +35,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     """
     from ..controllers.closed_loop import simulate
     from .cache import feedforward
-    from ..storage import write_csv_atomic
+    from ..storage import write_csv_atomic, write_text_atomic
 
     params = ManipulatorParameters() if params is None else params
     out = Path(out_dir)
@@ -57,7 +56,5 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     summary = {"trajectory": "line-0.5", "rows": rows,
                "files": ["demo_paths.png", "demo_table.csv", "demo_case1/run.npz",
                          "demo_case4/run.npz"]}
-    tmp = out / "demo.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "demo.json")
+    write_text_atomic(out / "demo.json", json.dumps(summary, indent=2))
     return summary

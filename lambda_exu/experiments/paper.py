@@ -24,7 +24,7 @@ from ..models.assembly import build_model
 from ..models.kinematics import toggle_sum
 from ..models.parameters import ManipulatorParameters
 from ..models.simulation import simulate as integrate
-from ..storage import versions, write_csv_atomic
+from ..storage import versions, write_csv_atomic, write_text_atomic
 from .cache import feedforward
 from .scoring import DEFAULT_SEEDS
 
@@ -213,8 +213,4 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params) -> Path:
         "not E, and the result depends on filters and gains the paper does not print.",
         "- Camera quantisation (0.33 mm/pixel, whole-pixel centroids) dominates the "
         "measured errors of the well-tuned elastic cases.", ""]
-    path = out / "REPORT.md"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(out / "REPORT.md", "\n".join(lines))

@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from ..inversion.trajectories import TRAJECTORY_NAMES
 from ..models.parameters import ManipulatorParameters
-from ..storage import versions, write_csv_atomic
+from ..storage import versions, write_csv_atomic, write_text_atomic
 
 SETTINGS: dict[str, tuple[type, ...]] = {
     "case": (int,), "trajectory": (str,), "load": (int, float), "curvature": (str,),
@@ -206,12 +206,6 @@ def run_case(settings: dict) -> dict:
     return out
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _load_result(path: Path, key: str) -> dict | None:
     """A finished result, or None when missing, partial, corrupt or of another case."""
     try:
@@ -285,7 +279,7 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
     def record(key, settings, result):
         nonlocal done, failed
         rec = {"key": key, "settings": settings, **result, "versions": versions()}
-        _write_atomic(cases_dir / f"{key}.json", json.dumps(rec, indent=1))
+        write_text_atomic(cases_dir / f"{key}.json", json.dumps(rec, indent=1))
         done += result["status"] == "done"
         failed += result["status"] == "failed"
         bar.update(1)
