@@ -111,9 +111,10 @@ def _cmd_simulate(args) -> int:
 
     from .experiments.scoring import score
 
-    from .controllers.curvature import LQR_AGGRESSIVENESS
+    from .controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
 
     params = _params(args)
+    high_pass = HIGH_PASS if args.high_pass is None else args.high_pass
     match = None
     aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
     if args.match_p:
@@ -121,11 +122,13 @@ def _cmd_simulate(args) -> int:
             raise ValueError("--match-p tunes the LQR: use it with --curvature lqr")
         from .controllers.tuning import match_lqr_corrections
 
-        match = match_lqr_corrections(params, args.trajectory, args.load, args.pcc)
+        match = match_lqr_corrections(params, args.trajectory, args.load, args.pcc,
+                                      high_pass=high_pass)
         aggressiveness = match.aggressiveness
     runs = [simulate(args.case, args.trajectory, load=args.load, params=params,
                      measure=args.measure, seed=seed, curvature=args.curvature,
-                     Pcc=args.pcc, aggressiveness=aggressiveness)
+                     Pcc=args.pcc, aggressiveness=aggressiveness,
+                     high_pass=high_pass)
             for seed in range(args.seeds)]
     run = runs[0]
     if args.out:
@@ -146,12 +149,18 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_schedule(args) -> int:
-    from .controllers.curvature import curvature_schedule
+    from .controllers.curvature import (LQR_AGGRESSIVENESS, curvature_schedule,
+                                        design_mode, state_maxima)
+    from .experiments.cache import feedforward
     from .models.kinematics import toggle_sum
 
     params = _params(args)
-    sched = curvature_schedule(params, args.pcc)
-    table = sched.as_table()
+    # the LQR's Bryson scales come from the trajectory it tracks
+    x_max = state_maxima(design_mode(params), feedforward(params, args.trajectory, "elastic"))
+    aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
+    sched = curvature_schedule(params, x_max, args.pcc, aggressiveness)
+    table = dict(sched.as_table(), trajectory=args.trajectory,
+                 aggressiveness=aggressiveness)
     if args.plot:
         from .plotting import plot_schedule
 
@@ -238,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--aggressiveness", type=float, default=None,
                    help="LQR velocity gain relative to the P controller's (default: "
                         "matched to P's largest correction on the loaded line-0.5)")
+    c.add_argument("--high-pass", type=float, default=None,
+                   help="corner of the curvature corrections' drift high-pass [Hz] "
+                        "(default: lambda_exu.controllers.curvature.HIGH_PASS)")
     c.add_argument("--match-p", action="store_true",
                    help="tune the LQR so that its largest mover correction equals the "
                         "P controller's on this run (the paper's rule; 6 extra runs)")
@@ -251,6 +263,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sc = sub.add_parser("schedule", help="curvature-controller design tables over s1+s2")
     sc.add_argument("--pcc", type=float, default=1.0, help="P gain the LQR matches")
+    sc.add_argument("--trajectory", default="line-0.5",
+                    help="trajectory whose feedforward sets the LQR's Bryson scales")
+    sc.add_argument("--aggressiveness", type=float, default=None,
+                    help="LQR velocity gain relative to the P controller's")
     sc.add_argument("--plot", default=None, help="plot Q11, Q21 over s1+s2 (Fig. 8)")
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=_cmd_schedule)

@@ -6,11 +6,13 @@ import numpy as np
 import pytest
 
 from lambda_exu.cli import main
-from lambda_exu.controllers.closed_loop import simulate
-from lambda_exu.controllers.curvature import (LQR_AGGRESSIVENESS, STROKE_MARGIN,
-                                              CurvatureController,
-                                              curvature_schedule, p_closed_loop_damping)
+from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
+from lambda_exu.controllers.curvature import (HIGH_PASS, LQR_AGGRESSIVENESS,
+                                              STROKE_MARGIN, CurvatureController,
+                                              curvature_schedule, design_mode,
+                                              p_closed_loop_damping, state_maxima)
 from lambda_exu.inversion.rigid import rigid_feedforward
+from lambda_exu.inversion.trajectories import get_trajectory
 from lambda_exu.models.sensors import StrainGaugeBridge
 from lambda_exu.models.kinematics import toggle_sum
 from lambda_exu.models.linear import locked_frequencies
@@ -20,7 +22,8 @@ REF = Path(__file__).parent / "reference"
 
 @pytest.fixture(scope="module")
 def schedule(params):
-    return curvature_schedule(params)
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    return curvature_schedule(params, state_maxima(design_mode(params), ff))
 
 
 def test_decoupled_frequency_matches_full_linearisation(params, schedule):
@@ -83,12 +86,41 @@ def test_lqr_matched_to_p_corrections(matched, loaded):
     assert matched.correction_lqr == pytest.approx(matched.correction_p, rel=0.02)
     assert max(loaded["lqr"].metrics["max_correction"]) == pytest.approx(
         matched.correction_p, rel=0.02)
-    assert 0.05 < matched.aggressiveness < 20 and matched.runs <= 12
+    # one P run, at least the two LQR runs of a bracket, Brent's few more
+    assert 0.05 < matched.aggressiveness < 20 and 3 <= matched.runs <= 12
 
 
-def test_matched_lqr_lowers_e_max_with_load(loaded):
-    # issue 7 / paper section 4.2 (the P controller does not here: REPORT.md says why)
-    assert loaded["lqr"].metrics["e_max"] < loaded["off"].metrics["e_max"]
+def test_curvature_control_lowers_e_max_and_overshoot_with_load(loaded):
+    # issue 7 / paper section 4.2, Fig. 9-11: both controllers, the load unknown to them
+    off = loaded["off"]
+    for cc in ("p", "lqr"):
+        assert loaded[cc].metrics["e_max"] < off.metrics["e_max"], cc
+        # the largest error in the evaluation's last 0.5 s, after the motion
+        assert loaded[cc].metrics["end_overshoot"] < off.metrics["end_overshoot"], cc
+
+
+def test_end_correction_grows_with_the_high_pass_corner(params):
+    """A quasi-static curvature error of a rest-to-rest motion (proportional to its
+    acceleration) integrates to zero over the motion: the P correction left at its
+    end is the high-pass's doing, about 0.9 w T of the peak, and it leaks away."""
+    ff = rigid_feedforward(params, "line-0.5")
+    h, T, t0 = 1e-3, 0.5, 1.0
+    tau = np.clip((np.arange(6000) * h - t0) / T, 0.0, 1.0)
+    acc = 420 * tau**2 - 1680 * tau**3 + 2100 * tau**4 - 840 * tau**5  # sigma''
+    kappa = 0.1 * acc / np.abs(acc).max()
+    end = round((t0 + T) / h)
+    share = {}
+    for f in (0.5, HIGH_PASS, 0.1):
+        ctrl = CurvatureController(params, "p", ff, StrainGaugeBridge(params.gauge), h,
+                                   high_pass=f)
+        s = np.array([ctrl.update(min(j, ff.t.size - 1), k, (0.0, 0.0), 0.0)[0]
+                      for j, k in enumerate(kappa)])
+        share[f] = abs(s[end]) / np.abs(s).max()
+        assert np.abs(s[-500:]).max() < 0.1 * np.abs(s).max(), f  # drift-free
+    assert share[0.5] > share[HIGH_PASS] > share[0.1]
+    # first order in w T: 0.9 w T; the 0.1 Hz band-pass of the gauge adds to it
+    w = 2 * np.pi * HIGH_PASS
+    assert share[HIGH_PASS] == pytest.approx(0.9 * w * T, rel=0.25)
 
 
 def test_curvature_control_cuts_residual_vibration(loaded):
@@ -109,7 +141,7 @@ def test_corrections_clipped_at_the_stroke(params):
     ctrl = CurvatureController(params, "p", ff, StrainGaugeBridge(params.gauge), 1e-3,
                                Pcc=5.0)
     s_ff = (params.rails.stroke - 1.5e-3, 0.0)
-    direction = np.sign(ctrl.schedule.mode.at("Q11", 0.0))
+    direction = np.sign(ctrl.mode.at("Q11", 0.0))
     for j in range(400):
         kappa = -direction * 0.05 * j * 1e-3  # a steady curvature rate, sign chosen
         s1, _ = ctrl.update(j, kappa, s_ff, 0.0)  # so that mover 1 moves outwards
@@ -120,18 +152,21 @@ def test_corrections_clipped_at_the_stroke(params):
 def test_reference_p_control_with_load(loaded):
     ref = np.load(REF / "curvature_p_load_line_0p5.npz")
     run = loaded["p"]
+    # the reference was made with the default settings: a changed default needs a new one
+    assert (run.meta["Pcc"], run.meta["high_pass"]) == (ref["Pcc"], ref["high_pass"])
     # Exudyn halves the step where Newton fails on the steep friction once the movers
     # stick, so the output grids may differ after that: compare at the reference times
     E = np.column_stack([np.interp(ref["t"], run.t, run.result.E[:, k]) for k in (0, 1)])
     kappa = np.interp(ref["t"], run.t, run.result.kappa)
-    moving = ref["t"] <= 1.7  # the first step reduction is at 1.713 s
-    # encoder quantisation and friction make the run sensitive to round-off: shifting
-    # the feedforward by +-1e-12 m moved E by 1.4 um and kappa by 1.3e-4 1/m before
-    # the movers stick, and by 41 um and 8.6e-4 1/m after (measured); about 3x margin
-    np.testing.assert_allclose(E[moving], ref["E"][moving], rtol=0, atol=5e-6)
-    np.testing.assert_allclose(kappa[moving], ref["kappa"][moving], rtol=0, atol=5e-4)
-    np.testing.assert_allclose(E, ref["E"], rtol=0, atol=1.5e-4)
-    np.testing.assert_allclose(kappa, ref["kappa"], rtol=0, atol=3e-3)
+    moving = ref["t"] <= get_trajectory("line-0.5").window[1]
+    # encoder quantisation and friction make the run sensitive to round-off once the
+    # movers come to rest: shifting the feedforward by 1e-12 to 1e-11 m (10 runs) moved
+    # E by up to 0.66 um and kappa by 1.3e-5 1/m during the motion, and by 39 um and
+    # 1.3e-3 1/m after it (measured); 3x margin
+    np.testing.assert_allclose(E[moving], ref["E"][moving], rtol=0, atol=2e-6)
+    np.testing.assert_allclose(kappa[moving], ref["kappa"][moving], rtol=0, atol=4e-5)
+    np.testing.assert_allclose(E, ref["E"], rtol=0, atol=1.2e-4)
+    np.testing.assert_allclose(kappa, ref["kappa"], rtol=0, atol=4e-3)
 
 
 def test_bad_curvature_settings(params):
@@ -139,6 +174,15 @@ def test_bad_curvature_settings(params):
         simulate(1, "line-2", curvature="pid", params=params)
     with pytest.raises(ValueError, match="Pcc = -1"):
         simulate(1, "line-2", curvature="p", Pcc=-1.0, params=params)
+    with pytest.raises(ValueError, match="high_pass = 0.0 Hz; allowed: 0 < high_pass"):
+        simulate(1, "line-2", curvature="p", high_pass=0.0, params=params)
+    with pytest.raises(ValueError, match="high_pass = 50.0 Hz"):
+        simulate(1, "line-2", curvature="p", high_pass=50.0, params=params)
+    with pytest.raises(ValueError, match="x_max = .*two finite values > 0"):
+        simulate(1, "line-2", curvature="lqr", x_max=(1e-3, -1.0), params=params)
+    # a rigid feedforward has no curvature trajectory to take Bryson's scales from
+    with pytest.raises(ValueError, match="rigid feedforward has no curvature.*pass x_max"):
+        simulate(4, "line-2", curvature="lqr", params=params)
 
 
 def test_cli_schedule(tmp_path, capsys):
@@ -158,7 +202,8 @@ def test_match_without_p_corrections_is_refused(params):
 
 def test_online_schedule_lookup_is_linear_interpolation(params):
     ff = rigid_feedforward(params, "line-2")
-    ctrl = CurvatureController(params, "lqr", ff, StrainGaugeBridge(params.gauge), 1e-3)
+    ctrl = CurvatureController(params, "lqr", ff, StrainGaugeBridge(params.gauge), 1e-3,
+                               x_max=(5e-3, 0.07))
     m, k = ctrl.schedule.mode, ctrl.schedule.k_lqr
     tables = (m.c_m, m.Q11, m.Q21, k[:, 0], k[:, 1])
     for s in np.linspace(m.sums[0] - 0.05, m.sums[-1] + 0.05, 301):  # ends held

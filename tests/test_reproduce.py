@@ -34,4 +34,9 @@ def test_report_lists_claims_with_numbers(paper):
     assert text.count("**agrees**") + text.count("**does not agree**") >= 10
     # the paper's central result holds in simulation
     assert "**agrees**: elastic feedforward (case 1) beats rigid (case 4) on line-0.5" in text
+    # section 4.2: both curvature controllers help with the unknown load (issue 7)
+    for cc in ("P", "LQR"):
+        for what in ("reduces e_max", "reduces the overshoot at the end of the path",
+                     "shortens the residual vibration"):
+            assert f"**agrees**: with the 0.4 kg load, {cc} curvature control {what}" in text
     assert "## Where and why the simulation differs" in text

@@ -28,7 +28,7 @@ from ..models.simulation import SimulationResult, simulate as integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
-from .curvature import LQR_AGGRESSIVENESS, CurvatureController
+from .curvature import HIGH_PASS, LQR_AGGRESSIVENESS, CurvatureController
 from .scheduling import gain_schedule
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
@@ -237,7 +237,8 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
              t_end: float | None = None, anti_windup: bool = True,
              substeps: int = 1, measure: str = "ideal", seed: int = 0,
              curvature: str = "off", Pcc: float = 1.0,
-             aggressiveness: float = LQR_AGGRESSIVENESS) -> Run:
+             aggressiveness: float = LQR_AGGRESSIVENESS, high_pass: float = HIGH_PASS,
+             x_max: tuple[float, float] | None = None) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
@@ -265,6 +266,11 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     aggressiveness : float
         LQR velocity gain relative to the P controller's; the default matches the P
         controller's largest correction on the loaded line (``LQR_AGGRESSIVENESS``).
+    high_pass : float
+        Corner of the curvature controller's drift high-pass [Hz].
+    x_max : (float, float), optional
+        LQR's Bryson scales (|q~_m|, |q~_m'|); default: the feedforward's first-mode
+        maxima (needed explicitly with a rigid feedforward).
     substeps : int
         Integration steps per controller sample. The generalized-alpha integrator
         blends the accelerations of consecutive steps, so a force held per step acts
@@ -305,7 +311,8 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     cc = None
     if curvature != "off":
         bridge = StrainGaugeBridge(params.gauge, np.random.default_rng([seed, 1]), h)
-        cc = CurvatureController(params, curvature, ff, bridge, h, Pcc, aggressiveness)
+        cc = CurvatureController(params, curvature, ff, bridge, h, Pcc, aggressiveness,
+                                 high_pass, x_max)
     ctrl = CascadePair(params, case, ff, h, quantise, anti_windup, cc)
     model = build_model(params, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=load, flexible=flexible,
@@ -331,6 +338,7 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     if measure == "camera":
         e = camera_error(params, traj, res, E_d, np.random.default_rng(seed))
     em = error_metrics(t, e, window)
+    overshoot = error_metrics(t, e, (traj.window[1], window[1]))["max"]
     mm = error_metrics(t, res.s - s_ff, window)
     kappa = res.kappa
     after = t > traj.window[1]
@@ -342,7 +350,8 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         log = np.asarray(cc.log)
         for k in range(2):
             s_cc[:, k] = np.interp(t, log_t[:len(log)], log[:, 2 + k])
-    metrics = {"e_rms": em["rms"], "e_max": em["max"], "mover_e_rms": mm["rms"],
+    metrics = {"e_rms": em["rms"], "e_max": em["max"], "end_overshoot": overshoot,
+               "mover_e_rms": mm["rms"],
                "mover_e_max": mm["max"], "peak_current": np.abs(i).max(axis=0).tolist(),
                "saturated_steps": [d.saturated_steps for d in ctrl.drive],
                "window": list(window), "measure": measure, "seed": seed,
@@ -353,7 +362,9 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
                "max_correction": np.abs(s_cc).max(axis=0).tolist()}
     meta = {"case": case.number, "trajectory": traj.name, "load": load,
             "measure": measure, "seed": seed, "curvature": curvature, "Pcc": Pcc,
-            "aggressiveness": aggressiveness,
+            "aggressiveness": aggressiveness, "high_pass": high_pass,
+            "lqr": None if cc is None or cc.schedule is None else
+            {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
             "feedforward": ff.model, "step": h, "friction": friction,
             "gain_scheduling": case.gain_scheduling,
             "friction_compensation": case.friction_compensation,

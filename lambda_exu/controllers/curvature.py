@@ -13,6 +13,24 @@ its rate by differences, u_cc, then the high-pass + double integration
 s_cc'' + 2 w s_cc' + w^2 s_cc = a_cc (drift-free position and velocity corrections)
 added to the drive references; a correction that would push a mover past its stroke
 is clipped and counted.
+
+Two settings the paper leaves open (its filter is in its reference [6]):
+
+- The high-pass corner. The P controller's position correction is
+  Q Pcc integral(kappa_ff - kappa) dt through s^2 / (s + w)^2. An unknown load bends
+  the link with the acceleration of a rest-to-rest motion; that integral returns to
+  zero at the end of the motion, and the filter leaves, to first order in w,
+  -2 w Q Pcc double-integral(kappa_ff - kappa) at the end: a share of about 0.9 w T of
+  the peak correction for a motion of duration T. A correction left after the motion
+  leaks away within about 4 / w, and bridge drift reaches the LQR's corrections
+  with 1 / w^2. 0.2 Hz (w T = 0.63 on the 0.5 s line) balances the two; at 0.5 Hz the
+  loaded line ends with both movers about 6 mm off and both controllers raise e_max
+  (README).
+- Bryson's "largest expected states": the maxima of the feedforward's first-mode
+  trajectory, q_m = kappa_ff / c_m and its rate, so the LQR's position weight scales
+  with the motion it tracks. A position weight much stronger than that (the ratio of
+  the scales far above the trajectory's) double-integrates the load's quasi-static
+  bending into mover offsets that the low corner removes only over seconds.
 """
 
 from __future__ import annotations
@@ -34,14 +52,14 @@ from ..models.sensors import StrainGaugeBridge
 N_SCHEDULE = 101
 #: band-pass of the gauge signal [Hz] (light, the curvature is tracked)
 BAND = (0.1, 50.0)
-#: corner of the high-pass on the corrective accelerations [Hz]: a decade below the
-#: first mode; lower corners help the P controller but let the LQR's position
-#: corrections drift for seconds (README, curvature control)
-HIGH_PASS = 0.5
+#: corner of the high-pass on the corrective accelerations [Hz]: low against 1 / T so
+#: that the corrections of the acceleration and deceleration phases cancel (module
+#: docstring; README lists the measured trade-off from 0.1 to 0.5 Hz)
+HIGH_PASS = 0.2
 #: default LQR aggressiveness: the paper's rule (largest mover correction equal to the
 #: P controller's, Pcc = 1) on line-0.5 with the 0.4 kg load, found by
 #: :func:`~lambda_exu.controllers.tuning.match_lqr_corrections` (tests check it)
-LQR_AGGRESSIVENESS = 0.80
+LQR_AGGRESSIVENESS = 0.92
 #: distance from the stroke end below which a correction is clipped [m]
 STROKE_MARGIN = 1e-3
 
@@ -79,14 +97,48 @@ def p_closed_loop_damping(mode: FirstMode, Pcc: float) -> tuple[np.ndarray, np.n
     return mode.d_m / (2 * w), (mode.d_m + mode.r * Pcc * mode.c_m) / (2 * w)
 
 
-@lru_cache(maxsize=8)
-def curvature_schedule(params: ManipulatorParameters, Pcc: float = 1.0,
-                       aggressiveness: float = LQR_AGGRESSIVENESS,
-                       x_max: tuple[float, float] = (2e-3, 0.1)) -> CurvatureSchedule:
-    """Design model at ``N_SCHEDULE`` values of s1 + s2 and the LQR gains.
+@lru_cache(maxsize=4)
+def design_mode(params: ManipulatorParameters) -> FirstMode:
+    """First-mode design model at ``N_SCHEDULE`` values of s1 + s2 over the feasible
+    stroke (eqs. 4-6), computed once per parameter set."""
+    lo, hi = feasible_sum_range(params)
+    return first_mode(PlanarModel.from_params(params), np.linspace(lo, hi, N_SCHEDULE))
+
+
+def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
+    """Largest |q_m| [-] and |q_m'| [1/s] of the feedforward's first-mode trajectory
+    q_m = kappa_ff / c_m(s1 + s2): Bryson's scales for the LQR weights.
+
+    Raises
+    ------
+    ValueError
+        The feedforward has no curvature trajectory (a rigid one): pass ``x_max``.
+    """
+    if ff.kappa is None or not np.any(ff.kappa):
+        raise ValueError(f"the {ff.model} feedforward has no curvature trajectory, so the "
+                         "LQR's largest expected states are unknown: pass x_max")
+    q = ff.kappa / np.interp(ff.s.sum(axis=1), mode.sums, mode.c_m)
+    return float(np.abs(q).max()), float(np.abs(np.gradient(q, ff.t)).max())
+
+
+def _check_x_max(x_max) -> tuple[float, float]:
+    x = tuple(float(v) for v in x_max)
+    if len(x) != 2 or not all(math.isfinite(v) and v > 0 for v in x):
+        raise ValueError(f"x_max = {x_max!r}: two finite values > 0 (|q~_m|, |q~_m'|)")
+    return x
+
+
+@lru_cache(maxsize=16)
+def curvature_schedule(params: ManipulatorParameters, x_max: tuple[float, float],
+                       Pcc: float = 1.0, aggressiveness: float = LQR_AGGRESSIVENESS
+                       ) -> CurvatureSchedule:
+    """LQR gains over the design model's s1 + s2 grid (eq. 10).
 
     Parameters
     ----------
+    x_max : (float, float)
+        Largest expected |q~_m| [-] and |q~_m'| [1/s] for Bryson's weights
+        Q = diag(1/x_max^2), e.g. :func:`state_maxima` of the feedforward.
     Pcc : float
         P gain the LQR is matched to [m^2/s].
     aggressiveness : float
@@ -94,11 +146,11 @@ def curvature_schedule(params: ManipulatorParameters, Pcc: float = 1.0,
         it sets R. The default ``LQR_AGGRESSIVENESS`` gives the P controller's largest
         mover correction on the loaded line (the paper's rule); > 1 is the paper's
         more aggressive LQR for the ellipse.
-    x_max : (float, float)
-        Largest expected |q~_m| and |q~_m'| for Bryson's weights Q = diag(1/x_max^2).
     """
-    lo, hi = feasible_sum_range(params)
-    mode = first_mode(PlanarModel.from_params(params), np.linspace(lo, hi, N_SCHEDULE))
+    x_max = _check_x_max(x_max)
+    if not (math.isfinite(aggressiveness) and aggressiveness > 0):
+        raise ValueError(f"aggressiveness = {aggressiveness!r} must be finite and > 0")
+    mode = design_mode(params)
     Q = np.diag([1.0 / x_max[0] ** 2, 1.0 / x_max[1] ** 2])
     from ..models import kinematics
 
@@ -161,19 +213,45 @@ class CurvatureController:
         Supplies kappa_ff (zero for a rigid feedforward).
     bridge : StrainGaugeBridge
         Measurement chain (calibrated here).
+    h : float
+        Controller sample time [s].
+    Pcc : float
+        P gain, and the LQR's matching target [m^2/s].
+    aggressiveness : float
+        See :func:`curvature_schedule` (LQR only).
+    high_pass : float
+        Corner of the drift high-pass on the corrections [Hz].
+    x_max : (float, float), optional
+        Bryson's scales of the LQR; default :func:`state_maxima` of ``ff``.
     """
 
     def __init__(self, params: ManipulatorParameters, kind: str, ff: Feedforward,
                  bridge: StrainGaugeBridge, h: float, Pcc: float = 1.0,
-                 aggressiveness: float = LQR_AGGRESSIVENESS) -> None:
+                 aggressiveness: float = LQR_AGGRESSIVENESS,
+                 high_pass: float = HIGH_PASS,
+                 x_max: tuple[float, float] | None = None) -> None:
         if kind not in ("p", "lqr"):
             raise ValueError(f"curvature = {kind!r}; allowed: 'off', 'p', 'lqr'")
         if not (math.isfinite(Pcc) and Pcc >= 0):
             raise ValueError(f"Pcc = {Pcc!r} m^2/s must be finite and >= 0")
+        w = 2 * math.pi * high_pass
+        # the semi-implicit Euler of the filter is accurate for w h << 1
+        if not (math.isfinite(high_pass) and high_pass > 0 and w * h <= 0.05):
+            raise ValueError(f"high_pass = {high_pass!r} Hz; allowed: 0 < high_pass <= "
+                             f"{0.05 / (2 * math.pi * h):.3g} Hz at the sample time {h} s")
         self.kind = kind
         self.Pcc = Pcc
-        self.schedule = curvature_schedule(params, Pcc, aggressiveness)
-        m = self.schedule.mode
+        self.high_pass = high_pass
+        m = self.mode = design_mode(params)
+        self.schedule = None
+        k_lqr = np.zeros((m.sums.size, 2))
+        if kind == "lqr":
+            if x_max is None:
+                x_max = state_maxima(m, ff)
+            # a validated tuple: the schedule's cache needs a hashable key
+            self.schedule = curvature_schedule(params, _check_x_max(x_max), Pcc,
+                                               aggressiveness)
+            k_lqr = self.schedule.k_lqr
         # the schedule's grid over s1 + s2 is uniform: interpolate by index arithmetic
         # on plain tuples (five np.interp calls per sample cost more than the rest)
         ds = np.diff(m.sums)
@@ -181,15 +259,13 @@ class CurvatureController:
             raise ValueError("the curvature schedule needs a uniform grid over s1 + s2")
         self._s0, self._inv_ds, self._last = float(m.sums[0]), 1.0 / float(ds[0]), m.sums.size - 2
         self._rows = list(zip(m.c_m.tolist(), m.Q11.tolist(), m.Q21.tolist(),
-                              self.schedule.k_lqr[:, 0].tolist(),
-                              self.schedule.k_lqr[:, 1].tolist()))
+                              k_lqr[:, 0].tolist(), k_lqr[:, 1].tolist()))
         self.h = h
         self.bridge = bridge
         bridge.calibrate()
         self.kappa_ff = (np.zeros(ff.t.size) if ff.kappa is None else ff.kappa).tolist()
         self.meas = _BandRate(h)
         self.ref = _BandRate(h)
-        w = 2 * math.pi * HIGH_PASS
         self.w2, self.two_w = w * w, 2 * w
         self.s = [0.0, 0.0]
         self.v = [0.0, 0.0]

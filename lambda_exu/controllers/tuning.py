@@ -19,7 +19,6 @@ from tqdm import tqdm
 
 from ..models.parameters import ManipulatorParameters
 from .closed_loop import simulate
-from .curvature import curvature_schedule
 
 #: aggressiveness range searched [-]
 BOUNDS = (0.05, 20.0)
@@ -35,6 +34,8 @@ class LqrMatch:
         Pass to ``simulate(..., curvature="lqr", aggressiveness=...)``.
     R : float
         The LQR input weight it gives.
+    x_max : (float, float)
+        Bryson's scales of the LQR on that run (the feedforward's first-mode maxima).
     correction_p, correction_lqr : float
         Largest correction over both movers [m].
     runs : int
@@ -43,6 +44,7 @@ class LqrMatch:
 
     aggressiveness: float
     R: float
+    x_max: tuple[float, float]
     correction_p: float
     correction_lqr: float
     runs: int
@@ -78,22 +80,23 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
     params = ManipulatorParameters() if params is None else params
     with tqdm(desc="LQR matched to P (runs)", disable=not progress) as bar:
 
-        def largest(curvature: str, aggressiveness: float = 1.0) -> float:
+        def largest(curvature: str, aggressiveness: float = 1.0):
             run = simulate(1, trajectory, load=load, params=params, curvature=curvature,
                            Pcc=Pcc, aggressiveness=aggressiveness, **sim)
             bar.update()
-            return max(run.metrics["max_correction"])
+            return max(run.metrics["max_correction"]), run.meta["lqr"]
 
-        target = largest("p")
+        target = largest("p")[0]
         if not target > 0:
             raise ValueError(f"the P controller makes no correction on {trajectory!r} "
                              f"(load {load} kg): nothing to match")
-        cache: dict[float, float] = {}
+        runs: dict[float, tuple[float, dict]] = {}  # log(a) -> (f, the LQR's R, x_max)
 
         def f(log_a: float) -> float:
-            if log_a not in cache:
-                cache[log_a] = math.log(largest("lqr", math.exp(log_a)) / target)
-            return cache[log_a]
+            if log_a not in runs:
+                correction, lqr = largest("lqr", math.exp(log_a))
+                runs[log_a] = (math.log(correction / target), lqr)
+            return runs[log_a][0]
 
         lo, hi = _bracket(f, target)
         if f(lo) == 0.0 or f(hi) == 0.0:
@@ -101,9 +104,10 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
         else:  # xtol in log(a) is a relative tolerance on a
             log_a = brentq(f, lo, hi, xtol=rtol)
         correction = target * math.exp(f(log_a))
-    a = math.exp(log_a)
-    return LqrMatch(a, curvature_schedule(params, Pcc, a).R, target, correction, bar.n)
-
+    lqr = runs[log_a][1]
+    # tqdm counts nothing when disabled: the runs are the P run and the LQR ones
+    return LqrMatch(math.exp(log_a), lqr["R"], tuple(lqr["x_max"]), target, correction,
+                    1 + len(runs))
 
 def _bracket(f, target: float) -> tuple[float, float]:
     """[lo, hi] in log(aggressiveness), one octave wide, with f changing sign."""

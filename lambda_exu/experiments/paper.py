@@ -17,7 +17,7 @@ from tqdm import tqdm
 from .. import plotting
 from ..controllers.closed_loop import Run, camera_error, error_metrics, simulate, \
     tracking_window
-from ..controllers.curvature import curvature_schedule
+from ..controllers.curvature import design_mode
 from ..controllers.tuning import match_lqr_corrections
 from ..inversion.replay import path_error
 from ..inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
@@ -121,6 +121,8 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
         fig11.append({"trajectory": name, "load": load, "curvature": cc,
                       "e_rms": e_rms.mean(), "e_rms_std": e_rms.std(),
                       "e_max": e_max.mean(), "e_max_std": e_max.std(),
+                      "end_overshoot": np.mean([r.metrics["end_overshoot"] for r in rs]),
+                      "ideal_e_rms": np.mean([r.metrics["ideal_e_rms"] for r in rs]),
                       "ideal_e_max": np.mean([r.metrics["ideal_e_max"] for r in rs]),
                       "settling_time": rs[0].metrics["curvature_settling_time"],
                       "kappa_max": rs[0].metrics["kappa_max"]})
@@ -133,8 +135,7 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     figs.append(plotting.plot_bars(fig5, "case", out / "fig5_replayed_movers.png",
                                    "Fig. 5: closed-loop mover motion replayed"))
     figs.append(plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png"))
-    sched = curvature_schedule(params)
-    figs.append(plotting.plot_schedule(sched.mode, toggle_sum(params),
+    figs.append(plotting.plot_schedule(design_mode(params), toggle_sum(params),
                                        out / "fig8_Q11_Q21.png"))
     loaded = {cc: cc_runs["line-0.5", 0.4, cc][0] for cc in ("off", "p", "lqr")}
     figs.append(plotting.plot_paths(loaded, "line-0.5 + 0.4 kg", out / "fig9_load_path.png"))
@@ -206,9 +207,21 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
         r = _get(fig11, trajectory="line-0.5", load=0.4, curvature=cc)
         claim(f"with the 0.4 kg load, {cc.upper()} curvature control reduces e_max",
               r["e_max"] < off["e_max"], f"{r['e_max'] * mm:.2f} vs {off['e_max'] * mm:.2f}")
+        claim(f"with the 0.4 kg load, {cc.upper()} curvature control reduces the overshoot "
+              "at the end of the path", r["end_overshoot"] < off["end_overshoot"],
+              f"largest error in the 0.5 s after the motion {r['end_overshoot'] * mm:.2f} "
+              f"vs {off['end_overshoot'] * mm:.2f}")
         claim(f"with the 0.4 kg load, {cc.upper()} curvature control shortens the residual "
               "vibration", r["settling_time"] < off["settling_time"],
               f"settling {r['settling_time']:.2f} s vs {off['settling_time']:.2f} s")
+    for name in ("line-0.5", "ellipse-2"):
+        off = _get(fig11, trajectory=name, load=0.0, curvature="off")
+        for cc in ("p", "lqr"):
+            r = _get(fig11, trajectory=name, load=0.0, curvature=cc)
+            claim(f"without load, {cc.upper()} curvature control improves e_rms on {name} "
+                  "(Fig. 11)", r["e_rms"] < off["e_rms"],
+                  f"camera e_rms {r['e_rms'] * mm:.3f} vs {off['e_rms'] * mm:.3f}; ideal "
+                  f"{r['ideal_e_rms'] * mm:.3f} vs {off['ideal_e_rms'] * mm:.3f}")
     if lqr_match is not None:
         lines += ["", f"LQR input weight tuned on line-0.5 with the 0.4 kg load so that its "
                   f"largest mover correction ({lqr_match.correction_lqr * mm:.2f}) equals "
@@ -221,17 +234,24 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
         "- The simulation has no modelling error between feedforward and plant, so the "
         "elastic cases are limited by the drives and the camera, not by model "
         "inaccuracies as in the paper's measurements (section 3.2).",
-        "- Curvature control damps the residual vibration by orders of magnitude, but "
-        "its position corrections move E. The P controller acts on the curvature rate, "
-        "and its mover accelerations are integrated twice: the load's quasi-static "
-        "extra bending during the deceleration leaves both movers displaced the same "
-        "way at the end of the motion, and near the end pose that direction moves E "
-        "most (dE_y/ds about -2.4 per mover), so the first overshoot grows although "
-        "the link's own share of the error falls. The LQR matched to the same largest "
-        "correction spends it earlier, during the acceleration, leaves less of it at "
-        "the end and lowers e_max. The paper's rig shows a lower "
-        "e_max for both; the curvature controller's objective is the curvature, not E, "
-        "and the result depends on filters and gains the paper does not print.",
+        "- Curvature control damps the residual vibration by orders of magnitude, and "
+        "its position corrections move E. The result hangs on the drift high-pass, "
+        "which the paper leaves to its reference [6]. The P controller's correction is "
+        "about Q Pcc times the integral of kappa_ff - kappa; under the load's "
+        "quasi-static extra bending that integral returns to zero at the end of the "
+        "motion, and the high-pass leaves about 0.9 w T of the peak correction there. "
+        "With a 0.5 Hz corner both movers end about 6 mm off, the direction that moves "
+        "E most near the end pose (dE_y/ds about -2.4 per mover), and both controllers "
+        "raise e_max; with the default 0.2 Hz both lower it, and a left-over correction "
+        "takes about 1 s (P) and 3 s (LQR) to leak away (README, "
+        "examples/curvature_high_pass.py).",
+        "- Without the load the simulated feedforward has no model error, so the "
+        "curvature already follows kappa_ff up to the drives' small errors and the "
+        "gauge noise. The controllers have little to correct, and what they correct "
+        "moves E: the ideal e_rms rises by about a tenth of a millimetre (more with the "
+        "ellipse's aggressive LQR), while the camera, which quantises to 0.33 mm, "
+        "moves by similar amounts either way. The paper's rig has model errors for "
+        "them to correct (Fig. 11).",
         "- Camera quantisation (0.33 mm/pixel, whole-pixel centroids) dominates the "
         "measured errors of the well-tuned elastic cases.", ""]
     return write_text_atomic(out / "REPORT.md", "\n".join(lines))

@@ -39,20 +39,22 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ..controllers.curvature import LQR_AGGRESSIVENESS
+from ..controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
 from ..inversion.trajectories import TRAJECTORY_NAMES
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions, write_csv_atomic, write_text_atomic
 
 SETTINGS: dict[str, tuple[type, ...]] = {
     "case": (int,), "trajectory": (str,), "load": (int, float), "curvature": (str,),
-    "Pcc": (int, float), "aggressiveness": (int, float), "measure": (str,),
+    "Pcc": (int, float), "aggressiveness": (int, float), "high_pass": (int, float),
+    "measure": (str,),
     "seed": (int,), "friction": (bool,),
 }
 CHOICES = {"case": (1, 2, 3, 4), "trajectory": TRAJECTORY_NAMES,
            "curvature": ("off", "p", "lqr"), "measure": ("ideal", "camera")}
 DEFAULTS = {"case": 1, "trajectory": "line-0.5", "load": 0.0, "curvature": "off",
-            "Pcc": 1.0, "aggressiveness": LQR_AGGRESSIVENESS, "measure": "ideal", "seed": 0,
+            "Pcc": 1.0, "aggressiveness": LQR_AGGRESSIVENESS, "high_pass": HIGH_PASS,
+            "measure": "ideal", "seed": 0,
             "friction": True}
 BACKENDS = ("serial", "processes", "dask")
 
@@ -195,7 +197,8 @@ def run_case(settings: dict) -> dict:
     ff = feedforward(params, s["trajectory"], case.feedforward)
     run = simulate(case, s["trajectory"], load=float(s["load"]), params=params,
                    feedforward=ff, curvature=s["curvature"], Pcc=float(s["Pcc"]),
-                   aggressiveness=float(s["aggressiveness"]), measure=s["measure"],
+                   aggressiveness=float(s["aggressiveness"]),
+                   high_pass=float(s["high_pass"]), measure=s["measure"],
                    seed=int(s["seed"]), friction=bool(s["friction"]))
     out = {}
     for k, v in run.metrics.items():
