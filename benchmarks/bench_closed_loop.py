@@ -19,7 +19,7 @@ from lambda_exu.inversion.trajectories import get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
 
 
-def best_of(fn, n=3):
+def best_of(fn, n=5):
     best = float("inf")
     for _ in range(n):
         t = time.perf_counter()
@@ -37,10 +37,13 @@ def main():
     ratio = closed / prescribed
     with_lqr = best_of(lambda: simulate(1, "ellipse-2", params=params, feedforward=ff,
                                         curvature="lqr"))
-    from lambda_exu.controllers.curvature import curvature_schedule
+    from lambda_exu.controllers.curvature import (curvature_schedule, design_mode,
+                                                  state_maxima)
 
     t = time.perf_counter()
-    curvature_schedule.__wrapped__(params)  # uncached: the 101-point design + LQR
+    # uncached: the 101-point design model, the Bryson scales and the LQR gains
+    mode = design_mode.__wrapped__(params)
+    curvature_schedule.__wrapped__(params, state_maxima(mode, ff))
     t_schedule = time.perf_counter() - t
     print(f"closed loop (case 1, ellipse-2, {t_end:.1f} s): {closed:.2f} s, "
           f"{t_end / closed:.1f}x real time")
