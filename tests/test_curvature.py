@@ -10,6 +10,7 @@ from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
 from lambda_exu.controllers.curvature import (HIGH_PASS, LQR_AGGRESSIVENESS,
                                               STROKE_MARGIN, CurvatureController,
                                               curvature_schedule, design_mode,
+                                              design_system,
                                               p_closed_loop_damping, state_maxima)
 from lambda_exu.inversion.rigid import rigid_feedforward
 from lambda_exu.inversion.trajectories import get_trajectory
@@ -52,6 +53,18 @@ def test_p_control_raises_damping_tenfold(schedule):
     assert np.all(zeta[along] >= 10 * zeta0[along])
     # near critical at the stretched end of the stroke (large r)
     assert zeta[0] > 0.7
+
+
+def test_p_damping_agrees_with_python_control_closed_loop(schedule):
+    """Eq. (9) against u_cc = Pcc (kappa_ff' - kappa') closed by python-control."""
+    import control
+
+    m = schedule.mode
+    _, zeta = p_closed_loop_damping(m, 1.0)
+    for j in (0, 10, 30, 60, 100):  # j = 0 is overdamped: damp reports 1 for real poles
+        loop = control.feedback(design_system(m, j), [[0.0, 1.0]], sign=1)  # Pcc = 1
+        _, z, _ = control.damp(loop, doprint=False)
+        assert min(z) == pytest.approx(min(zeta[j], 1.0), rel=1e-9)  # round-off only
 
 
 def test_lqr_gains_negative_and_scheduled(schedule):

@@ -81,12 +81,22 @@ class CurvatureSchedule:
                 "k_lqr": self.k_lqr.tolist(), "R": self.R, "x_max": list(self.x_max)}
 
 
+def design_system(mode: FirstMode, j: int) -> control.StateSpace:
+    """Eq. (10) at grid point ``j`` of ``mode.sums`` as a python-control system.
+
+    State x = (q~_m, q~_m'), input u_cc [m/s^2], outputs (q~_m, kappa_ff' - kappa'),
+    the latter c_m q~_m' [1/(m s)] (eq. 4b), which the P controller feeds back.
+    """
+    A = [[0.0, 1.0], [-mode.k_m[j], -mode.d_m[j]]]
+    B = [[0.0], [-mode.r[j]]]
+    C = [[1.0, 0.0], [0.0, mode.c_m[j]]]
+    return control.ss(A, B, C, np.zeros((2, 1)))
+
+
 def _lqr_gains(mode: FirstMode, Q: np.ndarray, R: float) -> np.ndarray:
     k = []
     for j in range(mode.sums.size):
-        A = np.array([[0.0, 1.0], [-mode.k_m[j], -mode.d_m[j]]])
-        B = np.array([[0.0], [-mode.r[j]]])
-        K, _, _ = control.lqr(A, B, Q, np.array([[R]]))
+        K, _, _ = control.lqr(design_system(mode, j), Q, np.array([[R]]))
         k.append(np.asarray(K).ravel())
     return np.array(k)
 
