@@ -140,6 +140,7 @@ def test_curvature_control_cuts_residual_vibration(loaded):
     off = loaded["off"].metrics
     for cc in ("p", "lqr"):
         m = loaded[cc].metrics
+        assert m["curvature_settled"] and not off["curvature_settled"]  # 0.5 % damping
         assert m["curvature_settling_time"] < 0.3 * off["curvature_settling_time"]
         assert m["kappa_max"] < 0.7 * off["kappa_max"]
         late = loaded[cc].t > 2.5

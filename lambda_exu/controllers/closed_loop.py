@@ -35,9 +35,12 @@ from .scheduling import gain_schedule
 UNSTABLE_ERROR = 0.05
 #: the evaluation window ends this long after the motion [s] (parameters.md)
 EVALUATION_TAIL = 0.5
-#: residual vibration has settled once |kappa - kappa_end| stays below this share of
+#: residual vibration has settled once |kappa - kappa_rest| stays below this share of
 #: the peak curvature during the motion
 SETTLE_FRACTION = 0.1
+#: ... and stays there over the run's last SETTLE_HOLD [s] (longer than a period of the
+#: first mode, 0.35 s with the 0.4 kg load); otherwise the run ends unsettled
+SETTLE_HOLD = 0.5
 
 
 class ControlError(RuntimeError):
@@ -87,7 +90,9 @@ class Run:
     i : ndarray, shape (n, 2)
         Current commands [A].
     metrics : dict
-        e_rms, e_max [m], mover e_rms / e_max [m], peak currents [A].
+        e_rms, e_max, end_overshoot [m], mover e_rms / e_max [m], peak currents [A],
+        curvature_settling_time [s] (a lower bound where curvature_settled is False:
+        still vibrating when the run ends).
     meta : dict
         Case, trajectory, parameters, versions.
     """
@@ -343,8 +348,12 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     kappa = res.kappa
     after = t > traj.window[1]
     peak = np.abs(kappa[(t >= traj.window[0]) & ~after]).max() if kappa.any() else 0.0
-    outside = after & (np.abs(kappa - kappa[-1]) > SETTLE_FRACTION * peak)
+    # at rest the linkage is statically determinate: the feedforward's end curvature
+    # (0 for a rigid one) is the rest value whatever the load
+    rest = 0.0 if ff.kappa is None else float(ff.kappa[-1])
+    outside = after & (np.abs(kappa - rest) > SETTLE_FRACTION * peak)
     settling = float(t[outside][-1] - traj.window[1]) if outside.any() else 0.0
+    settled = not np.any(outside & (t > t[-1] - SETTLE_HOLD))
     s_cc = np.zeros((t.size, 2))
     if cc is not None and cc.log:
         log = np.asarray(cc.log)
@@ -356,7 +365,7 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
                "saturated_steps": [d.saturated_steps for d in ctrl.drive],
                "window": list(window), "measure": measure, "seed": seed,
                "ideal_e_rms": ideal["rms"], "ideal_e_max": ideal["max"],
-               "curvature_settling_time": settling,
+               "curvature_settling_time": settling, "curvature_settled": settled,
                "kappa_max": float(np.abs(kappa).max()),
                "clipped_corrections": [] if cc is None else list(cc.clipped),
                "max_correction": np.abs(s_cc).max(axis=0).tolist()}

@@ -125,6 +125,7 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
                       "ideal_e_rms": np.mean([r.metrics["ideal_e_rms"] for r in rs]),
                       "ideal_e_max": np.mean([r.metrics["ideal_e_max"] for r in rs]),
                       "settling_time": rs[0].metrics["curvature_settling_time"],
+                      "settled": rs[0].metrics["curvature_settled"],
                       "kappa_max": rs[0].metrics["kappa_max"]})
     write_csv_atomic(out / "fig11_curvature_control.csv", fig11)
 
@@ -144,6 +145,11 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     report = write_report(out, table1, fig5, fig6, fig11, seeds, params, match)
     return {"figures": [str(f) for f in figs], "report": str(report),
             "tables": sorted(str(p) for p in out.glob("*.csv"))}
+
+
+def _settling(row) -> str:
+    t = f"{row['settling_time']:.2f} s"
+    return t if row["settled"] else f"> {t} (still vibrating when the run ends)"
 
 
 def _get(rows, **kw):
@@ -212,8 +218,8 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
               f"largest error in the 0.5 s after the motion {r['end_overshoot'] * mm:.2f} "
               f"vs {off['end_overshoot'] * mm:.2f}")
         claim(f"with the 0.4 kg load, {cc.upper()} curvature control shortens the residual "
-              "vibration", r["settling_time"] < off["settling_time"],
-              f"settling {r['settling_time']:.2f} s vs {off['settling_time']:.2f} s")
+              "vibration", r["settled"] and r["settling_time"] < off["settling_time"],
+              f"settling {_settling(r)} vs {_settling(off)}")
     for name in ("line-0.5", "ellipse-2"):
         off = _get(fig11, trajectory=name, load=0.0, curvature="off")
         for cc in ("p", "lqr"):
