@@ -4,7 +4,7 @@ Line-0.5, case 1, with the 0.4 kg load that neither the feedforward nor the cont
 knows. For each corner the LQR is matched again to the P controller's largest mover
 correction (the paper's rule), so both controllers are compared at the same correction.
 
-Run:  python examples/curvature_high_pass.py   (about 2 min; prints a Markdown table)
+Run:  python examples/curvature_high_pass.py   (about 1.5 min; prints a Markdown table)
 """
 
 import numpy as np
@@ -23,14 +23,16 @@ t1 = get_trajectory(TRAJECTORY).window[1]
 
 def row(label, run):
     t, e = run.t, run.e
-    end = e[(t >= t1) & (t <= t1 + 0.5)].max()
     away = (t > t1) & (e > BACK)
     back = f"{t[away][-1] - t1:.2f} s" if away.any() else "0"
     if away.any() and t[away][-1] >= T_END - 0.01:
         back = f"> {T_END - t1:.1f} s"
     m = run.metrics
-    print(f"| {label} | {m['e_max'] * 1e3:.1f} | {end * 1e3:.1f} | "
-          f"{m['curvature_settling_time']:.2f} s | {back} | "
+    settling = f"{m['curvature_settling_time']:.2f} s"
+    if not m["curvature_settled"]:
+        settling = "> " + settling
+    print(f"| {label} | {m['e_max'] * 1e3:.1f} | {m['end_overshoot'] * 1e3:.1f} | "
+          f"{settling} | {back} | "
           f"{max(m['max_correction']) * 1e3:.1f} |")
 
 

@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: lambda_exu.controllers.curvature.HIGH_PASS)")
     c.add_argument("--match-p", action="store_true",
                    help="tune the LQR so that its largest mover correction equals the "
-                        "P controller's on this run (the paper's rule; 6 extra runs)")
+                        "P controller's on this run (the paper's rule; about 5 extra runs)")
     c.add_argument("--measure", choices=["ideal", "camera"], default="ideal",
                    help="how E is measured for e_rms / e_max")
     c.add_argument("--seeds", type=int, default=1,
