@@ -179,10 +179,15 @@ def _cmd_schedule(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .experiments.sweep import run_sweep
+    from .experiments.sweep import SweepInterrupted, run_sweep
 
-    summary = run_sweep(args.spec, backend=args.backend, workers=args.workers,
-                        scheduler=args.scheduler, progress=not args.quiet)
+    try:
+        summary = run_sweep(args.spec, backend=args.backend, workers=args.workers,
+                            scheduler=args.scheduler, progress=not args.quiet,
+                            retry_failed=args.retry_failed)
+    except SweepInterrupted as err:
+        print(f"lambda-exu: {err}", file=sys.stderr)
+        return 130
     print(summary)
     return 1 if summary.failed else 0
 
@@ -278,6 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--scheduler", default=None,
                     help="Dask scheduler address (default: a LocalCluster)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--retry-failed", action="store_true",
+                    help="run recorded failures again (default: they count as finished)")
     sw.set_defaults(func=_cmd_sweep)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")

@@ -1,15 +1,21 @@
-"""Sweep driver (issue 8): backends agree, resume after a kill, invalid specs."""
+"""Sweep driver (issues 8, 16): backends agree, resume after a kill, a killed worker,
+Ctrl-C, failed cases on rerun, missing and relative spec paths, invalid specs."""
+import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
-from lambda_exu.experiments.sweep import (SweepSpecError, case_key, parse_spec,
-                                          run_sweep)
+from lambda_exu.cli import main as cli_main
+from lambda_exu.experiments.sweep import SweepSpecError, case_key, parse_spec, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(autouse=True)
@@ -109,6 +115,138 @@ def test_case_key_is_stable_and_defaults_aware():
     assert len(parse_spec("[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]").cases) == 4
 
 
-def test_example_spec_parses():
-    sp = parse_spec("examples/sweep_load_and_gain.toml")
+def test_example_spec_parses(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # any working directory
+    sp = parse_spec(ROOT / "examples" / "sweep_load_and_gain.toml")
     assert len(sp.cases) == 16 and sp.backend == "processes"
+    assert sp.out == ROOT / "results" / "sweeps" / "load_and_gain"
+
+
+def test_relative_out_resolves_against_the_spec_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "studies"
+    folder.mkdir()
+    (folder / "s.toml").write_text('[sweep]\nout = "res/a"\n[grid]\nload = [0.0]\n')
+    monkeypatch.chdir(tmp_path)
+    assert parse_spec("studies/s.toml").out == folder / "res" / "a"
+    assert parse_spec(folder / "s.toml").out == folder / "res" / "a"
+    # TOML text and dicts have no folder: the working directory
+    assert parse_spec('[sweep]\nout = "b"\n[grid]\nload = [0.0]').out == tmp_path / "b"
+
+
+def test_missing_spec_file_says_so(tmp_path, capsys):
+    missing = tmp_path / "nope.toml"
+    with pytest.raises(SweepSpecError, match="sweep spec file .*nope.toml' does not exist"):
+        parse_spec(str(missing))
+    with pytest.raises(SweepSpecError, match="does not exist"):
+        parse_spec(missing)
+    assert cli_main(["sweep", str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not exist" in err and "TOML" not in err
+    assert not (tmp_path / "results").exists()
+
+
+# -- a synthetic case runner: fast, and able to kill its own worker ---------------------
+
+def _toy_runner(settings):
+    """Metrics from the settings; the seed named by $LX_TEST_KILL_SEED kills its worker
+    with SIGKILL, the one named by $LX_TEST_FAIL_SEED raises."""
+    time.sleep(0.2)  # long enough that the other worker is mid-case at the kill
+    seed = settings["seed"]
+    if str(seed) == os.environ.get("LX_TEST_KILL_SEED"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    if str(seed) == os.environ.get("LX_TEST_FAIL_SEED"):
+        raise ValueError(f"seed {seed} fails")
+    return {"twice": 2.0 * seed, "pid": os.getpid()}
+
+
+def _toy_spec(out, n=8):
+    return {"sweep": {"out": str(out)}, "grid": {"seed": list(range(n))}}
+
+
+def _rows(out):
+    with open(out / "results.csv") as f:
+        return {int(r["seed"]): r for r in csv.DictReader(f)}
+
+
+def test_killed_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    out = tmp_path / "k"
+    monkeypatch.setenv("LX_TEST_KILL_SEED", "3")
+    s = run_sweep(_toy_spec(out), backend="processes", workers=2, progress=False,
+                  runner=_toy_runner)
+    assert (s.done, s.failed, s.skipped) == (7, 1, 0)
+    rows = _rows(out)
+    assert len(rows) == 8
+    assert rows[3]["status"] == "failed" and "SIGKILL" in rows[3]["error"]
+    # the case running beside it on the other worker was not touched: all others done,
+    # with their own result, and the sweep went on with a fresh worker
+    for seed, r in rows.items():
+        if seed != 3:
+            assert r["status"] == "done" and float(r["twice"]) == 2.0 * seed
+    pids_before = {r["pid"] for k, r in rows.items() if k < 3}
+    pids_after = {r["pid"] for k, r in rows.items() if k > 3}
+    assert pids_after - pids_before, "a fresh worker took over"
+    first = {p.name: p.read_text() for p in (out / "cases").glob("*.json")}
+    # a plain rerun counts the recorded failure as finished; a retry completes it
+    monkeypatch.delenv("LX_TEST_KILL_SEED")
+    s = run_sweep(_toy_spec(out), backend="processes", progress=False, runner=_toy_runner)
+    assert (s.done, s.failed, s.skipped) == (0, 0, 8)
+    s = run_sweep(_toy_spec(out), backend="processes", progress=False, runner=_toy_runner,
+                  retry_failed=True)
+    assert (s.done, s.failed, s.skipped) == (1, 0, 7)
+    rows = _rows(out)
+    assert all(r["status"] == "done" for r in rows.values()) and len(rows) == 8
+    for name, text in first.items():  # nothing lost, nothing recomputed
+        if json.loads(text)["status"] == "done":
+            assert (out / "cases" / name).read_text() == text
+
+
+def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
+    out = tmp_path / "f"
+    monkeypatch.setenv("LX_TEST_FAIL_SEED", "1")
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner)
+    assert (s.done, s.failed) == (2, 1)
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner)
+    assert (s.done, s.failed, s.skipped) == (0, 0, 3)
+    rows = _rows(out)  # the failure stays in the table with its error
+    assert rows[1]["status"] == "failed" and rows[1]["error"] == "ValueError: seed 1 fails"
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner,
+                  retry_failed=True)
+    assert (s.done, s.failed, s.skipped) == (0, 1, 2)
+
+
+@pytest.mark.parametrize("backend", ["serial", "processes"])
+def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
+    out = tmp_path / "c"
+    spec = tmp_path / "spec.toml"
+    spec.write_text(textwrap.dedent(f"""
+        [sweep]
+        out = "{out}"
+        [base]
+        case = 4
+        trajectory = "line-2"
+        [grid]
+        load = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    """))
+    proc = subprocess.Popen([sys.executable, "-m", "lambda_exu.cli", "sweep", str(spec),
+                             "--backend", backend, "--workers", "2", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(list((out / "cases").glob("*.json"))) < 1:
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next case's solver
+    t0 = time.time()
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=30)
+    elapsed = time.time() - t0
+    finished = len(list((out / "cases").glob("*.json")))
+    assert 1 <= finished < 6, "interrupt the sweep midway"
+    # 3 s: the workers are killed at once, only the table is left to write
+    assert elapsed < 3.0, f"took {elapsed:.1f} s to stop"
+    assert proc.returncode == 130
+    assert stderr.count("\n") == 1 and "run the same command again" in stderr, stderr
+    assert "Traceback" not in stderr and "SOLVER" not in stdout + stderr
+    recs = [json.loads(p.read_text()) for p in (out / "cases").glob("*.json")]
+    assert all(r["status"] == "done" for r in recs)  # an interrupt is not a failure
+    summary = run_sweep(spec, progress=False)
+    assert summary.skipped == finished and summary.done == 6 - finished
+

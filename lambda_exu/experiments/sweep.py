@@ -18,10 +18,19 @@ Spec::
     load = [0.0, 0.2, 0.4, 0.6]
     Pcc = [0.0, 1.0, 2.0]
     "params.end_effector.mass" = [0.25, 0.3]   # any physical parameter, dotted
+    "plant.friction.coulomb" = [10.0, 12.0]   # the simulated plant only (model unchanged)
+
+``params.<group>.<field>`` changes the model (what the feedforward and the controllers
+are designed on) and with it the plant; ``plant.<group>.<field>`` changes only the plant
+Exudyn simulates, on top of the model. A relative ``out`` resolves against the spec
+file's folder (against the working directory for a dict or TOML text).
 
 A case's file is named by the hash of its settings and written atomically, so a killed
 sweep resumes where it stopped; a file that does not parse or does not match its hash is
-recomputed; a failing case is recorded with its error and the others go on.
+recomputed. A failing case, and a case whose worker process dies (killed, out of
+memory), is recorded with its error and the others go on on a fresh worker; a rerun
+counts recorded failures as finished unless asked to retry them. Ctrl-C stops the
+workers at once, keeps every finished case and raises :class:`SweepInterrupted`.
 """
 
 from __future__ import annotations
@@ -31,8 +40,13 @@ import hashlib
 import itertools
 import json
 import os
+import signal
+import sys
 import tomllib
 import traceback
+from collections import deque
+from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -57,10 +71,25 @@ DEFAULTS = {"case": 1, "trajectory": "line-0.5", "load": 0.0, "curvature": "off"
             "measure": "ideal", "seed": 0,
             "friction": True}
 BACKENDS = ("serial", "processes", "dask")
+#: prefixes of physical-parameter keys: the model (and plant), or the plant alone
+PARAM_PREFIXES = ("params", "plant")
+
+__all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
+           "SweepSpec", "SweepSpecError", "SweepSummary", "case_key", "case_params",
+           "case_plant", "parse_spec", "read_spec", "run_case", "run_sweep",
+           "write_table"]
 
 
 class SweepSpecError(ValueError):
     """An invalid sweep specification (raised before any case runs)."""
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a sweep; the finished cases are kept and a rerun resumes.
+
+    A ``KeyboardInterrupt`` so that code which does not know it still stops; the
+    message says how many cases are kept and how to resume.
+    """
 
 
 @dataclass(frozen=True)
@@ -77,9 +106,10 @@ class SweepSpec:
 def _param_field(name: str) -> tuple[str, str]:
     parts = name.split(".")
     groups = {f.name: f for f in dataclasses.fields(ManipulatorParameters)}
-    if len(parts) != 3 or parts[1] not in groups:
+    if len(parts) != 3 or parts[0] not in PARAM_PREFIXES or parts[1] not in groups:
         raise SweepSpecError(f"unknown parameter {name!r}; physical parameters are "
-                             f"'params.<group>.<field>' with group in {sorted(groups)}")
+                             f"'params.<group>.<field>' or 'plant.<group>.<field>' with "
+                             f"group in {sorted(groups)}")
     fields = {f.name for f in dataclasses.fields(groups[parts[1]].default_factory)}
     if parts[2] not in fields:
         raise SweepSpecError(f"unknown parameter {name!r}; fields of {parts[1]!r}: "
@@ -88,14 +118,14 @@ def _param_field(name: str) -> tuple[str, str]:
 
 
 def _check_value(name: str, value: Any) -> None:
-    if name.startswith("params."):
+    if name.split(".")[0] in PARAM_PREFIXES and "." in name:
         _param_field(name)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
         return
     if name not in SETTINGS:
         raise SweepSpecError(f"unknown parameter {name!r}; allowed: {sorted(SETTINGS)} "
-                             "or 'params.<group>.<field>'")
+                             "or 'params.<group>.<field>', 'plant.<group>.<field>'")
     types = SETTINGS[name]
     if isinstance(value, bool) and bool not in types or not isinstance(value, types):
         raise SweepSpecError(f"{name} = {value!r} has the wrong type; expected "
@@ -104,21 +134,58 @@ def _check_value(name: str, value: Any) -> None:
         raise SweepSpecError(f"{name} = {value!r}; allowed: {list(CHOICES[name])}")
 
 
-def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
-    """Validate a spec (dict, TOML text or TOML file) and expand its grid.
+def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
+              ) -> tuple[dict, Path]:
+    """A spec as a dict and the folder its relative paths resolve against.
+
+    Parameters
+    ----------
+    spec : dict, str or path-like
+        A dict, TOML text (a string with a newline or ``=``) or the path of a TOML file.
+    what : str
+        Name of the spec in error messages.
 
     Raises
     ------
     SweepSpecError
-        Naming the offending entry: unknown parameter, empty grid or list, wrong type,
-        unknown backend.
+        A file that does not exist or cannot be read, or text that is not TOML.
     """
-    if not isinstance(spec, dict):
-        text = Path(spec).read_text() if Path(str(spec)).exists() else str(spec)
+    if isinstance(spec, dict):
+        return spec, Path.cwd()
+    text = str(spec)
+    is_text = not isinstance(spec, os.PathLike) and ("\n" in text or "=" in text)
+    root = Path.cwd()
+    if not is_text:
+        path = Path(spec)
         try:
-            spec = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as err:
-            raise SweepSpecError(f"sweep spec is not valid TOML: {err}") from None
+            text = path.read_text()
+        except FileNotFoundError:
+            raise SweepSpecError(f"{what} file {str(path)!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise SweepSpecError(f"{what} file {str(path)!r} cannot be read: "
+                                 f"{err.strerror if isinstance(err, OSError) else err}"
+                                 ) from None
+        root = path.resolve().parent
+    try:
+        return tomllib.loads(text), root
+    except tomllib.TOMLDecodeError as err:
+        where = "" if is_text else f" {str(spec)!r}"
+        raise SweepSpecError(f"{what}{where} is not valid TOML: {err}") from None
+
+
+def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
+    """Validate a spec (dict, TOML text or TOML file) and expand its grid.
+
+    A relative ``sweep.out`` resolves against the spec file's folder, so a spec works
+    from any working directory (a dict or TOML text: against the working directory).
+
+    Raises
+    ------
+    SweepSpecError
+        Naming the offending entry: missing file, invalid TOML, unknown parameter, empty
+        grid or list, wrong type, unknown backend.
+    """
+    spec, root = read_spec(spec)
     unknown = set(spec) - {"sweep", "base", "grid", "list"}
     if unknown:
         raise SweepSpecError(f"unknown section(s) {sorted(unknown)}; allowed: sweep, "
@@ -130,7 +197,10 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
     workers = meta.pop("workers", 2)
     if not isinstance(workers, int) or workers < 1:
         raise SweepSpecError(f"sweep.workers = {workers!r} must be an integer >= 1")
-    out = Path(meta.pop("out", "results/sweep"))
+    out = meta.pop("out", "results/sweep")
+    if not isinstance(out, str) or not out:
+        raise SweepSpecError(f"sweep.out = {out!r} must be a folder name (a string)")
+    out = Path(os.path.normpath(root / out))
     scheduler = str(meta.pop("scheduler", ""))
     if meta:
         raise SweepSpecError(f"unknown sweep option(s) {sorted(meta)}; allowed: out, "
@@ -168,38 +238,64 @@ def case_key(settings: dict) -> str:
     return hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def case_params(settings: dict) -> ManipulatorParameters:
-    """Reference parameters with the case's 'params.<group>.<field>' overrides."""
+def _with_overrides(params: ManipulatorParameters, settings: dict,
+                    prefix: str) -> ManipulatorParameters:
     over: dict[str, dict] = {}
     for k, v in settings.items():
-        if k.startswith("params."):
+        if k.startswith(prefix + "."):
             group, name = _param_field(k)
             over.setdefault(group, {})[name] = v
-    base = ManipulatorParameters().to_dict()
+    if not over:
+        return params
+    base = params.to_dict()
     for group, vals in over.items():
         base[group].update(vals)
     return ManipulatorParameters.from_dict(base)
 
 
+def case_params(settings: dict) -> ManipulatorParameters:
+    """The case's model: reference parameters with its 'params.<group>.<field>' values."""
+    return _with_overrides(ManipulatorParameters(), settings, "params")
+
+
+def case_plant(settings: dict) -> ManipulatorParameters:
+    """The case's plant: its model with the 'plant.<group>.<field>' values on top."""
+    return _with_overrides(case_params(settings), settings, "plant")
+
+
 def run_case(settings: dict) -> dict:
     """One case of a sweep: pure (settings in, metrics out), picklable, no global state.
 
-    Returns a dict with the flattened scalar metrics of :func:`simulate`.
+    The feedforward comes from the model (``params.*``) through the disk cache, so it
+    is computed once per model however many plants (``plant.*``) run it.
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys (:data:`SETTINGS`, ``params.*``, ``plant.*``); missing ones take
+        :data:`DEFAULTS`.
+
+    Returns
+    -------
+    dict
+        The flattened scalar metrics of the closed-loop run (SI units; two-mover
+        values as ``<name>_1``, ``<name>_2``).
     """
+    from ..controllers.cases import get_case
     from ..controllers.closed_loop import simulate
     from .cache import feedforward
 
     s = {**DEFAULTS, **settings}
     params = case_params(settings)
-    from ..controllers.cases import get_case
-
+    plant = _with_overrides(params, settings, "plant")
     case = get_case(s["case"])
     ff = feedforward(params, s["trajectory"], case.feedforward)
+    extra = {} if plant is params else {"plant": plant}
     run = simulate(case, s["trajectory"], load=float(s["load"]), params=params,
                    feedforward=ff, curvature=s["curvature"], Pcc=float(s["Pcc"]),
                    aggressiveness=float(s["aggressiveness"]),
                    high_pass=float(s["high_pass"]), measure=s["measure"],
-                   seed=int(s["seed"]), friction=bool(s["friction"]))
+                   seed=int(s["seed"]), friction=bool(s["friction"]), **extra)
     out = {}
     for k, v in run.metrics.items():
         if isinstance(v, (int, float)):
@@ -222,21 +318,195 @@ def _load_result(path: Path, key: str) -> dict | None:
     return rec
 
 
-def _execute(settings: dict) -> dict:
+def _execute(settings: dict, runner: Callable[[dict], dict] = run_case) -> dict:
     from threadpoolctl import threadpool_limits
 
     try:
         # one BLAS thread in every backend: the thread count changes the round-off of
         # the FE invariants (1e-16), which stick-slip friction amplifies to 1e-8
         with threadpool_limits(limits=1):
-            return {"status": "done", "metrics": run_case(settings)}
+            return {"status": "done", "metrics": runner(settings)}
     except Exception as err:  # a failing case is recorded, the sweep goes on
         return {"status": "failed", "error": f"{type(err).__name__}: {err}",
                 "traceback": traceback.format_exc(limit=5)}
 
 
+def _died(exitcode: int | None) -> dict:
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"killed by signal {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"killed by signal {-exitcode}"
+    else:
+        how = f"exit code {exitcode}"
+    return {"status": "failed",
+            "error": f"WorkerDied: the worker process running this case died ({how})"}
+
+
+def _worker_loop(conn, runner: Callable[[dict], dict]) -> None:
+    # Ctrl-C goes to the whole process group; the parent alone handles it (and stops
+    # the workers), so a worker never prints a half-finished solver's messages
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    while True:
+        item = conn.recv()
+        if item is None:
+            return
+        conn.send(_execute(item, runner))
+
+
+class _Worker:
+    """One local worker process fed one case at a time over a pipe, so that a worker
+    that dies takes exactly its own case with it."""
+
+    def __init__(self, ctx, runner):
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker_loop, args=(child, runner), daemon=True)
+        self.process.start()
+        child.close()
+        self.task = None
+
+    def stop(self, force: bool = False) -> None:
+        if force:
+            self.process.kill()
+        else:
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+        self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.conn.close()
+
+
+def _run_processes(todo, record, workers: int, runner) -> None:
+    import multiprocessing
+    from multiprocessing.connection import wait
+
+    # fork (where there is one) hands the workers the warm caches (reduced link,
+    # feedforwards); spawn would rebuild them in every worker
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    ctx = multiprocessing.get_context(method)
+    queue = deque(todo)
+    pool = [_Worker(ctx, runner) for _ in range(min(workers, len(todo)))]
+    try:
+        while queue or any(w.task for w in pool):
+            for w in pool:
+                if w.task is None and queue:
+                    w.task = queue.popleft()
+                    try:
+                        w.conn.send(w.task[1])
+                    except OSError:  # died meanwhile: its sentinel reports it below
+                        pass
+            busy = [w for w in pool if w.task is not None]
+            ready = wait([w.conn for w in busy] + [w.process.sentinel for w in busy])
+            for i, w in enumerate(pool):
+                if w.task is None or (w.conn not in ready
+                                      and w.process.sentinel not in ready):
+                    continue
+                try:
+                    result = w.conn.recv() if w.conn.poll() else None
+                except (EOFError, OSError):
+                    result = None
+                if result is not None:
+                    record(*w.task, result)
+                    w.task = None
+                    continue
+                w.process.join()
+                record(*w.task, _died(w.process.exitcode))
+                w.conn.close()
+                pool[i] = _Worker(ctx, runner)  # a fresh worker for the rest
+    except BaseException:
+        for w in pool:
+            w.stop(force=True)
+        raise
+    for w in pool:
+        w.stop()
+
+
+def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SweepSpecError("backend 'dask' needs dask.distributed: "
+                             "pip install -e '.[dist]'") from None
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError) as err:
+            raise SweepSpecError(f"dask scheduler {scheduler!r} is unreachable: "
+                                 f"{err}") from None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        futs = client.map(_execute, [s for _, s in todo], [runner] * len(todo),
+                          pure=False)
+        index = {f.key: item for f, item in zip(futs, todo)}
+        for fut in as_completed(futs):
+            try:
+                result = fut.result()
+            except Exception as err:  # the worker died (Dask gave up on the task)
+                result = {"status": "failed", "error": f"WorkerDied: {type(err).__name__}: "
+                          f"{err}"}
+            record(*index[fut.key], result)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@contextmanager
+def _interruptible(serial: bool):
+    """Turn Ctrl-C into a flag plus a ``KeyboardInterrupt``, and in a serial sweep
+    silence the process's output from then on: the interrupt lands inside the
+    solver's user function, which reports it as a solver failure on stdout."""
+    state = {"hit": False}
+    saved: list[int] = []
+
+    def handler(signum, frame):
+        if not state["hit"]:
+            state["hit"] = True
+            if serial:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                null = os.open(os.devnull, os.O_WRONLY)
+                saved.extend(os.dup(fd) for fd in (1, 2))
+                for fd in (1, 2):
+                    os.dup2(null, fd)
+                os.close(null)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield state
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if saved:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            for fd, copy in zip((1, 2), saved):
+                os.dup2(copy, fd)
+                os.close(copy)
+
+
 @dataclass
 class SweepSummary:
+    """Counts of a sweep run.
+
+    Attributes
+    ----------
+    done, failed : int
+        Cases finished (failed) in this run.
+    skipped : int
+        Cases already finished before this run (done or failed).
+    csv : Path
+        The aggregated table.
+    """
+
     done: int
     failed: int
     skipped: int
@@ -249,7 +519,8 @@ class SweepSummary:
 
 def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = None,
               workers: int | None = None, scheduler: str | None = None,
-              progress: bool = True) -> SweepSummary:
+              progress: bool = True, *, retry_failed: bool = False,
+              runner: Callable[[dict], dict] = run_case) -> SweepSummary:
     """Run (or resume) a sweep.
 
     Parameters
@@ -261,19 +532,38 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         Local processes / LocalCluster workers.
     scheduler : str, optional
         Address of a running Dask scheduler; without one a LocalCluster is started.
+    progress : bool
+        Show a progress bar.
+    retry_failed : bool
+        Run recorded failures again; by default they count as finished.
+    runner : callable
+        ``runner(settings) -> dict`` of scalar metrics for one case; default
+        :func:`run_case`. Must be picklable (a module-level function) for the process
+        backend without fork and for Dask.
+
+    Raises
+    ------
+    SweepSpecError
+        An invalid spec or backend, or an unreachable Dask scheduler.
+    SweepInterrupted
+        Ctrl-C: the workers are stopped, finished cases are kept, ``results.csv`` is
+        rewritten; the same call resumes.
     """
     sp = spec if isinstance(spec, SweepSpec) else parse_spec(spec)
     backend = backend or sp.backend
     if backend not in BACKENDS:
         raise SweepSpecError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
     workers = workers or sp.workers
+    if not isinstance(workers, int) or workers < 1:
+        raise SweepSpecError(f"workers = {workers!r} must be an integer >= 1")
     scheduler = sp.scheduler if scheduler is None else scheduler
     cases_dir = sp.out / "cases"
     cases_dir.mkdir(parents=True, exist_ok=True)
     todo, skipped = [], 0
     for settings in sp.cases:
         key = case_key(settings)
-        if _load_result(cases_dir / f"{key}.json", key) is not None:
+        rec = _load_result(cases_dir / f"{key}.json", key)
+        if rec is not None and not (retry_failed and rec["status"] == "failed"):
             skipped += 1
         else:
             todo.append((key, settings))
@@ -288,50 +578,35 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         failed += result["status"] == "failed"
         bar.update(1)
 
-    if backend == "serial" or not todo:
-        for key, settings in todo:
-            record(key, settings, _execute(settings))
-    elif backend == "processes":
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        # fork (where there is one) hands the workers the warm caches (reduced link,
-        # feedforwards); spawn would rebuild them in every worker
-        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        ctx = multiprocessing.get_context(method)
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futs = {pool.submit(_execute, s): (k, s) for k, s in todo}
-            for fut in as_completed(futs):
-                record(*futs[fut], fut.result())
-    else:
-        try:
-            from dask.distributed import Client, LocalCluster, as_completed
-        except ImportError:
-            raise SweepSpecError("backend 'dask' needs dask.distributed: "
-                                 "pip install -e '.[dist]'") from None
-        cluster = None
-        if scheduler:
-            client = Client(scheduler)
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
-            client = Client(cluster)
-        try:
-            futs = client.map(_execute, [s for _, s in todo], pure=False)
-            index = {f.key: item for f, item in zip(futs, todo)}
-            for fut in as_completed(futs):
-                record(*index[fut.key], fut.result())
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    bar.close()
+    try:
+        with _interruptible(serial=backend == "serial") as interrupt:
+            try:
+                if backend == "serial" or not todo:
+                    for key, settings in todo:
+                        result = _execute(settings, runner)
+                        if interrupt["hit"]:  # the solver turned Ctrl-C into a failure
+                            raise KeyboardInterrupt
+                        record(key, settings, result)
+                elif backend == "processes":
+                    _run_processes(todo, record, workers, runner)
+                else:
+                    _run_dask(todo, record, workers, scheduler, runner)
+            finally:
+                bar.close()
+    except KeyboardInterrupt:
+        write_table(sp)
+        total = len(sp.cases)
+        kept = skipped + done + failed
+        raise SweepInterrupted(f"interrupted: {kept} of {total} cases finished and kept "
+                               f"in {sp.out}; run the same command again to resume"
+                               ) from None
     table = write_table(sp)
     return SweepSummary(done, failed, skipped, table)
 
 
 def write_table(sp: SweepSpec) -> Path:
-    """Aggregate all finished case files of a sweep into ``results.csv`` (atomic)."""
+    """Aggregate all finished case files of a sweep, done and failed, into
+    ``results.csv`` (atomic), in the spec's order."""
     rows = []
     for settings in sp.cases:
         key = case_key(settings)
