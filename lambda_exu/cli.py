@@ -192,6 +192,37 @@ def _cmd_sweep(args) -> int:
     return 1 if summary.failed else 0
 
 
+def _cmd_robustness(args) -> int:
+    from .experiments.robustness import run_robustness
+    from .experiments.sweep import SweepInterrupted
+
+    try:
+        res = run_robustness(args.spec, backend=args.backend, workers=args.workers,
+                             scheduler=args.scheduler, progress=not args.quiet,
+                             retry_failed=args.retry_failed)
+    except SweepInterrupted as err:
+        print(f"lambda-exu: {err}", file=sys.stderr)
+        return 130
+    rows = [r for r in res.percentiles if r["metric"] == "e_max"]
+    sensitive = res.most_sensitive()
+    if args.json:
+        print(json.dumps({"done": res.summary.done, "failed": res.summary.failed,
+                          "skipped": res.summary.skipped, "e_max": rows,
+                          "most_sensitive": sensitive,
+                          "files": {"samples": str(res.samples_csv),
+                                    "percentiles": str(res.percentiles_csv),
+                                    "tornado": str(res.tornado_csv)}}))
+    else:
+        print(f"{'configuration':<36} {'n':>4} {'failed':>6}  e_max P50 / P90 / P99 [mm]"
+              "  most sensitive (+-oat)")
+        for r in rows:
+            print(f"{r['config']:<36} {r['n']:>4} {r['failed']:>6}  {1e3 * r['P50']:7.3f} "
+                  f"{1e3 * r['P90']:7.3f} {1e3 * r['P99']:7.3f}  "
+                  f"{sensitive.get(r['config'], '-')}")
+        print(f"{res.summary}; plots {res.box_png}, {res.tornado_png}")
+    return 1 if res.summary.failed else 0
+
+
 def _cmd_reproduce(args) -> int:
     from .experiments.paper import reproduce
 
@@ -286,6 +317,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--retry-failed", action="store_true",
                     help="run recorded failures again (default: they count as finished)")
     sw.set_defaults(func=_cmd_sweep)
+
+    rb = sub.add_parser("robustness", help="Monte Carlo and one-at-a-time study of plants "
+                        "that differ from the model, from a TOML spec")
+    rb.add_argument("spec", help="robustness spec (TOML; examples/robustness_line.toml)")
+    rb.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
+    rb.add_argument("--workers", type=int, default=None)
+    rb.add_argument("--scheduler", default=None,
+                    help="Dask scheduler address (default: a LocalCluster)")
+    rb.add_argument("--quiet", action="store_true", help="no progress bar")
+    rb.add_argument("--retry-failed", action="store_true",
+                    help="run recorded failures again (default: they count as finished)")
+    rb.add_argument("--json", action="store_true")
+    rb.set_defaults(func=_cmd_robustness)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
     rp.add_argument("--out", default="results/paper")

@@ -267,7 +267,9 @@ def run_case(settings: dict) -> dict:
     """One case of a sweep: pure (settings in, metrics out), picklable, no global state.
 
     The feedforward comes from the model (``params.*``) through the disk cache, so it
-    is computed once per model however many plants (``plant.*``) run it.
+    is computed once per model however many plants (``plant.*``) run it. The LQR of a
+    case with the rigid feedforward takes its Bryson scales from the elastic
+    feedforward of the same model and trajectory (the rigid one has no curvature).
 
     Parameters
     ----------
@@ -291,6 +293,13 @@ def run_case(settings: dict) -> dict:
     case = get_case(s["case"])
     ff = feedforward(params, s["trajectory"], case.feedforward)
     extra = {} if plant is params else {"plant": plant}
+    if s["curvature"] == "lqr" and ff.kappa is None:
+        # a rigid feedforward has no curvature to take Bryson's scales from: the LQR is
+        # designed as with the elastic one (the same path, the same model)
+        from ..controllers.curvature import design_mode, state_maxima
+
+        extra["x_max"] = state_maxima(design_mode(params),
+                                      feedforward(params, s["trajectory"], "elastic"))
     run = simulate(case, s["trajectory"], load=float(s["load"]), params=params,
                    feedforward=ff, curvature=s["curvature"], Pcc=float(s["Pcc"]),
                    aggressiveness=float(s["aggressiveness"]),

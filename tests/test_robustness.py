@@ -1,0 +1,200 @@
+"""Robustness studies (issue 13): perturbation spec, seeded sampling, percentiles and
+tornado on a synthetic runner, feedforward once per model, failures, resume."""
+import csv
+import json
+import os
+import statistics
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lambda_exu.experiments.robustness import (PERTURBATIONS, draw, parse_robustness,
+                                               run_robustness)
+from lambda_exu.experiments.sweep import SweepSpecError
+from lambda_exu.models.parameters import ManipulatorParameters
+
+ROOT = Path(__file__).resolve().parents[1]
+NOMINAL = ManipulatorParameters()
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("LAMBDA_EXU_CACHE", str(tmp_path_factory.getbasetemp() / "ffcache"))
+
+
+def _spec(out, samples=40, oat=0.05, **extra):
+    spec = {"robustness": {"out": str(out), "samples": samples, "seed": 7, "oat": oat},
+            "grid": {"case": [1, 4]},
+            "perturb": {"youngs_modulus": {"relative": 0.05},
+                        "density": {"distribution": "uniform", "relative": 0.1},
+                        "friction": {"relative": 0.2}}}
+    spec.update(extra)
+    return spec
+
+
+def _synthetic(settings):
+    """e_max linear in the plant's relative errors, 3x as sensitive to stiffness as to
+    density, none to friction; case 4 doubles it. Sample 5 fails."""
+    if settings.get("sample") == int(os.environ.get("LX_TEST_FAIL_SAMPLE", "-1")):
+        raise ValueError("sample fails")
+    dE = settings.get("plant.long_link.youngs_modulus", 70e9) / 70e9 - 1
+    drho = settings.get("plant.long_link.density", 2700.0) / 2700.0 - 1
+    k = 2.0 if settings["case"] == 4 else 1.0
+    e = k * (1e-3 + 3e-3 * dE + 1e-3 * drho)
+    return {m: e for m in ("e_rms", "e_max", "end_overshoot", "mover_e_rms_1",
+                           "mover_e_rms_2", "mover_e_max_1", "mover_e_max_2")}
+
+
+def _read(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("perturb, match", [
+    ({"stifness": {"relative": 0.05}}, "unknown perturbation 'stifness'; allowed: "),
+    ({"youngs_modulus": {"relative": 1.5}},
+     r"perturb.youngs_modulus.relative = 1.5 is outside the allowed range \(0, 1\)"),
+    ({"youngs_modulus": {"relative": "5%"}}, "relative = '5%' is outside the allowed"),
+    ({"rail_offset": {"absolute": -1e-3}},
+     r"perturb.rail_offset.absolute = -0.001 is outside the allowed range \(0, inf\)"),
+    ({"damping": {"distribution": "lognormal", "factor": 0.5}},
+     r"perturb.damping.factor = 0.5 is outside the allowed range \(1, 10\]"),
+    ({"damping": {"distribution": "gauss", "relative": 0.1}},
+     r"perturb.damping.distribution = 'gauss'; allowed: \['normal', 'uniform'"),
+    ({"damping": {"relative": 0.1, "absolute": 1e-3}}, "needs exactly one of relative"),
+    ({"friction": {"absolute": 1.0}}, "give 'relative', not 'absolute'"),
+    ({"plant.rails.strok": {"relative": 0.1}}, "unknown parameter 'plant.rails.strok'"),
+    ({}, r"no \[perturb\] entries"),
+])
+def test_invalid_perturbations_rejected_in_one_line(perturb, match, tmp_path):
+    spec = _spec(tmp_path / "never")
+    spec["perturb"] = perturb
+    with pytest.raises(SweepSpecError, match=match) as err:
+        run_robustness(spec, runner=_synthetic, progress=False)
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("option, value, match", [
+    ("samples", -1, "robustness.samples = -1 must be an integer >= 0"),
+    ("oat", 1.0, r"robustness.oat = 1.0 is outside the allowed range \[0, 1\)"),
+    ("seed", 1.5, "robustness.seed = 1.5 must be an integer >= 0"),
+    ("sample", 3, "unknown robustness option"),
+])
+def test_invalid_study_options(option, value, match, tmp_path):
+    spec = _spec(tmp_path / "never")
+    spec["robustness"][option] = value
+    with pytest.raises(SweepSpecError, match=match):
+        parse_robustness(spec)
+
+
+def test_every_named_perturbation_maps_to_a_parameter():
+    groups = NOMINAL.to_dict()
+    for name, fields in PERTURBATIONS.items():
+        for f in fields:
+            assert f == "load" or f.split(".")[1] in groups[f.split(".")[0]], (name, f)
+
+
+def test_example_spec_parses_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rs = parse_robustness(ROOT / "examples" / "robustness_line.toml")
+    assert rs.samples == 64 and len(rs.configs) == 12
+    assert rs.out == ROOT / "results" / "robustness" / "line"
+    sizes = {p.name: (p.distribution, p.size) for p in rs.perturbations}
+    assert sizes["youngs_modulus"] == ("normal", 0.05) and sizes["friction"][1] == 0.2
+    assert sizes["damping"] == ("lognormal", 2.0)
+
+
+def test_seeded_sampling_is_reproducible_and_follows_the_spec(tmp_path):
+    a = _read(run_robustness(_spec(tmp_path / "a", samples=400, oat=0), runner=_synthetic,
+                             progress=False).samples_csv)
+    b = parse_robustness(_spec(tmp_path / "b", samples=400, oat=0))
+    assert draw(7, 3, "density", "uniform") == draw(b.seed, 3, "density", "uniform")
+    assert draw(7, 3, "density", "uniform") != draw(8, 3, "density", "uniform")
+    mc = [r for r in a if r["study"] == "mc" and r["case"] == "1"]
+    dE = np.array([float(r["plant.long_link.youngs_modulus"]) for r in mc]) / 70e9 - 1
+    drho = np.array([float(r["plant.long_link.density"]) for r in mc]) / 2700 - 1
+    fc = np.array([float(r["plant.friction.coulomb"]) for r in mc]) / 10.0 - 1
+    fs = np.array([float(r["plant.friction.static"]) for r in mc]) / 15.0 - 1
+    # 400 samples: the standard deviation is within 4 of its standard errors
+    # (sigma / sqrt(2 n) = 3.5 % of sigma)
+    assert abs(dE.std() - 0.05) < 4 * 0.05 / np.sqrt(800)
+    assert abs(drho.std() - 0.1 / np.sqrt(3)) < 4 * 0.1 / np.sqrt(3) / np.sqrt(800)
+    assert np.abs(drho).max() <= 0.1  # uniform: never beyond the half-width
+    np.testing.assert_allclose(fc, fs, rtol=1e-12)  # friction: one common factor
+    assert abs(np.corrcoef(dE, drho)[0, 1]) < 4 / np.sqrt(400)  # independent draws
+    # the same plants in both configurations (common random numbers)
+    mc4 = [r for r in a if r["study"] == "mc" and r["case"] == "4"]
+    assert [r["plant.long_link.density"] for r in mc4] == \
+        [r["plant.long_link.density"] for r in mc]
+
+
+def test_percentiles_and_tornado_on_a_synthetic_runner(tmp_path, monkeypatch):
+    monkeypatch.setenv("LX_TEST_FAIL_SAMPLE", "5")
+    res = run_robustness(_spec(tmp_path / "s"), runner=_synthetic, progress=False)
+    rows = _read(res.samples_csv)
+    assert len(rows) == 2 * (1 + 40 + 2 * 3)
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(failed) == 2 and all(r["sample"] == "5" and "sample fails" in r["error"]
+                                    for r in failed)
+    for case in ("1", "4"):
+        label = f"case={case}"
+        vals = sorted(float(r["e_max"]) for r in rows if r["case"] == case
+                      and r["study"] == "mc" and r["status"] == "done")
+        pct = {r["metric"]: r for r in res.percentiles if r["config"] == label}["e_max"]
+        assert pct["n"] == 39 and pct["failed"] == 1
+        # an independent implementation: statistics' inclusive quantiles are the
+        # linear interpolation between order statistics
+        q = statistics.quantiles(vals, n=100, method="inclusive")
+        assert pct["P50"] == pytest.approx(statistics.median(vals), rel=1e-12)
+        assert pct["P90"] == pytest.approx(q[89], rel=1e-12)
+        assert pct["P99"] == pytest.approx(q[98], rel=1e-12)
+        torn = [r for r in res.tornado if r["config"] == label]
+        assert [r["parameter"] for r in torn][:2] == ["youngs_modulus", "density"]
+        k = 2.0 if case == "4" else 1.0
+        # +-5 % on E: 2 x 0.05 x 3 mm; on density 2 x 0.05 x 1 mm; friction none
+        assert torn[0]["swing"] == pytest.approx(k * 0.3e-3, rel=1e-9)
+        assert torn[1]["swing"] == pytest.approx(k * 0.1e-3, rel=1e-9)
+        assert torn[2]["swing"] == pytest.approx(0.0, abs=1e-15)
+        assert torn[0]["plus"] > torn[0]["nominal"] > torn[0]["minus"]
+    assert res.most_sensitive() == {"case=1": "youngs_modulus", "case=4": "youngs_modulus"}
+    assert res.box_png.stat().st_size > 0 and res.tornado_png.stat().st_size > 0
+    info = json.loads(res.summary_json.read_text())
+    assert info["runs"] == {"done": 92, "failed": 2, "total": 94}
+
+
+def test_rerun_completes_only_what_is_missing(tmp_path):
+    out = tmp_path / "r"
+    first = run_robustness(_spec(out, samples=4), runner=_synthetic, progress=False)
+    assert (first.summary.done, first.summary.skipped) == (2 * (1 + 4 + 6), 0)
+    before = {p.name: p.read_text() for p in (out / "cases").glob("*.json")}
+    more = run_robustness(_spec(out, samples=6), runner=_synthetic, progress=False)
+    assert (more.summary.done, more.summary.skipped) == (2 * 2, 2 * 11)
+    for name, text in before.items():
+        assert (out / "cases" / name).read_text() == text
+
+
+def test_feedforward_once_per_model_and_the_plant_is_perturbed(tmp_path, monkeypatch):
+    """Real closed-loop runs (case 4, rigid feedforward: no BVP) on 3 plants that differ
+    in mover mass and friction: one feedforward, three different results."""
+    import lambda_exu.controllers.closed_loop as cl
+
+    calls = []
+    rigid = cl.rigid_feedforward
+
+    def counting(params, *args, **kw):
+        calls.append(params)
+        return rigid(params, *args, **kw)
+
+    monkeypatch.setattr(cl, "rigid_feedforward", counting)
+    cl.cached_feedforward.cache_clear()
+    monkeypatch.setenv("LAMBDA_EXU_CACHE", str(tmp_path / "empty-cache"))
+    spec = {"robustness": {"out": str(tmp_path / "ff"), "samples": 2, "oat": 0.0},
+            "base": {"case": 4, "trajectory": "line-2"},
+            "perturb": {"mover_mass": {"relative": 0.1}, "friction": {"relative": 0.2}}}
+    res = run_robustness(spec, backend="serial", progress=False)
+    assert res.summary.done == 3 and res.summary.failed == 0
+    assert calls == [NOMINAL]  # once, from the model, never from a plant
+    e = [float(r["e_max"]) for r in _read(res.samples_csv)]
+    assert len(set(e)) == 3, "each plant gives its own result"
