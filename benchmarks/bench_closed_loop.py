@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
+from lambda_exu.controllers.closed_loop import cached_feedforward, run_closed_loop
 from lambda_exu.inversion.replay import replay
 from lambda_exu.inversion.trajectories import get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
@@ -32,10 +32,10 @@ def main():
     params = ManipulatorParameters()
     ff = cached_feedforward(params, "ellipse-2", "elastic", 1e-3)
     t_end = get_trajectory("ellipse-2").t_end
-    closed = best_of(lambda: simulate(1, "ellipse-2", params=params, feedforward=ff))
+    closed = best_of(lambda: run_closed_loop(case=1, trajectory="ellipse-2", params=params, feedforward=ff))
     prescribed = best_of(lambda: replay(params, ff, friction=params.friction, t_end=t_end))
     ratio = closed / prescribed
-    with_lqr = best_of(lambda: simulate(1, "ellipse-2", params=params, feedforward=ff,
+    with_lqr = best_of(lambda: run_closed_loop(case=1, trajectory="ellipse-2", params=params, feedforward=ff,
                                         curvature="lqr"))
     from lambda_exu.controllers.curvature import (curvature_schedule, design_mode,
                                                   state_maxima)

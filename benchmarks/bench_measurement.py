@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lambda_exu.controllers.closed_loop import (camera_error, error_metrics, simulate,
+from lambda_exu.controllers.closed_loop import (camera_error, error_metrics, run_closed_loop,
                                                 tracking_window)
 from lambda_exu.inversion.trajectories import get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
@@ -20,7 +20,7 @@ from lambda_exu.models.parameters import ManipulatorParameters
 def main():
     params = ManipulatorParameters()
     traj = get_trajectory("ellipse-2")
-    run = simulate(4, traj.name, params=params)  # rigid feedforward: no BVP to wait for
+    run = run_closed_loop(case=4, trajectory=traj.name, params=params)  # rigid feedforward: no BVP to wait for
     best = float("inf")
     for seed in range(10):
         t = time.perf_counter()

@@ -19,7 +19,7 @@ import numpy as np
 from lambda_exu.experiments.demo import example_mover_motion
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.parameters import ManipulatorParameters
-from lambda_exu.models.simulation import simulate
+from lambda_exu.models.simulation import integrate
 
 T_END = 2.0
 
@@ -32,7 +32,7 @@ def run(params, step, node_type="planar", repeat=3):
         model = build_model(params, s0=s0, motion=motion, node_type=node_type)
         t_build = time.perf_counter() - t
         t = time.perf_counter()
-        res = simulate(model, T_END, step)
+        res = integrate(model, T_END, step)
         best = min(best, time.perf_counter() - t)
     return best, t_build, res
 

@@ -9,7 +9,7 @@ Run:  python examples/curvature_high_pass.py   (about 1.5 min; prints a Markdown
 
 import numpy as np
 
-from lambda_exu.controllers.closed_loop import simulate
+from lambda_exu.controllers.closed_loop import run_closed_loop
 from lambda_exu.controllers.tuning import match_lqr_corrections
 from lambda_exu.inversion.trajectories import get_trajectory
 
@@ -39,12 +39,12 @@ def row(label, run):
 print("| curvature control | e_max [mm] | end overshoot [mm] | curvature settling | "
       f"E back within {BACK * 1e3:g} mm | largest correction [mm] |")
 print("|---|---|---|---|---|---|")
-row("off", simulate(1, TRAJECTORY, load=LOAD, t_end=T_END))
+row("off", run_closed_loop(case=1, trajectory=TRAJECTORY, load=LOAD, t_end=T_END))
 for f in CORNERS:
     match = match_lqr_corrections(trajectory=TRAJECTORY, load=LOAD, high_pass=f,
                                   t_end=T_END)
     for cc in ("p", "lqr"):
-        run = simulate(1, TRAJECTORY, load=LOAD, curvature=cc, high_pass=f,
+        run = run_closed_loop(case=1, trajectory=TRAJECTORY, load=LOAD, curvature=cc, high_pass=f,
                        aggressiveness=match.aggressiveness, t_end=T_END)
         row(f"{cc.upper()}, {f:g} Hz" + (f" (aggr. {match.aggressiveness:.2f})"
                                           if cc == "lqr" else ""), run)

@@ -11,7 +11,7 @@ from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.linear import linearize
 from lambda_exu.models.parameters import ManipulatorParameters
-from lambda_exu.models.simulation import simulate
+from lambda_exu.models.simulation import integrate
 
 params = ManipulatorParameters()                      # the reference rig
 start = kinematics.inverse(params, (-0.6, -0.5))      # E -> s1, s2 (working mode)
@@ -24,7 +24,7 @@ def motion(t):
 
 print("locked-mover frequencies [Hz]:", np.round(linearize(params, s1, s2).frequencies(3), 2))
 model = build_model(params, s0=(s1, s2), motion=motion)
-res = simulate(model, t_end=2.0)
+res = integrate(model, t_end=2.0)
 print(f"E moved from {res.E[0]} to {res.E[-1]} m; peak gauge curvature "
       f"{np.abs(res.kappa).max():.4f} 1/m")
 res.save("results/example_motion.npz")

@@ -1,32 +1,130 @@
-"""Command-line interface: ``lambda-exu <command> ...``."""
+"""Command-line interface: ``lambda-exu <command> ...``.
+
+Every number the commands print as JSON (``--json``) is in SI units (m, s, kg, A, Hz
+where a key says ``_hz``), the same as the Python API. Expected failures print one line
+(``lambda-exu: error: ...``, or ``{"error": ..., "kind": ..., "exit_code": ...}`` with
+``--json``) and exit with the code below; no traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 import sys
+import tempfile
+from pathlib import Path
 
+from .exceptions import (InversionError, LambdaExuError, ParameterError,
+                         SweepInterrupted)
 from .models.parameters import ManipulatorParameters
+
+__all__ = ["main", "build_parser", "EXIT_CODES"]
+
+#: exit codes of the console script
+EXIT_CODES = {"ok": 0, "failed cases": 1, "bad input": 2, "run failed": 3,
+              "interrupted": 130}
+
+EPILOG = """exit codes: 0 success; 1 a sweep or study finished with failed cases;
+2 bad input (a value outside its range, a missing or unreadable file, a folder that
+cannot be written); 3 a computation failed (inversion did not converge, closed loop
+unstable, solver failure); 130 interrupted (finished sweep cases are kept).
+Numbers in --json output are SI (m, s, kg, A; Hz where the key ends in _hz)."""
+
+
+class InputError(ParameterError):
+    """A file or folder named on the command line that cannot be used."""
+
+
+# -- argument types and checks -----------------------------------------------------------
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _at_least_two(text: str) -> int:
+    value = _positive_int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 2 (a plot needs two poses)")
+    return value
+
+
+def _read_json(path: str, option: str) -> dict:
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise InputError(f"cannot read {option} file {path!r}: "
+                         f"{err.strerror or err}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(f"{option} file {path!r} is not valid JSON: {err}") from None
 
 
 def _params(args) -> ManipulatorParameters:
+    """The model parameters (``--params``, partial JSON over the reference set)."""
     if getattr(args, "params", None):
-        with open(args.params) as f:
-            return ManipulatorParameters.from_json(f.read())
+        return _parameter_set(args.params, "--params", ManipulatorParameters())
     return ManipulatorParameters()
 
 
+def _plant(args, model: ManipulatorParameters) -> ManipulatorParameters:
+    """The plant (``--plant``, partial JSON over the model); default the model."""
+    if getattr(args, "plant", None):
+        return _parameter_set(args.plant, "--plant", model)
+    return model
+
+
+def _parameter_set(path: str, option: str, base: ManipulatorParameters
+                   ) -> ManipulatorParameters:
+    data = _read_json(path, option)
+    try:
+        return base.updated(data)
+    except ParameterError as err:
+        raise InputError(f"{option} file {path!r}: {err}") from None
+
+
+def _writable_dir(path: str | os.PathLike, option: str) -> Path:
+    """Create ``path`` and check that a file can be written there, before computing."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as err:
+        raise InputError(f"cannot write to {option} {str(folder)!r}: "
+                         f"{err.strerror or err}") from None
+    return folder
+
+
+def _writable_file(path: str | None, option: str) -> None:
+    if path:
+        _writable_dir(Path(path).resolve().parent, option)
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=None))
+
+
+# -- commands ----------------------------------------------------------------------------
 def _cmd_demo(args) -> int:
     from .experiments.demo import run_demo
 
+    _writable_dir(args.out, "--out")
     summary = run_demo(args.out, _params(args))
     if args.json:
-        print(json.dumps(summary, indent=2))
+        _print_json(summary)
     else:
         print("line-0.5, closed loop with drive control (ideal measurement):")
         for r in summary["rows"]:
             print(f"  case {r['case']} ({r['feedforward']} feedforward): e_rms "
-                  f"{r['e_rms_mm']:.3f} mm, e_max {r['e_max_mm']:.3f} mm")
+                  f"{r['e_rms'] * 1e3:.3f} mm, e_max {r['e_max'] * 1e3:.3f} mm")
         print(f"results under {args.out}/")
     return 0
 
@@ -38,6 +136,7 @@ def _cmd_modes(args) -> int:
     from .models.linear import feasible_sum_range, frequencies_over_stroke, linearize
 
     params = _params(args)
+    _writable_file(args.plot, "--plot")
     kinematics.forward(params, args.s1, args.s2)  # clear error for bad poses
     lin = linearize(params, args.s1, args.s2, movers="locked", load=args.load)
     f = lin.frequencies(args.n)
@@ -55,7 +154,7 @@ def _cmd_modes(args) -> int:
         plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot)
         out["plot"] = args.plot
     if args.json:
-        print(json.dumps(out))
+        _print_json(out)
     else:
         print("locked-mover eigenfrequencies [Hz]: " + ", ".join(f"{x:.3f}" for x in f))
     return 0
@@ -66,6 +165,8 @@ def _cmd_feedforward(args) -> int:
     from .inversion.rigid import rigid_feedforward
 
     params = _params(args)
+    _writable_file(args.out, "--out")
+    _writable_file(args.plot, "--plot")
     invert = rigid_feedforward if args.model == "rigid" else elastic_feedforward
     ff = invert(params, args.trajectory, dt=args.dt, friction=args.friction)
     if args.out:
@@ -74,10 +175,10 @@ def _cmd_feedforward(args) -> int:
         ff.plot(args.plot)
     summary = {"trajectory": ff.trajectory, "model": ff.model, "dt": args.dt,
                "peak": ff.peaks(), "out": args.out}
-    if "bvp" in ff.meta:
-        summary["bvp"] = ff.meta["bvp"]
+    if ff.bvp is not None:
+        summary["bvp"] = ff.bvp.as_dict()
     if args.json:
-        print(json.dumps(summary))
+        _print_json(summary)
     else:
         pk = summary["peak"]
         print(f"{ff.model} feedforward of {ff.trajectory}: peak |s| {pk['s']} m, "
@@ -98,7 +199,7 @@ def _cmd_zero_dynamics(args) -> int:
            "unstable": [[float(e.real), float(e.imag)] for e in zd.unstable],
            "modulus_hz": hz.tolist()}
     if args.json:
-        print(json.dumps(out))
+        _print_json(out)
     else:
         print(f"internal dynamics at E = {tuple(args.point)} m (1/s):")
         for e in ev:
@@ -106,57 +207,68 @@ def _cmd_zero_dynamics(args) -> int:
     return 0
 
 
-def _cmd_simulate(args) -> int:
-    from .controllers.closed_loop import simulate
+def _run_settings(args):
+    """:class:`RunSettings` from the options derived from its fields."""
+    from .controllers.settings import RunSettings, setting_fields
 
+    given = {f.name: getattr(args, f.name) for f in setting_fields(cli_only=True)
+             if getattr(args, f.name) is not None}
+    return RunSettings(**given)
+
+
+def _cmd_simulate(args) -> int:
+    from .controllers.closed_loop import run_closed_loop
     from .experiments.scoring import score
 
-    from .controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
-
     params = _params(args)
-    high_pass = HIGH_PASS if args.high_pass is None else args.high_pass
+    plant = _plant(args, params)
+    if args.out:
+        _writable_dir(args.out, "--out")
+    settings = _run_settings(args)
     match = None
-    aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
     if args.match_p:
-        if args.curvature != "lqr":
-            raise ValueError("--match-p tunes the LQR: use it with --curvature lqr")
+        if settings.curvature != "lqr":
+            raise ParameterError("--match-p tunes the LQR: use it with --curvature lqr")
         from .controllers.tuning import match_lqr_corrections
 
-        match = match_lqr_corrections(params, args.trajectory, args.load, args.pcc,
-                                      high_pass=high_pass)
-        aggressiveness = match.aggressiveness
-    runs = [simulate(args.case, args.trajectory, load=args.load, params=params,
-                     measure=args.measure, seed=seed, curvature=args.curvature,
-                     Pcc=args.pcc, aggressiveness=aggressiveness,
-                     high_pass=high_pass)
-            for seed in range(args.seeds)]
+        tune = {k: v for k, v in dataclasses.asdict(settings).items()
+                if k in ("high_pass", "measure", "friction", "quantise", "step")}
+        match = match_lqr_corrections(params, settings.trajectory, settings.load,
+                                      settings.Pcc, plant=plant, **tune)
+        settings = settings.replace(aggressiveness=match.aggressiveness)
+    runs = [run_closed_loop(settings, params=params, plant=plant,
+                            seed=settings.seed + k) for k in range(args.seeds)]
     run = runs[0]
     if args.out:
         run.save(args.out)
-    m = dict(run.metrics)
+    m = run.metrics.to_dict()
+    out = {"settings": settings.to_dict(), "metrics": m,
+           "plant_difference": run.meta["plant_difference"], "out": args.out}
     if match is not None:
-        m["lqr_match"] = match.__dict__
+        out["lqr_match"] = dataclasses.asdict(match)
     if len(runs) > 1:
-        m["score"] = score(runs)
+        out["score"] = score(runs)
     if args.json:
-        print(json.dumps(dict(m, case=args.case, trajectory=args.trajectory,
-                              load=args.load, out=args.out)))
+        _print_json(out)
     else:
-        print(f"case {args.case}, {args.trajectory}, load {args.load} kg: e_rms "
+        s = settings
+        print(f"case {s.case}, {run.meta['trajectory']}, load {s.load:g} kg: e_rms "
               f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
               f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
     return 0
 
 
 def _cmd_schedule(args) -> int:
-    from .controllers.curvature import (LQR_AGGRESSIVENESS, curvature_schedule,
-                                        design_mode, state_maxima)
-    from .experiments.cache import feedforward
+    from .controllers.curvature import curvature_schedule, design_mode, state_maxima
+    from .controllers.settings import LQR_AGGRESSIVENESS
+    from .inversion.cache import cached_feedforward
     from .models.kinematics import toggle_sum
 
     params = _params(args)
+    _writable_file(args.plot, "--plot")
     # the LQR's Bryson scales come from the trajectory it tracks
-    x_max = state_maxima(design_mode(params), feedforward(params, args.trajectory, "elastic"))
+    x_max = state_maxima(design_mode(params),
+                         cached_feedforward(params, args.trajectory, "elastic"))
     aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
     sched = curvature_schedule(params, x_max, args.pcc, aggressiveness)
     table = dict(sched.as_table(), trajectory=args.trajectory,
@@ -167,7 +279,7 @@ def _cmd_schedule(args) -> int:
         plot_schedule(sched.mode, toggle_sum(params), args.plot)
         table["plot"] = args.plot
     if args.json:
-        print(json.dumps(table))
+        _print_json(table)
     else:
         print(" s1+s2 [m]  f1 [Hz]    d_m      k_m      c_m       r      Q11     Q21"
               "    k_lqr")
@@ -183,22 +295,56 @@ def _cmd_sweep(args) -> int:
 
     summary = run_sweep(args.spec, backend=args.backend, workers=args.workers,
                         scheduler=args.scheduler, progress=not args.quiet)
-    print(summary)
+    if args.json:
+        _print_json(dataclasses.asdict(summary) | {"table": str(summary.table)})
+    else:
+        print(summary)
     return 1 if summary.failed else 0
 
 
 def _cmd_reproduce(args) -> int:
     from .experiments.paper import reproduce
 
+    _writable_dir(args.out, "--out")
     out = reproduce(args.out, quick=args.quick, params=_params(args))
-    print(f"report {out['report']}; {len(out['figures'])} figures, {len(out['tables'])} "
-          f"tables under {args.out}")
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"report {out['report']}; {len(out['figures'])} figures, "
+              f"{len(out['tables'])} tables under {args.out}")
     return 0
 
 
+# -- parser ------------------------------------------------------------------------------
+def _add_setting_options(parser: argparse.ArgumentParser) -> None:
+    """One option per :class:`RunSettings` field, with its help, unit and choices."""
+    from .controllers.settings import setting_fields
+
+    for f in setting_fields(cli_only=True):
+        meta = f.metadata
+        flag = "--" + f.name.lower().replace("_", "-")
+        unit = f" [{meta['unit']}]" if meta["unit"] else ""
+        default = "" if f.default is None else f" (default {f.default})"
+        help_ = f"{meta['help']}{unit}{default}"
+        if isinstance(f.default, bool):
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
+                                default=None, help=help_)
+            continue
+        kind = int if isinstance(f.default, int) else (str if isinstance(f.default, str)
+                                                       else float)
+        parser.add_argument(flag, dest=f.name, type=kind, default=None,
+                            choices=list(meta["choices"]) or None, help=help_)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
-    p.add_argument("--params", help="JSON file with parameter overrides")
+    """The argument parser of the console script."""
+    p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__.split("\n")[0],
+                                epilog=EPILOG)
+    p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
+                                    "as written by ManipulatorParameters.to_json)")
+    p.add_argument("--plant", help="JSON file with plant overrides on top of the model "
+                                   "(partial): what Exudyn simulates, unknown to the "
+                                   "feedforward and the controllers")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="run the headline demonstration, results under --out")
@@ -209,10 +355,10 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("modes", help="eigenfrequencies with movers locked at (s1, s2)")
     m.add_argument("--s1", type=float, required=True, help="mover 1 position [m]")
     m.add_argument("--s2", type=float, required=True, help="mover 2 position [m]")
-    m.add_argument("--n", type=int, default=6, help="number of frequencies")
+    m.add_argument("--n", type=_positive_int, default=6, help="number of frequencies")
     m.add_argument("--load", type=float, default=0.0, help="extra load mass [kg]")
     m.add_argument("--plot", help="also plot f1..f3 over s1+s2 to this PNG")
-    m.add_argument("--points", type=int, default=25, help="poses of the plot")
+    m.add_argument("--points", type=_at_least_two, default=25, help="poses of the plot")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_cmd_modes)
 
@@ -236,27 +382,16 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--json", action="store_true")
     z.set_defaults(func=_cmd_zero_dynamics)
 
-    c = sub.add_parser("simulate", help="closed-loop run of a Table 1 case")
-    c.add_argument("--case", type=int, default=1, choices=[1, 2, 3, 4])
-    c.add_argument("--trajectory", default="line-0.5",
-                   help="line-0.5, line-2 or ellipse-2")
-    c.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
-    c.add_argument("--curvature", choices=["off", "p", "lqr"], default="off",
-                   help="curvature control on top of the drives")
-    c.add_argument("--pcc", type=float, default=1.0, help="P curvature gain [m^2/s]")
-    c.add_argument("--aggressiveness", type=float, default=None,
-                   help="LQR velocity gain relative to the P controller's (default: "
-                        "matched to P's largest correction on the loaded line-0.5)")
-    c.add_argument("--high-pass", type=float, default=None,
-                   help="corner of the curvature corrections' drift high-pass [Hz] "
-                        "(default: lambda_exu.controllers.curvature.HIGH_PASS)")
+    c = sub.add_parser("simulate", help="closed-loop run of a Table 1 case",
+                       epilog="--plant (before the command) makes the simulated plant "
+                              "differ from the model.")
+    _add_setting_options(c)
     c.add_argument("--match-p", action="store_true",
                    help="tune the LQR so that its largest mover correction equals the "
                         "P controller's on this run (the paper's rule; about 5 extra runs)")
-    c.add_argument("--measure", choices=["ideal", "camera"], default="ideal",
-                   help="how E is measured for e_rms / e_max")
-    c.add_argument("--seeds", type=int, default=1,
-                   help="runs with noise seeds 0..N-1 (the paper reports means of 3)")
+    c.add_argument("--seeds", type=_positive_int, default=1,
+                   help="runs with noise seeds seed..seed+N-1 (the paper reports means "
+                        "of 3)")
     c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed)")
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=_cmd_simulate)
@@ -272,31 +407,48 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=_cmd_schedule)
 
     sw = sub.add_parser("sweep", help="run or resume a parameter sweep from a TOML spec")
-    sw.add_argument("spec", help="sweep spec (TOML)")
+    sw.add_argument("spec", help="sweep spec (TOML file)")
     sw.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
-    sw.add_argument("--workers", type=int, default=None)
+    sw.add_argument("--workers", type=_positive_int, default=None)
     sw.add_argument("--scheduler", default=None,
                     help="Dask scheduler address (default: a LocalCluster)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument("--json", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
     rp.add_argument("--out", default="results/paper")
     rp.add_argument("--quick", action="store_true", help="one seed instead of three")
+    rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
     return p
 
 
+def _fail(args, kind: str, message: str, code: int) -> int:
+    if getattr(args, "json", False):
+        _print_json({"error": message, "kind": kind, "exit_code": code})
+    else:
+        print(f"lambda-exu: {'error' if code == 2 else 'failed'}: {message}",
+              file=sys.stderr)
+    return code
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as err:  # bad input: a clear message, no traceback
-        print(f"lambda-exu: error: {err}", file=sys.stderr)
-        return 2
-    except RuntimeError as err:  # a solver that did not converge, with its diagnostics
-        print(f"lambda-exu: failed: {err}", file=sys.stderr)
-        return 3
+    except KeyboardInterrupt:
+        return _fail(args, "interrupted", "interrupted by the user", 130)
+    except SweepInterrupted as err:
+        return _fail(args, "interrupted", str(err), 130)
+    except ValueError as err:  # bad input (ParameterError and its kinds are ValueErrors)
+        return _fail(args, type(err).__name__, str(err), 2)
+    except OSError as err:  # files named in a spec, full disks, ...
+        name = f" {err.filename!r}" if err.filename else ""
+        return _fail(args, "OSError", f"{err.strerror or err}{name}", 2)
+    except (InversionError, LambdaExuError, RuntimeError) as err:
+        return _fail(args, type(err).__name__, str(err).strip().splitlines()[0], 3)
 
 
 if __name__ == "__main__":

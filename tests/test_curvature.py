@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lambda_exu.cli import main
-from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
+from lambda_exu.controllers.closed_loop import cached_feedforward, run_closed_loop
 from lambda_exu.controllers.curvature import (HIGH_PASS, LQR_AGGRESSIVENESS,
                                               STROKE_MARGIN, CurvatureController,
                                               curvature_schedule, design_mode,
@@ -83,8 +83,9 @@ def matched(params):
 @pytest.fixture(scope="module")
 def loaded(params, matched):
     # the LQR tuned as in the paper: largest mover correction equal to the P controller's
-    return {cc: simulate(1, "line-0.5", load=0.4, curvature=cc, params=params,
-                         aggressiveness=matched.aggressiveness)
+    lqr = {"aggressiveness": matched.aggressiveness}
+    return {cc: run_closed_loop(case=1, trajectory="line-0.5", load=0.4, curvature=cc,
+                                params=params, **(lqr if cc == "lqr" else {}))
             for cc in ("off", "p", "lqr")}
 
 
@@ -97,7 +98,7 @@ def test_lqr_matched_to_p_corrections(matched, loaded):
     # the search's relative tolerance on the aggressiveness is 1 %; the correction
     # grows about linearly with it, so 2 % on the correction
     assert matched.correction_lqr == pytest.approx(matched.correction_p, rel=0.02)
-    assert max(loaded["lqr"].metrics["max_correction"]) == pytest.approx(
+    assert max(loaded["lqr"].metrics.max_correction) == pytest.approx(
         matched.correction_p, rel=0.02)
     # one P run, at least the two LQR runs of a bracket, Brent's few more
     assert 0.05 < matched.aggressiveness < 20 and 3 <= matched.runs <= 12
@@ -107,9 +108,9 @@ def test_curvature_control_lowers_e_max_and_overshoot_with_load(loaded):
     # issue 7 / paper section 4.2, Fig. 9-11: both controllers, the load unknown to them
     off = loaded["off"]
     for cc in ("p", "lqr"):
-        assert loaded[cc].metrics["e_max"] < off.metrics["e_max"], cc
+        assert loaded[cc].metrics.e_max < off.metrics.e_max, cc
         # the largest error in the evaluation's last 0.5 s, after the motion
-        assert loaded[cc].metrics["end_overshoot"] < off.metrics["end_overshoot"], cc
+        assert loaded[cc].metrics.end_overshoot < off.metrics.end_overshoot, cc
 
 
 def test_end_correction_grows_with_the_high_pass_corner(params):
@@ -140,12 +141,12 @@ def test_curvature_control_cuts_residual_vibration(loaded):
     off = loaded["off"].metrics
     for cc in ("p", "lqr"):
         m = loaded[cc].metrics
-        assert m["curvature_settled"] and not off["curvature_settled"]  # 0.5 % damping
-        assert m["curvature_settling_time"] < 0.3 * off["curvature_settling_time"]
-        assert m["kappa_max"] < 0.7 * off["kappa_max"]
+        assert m.curvature_settled and not off.curvature_settled  # 0.5 % damping
+        assert m.curvature_settling_time < 0.3 * off.curvature_settling_time
+        assert m.kappa_max < 0.7 * off.kappa_max
         late = loaded[cc].t > 2.5
         assert loaded[cc].e[late].max() < loaded["off"].e[late].max()
-        assert m["clipped_corrections"] == [0, 0]
+        assert m.clipped_corrections == (0, 0)
 
 
 def test_corrections_clipped_at_the_stroke(params):
@@ -167,7 +168,7 @@ def test_reference_p_control_with_load(loaded):
     ref = np.load(REF / "curvature_p_load_line_0p5.npz")
     run = loaded["p"]
     # the reference was made with the default settings: a changed default needs a new one
-    assert (run.meta["Pcc"], run.meta["high_pass"]) == (ref["Pcc"], ref["high_pass"])
+    assert (run.settings.Pcc, run.settings.high_pass) == (ref["Pcc"], ref["high_pass"])
     # Exudyn halves the step where Newton fails on the steep friction once the movers
     # stick, so the output grids may differ after that: compare at the reference times
     E = np.column_stack([np.interp(ref["t"], run.t, run.result.E[:, k]) for k in (0, 1)])
@@ -185,18 +186,18 @@ def test_reference_p_control_with_load(loaded):
 
 def test_bad_curvature_settings(params):
     with pytest.raises(ValueError, match="curvature = 'pid'"):
-        simulate(1, "line-2", curvature="pid", params=params)
+        run_closed_loop(case=1, trajectory="line-2", curvature="pid", params=params)
     with pytest.raises(ValueError, match="Pcc = -1"):
-        simulate(1, "line-2", curvature="p", Pcc=-1.0, params=params)
-    with pytest.raises(ValueError, match="high_pass = 0.0 Hz; allowed: 0 < high_pass"):
-        simulate(1, "line-2", curvature="p", high_pass=0.0, params=params)
+        run_closed_loop(case=1, trajectory="line-2", curvature="p", Pcc=-1.0, params=params)
+    with pytest.raises(ValueError, match=r"high_pass = 0.0 Hz is outside the allowed range \(0, "):
+        run_closed_loop(case=1, trajectory="line-2", curvature="p", high_pass=0.0, params=params)
     with pytest.raises(ValueError, match="high_pass = 50.0 Hz"):
-        simulate(1, "line-2", curvature="p", high_pass=50.0, params=params)
+        run_closed_loop(case=1, trajectory="line-2", curvature="p", high_pass=50.0, params=params)
     with pytest.raises(ValueError, match="x_max = .*two finite values > 0"):
-        simulate(1, "line-2", curvature="lqr", x_max=(1e-3, -1.0), params=params)
+        run_closed_loop(case=1, trajectory="line-2", curvature="lqr", x_max=(1e-3, -1.0), params=params)
     # a rigid feedforward has no curvature trajectory to take Bryson's scales from
     with pytest.raises(ValueError, match="rigid feedforward has no curvature.*pass x_max"):
-        simulate(4, "line-2", curvature="lqr", params=params)
+        run_closed_loop(case=4, trajectory="line-2", curvature="lqr", params=params)
 
 
 def test_cli_schedule(tmp_path, capsys):

@@ -10,14 +10,14 @@ import pytest
 from lambda_exu.cli import main
 from lambda_exu.controllers.cascade import CascadeGains
 from lambda_exu.controllers.cases import CASES, ControlCase, get_case
-from lambda_exu.controllers.closed_loop import (CascadePair, ControlError, simulate)
+from lambda_exu.controllers.closed_loop import (CascadePair, ControlError, run_closed_loop)
 from lambda_exu.controllers.scheduling import gain_schedule, velocity_loop_poles
 from lambda_exu.inversion import trajectories as tr
 from lambda_exu.inversion.feedforward import Feedforward
 from lambda_exu.inversion.rigid import rigid_feedforward, rigid_mass_matrix
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.parameters import Drive
-from lambda_exu.models.simulation import simulate as integrate
+from lambda_exu.models.simulation import integrate
 
 REF = Path(__file__).parent / "reference"
 
@@ -80,24 +80,24 @@ def runs(params):
     out = {}
     for name in tr.TRAJECTORY_NAMES:
         for case in (1, 2):
-            out[case, name] = simulate(case, name, params=params)
+            out[case, name] = run_closed_loop(case=case, trajectory=name, params=params)
         comp_only = dataclasses.replace(CASES[1], gain_scheduling=False)
-        out["comp", name] = simulate(comp_only, name, params=params)
+        out["comp", name] = run_closed_loop(case=comp_only, trajectory=name, params=params)
     return out
 
 
 @pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
 def test_case1_movers_beat_case2_with_friction(runs, name):
-    c1 = np.array(runs[1, name].metrics["mover_e_rms"])
-    c2 = np.array(runs[2, name].metrics["mover_e_rms"])
-    comp = np.array(runs["comp", name].metrics["mover_e_rms"])
+    c1 = np.array(runs[1, name].metrics.mover_e_rms)
+    c2 = np.array(runs[2, name].metrics.mover_e_rms)
+    comp = np.array(runs["comp", name].metrics.mover_e_rms)
     assert np.all(c1 < c2)
     assert np.all(comp < c2)  # friction compensation alone already helps
 
 
 def test_elastic_beats_rigid_feedforward(params, runs):
-    r4 = simulate(4, "line-0.5", params=params)
-    assert runs[1, "line-0.5"].metrics["e_max"] < 0.1 * r4.metrics["e_max"]
+    r4 = run_closed_loop(case=4, trajectory="line-0.5", params=params)
+    assert runs[1, "line-0.5"].metrics.e_max < 0.1 * r4.metrics.e_max
 
 
 def test_reference_closed_loop(runs):
@@ -124,19 +124,19 @@ def test_saturation_and_anti_windup(params):
     assert np.abs(ff.i).max() > params.drive.current_limit
     case = get_case(4)
     kw = dict(params=params, feedforward=ff, flexible=False, friction=False)
-    with_aw = simulate(case, fast, **kw)
-    without = simulate(case, fast, anti_windup=False, **kw)
-    assert max(with_aw.metrics["saturated_steps"]) > 5
+    with_aw = run_closed_loop(case=case, trajectory=fast, **kw)
+    without = run_closed_loop(case=case, trajectory=fast, anti_windup=False, **kw)
+    assert max(with_aw.metrics.saturated_steps) > 5
     assert np.abs(with_aw.i).max() == pytest.approx(params.drive.current_limit)
-    e_aw = max(with_aw.metrics["mover_e_max"])
-    e_no = max(without.metrics["mover_e_max"])
+    e_aw = max(with_aw.metrics.mover_e_max)
+    e_no = max(without.metrics.mover_e_max)
     assert e_aw < e_no  # windup overshoots after the saturation
 
 
 def test_unstable_loop_is_stopped_and_reported(params):
     wild = ControlCase(9, False, False, CascadeGains(Pp=3000.0, Pv=60.0, Iv=0.0), "rigid")
     with pytest.raises(ControlError, match=r"mover \d error .* unstable .* stopped"):
-        simulate(wild, "line-2", params=params, friction=False)
+        run_closed_loop(case=wild, trajectory="line-2", params=params, friction=False)
 
 
 def test_bad_case_is_rejected():
@@ -154,8 +154,9 @@ def test_run_save_and_cli(tmp_path, capsys, runs):
     assert meta["case"] == 1 and "lambda-exu" in meta["versions"]
     assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
-    assert set(m) >= {"e_rms", "e_max", "mover_e_rms", "mover_e_max", "peak_current"}
+    assert set(m["metrics"]) >= {"e_rms", "e_max", "mover_e_rms", "mover_e_max",
+                                 "peak_current"}
     assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--measure",
                  "camera", "--seeds", "2", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
-    assert m["measure"] == "camera" and m["score"]["n"] == 2
+    assert m["settings"]["measure"] == "camera" and m["score"]["n"] == 2

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from lambda_exu.controllers.closed_loop import simulate
+from lambda_exu.controllers.closed_loop import run_closed_loop
 from lambda_exu.experiments.scoring import score, scored_runs
 from lambda_exu.inversion.trajectories import REFERENCE_LINE, get_trajectory
 from lambda_exu.models.parameters import Camera, StrainGauge
@@ -43,7 +43,7 @@ def test_bridge_with_noise_within_three_sigma(params):
 
 @pytest.fixture(scope="module")
 def line_run(params):
-    return simulate(1, "line-0.5", params=params)
+    return run_closed_loop(case=1, trajectory="line-0.5", params=params)
 
 
 def test_camera_without_noise_below_quantisation_bound(params, line_run):
@@ -83,11 +83,11 @@ def test_seeds_mean_spread_and_reproducibility(params):
     assert summary["n"] == 3 and summary["seeds"] == [0, 1, 2]
     assert summary["e_rms"]["std"] > 0  # different seeds differ
     assert summary["e_rms"]["min"] <= summary["e_rms"]["mean"] <= summary["e_rms"]["max"]
-    again = simulate(1, "line-2", params=params, measure="camera", seed=1)
-    assert again.metrics["e_rms"] == runs[1].metrics["e_rms"]  # bit-identical
-    assert again.metrics["e_max"] == runs[1].metrics["e_max"]
+    again = run_closed_loop(case=1, trajectory="line-2", params=params, measure="camera", seed=1)
+    assert again.metrics.e_rms == runs[1].metrics.e_rms  # bit-identical
+    assert again.metrics.e_max == runs[1].metrics.e_max
     # the camera sees more error than the ideal measurement of the same run
-    assert runs[0].metrics["e_rms"] > runs[0].metrics["ideal_e_rms"]
+    assert runs[0].metrics.e_rms > runs[0].metrics.ideal_e_rms
 
 
 @pytest.mark.parametrize("make, match", [

@@ -10,7 +10,7 @@ from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.evaluation import SystemEvaluator
 from lambda_exu.models.linear import linearize, linearize_model
-from lambda_exu.models.simulation import SimulationResult, simulate
+from lambda_exu.models.simulation import SimulationResult, integrate
 
 REF = Path(__file__).parent / "reference"
 
@@ -18,12 +18,12 @@ REF = Path(__file__).parent / "reference"
 @pytest.fixture(scope="module")
 def example_run(params):
     s0, motion = example_mover_motion(params)
-    return simulate(build_model(params, s0=s0, motion=motion), 2.0)
+    return integrate(build_model(params, s0=s0, motion=motion), 2.0)
 
 
 def test_rest_with_locked_movers(params, pose_s):
     model = build_model(params, s0=pose_s[1])
-    res = simulate(model, 0.5)
+    res = integrate(model, 0.5)
     E0 = kinematics.forward(params, *pose_s[1]).E
     assert np.abs(res.E - E0).max() < 1e-9  # issue 2: E stays put to 1e-9 m
     assert np.abs(res.q_modal).max() < 1e-9
@@ -31,7 +31,7 @@ def test_rest_with_locked_movers(params, pose_s):
 
 def test_initial_state_matches_kinematics(params, pose_s):
     model = build_model(params, s0=pose_s[2], actuation="force")
-    res = simulate(model, 0.01)
+    res = integrate(model, 0.01)
     pose = kinematics.forward(params, *pose_s[2])
     assert np.abs(res.E[0] - pose.E).max() < 1e-12
     assert np.abs(res.J[0] - pose.J).max() < 1e-12
@@ -64,7 +64,7 @@ def test_energy_conservation_without_damping(params, pose_s):
     states = []
     model.mbs.SetPreStepUserFunction(lambda mbs, t: states.append(
         (np.array(sd.GetODE2Coordinates()), np.array(sd.GetODE2Coordinates_t()))) or True)
-    simulate(model, 2.0)
+    integrate(model, 2.0)
     ev = SystemEvaluator(model)
     energy = np.array([ev.mechanical_energy(q, qt) for q, qt in states[1::10]])
     assert energy[0] > 1e-5

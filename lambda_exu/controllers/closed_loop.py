@@ -1,21 +1,29 @@
-"""Closed-loop simulation: feedforward + cascade drive control inside Exudyn's integration.
+"""Closed-loop run: feedforward + cascade drive control inside Exudyn's integration.
 
 The two drive controllers run in a pre-step user function (sampled with zero-order hold
 at the controller sample time = the integration step); the rail friction of the plant
 is a connector inside the implicit integrator.
+
+A run takes two parameter sets: the *model* (``params``), on which the feedforward, the
+gain schedule, the friction compensation and the curvature design are computed, and the
+*plant* (``plant``), which Exudyn simulates. They are the same unless a plant is given;
+both, and their difference, are recorded in the run's metadata.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ..exceptions import ControlError, FeedforwardMismatch, ParameterError
+from ..inversion.cache import cached_feedforward
 from ..inversion.elastic import elastic_feedforward
 from ..inversion.feedforward import Feedforward
 from ..inversion.rigid import rigid_feedforward
@@ -24,16 +32,20 @@ from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
 from ..models.parameters import ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
-from ..models.simulation import SimulationResult, simulate as integrate
+from ..models.simulation import SimulationResult, integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
-from .curvature import HIGH_PASS, LQR_AGGRESSIVENESS, CurvatureController
+from .curvature import CurvatureController
 from .scheduling import gain_schedule
+from .settings import RunSettings
+
+__all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
+           "check_feedforward", "camera_error", "error_metrics", "tracking_window"]
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
-#: the evaluation window ends this long after the motion [s] (parameters.md)
+#: the evaluation window ends this long after the motion [s] (docs/parameters.md)
 EVALUATION_TAIL = 0.5
 #: residual vibration has settled once |kappa - kappa_rest| stays below this share of
 #: the peak curvature during the motion
@@ -41,18 +53,6 @@ SETTLE_FRACTION = 0.1
 #: ... and stays there over the run's last SETTLE_HOLD [s] (longer than a period of the
 #: first mode, 0.35 s with the 0.4 kg load); otherwise the run ends unsettled
 SETTLE_HOLD = 0.5
-
-
-class ControlError(RuntimeError):
-    """The closed loop went unstable (or ran into the stroke) and was stopped."""
-
-
-@lru_cache(maxsize=32)
-def cached_feedforward(params: ManipulatorParameters, trajectory: str, model: str,
-                       dt: float) -> Feedforward:
-    """Feedforward of a named reference trajectory, computed once per process."""
-    invert = elastic_feedforward if model == "elastic" else rigid_feedforward
-    return invert(params, trajectory, dt=dt)
 
 
 def tracking_window(traj: Trajectory) -> tuple[float, float]:
@@ -73,6 +73,82 @@ def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> 
             "max": np.abs(ew).max(axis=0).tolist()}
 
 
+def _metric(unit: str, doc: str) -> Any:
+    return field(metadata={"unit": unit, "doc": doc})
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Scores of a closed-loop run; every value in SI units (the ``unit`` of each
+    field's metadata, also listed here).
+
+    Attributes
+    ----------
+    e_rms, e_max : float
+        rms and largest |E - E_desired| over the evaluation window, as measured
+        (``measure`` setting) [m].
+    end_overshoot : float
+        Largest |E - E_desired| in the 0.5 s after the motion, as measured [m].
+    ideal_e_rms, ideal_e_max : float
+        The same as ``e_rms`` and ``e_max`` from the exact E [m].
+    mover_e_rms, mover_e_max : (float, float)
+        rms and largest mover error against the feedforward, movers 1 and 2 [m].
+    peak_current : (float, float)
+        Largest current command [A].
+    saturated_steps : (int, int)
+        Controller samples with the current at its limit [-].
+    window : (float, float)
+        Evaluation window [s].
+    curvature_settling_time : float
+        Time after the motion until |kappa - kappa_rest| stays within 10 % of the peak
+        curvature [s]; a lower bound where ``curvature_settled`` is False.
+    curvature_settled : bool
+        Whether the curvature stayed in that band over the run's last 0.5 s.
+    kappa_max : float
+        Largest |gauge curvature| [1/m].
+    max_correction : (float, float)
+        Largest curvature-controller correction of each mover reference [m].
+    clipped_corrections : (int, int)
+        Samples at which a correction was clipped at the stroke [-].
+    """
+
+    e_rms: float = _metric("m", "rms |E - E_d| over the window, as measured")
+    e_max: float = _metric("m", "largest |E - E_d| over the window, as measured")
+    end_overshoot: float = _metric("m", "largest |E - E_d| in the 0.5 s after the motion")
+    ideal_e_rms: float = _metric("m", "rms |E - E_d| of the exact E")
+    ideal_e_max: float = _metric("m", "largest |E - E_d| of the exact E")
+    mover_e_rms: tuple[float, float] = _metric("m", "rms mover error, movers 1 and 2")
+    mover_e_max: tuple[float, float] = _metric("m", "largest mover error")
+    peak_current: tuple[float, float] = _metric("A", "largest current command")
+    saturated_steps: tuple[int, int] = _metric("-", "samples at the current limit")
+    window: tuple[float, float] = _metric("s", "evaluation window")
+    curvature_settling_time: float = _metric("s", "residual-vibration settling time")
+    curvature_settled: bool = _metric("-", "settled before the run ended")
+    kappa_max: float = _metric("1/m", "largest |gauge curvature|")
+    max_correction: tuple[float, float] = _metric("m", "largest curvature correction")
+    clipped_corrections: tuple[int, int] = _metric("-", "corrections clipped at the stroke")
+
+    @staticmethod
+    def units() -> dict[str, str]:
+        """Unit of every field."""
+        return {f.name: f.metadata["unit"] for f in dataclasses.fields(RunMetrics)}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (pairs as lists), SI units."""
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self).items()}
+
+    def flat(self) -> dict[str, float]:
+        """Scalar columns for tables: a pair ``x`` becomes ``x_1``, ``x_2``."""
+        out: dict[str, float] = {}
+        for k, v in dataclasses.asdict(self).items():
+            if isinstance(v, tuple):
+                out[f"{k}_1"], out[f"{k}_2"] = v
+            else:
+                out[k] = v
+        return out
+
+
 @dataclass
 class Run:
     """Result of one closed-loop simulation.
@@ -80,21 +156,25 @@ class Run:
     Attributes
     ----------
     result : SimulationResult
-        Raw signals of the model.
+        Raw signals of the plant.
     ff : Feedforward
-    E_desired : ndarray, shape (n, 2) [m]
+        The feedforward the run followed (computed on the model).
+    E_desired : ndarray, shape (n, 2)
+        Desired end-effector position [m].
     e : ndarray, shape (n,)
-        |E - E_desired| [m].
+        |E - E_desired| as measured [m] (NaN where the camera saw nothing).
     s_ff : ndarray, shape (n, 2)
-        Mover references [m].
+        Mover references of the feedforward [m].
     i : ndarray, shape (n, 2)
         Current commands [A].
-    metrics : dict
-        e_rms, e_max, end_overshoot [m], mover e_rms / e_max [m], peak currents [A],
-        curvature_settling_time [s] (a lower bound where curvature_settled is False:
-        still vibrating when the run ends).
+    metrics : RunMetrics
+        Scores (SI units).
+    settings : RunSettings
+        What was run.
     meta : dict
-        Case, trajectory, parameters, versions.
+        Settings, model and plant parameters and their difference, gains, versions.
+    s_cc : ndarray, shape (n, 2)
+        Curvature-controller corrections of the mover references [m] (zeros without).
     """
 
     result: SimulationResult
@@ -103,21 +183,31 @@ class Run:
     e: np.ndarray
     s_ff: np.ndarray
     i: np.ndarray
-    metrics: dict
+    metrics: RunMetrics
+    settings: RunSettings
     meta: dict = field(default_factory=dict)
     s_cc: np.ndarray | None = None
-    """Curvature-controller corrections of the mover references [m]."""
 
     @property
     def t(self) -> np.ndarray:
+        """Time [s]."""
         return self.result.t
 
     @property
     def mover_error(self) -> np.ndarray:
+        """Mover positions minus the feedforward's, shape (n, 2) [m]."""
         return self.result.s - self.s_ff
 
     def save(self, out_dir: str | os.PathLike, plots: bool = True) -> Path:
-        """Write ``run.npz`` (atomic, meta inside), ``run.json`` and PNGs to a folder."""
+        """Write ``run.npz`` (atomic, meta inside), ``run.json`` and PNGs to a folder.
+
+        Parameters
+        ----------
+        out_dir : path
+            Folder, created if missing.
+        plots : bool
+            Also write the PNGs of :meth:`plot`.
+        """
         out = Path(out_dir)
         r = self.result
         arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
@@ -126,14 +216,24 @@ class Run:
                   "marker2": r.marker2}
         if self.s_cc is not None:
             arrays["s_cc"] = self.s_cc
-        meta = dict(self.meta, metrics=self.metrics)
+        meta = dict(self.meta, metrics=self.metrics.to_dict())
         save_npz_atomic(out / "run.npz", arrays, meta)
         write_text_atomic(out / "run.json", json.dumps(meta, indent=2))
         if plots:
-            from ..plotting import plot_run
-
-            plot_run(self, out)
+            self.plot(out)
         return out
+
+    def plot(self, out_dir: str | os.PathLike) -> list[Path]:
+        """Path, tracking error, mover errors and currents as PNGs in ``out_dir``.
+
+        Parameters
+        ----------
+        out_dir : path
+            Folder, created if missing.
+        """
+        from ..plotting import plot_run
+
+        return plot_run(self, Path(out_dir))
 
 
 class CascadePair:
@@ -235,96 +335,139 @@ def camera_error(params: ManipulatorParameters, traj: Trajectory, res: Simulatio
     return e
 
 
-def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float = 0.0,
-             params: ManipulatorParameters | None = None, *,
-             feedforward: Feedforward | None = None, step: float | None = None,
-             friction: bool = True, quantise: bool = True, flexible: bool = True,
-             t_end: float | None = None, anti_windup: bool = True,
-             substeps: int = 1, measure: str = "ideal", seed: int = 0,
-             curvature: str = "off", Pcc: float = 1.0,
-             aggressiveness: float = LQR_AGGRESSIVENESS, high_pass: float = HIGH_PASS,
-             x_max: tuple[float, float] | None = None) -> Run:
+#: the parameters a feedforward depends on: the mechanism, its reduction and the motor
+#: constant (i = F / k_F); sensors, camera, the current limit (checked when the
+#: feedforward is made) and the extra load (never in a design model) do not enter
+FEEDFORWARD_FIELDS = ("long_link.", "short_link.", "rails.", "end_effector.",
+                      "reduction.", "drive.force_constant")
+
+
+def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
+                      case: ControlCase, traj: Trajectory) -> None:
+    """Refuse a feedforward that was not computed for this model, case and trajectory.
+
+    Parameters
+    ----------
+    ff : Feedforward
+        Its ``meta["params"]`` records the model it was computed on.
+    params : ManipulatorParameters
+        The model in use; the fields in ``FEEDFORWARD_FIELDS`` (and the friction, for
+        a feedforward that includes it) must agree.
+    case : ControlCase
+        Its inversion model must be the feedforward's.
+    traj : Trajectory
+        Must be the feedforward's trajectory.
+
+    Raises
+    ------
+    FeedforwardMismatch
+        Naming the parameter fields that differ, or the model / trajectory.
+    """
+    if ff.model != case.feedforward:
+        raise FeedforwardMismatch(f"case {case.number} uses a {case.feedforward} "
+                                  f"feedforward; got a {ff.model} one")
+    if ff.trajectory != traj.name:
+        raise FeedforwardMismatch(f"feedforward of {ff.trajectory!r} used on trajectory "
+                                  f"{traj.name!r}")
+    record = ff.meta.get("params")
+    if record is None:
+        raise FeedforwardMismatch("feedforward records no model parameters "
+                                  "(meta['params']): cannot check it against the model")
+    fields = FEEDFORWARD_FIELDS + (("friction.",) if ff.meta.get("friction") else ())
+    diff = {k: v for k, v in ManipulatorParameters.from_dict(record).difference(params)
+            .items() if k.startswith(fields)}
+    if diff:
+        shown = ", ".join(f"{k} (feedforward {a!r}, model {b!r})"
+                          for k, (a, b) in list(diff.items())[:4])
+        more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
+        raise FeedforwardMismatch(f"feedforward computed on other parameters than the "
+                                  f"model: {shown}{more}; pass the model it was computed "
+                                  "on as params=, the simulated one as plant=")
+
+
+def run_closed_loop(settings: RunSettings | None = None, /, *,
+                    params: ManipulatorParameters | None = None,
+                    plant: ManipulatorParameters | None = None,
+                    feedforward: Feedforward | None = None, **overrides: Any) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
     ----------
-    case : int or ControlCase
-        1-4 (Table 1) or a custom case.
-    trajectory : str or Trajectory
-    load : float
-        Extra load mass at 0.98 m [kg], unknown to the feedforward.
+    settings : RunSettings, optional
+        What to run (case, trajectory, load, measurement, curvature control, ...);
+        default ``RunSettings()``.
     params : ManipulatorParameters, optional
+        The model: feedforward, gain schedule, friction compensation and curvature
+        design are computed on it. Default: the reference parameters.
+    plant : ManipulatorParameters, optional
+        What Exudyn simulates; default ``params`` (no model error).
     feedforward : Feedforward, optional
-        Precomputed feedforward; default: the case's model (cached per process).
-    step : float, optional
-        Controller sample time [s]; default ``params.drive.sample_time``.
-    measure : {"ideal", "camera"}
-        How E is measured for e_rms / e_max: exactly, or by the emulated camera
-        (calibration, exposure, pixels, centroid noise, 2 mm synchronisation).
-    seed : int
-        Seed of the measurement noise (same seed, bit-identical result).
-    curvature : {"off", "p", "lqr"}
-        Curvature control on top of the drives (section 4), from the emulated
-        strain-gauge bridge (noise seeded with ``seed``).
-    Pcc : float
-        P gain of the curvature controller, and the LQR's matching target [m^2/s].
-    aggressiveness : float
-        LQR velocity gain relative to the P controller's; the default matches the P
-        controller's largest correction on the loaded line (``LQR_AGGRESSIVENESS``).
-    high_pass : float
-        Corner of the curvature controller's drift high-pass [Hz].
-    x_max : (float, float), optional
-        LQR's Bryson scales (|q~_m|, |q~_m'|); default: the feedforward's first-mode
-        maxima (needed explicitly with a rigid feedforward).
-    substeps : int
-        Integration steps per controller sample. The generalized-alpha integrator
-        blends the accelerations of consecutive steps, so a force held per step acts
-        about half a step late; substeps resolve the zero-order hold (1 = fastest).
-    friction : bool
-        Rail friction in the plant.
-    quantise : bool
-        Encoder quantisation.
-    flexible : bool
-        Flexible (default) or rigid plant model.
-    t_end : float, optional
-        End time [s]; default the trajectory's end.
-    anti_windup : bool
-        Conditional integration of the velocity PI while saturated.
+        Precomputed feedforward; it must have been computed on ``params`` for the
+        case's inversion model and the trajectory (checked). Default: from the cache.
+    **overrides
+        Fields of :class:`RunSettings` that replace those of ``settings``, e.g.
+        ``run_closed_loop(case=4, trajectory="line-2", load=0.4)``.
+
+    Returns
+    -------
+    Run
+        Signals, :class:`RunMetrics` and metadata.
 
     Raises
     ------
+    TypeError
+        For a keyword that is not a setting.
+    ParameterError
+        For a setting outside its range, or one that does not apply (e.g.
+        ``aggressiveness`` without the LQR).
+    FeedforwardMismatch
+        A feedforward of another model, case or trajectory.
     ControlError
         The loop went unstable; the simulation is stopped at that point.
+
+    Examples
+    --------
+    >>> run = run_closed_loop(case=1, trajectory="line-0.5")       # doctest: +SKIP
+    >>> run.metrics.e_max                                          # doctest: +SKIP
     """
+    settings = (RunSettings() if settings is None else settings).replace(**overrides)
     params = ManipulatorParameters() if params is None else params
-    if measure not in ("ideal", "camera"):
-        raise ValueError(f"measure = {measure!r}; allowed: 'ideal', 'camera'")
-    case = get_case(case)
-    traj = get_trajectory(trajectory)
-    h = params.drive.sample_time if step is None else float(step)
+    plant = params if plant is None else plant
+    for name, value in (("params", params), ("plant", plant)):
+        if not isinstance(value, ManipulatorParameters):
+            raise TypeError(f"{name} must be ManipulatorParameters, not "
+                            f"{type(value).__name__}")
+    st = settings
+    case = get_case(st.case)
+    traj = get_trajectory(st.trajectory)
+    h = params.drive.sample_time if st.step is None else float(st.step)
     if feedforward is None:
-        if not isinstance(trajectory, str):
+        if isinstance(st.trajectory, str):
+            feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
+        else:
             feedforward = (elastic_feedforward if case.feedforward == "elastic"
                            else rigid_feedforward)(params, traj, dt=h)
-        else:
-            feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
+    check_feedforward(feedforward, params, case, traj)
     ff = feedforward
-    if curvature not in ("off", "p", "lqr"):
-        raise ValueError(f"curvature = {curvature!r}; allowed: 'off', 'p', 'lqr'")
-    if curvature != "off" and not flexible:
-        raise ValueError("curvature control needs the flexible model (flexible=True)")
     cc = None
-    if curvature != "off":
-        bridge = StrainGaugeBridge(params.gauge, np.random.default_rng([seed, 1]), h)
-        cc = CurvatureController(params, curvature, ff, bridge, h, Pcc, aggressiveness,
-                                 high_pass, x_max)
-    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup, cc)
-    model = build_model(params, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
-                        actuation="force", controller=ctrl, load=load, flexible=flexible,
-                        friction=params.friction if friction else None)
-    t_end = traj.t_end if t_end is None else t_end
+    if st.curvature != "off":
+        bridge = StrainGaugeBridge(plant.gauge, np.random.default_rng([st.seed, 1]), h,
+                                   assumed=params.gauge)
+        cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
+                                 st.aggressiveness, st.high_pass, st.x_max)
+    ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc)
+    model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
+                        actuation="force", controller=ctrl, load=st.load,
+                        flexible=st.flexible,
+                        friction=plant.friction if st.friction else None)
+    t_end = traj.t_end if st.t_end is None else st.t_end
+    window = tracking_window(traj)
+    if t_end < window[1]:
+        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
+                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
+                             f"allowed: t_end >= {window[1]:g} s")
     try:
-        res = integrate(model, t_end, h / substeps)
+        res = integrate(model, t_end, h / st.substeps)
     except RuntimeError:
         if ctrl.failure is None:
             raise
@@ -338,10 +481,9 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
     log_t = np.asarray(ctrl.log_t)
     log_i = np.asarray(ctrl.log_i)
     i = np.column_stack([np.interp(t, log_t, log_i[:, k], left=0.0) for k in range(2)])
-    window = tracking_window(traj)
     ideal = error_metrics(t, e, window)
-    if measure == "camera":
-        e = camera_error(params, traj, res, E_d, np.random.default_rng(seed))
+    if st.measure == "camera":
+        e = camera_error(plant, traj, res, E_d, np.random.default_rng(st.seed))
     em = error_metrics(t, e, window)
     overshoot = error_metrics(t, e, (traj.window[1], window[1]))["max"]
     mm = error_metrics(t, res.s - s_ff, window)
@@ -359,24 +501,24 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         log = np.asarray(cc.log)
         for k in range(2):
             s_cc[:, k] = np.interp(t, log_t[:len(log)], log[:, 2 + k])
-    metrics = {"e_rms": em["rms"], "e_max": em["max"], "end_overshoot": overshoot,
-               "mover_e_rms": mm["rms"],
-               "mover_e_max": mm["max"], "peak_current": np.abs(i).max(axis=0).tolist(),
-               "saturated_steps": [d.saturated_steps for d in ctrl.drive],
-               "window": list(window), "measure": measure, "seed": seed,
-               "ideal_e_rms": ideal["rms"], "ideal_e_max": ideal["max"],
-               "curvature_settling_time": settling, "curvature_settled": settled,
-               "kappa_max": float(np.abs(kappa).max()),
-               "clipped_corrections": [] if cc is None else list(cc.clipped),
-               "max_correction": np.abs(s_cc).max(axis=0).tolist()}
-    meta = {"case": case.number, "trajectory": traj.name, "load": load,
-            "measure": measure, "seed": seed, "curvature": curvature, "Pcc": Pcc,
-            "aggressiveness": aggressiveness, "high_pass": high_pass,
+    pair = lambda x: (float(x[0]), float(x[1]))  # noqa: E731
+    metrics = RunMetrics(
+        e_rms=float(em["rms"]), e_max=float(em["max"]), end_overshoot=float(overshoot),
+        ideal_e_rms=float(ideal["rms"]), ideal_e_max=float(ideal["max"]),
+        mover_e_rms=pair(mm["rms"]), mover_e_max=pair(mm["max"]),
+        peak_current=pair(np.abs(i).max(axis=0)),
+        saturated_steps=tuple(d.saturated_steps for d in ctrl.drive),
+        window=pair(window), curvature_settling_time=settling,
+        curvature_settled=bool(settled), kappa_max=float(np.abs(kappa).max()),
+        max_correction=pair(np.abs(s_cc).max(axis=0)),
+        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped))
+    meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
-            "feedforward": ff.model, "step": h, "friction": friction,
+            "feedforward": ff.model, "step": h,
             "gain_scheduling": case.gain_scheduling,
             "friction_compensation": case.friction_compensation,
-            "gains": case.gains.__dict__, "params": params.to_dict(),
+            "gains": dataclasses.asdict(case.gains), "params": params.to_dict(),
+            "plant": plant.to_dict(), "plant_difference": plant.difference(params),
             "versions": versions()}
-    return Run(res, ff, E_d, e, s_ff, i, metrics, meta, s_cc)
+    return Run(res, ff, E_d, e, s_ff, i, metrics, st, meta, s_cc)

@@ -47,19 +47,12 @@ from ..inversion.planar import FirstMode, PlanarModel, first_mode
 from ..models.linear import feasible_sum_range
 from ..models.parameters import ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge
+from .settings import HIGH_PASS, LQR_AGGRESSIVENESS, PCC
 
 #: number of design points over s1 + s2 (paper: 101)
 N_SCHEDULE = 101
 #: band-pass of the gauge signal [Hz] (light, the curvature is tracked)
 BAND = (0.1, 50.0)
-#: corner of the high-pass on the corrective accelerations [Hz]: low against 1 / T so
-#: that the corrections of the acceleration and deceleration phases cancel (module
-#: docstring; README lists the measured trade-off from 0.1 to 0.5 Hz)
-HIGH_PASS = 0.2
-#: default LQR aggressiveness: the paper's rule (largest mover correction equal to the
-#: P controller's, Pcc = 1) on line-0.5 with the 0.4 kg load, found by
-#: :func:`~lambda_exu.controllers.tuning.match_lqr_corrections` (tests check it)
-LQR_AGGRESSIVENESS = 0.92
 #: distance from the stroke end below which a correction is clipped [m]
 STROKE_MARGIN = 1e-3
 
@@ -140,7 +133,7 @@ def _check_x_max(x_max) -> tuple[float, float]:
 
 @lru_cache(maxsize=16)
 def curvature_schedule(params: ManipulatorParameters, x_max: tuple[float, float],
-                       Pcc: float = 1.0, aggressiveness: float = LQR_AGGRESSIVENESS
+                       Pcc: float = PCC, aggressiveness: float = LQR_AGGRESSIVENESS
                        ) -> CurvatureSchedule:
     """LQR gains over the design model's s1 + s2 grid (eq. 10).
 
@@ -236,7 +229,7 @@ class CurvatureController:
     """
 
     def __init__(self, params: ManipulatorParameters, kind: str, ff: Feedforward,
-                 bridge: StrainGaugeBridge, h: float, Pcc: float = 1.0,
+                 bridge: StrainGaugeBridge, h: float, Pcc: float = PCC,
                  aggressiveness: float = LQR_AGGRESSIVENESS,
                  high_pass: float = HIGH_PASS,
                  x_max: tuple[float, float] | None = None) -> None:

@@ -18,7 +18,10 @@ from scipy.optimize import brentq
 from tqdm import tqdm
 
 from ..models.parameters import ManipulatorParameters
-from .closed_loop import simulate
+from .closed_loop import run_closed_loop
+from .settings import PCC
+
+__all__ = ["LqrMatch", "match_lqr_corrections", "BOUNDS"]
 
 #: aggressiveness range searched [-]
 BOUNDS = (0.05, 20.0)
@@ -31,7 +34,7 @@ class LqrMatch:
     Attributes
     ----------
     aggressiveness : float
-        Pass to ``simulate(..., curvature="lqr", aggressiveness=...)``.
+        Pass to ``run_closed_loop(..., curvature="lqr", aggressiveness=...)``.
     R : float
         The LQR input weight it gives.
     x_max : (float, float)
@@ -51,8 +54,8 @@ class LqrMatch:
 
 
 def match_lqr_corrections(params: ManipulatorParameters | None = None,
-                          trajectory: str = "line-0.5", load: float = 0.4,
-                          Pcc: float = 1.0, rtol: float = 0.01, progress: bool = False,
+                          trajectory: str = "line-0.5", load: float | None = None,
+                          Pcc: float = PCC, rtol: float = 0.01, progress: bool = False,
                           **sim) -> LqrMatch:
     """LQR aggressiveness whose largest mover correction equals the P controller's.
 
@@ -62,14 +65,23 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
 
     Parameters
     ----------
-    trajectory, load, Pcc :
-        The run the match is made on (case 1), as in :func:`simulate`.
+    params : ManipulatorParameters, optional
+        The model (default: the reference parameters).
+    trajectory : str
+        Trajectory of the runs the match is made on (case 1).
+    load : float, optional
+        Extra load of those runs [kg]; default ``params.extra_load.mass`` (the
+        paper's section 4.2 load).
+    Pcc : float
+        P gain whose largest correction the LQR matches [m^2/s].
     rtol : float
         Relative tolerance on the aggressiveness.
     progress : bool
         Count the runs on a progress bar.
     **sim
-        Further keyword arguments of :func:`simulate` (e.g. ``feedforward``).
+        Further keyword arguments of
+        :func:`~lambda_exu.controllers.closed_loop.run_closed_loop` (e.g.
+        ``feedforward``, ``plant``, settings such as ``high_pass``).
 
     Raises
     ------
@@ -78,13 +90,15 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
         the bounds that were tried).
     """
     params = ManipulatorParameters() if params is None else params
+    load = params.extra_load.mass if load is None else load
     with tqdm(desc="LQR matched to P (runs)", disable=not progress) as bar:
 
         def largest(curvature: str, aggressiveness: float = 1.0):
-            run = simulate(1, trajectory, load=load, params=params, curvature=curvature,
-                           Pcc=Pcc, aggressiveness=aggressiveness, **sim)
+            extra = {"aggressiveness": aggressiveness} if curvature == "lqr" else {}
+            run = run_closed_loop(case=1, trajectory=trajectory, load=load, params=params,
+                                  curvature=curvature, Pcc=Pcc, **extra, **sim)
             bar.update()
-            return max(run.metrics["max_correction"]), run.meta["lqr"]
+            return max(run.metrics.max_correction), run.meta["lqr"]
 
         target = largest("p")[0]
         if not target > 0:
@@ -108,6 +122,7 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
     # tqdm counts nothing when disabled: the runs are the P run and the LQR ones
     return LqrMatch(math.exp(log_a), lqr["R"], tuple(lqr["x_max"]), target, correction,
                     1 + len(runs))
+
 
 def _bracket(f, target: float) -> tuple[float, float]:
     """[lo, hi] in log(aggressiveness), one octave wide, with f changing sign."""

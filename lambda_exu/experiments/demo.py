@@ -33,24 +33,24 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     Writes ``demo_case1/`` and ``demo_case4/`` (npz, json, PNGs), ``demo_paths.png``
     and ``demo_table.csv`` / ``demo.json`` under ``out_dir`` and returns the summary.
     """
-    from ..controllers.closed_loop import simulate
-    from .cache import feedforward
+    from ..controllers.closed_loop import run_closed_loop
+    from ..inversion.cache import cached_feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
     params = ManipulatorParameters() if params is None else params
     out = Path(out_dir)
     runs = {}
     for case, model in ((1, "elastic"), (4, "rigid")):
-        ff = feedforward(params, "line-0.5", model)
-        runs[case] = simulate(case, "line-0.5", params=params, feedforward=ff)
+        ff = cached_feedforward(params, "line-0.5", model)
+        runs[case] = run_closed_loop(case=case, trajectory="line-0.5", params=params, feedforward=ff)
         runs[case].save(out / f"demo_case{case}")
     plots.plot_paths({"case 1 (elastic feedforward)": runs[1],
                       "case 4 (rigid feedforward)": runs[4]}, "line-0.5",
                      out / "demo_paths.png")
-    rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics["e_rms"] * 1e3,
-             "e_max_mm": r.metrics["e_max"] * 1e3,
-             "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,
-             "mover2_e_rms_um": r.metrics["mover_e_rms"][1] * 1e6}
+    rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics.e_rms * 1e3,
+             "e_max_mm": r.metrics.e_max * 1e3,
+             "mover1_e_rms_um": r.metrics.mover_e_rms[0] * 1e6,
+             "mover2_e_rms_um": r.metrics.mover_e_rms[1] * 1e6}
             for c, r in runs.items()]
     write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": "line-0.5", "rows": rows,

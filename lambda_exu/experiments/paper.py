@@ -15,7 +15,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import plotting
-from ..controllers.closed_loop import Run, camera_error, error_metrics, simulate, \
+from ..controllers.closed_loop import Run, camera_error, error_metrics, run_closed_loop, \
     tracking_window
 from ..controllers.curvature import design_mode
 from ..controllers.tuning import match_lqr_corrections
@@ -24,9 +24,9 @@ from ..inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
 from ..models.assembly import build_model
 from ..models.kinematics import toggle_sum
 from ..models.parameters import ManipulatorParameters
-from ..models.simulation import simulate as integrate
+from ..models.simulation import integrate
 from ..storage import versions, write_csv_atomic, write_text_atomic
-from .cache import feedforward
+from ..inversion.cache import cached_feedforward
 from .scoring import DEFAULT_SEEDS
 
 CASES = (1, 2, 3, 4)
@@ -76,24 +76,25 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     ffs = {}
     jobs = [(name, model) for name in TRAJECTORY_NAMES for model in ("elastic", "rigid")]
     for name, model in tqdm(jobs, desc="feedforward", disable=not progress):
-        ffs[name, model] = feedforward(params, name, model)
+        ffs[name, model] = cached_feedforward(params, name, model)
 
     runs: dict = {}
     for name in tqdm(TRAJECTORY_NAMES, desc="Table 1 cases", disable=not progress):
         for case in CASES:
             ff = ffs[name, "rigid" if case == 4 else "elastic"]
-            runs[case, name] = simulate(case, name, params=params, feedforward=ff)
+            runs[case, name] = run_closed_loop(case=case, trajectory=name, params=params,
+                                               feedforward=ff)
     table1, fig5, fig6 = [], [], []
     for (case, name), run in runs.items():
         sc = _camera_scores(params, run, seeds)
         table1.append({"trajectory": name, "case": case, **sc,
-                       "ideal_e_rms": run.metrics["e_rms"],
-                       "ideal_e_max": run.metrics["e_max"]})
+                       "ideal_e_rms": run.metrics.e_rms,
+                       "ideal_e_max": run.metrics.e_max})
         rep = replay_movers(params, run)
         fig5.append({"trajectory": name, "case": case, "e_rms": rep["rms"],
                      "e_max": rep["max"]})
         if case in (1, 2, 3):
-            me = run.metrics["mover_e_rms"]
+            me = run.metrics.mover_e_rms
             fig6.append({"trajectory": name, "case": case, "mover1_e_rms": me[0],
                          "mover2_e_rms": me[1]})
     write_csv_atomic(out / "table1_fig4.csv", table1)
@@ -103,30 +104,32 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     # curvature control: line-0.5 with and without load, the LQR tuned on the loaded
     # line to the P controller's largest correction (the paper's rule); the ellipse
     # with an LQR more aggressive than P
-    match = match_lqr_corrections(params, "line-0.5", load=0.4, progress=progress,
+    load = params.extra_load.mass  # the paper's section 4.2 load
+    match = match_lqr_corrections(params, "line-0.5", load=load, progress=progress,
                                   feedforward=ffs["line-0.5", "elastic"])
     cc_runs: dict = {}
-    cc_jobs = [("line-0.5", 0.4), ("line-0.5", 0.0), ("ellipse-2", 0.0)]
-    for name, load in tqdm(cc_jobs, desc="curvature control", disable=not progress):
+    cc_jobs = [("line-0.5", load), ("line-0.5", 0.0), ("ellipse-2", 0.0)]
+    for name, m_load in tqdm(cc_jobs, desc="curvature control", disable=not progress):
         for cc in ("off", "p", "lqr"):
             aggr = AGGRESSIVE_LQR if name == "ellipse-2" else match.aggressiveness
-            cc_runs[name, load, cc] = [
-                simulate(1, name, load=load, params=params,
-                         feedforward=ffs[name, "elastic"], curvature=cc,
-                         aggressiveness=aggr, measure="camera", seed=s) for s in seeds]
+            lqr = {"aggressiveness": aggr} if cc == "lqr" else {}
+            cc_runs[name, m_load, cc] = [
+                run_closed_loop(case=1, trajectory=name, load=m_load, params=params,
+                                feedforward=ffs[name, "elastic"], curvature=cc,
+                                measure="camera", seed=s, **lqr) for s in seeds]
     fig11 = []
-    for (name, load, cc), rs in cc_runs.items():
-        e_rms = np.array([r.metrics["e_rms"] for r in rs])
-        e_max = np.array([r.metrics["e_max"] for r in rs])
-        fig11.append({"trajectory": name, "load": load, "curvature": cc,
+    for (name, m_load, cc), rs in cc_runs.items():
+        e_rms = np.array([r.metrics.e_rms for r in rs])
+        e_max = np.array([r.metrics.e_max for r in rs])
+        fig11.append({"trajectory": name, "load": m_load, "curvature": cc,
                       "e_rms": e_rms.mean(), "e_rms_std": e_rms.std(),
                       "e_max": e_max.mean(), "e_max_std": e_max.std(),
-                      "end_overshoot": np.mean([r.metrics["end_overshoot"] for r in rs]),
-                      "ideal_e_rms": np.mean([r.metrics["ideal_e_rms"] for r in rs]),
-                      "ideal_e_max": np.mean([r.metrics["ideal_e_max"] for r in rs]),
-                      "settling_time": rs[0].metrics["curvature_settling_time"],
-                      "settled": rs[0].metrics["curvature_settled"],
-                      "kappa_max": rs[0].metrics["kappa_max"]})
+                      "end_overshoot": np.mean([r.metrics.end_overshoot for r in rs]),
+                      "ideal_e_rms": np.mean([r.metrics.ideal_e_rms for r in rs]),
+                      "ideal_e_max": np.mean([r.metrics.ideal_e_max for r in rs]),
+                      "settling_time": rs[0].metrics.curvature_settling_time,
+                      "settled": rs[0].metrics.curvature_settled,
+                      "kappa_max": rs[0].metrics.kappa_max})
     write_csv_atomic(out / "fig11_curvature_control.csv", fig11)
 
     figs = [plotting.plot_paths({f"case {c}": runs[c, n] for c in (1, 4)}, n,
@@ -138,8 +141,8 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     figs.append(plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png"))
     figs.append(plotting.plot_schedule(design_mode(params), toggle_sum(params),
                                        out / "fig8_Q11_Q21.png"))
-    loaded = {cc: cc_runs["line-0.5", 0.4, cc][0] for cc in ("off", "p", "lqr")}
-    figs.append(plotting.plot_paths(loaded, "line-0.5 + 0.4 kg", out / "fig9_load_path.png"))
+    loaded = {cc: cc_runs["line-0.5", load, cc][0] for cc in ("off", "p", "lqr")}
+    figs.append(plotting.plot_paths(loaded, f"line-0.5 + {load:g} kg", out / "fig9_load_path.png"))
     figs.append(plotting.plot_curvature_runs(loaded, out / "fig10_load_curvature.png"))
     figs.append(plotting.plot_curvature_bars(fig11, out / "fig11_curvature_control.png"))
     report = write_report(out, table1, fig5, fig6, fig11, seeds, params, match)
@@ -163,6 +166,7 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                  lqr_match=None) -> Path:
     """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers."""
     mm = 1e3
+    load = params.extra_load.mass
     lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
              "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
              "video tracking) unless marked 'ideal'. All numbers in mm.", "",
@@ -208,16 +212,16 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
         claim(f"replaying the closed-loop mover motion, case 1 outperforms case 2 ({name}, "
               "Fig. 5)", r1["e_rms"] < r2["e_rms"], f"e_rms {r1['e_rms'] * mm:.4f} vs "
               f"{r2['e_rms'] * mm:.4f}")
-    off = _get(fig11, trajectory="line-0.5", load=0.4, curvature="off")
+    off = _get(fig11, trajectory="line-0.5", load=load, curvature="off")
     for cc in ("p", "lqr"):
-        r = _get(fig11, trajectory="line-0.5", load=0.4, curvature=cc)
-        claim(f"with the 0.4 kg load, {cc.upper()} curvature control reduces e_max",
+        r = _get(fig11, trajectory="line-0.5", load=load, curvature=cc)
+        claim(f"with the {load:g} kg load, {cc.upper()} curvature control reduces e_max",
               r["e_max"] < off["e_max"], f"{r['e_max'] * mm:.2f} vs {off['e_max'] * mm:.2f}")
-        claim(f"with the 0.4 kg load, {cc.upper()} curvature control reduces the overshoot "
+        claim(f"with the {load:g} kg load, {cc.upper()} curvature control reduces the overshoot "
               "at the end of the path", r["end_overshoot"] < off["end_overshoot"],
               f"largest error in the 0.5 s after the motion {r['end_overshoot'] * mm:.2f} "
               f"vs {off['end_overshoot'] * mm:.2f}")
-        claim(f"with the 0.4 kg load, {cc.upper()} curvature control shortens the residual "
+        claim(f"with the {load:g} kg load, {cc.upper()} curvature control shortens the residual "
               "vibration", r["settled"] and r["settling_time"] < off["settling_time"],
               f"settling {_settling(r)} vs {_settling(off)}")
     for name in ("line-0.5", "ellipse-2"):
@@ -229,7 +233,7 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                   f"camera e_rms {r['e_rms'] * mm:.3f} vs {off['e_rms'] * mm:.3f}; ideal "
                   f"{r['ideal_e_rms'] * mm:.3f} vs {off['ideal_e_rms'] * mm:.3f}")
     if lqr_match is not None:
-        lines += ["", f"LQR input weight tuned on line-0.5 with the 0.4 kg load so that its "
+        lines += ["", f"LQR input weight tuned on line-0.5 with the {load:g} kg load so that its "
                   f"largest mover correction ({lqr_match.correction_lqr * mm:.2f}) equals "
                   f"the P controller's ({lqr_match.correction_p * mm:.2f}): "
                   f"aggressiveness {lqr_match.aggressiveness:.3f}, R = {lqr_match.R:.4g}, "

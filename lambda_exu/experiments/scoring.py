@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..controllers.closed_loop import Run, simulate
+from ..controllers.closed_loop import Run, run_closed_loop
 
 #: runs per reported figure (paper: "each bar represents the average of three
 #: measurements")
@@ -23,9 +23,9 @@ def score(runs: list[Run]) -> dict:
     """
     if not runs:
         raise ValueError("score() needs at least one run, got an empty list")
-    out = {"n": len(runs), "seeds": [r.meta.get("seed") for r in runs]}
+    out = {"n": len(runs), "seeds": [r.settings.seed for r in runs]}
     for k in _KEYS:
-        x = np.array([r.metrics[k] for r in runs], dtype=float)
+        x = np.array([getattr(r.metrics, k) for r in runs], dtype=float)
         out[k] = {"mean": x.mean(axis=0).tolist(), "std": x.std(axis=0).tolist(),
                   "min": x.min(axis=0).tolist(), "max": x.max(axis=0).tolist()}
     return out
@@ -34,5 +34,6 @@ def score(runs: list[Run]) -> dict:
 def scored_runs(case, trajectory, seeds=DEFAULT_SEEDS, measure: str = "camera",
                 **kw) -> tuple[dict, list[Run]]:
     """Run a case once per seed and score the runs."""
-    runs = [simulate(case, trajectory, measure=measure, seed=s, **kw) for s in seeds]
+    runs = [run_closed_loop(case=case, trajectory=trajectory, measure=measure, seed=s,
+                            **kw) for s in seeds]
     return score(runs), runs

@@ -43,6 +43,7 @@ from ..controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
 from ..inversion.trajectories import TRAJECTORY_NAMES
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions, write_csv_atomic, write_text_atomic
+from ..exceptions import SweepSpecError
 
 SETTINGS: dict[str, tuple[type, ...]] = {
     "case": (int,), "trajectory": (str,), "load": (int, float), "curvature": (str,),
@@ -58,9 +59,6 @@ DEFAULTS = {"case": 1, "trajectory": "line-0.5", "load": 0.0, "curvature": "off"
             "friction": True}
 BACKENDS = ("serial", "processes", "dask")
 
-
-class SweepSpecError(ValueError):
-    """An invalid sweep specification (raised before any case runs)."""
 
 
 @dataclass(frozen=True)
@@ -184,29 +182,21 @@ def case_params(settings: dict) -> ManipulatorParameters:
 def run_case(settings: dict) -> dict:
     """One case of a sweep: pure (settings in, metrics out), picklable, no global state.
 
-    Returns a dict with the flattened scalar metrics of :func:`simulate`.
+    Returns a dict with the flattened scalar metrics of the run
+    (:meth:`~lambda_exu.controllers.closed_loop.RunMetrics.flat`).
     """
-    from ..controllers.closed_loop import simulate
-    from .cache import feedforward
-
-    s = {**DEFAULTS, **settings}
-    params = case_params(settings)
     from ..controllers.cases import get_case
+    from ..controllers.closed_loop import run_closed_loop
+    from ..inversion.cache import cached_feedforward
 
-    case = get_case(s["case"])
-    ff = feedforward(params, s["trajectory"], case.feedforward)
-    run = simulate(case, s["trajectory"], load=float(s["load"]), params=params,
-                   feedforward=ff, curvature=s["curvature"], Pcc=float(s["Pcc"]),
-                   aggressiveness=float(s["aggressiveness"]),
-                   high_pass=float(s["high_pass"]), measure=s["measure"],
-                   seed=int(s["seed"]), friction=bool(s["friction"]))
-    out = {}
-    for k, v in run.metrics.items():
-        if isinstance(v, (int, float)):
-            out[k] = v
-        elif isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float))
-                                                         for x in v):
-            out[f"{k}_1"], out[f"{k}_2"] = v
+    from ..controllers.settings import RunSettings
+
+    params = case_params(settings)
+    st = RunSettings.from_dict({k: v for k, v in settings.items()
+                                if not k.startswith("params.")})
+    ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward)
+    run = run_closed_loop(st, params=params, feedforward=ff)
+    out = run.metrics.flat()
     return out
 
 

@@ -31,6 +31,7 @@ from .feedforward import Feedforward
 from .planar import N_RIGID, PlanarModel, PoseTerms, first_mode
 from .rigid import check_current, rigid_feedforward
 from .trajectories import Trajectory, check_workspace, get_trajectory
+from ..exceptions import InversionError
 
 #: time constants of the slowest internal eigenvalue spent in pre- and post-actuation
 N_TAU = 12.0
@@ -42,9 +43,6 @@ _N_STAGES = 3
 #: residual a stage's mesh aims at, relative to its tolerance
 _TARGET = 0.5
 
-
-class InversionError(RuntimeError):
-    """The stable inversion is ill-posed or did not converge."""
 
 
 @dataclass(frozen=True)

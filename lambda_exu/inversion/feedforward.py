@@ -11,6 +11,8 @@ import numpy as np
 
 from ..storage import load_npz, save_npz_atomic
 
+__all__ = ["Feedforward"]
+
 
 @dataclass
 class Feedforward:
@@ -77,9 +79,20 @@ class Feedforward:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Feedforward":
+        """Inverse of :meth:`save`."""
         arrays, meta = load_npz(path)
         return cls(model=meta.pop("model"), trajectory=meta.pop("trajectory"), meta=meta,
                    **arrays)
+
+    @property
+    def bvp(self):
+        """Diagnostics of the stable inversion (:class:`~lambda_exu.inversion.elastic.BVPReport`);
+        None for a rigid feedforward."""
+        if "bvp" not in self.meta:
+            return None
+        from .elastic import BVPReport
+
+        return BVPReport(**self.meta["bvp"])
 
     def peaks(self) -> dict:
         """Largest |value| of positions, velocities, accelerations, forces, currents."""

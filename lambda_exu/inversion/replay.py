@@ -6,7 +6,7 @@ import numpy as np
 
 from ..models.assembly import build_model
 from ..models.parameters import ManipulatorParameters
-from ..models.simulation import DEFAULT_STEP, SimulationResult, simulate
+from ..models.simulation import DEFAULT_STEP, SimulationResult, integrate
 from .feedforward import Feedforward
 
 
@@ -43,7 +43,7 @@ def replay(params: ManipulatorParameters, ff: Feedforward, *, actuation: str = "
         model = build_model(params, s0=s0, actuation=actuation, forces=ff.forces(),
                             controller=controller, flexible=flexible, **build_kw)
     t_end = float(ff.t[-1]) if t_end is None else float(t_end)
-    res = simulate(model, t_end, step, t_start=float(ff.t[0]))
+    res = integrate(model, t_end, step, t_start=float(ff.t[0]))
     res.meta.update(feedforward=ff.model, trajectory=ff.trajectory, replay=actuation)
     return res
 

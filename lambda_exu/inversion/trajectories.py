@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike
 
 from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
+from ..exceptions import TrajectoryError
 
 #: default rest before the motion [s] (the motion starts at t0)
 REST_BEFORE = 1.0
@@ -24,9 +25,6 @@ REST_AFTER = 1.5
 
 PathFn = Callable[[np.ndarray], "tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]"]
 
-
-class TrajectoryError(ValueError):
-    """A trajectory is ill-defined or leaves the workspace."""
 
 
 def rest_to_rest(tau: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -18,10 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .parameters import ManipulatorParameters
+from ..exceptions import KinematicsError
 
-
-class KinematicsError(ValueError):
-    """A pose is unreachable, outside the stroke or singular."""
 
 
 @dataclass(frozen=True)

@@ -16,26 +16,30 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..exceptions import ParameterError
+
 
 def _check(owner: str, name: str, value: float, low: float = 0.0,
            high: float = math.inf, low_open: bool = True,
            high_open: bool = True) -> None:
-    """Raise ``ValueError`` naming ``owner.name`` when ``value`` is outside the range."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) \
-        and not math.isnan(value)
-    if ok:
-        ok = (value > low if low_open else value >= low) and \
-             (value < high if high_open else value <= high)
+    """Raise :class:`ParameterError` naming ``owner.name`` when ``value`` is not a number
+    or outside the range."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ParameterError(f"{owner}.{name} = {value!r} must be a number, not "
+                             f"{type(value).__name__}")
+    ok = not math.isnan(value) and \
+        (value > low if low_open else value >= low) and \
+        (value < high if high_open else value <= high)
     if not ok:
         lb = "(" if low_open else "["
         hb = ")" if high_open else "]"
-        raise ValueError(f"{owner}.{name} = {value!r} is outside the allowed range "
+        raise ParameterError(f"{owner}.{name} = {value!r} is outside the allowed range "
                          f"{lb}{low:g}, {high:g}{hb}")
 
 
 def _check_int(owner: str, name: str, value: int, low: int) -> None:
-    if not isinstance(value, int) or value < low:
-        raise ValueError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise ParameterError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
 
 
 @dataclass(frozen=True)
@@ -91,12 +95,12 @@ class LongLink:
         _check_int(o, "n_thickness", self.n_thickness, 1)
         _check_int(o, "n_height", self.n_height, 2)
         if self.n_height % 2:
-            raise ValueError(f"LongLink.n_height = {self.n_height} must be even so that "
+            raise ParameterError(f"LongLink.n_height = {self.n_height} must be even so that "
                              "the mid-plane z = 0 carries nodes")
         for n, pos in (("joint_position", self.joint_position), ("length", self.length)):
             cells = pos / self.length * self.n_length
             if abs(cells - round(cells)) > 1e-9:
-                raise ValueError(f"LongLink.{n} = {pos} does not fall on a mesh node "
+                raise ParameterError(f"LongLink.{n} = {pos} does not fall on a mesh node "
                                  f"(n_length = {self.n_length})")
 
     @property
@@ -160,7 +164,7 @@ class Rails:
         _check("Rails", "stroke", self.stroke)
         _check("Rails", "mover_mass", self.mover_mass)
         if not self.center1 > self.center2:
-            raise ValueError(f"Rails.center1 = {self.center1} must be greater than "
+            raise ParameterError(f"Rails.center1 = {self.center1} must be greater than "
                              f"Rails.center2 = {self.center2} (drive 1 right of drive 2)")
 
 
@@ -401,7 +405,7 @@ class ManipulatorParameters:
     def __post_init__(self) -> None:
         ll, sl, rails = self.long_link, self.short_link, self.rails
         if not sl.length < ll.joint_position:
-            raise ValueError(
+            raise ParameterError(
                 f"ShortLink.length = {sl.length} must be shorter than "
                 f"LongLink.joint_position = {ll.joint_position}: the working assembly "
                 "mode needs the toggle d_rev = sqrt(a^2 - b^2)")
@@ -410,7 +414,7 @@ class ManipulatorParameters:
         d_hi = rails.center1 - rails.center2 + 2 * rails.stroke
         lo, hi = ll.joint_position - sl.length, ll.joint_position + sl.length
         if d_hi <= lo or d_lo >= hi:
-            raise ValueError(
+            raise ParameterError(
                 f"ShortLink.length = {sl.length} cannot close the loop: mover distances "
                 f"[{d_lo:g}, {d_hi:g}] m lie outside the closable range ({lo:g}, {hi:g}) m")
         _check("StrainGauge", "position", self.gauge.position, 0.0, ll.length)
@@ -428,26 +432,61 @@ class ManipulatorParameters:
     def from_dict(cls, data: dict[str, Any]) -> "ManipulatorParameters":
         """Build from a (possibly partial) nested dict; missing entries keep defaults.
 
+        Parameters
+        ----------
+        data : dict
+            ``{group: {field: value}}`` as written by :meth:`to_dict`.
+
         Raises
         ------
-        ValueError
-            For an unknown group or field name.
+        ParameterError
+            For an unknown group or field name, a group that is not a table, or a value
+            outside its range.
         """
+        return cls().updated(data)
+
+    def updated(self, data: dict[str, Any]) -> "ManipulatorParameters":
+        """Copy with the fields of a partial nested dict ``{group: {field: value}}``
+        replaced; every other value is kept.
+
+        Parameters
+        ----------
+        data : dict
+            Overrides, e.g. ``{"long_link": {"youngs_modulus": 73.5e9}}``.
+
+        Raises
+        ------
+        ParameterError
+            For an unknown group or field name, a group that is not a table, or a value
+            outside its range.
+        """
+        if not isinstance(data, dict):
+            raise ParameterError(f"parameters must be a table of groups "
+                                 f"{{group: {{field: value}}}}, not {type(data).__name__}")
         kwargs = {}
-        groups = {f.name: f for f in dataclasses.fields(cls)}
+        groups = {f.name: f for f in dataclasses.fields(self)}
         for group, values in data.items():
             if group not in groups:
-                raise ValueError(f"unknown parameter group {group!r}; allowed: "
-                                 f"{sorted(groups)}")
-            sub_cls = groups[group].default_factory
-            names = {f.name for f in dataclasses.fields(sub_cls)}
+                raise ParameterError(f"unknown parameter group {group!r}; allowed: "
+                                     f"{sorted(groups)}")
+            if not isinstance(values, dict):
+                raise ParameterError(f"parameter group {group!r} must be a table of "
+                                     f"fields, not {type(values).__name__} {values!r}")
+            current = getattr(self, group)
+            names = {f.name for f in dataclasses.fields(current)}
             unknown = set(values) - names
             if unknown:
-                raise ValueError(f"unknown field(s) {sorted(unknown)} in group {group!r}; "
-                                 f"allowed: {sorted(names)}")
+                raise ParameterError(f"unknown field(s) {sorted(unknown)} in group "
+                                     f"{group!r}; allowed: {sorted(names)}")
             vals = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
-            kwargs[group] = sub_cls(**vals)
-        return cls(**kwargs)
+            kwargs[group] = dataclasses.replace(current, **vals)
+        return dataclasses.replace(self, **kwargs)
+
+    def difference(self, other: "ManipulatorParameters") -> dict[str, list]:
+        """Fields that differ from ``other``: ``{"group.field": [self, other]}``."""
+        a, b = self.to_dict(), other.to_dict()
+        return {f"{g}.{k}": [a[g][k], b[g][k]] for g in a for k in a[g]
+                if a[g][k] != b[g][k]}
 
     def to_json(self, **kwargs: Any) -> str:
         """JSON text of :meth:`to_dict`."""
@@ -455,8 +494,18 @@ class ManipulatorParameters:
 
     @classmethod
     def from_json(cls, text: str) -> "ManipulatorParameters":
-        """Inverse of :meth:`to_json`."""
-        return cls.from_dict(json.loads(text))
+        """Inverse of :meth:`to_json` (partial JSON allowed, as for :meth:`from_dict`).
+
+        Raises
+        ------
+        ParameterError
+            Text that is not JSON, or what :meth:`from_dict` refuses.
+        """
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ParameterError(f"parameters are not valid JSON: {err}") from None
+        return cls.from_dict(data)
 
     def replace(self, **groups: Any) -> "ManipulatorParameters":
         """Copy with whole groups replaced, e.g. ``p.replace(rails=Rails(stroke=0.2))``."""

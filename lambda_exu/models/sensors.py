@@ -14,10 +14,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from .parameters import Camera, StrainGauge
+from ..exceptions import MeasurementError
 
-
-class MeasurementError(ValueError):
-    """Invalid input to a sensor emulation."""
 
 
 def _finite(name: str, x: np.ndarray) -> np.ndarray:
@@ -42,15 +40,21 @@ class StrainGaugeBridge:
     Parameters
     ----------
     gauge : StrainGauge
+        The gauge as it is (the plant's): position, factor, distance, chain.
     rng : numpy.random.Generator, optional
         Noise source; None gives the noise-free chain.
     h : float
         Sample time [s] (drift integrates over it).
+    assumed : StrainGauge, optional
+        The gauge data eq. (1) and the calibration assume (the model's); default
+        ``gauge``. A gauge factor or distance that differs from the real one is a
+        sensor model error that the calibration does not remove.
     """
 
     def __init__(self, gauge: StrainGauge, rng: np.random.Generator | None = None,
-                 h: float = 1e-3) -> None:
+                 h: float = 1e-3, assumed: StrainGauge | None = None) -> None:
         self.g = gauge
+        self.assumed = gauge if assumed is None else assumed
         self.rng = rng
         self.h = h
         self._bridge = -gauge.gauge_factor * gauge.distance * gauge.excitation  # U_o/kappa
@@ -77,19 +81,20 @@ class StrainGaugeBridge:
     def calibrate(self, n: int = 200) -> float:
         """Zero the sensor at rest and estimate the amplifier gain with the additive
         calibration signal (means over ``n`` samples each); returns the gain."""
-        g = self.g
-        u_cal = g.gauge_factor * g.calibration_strain * g.excitation
+        g, a = self.g, self.assumed
         zero = np.mean([self.output(0.0) for _ in range(n)])
-        cal = np.mean([self.output(0.0, u_cal) for _ in range(n)])
+        cal = np.mean([self.output(0.0, g.gauge_factor * g.calibration_strain
+                                   * g.excitation) for _ in range(n)])
         self.offset_estimate = float(zero)
-        self.gain_estimate = float((cal - zero) / u_cal)
+        self.gain_estimate = float((cal - zero)
+                                   / (a.gauge_factor * a.calibration_strain * a.excitation))
         return self.gain_estimate
 
     def to_curvature(self, U: float | np.ndarray) -> float | np.ndarray:
         """Eq. (1) with the calibrated gain and offset [1/m]."""
-        g = self.g
+        a = self.assumed
         U_o = (np.asarray(U) - self.offset_estimate) / self.gain_estimate
-        return -U_o / (g.gauge_factor * g.distance * g.excitation)
+        return -U_o / (a.gauge_factor * a.distance * a.excitation)
 
     def measure(self, kappa: float) -> float:
         """Curvature as the controller sees it, one sample [1/m] (online use)."""

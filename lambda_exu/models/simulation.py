@@ -96,8 +96,23 @@ class SimulationResult:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
+        """Inverse of :meth:`save`."""
         arrays, meta = load_npz(path)
         return cls(meta=meta, **arrays)
+
+    def plot(self, path: str | os.PathLike, E_desired: np.ndarray | None = None) -> Path:
+        """E, mover positions and curvature over time (PNG).
+
+        Parameters
+        ----------
+        path : path
+            PNG file to write.
+        E_desired : ndarray, shape (n, 2), optional
+            Desired E on the same time grid, drawn for comparison [m].
+        """
+        from ..plotting import plot_motion_response
+
+        return plot_motion_response(self, path, E_desired)
 
 
 def run_meta(model: Model, **extra) -> dict:
@@ -107,10 +122,28 @@ def run_meta(model: Model, **extra) -> dict:
             "stiffness_damping": model.stiffness_damping, **extra}
 
 
-def simulate(model: Model, t_end: float, step: float = DEFAULT_STEP,
-             spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-             t_start: float = 0.0) -> SimulationResult:
+def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
+              spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
+              t_start: float = 0.0) -> SimulationResult:
     """Integrate ``model`` from its initial state and collect the sensor signals.
+
+    This is the plain time integration of a built model (prescribed motion, forces or
+    a controller callback given to :func:`~lambda_exu.models.assembly.build_model`);
+    :func:`~lambda_exu.controllers.closed_loop.run_closed_loop` is the closed-loop run
+    of a Table 1 case.
+
+    Parameters
+    ----------
+    model : Model
+        From :func:`~lambda_exu.models.assembly.build_model`.
+    t_end : float
+        End time [s].
+    step : float
+        Integration step [s].
+    spectral_radius : float
+        Generalized-alpha spectral radius at infinity, in [0, 1].
+    t_start : float
+        Start time [s].
 
     Raises
     ------

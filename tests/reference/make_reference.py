@@ -35,11 +35,11 @@ def example_motion():
     from lambda_exu.experiments.demo import example_mover_motion
     from lambda_exu.models.assembly import build_model
     from lambda_exu.models.parameters import ManipulatorParameters
-    from lambda_exu.models.simulation import simulate
+    from lambda_exu.models.simulation import integrate
 
     p = ManipulatorParameters()
     s0, motion = example_mover_motion(p)
-    res = simulate(build_model(p, s0=s0, motion=motion), 2.0)
+    res = integrate(build_model(p, s0=s0, motion=motion), 2.0)
     k = slice(None, None, 10)  # 10 ms samples keep the file small
     np.savez(HERE / "example_motion.npz", t=res.t[k], E=res.E[k], kappa=res.kappa[k])
 
@@ -81,20 +81,20 @@ def elastic_line():
 
 def closed_loop_case1():
     """Closed loop, case 1, line-0.5 (10 ms samples)."""
-    from lambda_exu.controllers.closed_loop import simulate
+    from lambda_exu.controllers.closed_loop import run_closed_loop
 
-    run = simulate(1, "line-0.5")
+    run = run_closed_loop(case=1, trajectory="line-0.5")
     k = slice(None, None, 10)
     np.savez(HERE / "closed_loop_case1_line_0p5.npz", t=run.t[k], E=run.result.E[k],
-             mover_error=run.mover_error[k], e_rms=run.metrics["e_rms"],
-             e_max=run.metrics["e_max"])
+             mover_error=run.mover_error[k], e_rms=run.metrics.e_rms,
+             e_max=run.metrics.e_max)
 
 
 def curvature_p_load():
     """P curvature control, case 1, line-0.5 with the 0.4 kg load (10 ms samples)."""
-    from lambda_exu.controllers.closed_loop import simulate
+    from lambda_exu.controllers.closed_loop import run_closed_loop
 
-    run = simulate(1, "line-0.5", load=0.4, curvature="p")
+    run = run_closed_loop(case=1, trajectory="line-0.5", load=0.4, curvature="p")
     k = slice(None, None, 10)
     np.savez(HERE / "curvature_p_load_line_0p5.npz", t=run.t[k], E=run.result.E[k],
              kappa=run.result.kappa[k], Pcc=run.meta["Pcc"],

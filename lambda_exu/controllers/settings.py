@@ -1,0 +1,242 @@
+"""Settings of a closed-loop run: one frozen, validated dataclass and its defaults.
+
+:class:`RunSettings` is the single declaration of what a closed-loop run can be asked
+for. The command line (``lambda-exu simulate``), the sweep and robustness keys, their
+choices, ranges, units and defaults are all derived from its fields, so a new option is
+added here and nowhere else.
+
+The physical parameters are not settings: they live in
+:class:`~lambda_exu.models.parameters.ManipulatorParameters`, of which a run takes two
+sets, the *model* (``params``: what the feedforward and the controllers are designed
+on) and the *plant* (``plant``: what Exudyn simulates).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..exceptions import ParameterError
+from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
+from .cases import CASES, ControlCase
+
+__all__ = ["RunSettings", "HIGH_PASS", "LQR_AGGRESSIVENESS", "PCC", "setting_fields"]
+
+#: P gain of the curvature controller, eq. (8) [m^2/s] (the paper's value)
+PCC = 1.0
+#: corner of the high-pass on the curvature controller's corrective accelerations [Hz]:
+#: low against 1 / T so that the corrections of the acceleration and deceleration
+#: phases cancel (README lists the measured trade-off from 0.1 to 0.5 Hz)
+HIGH_PASS = 0.2
+#: LQR aggressiveness: the paper's rule (largest mover correction equal to the P
+#: controller's, Pcc = 1) on line-0.5 with the 0.4 kg load, found by
+#: :func:`~lambda_exu.controllers.tuning.match_lqr_corrections` (a test re-runs it)
+LQR_AGGRESSIVENESS = 0.92
+
+
+def _setting(default: Any, help: str, *, unit: str = "", choices: tuple = (),
+             low: float | None = None, high: float | None = None,
+             low_open: bool = False, cli: bool = True) -> Any:
+    return field(default=default, metadata={
+        "help": help, "unit": unit, "choices": choices, "low": low, "high": high,
+        "low_open": low_open, "cli": cli})
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What a closed-loop run simulates, besides the two parameter sets.
+
+    Every field is validated on construction; :meth:`replace` returns a validated
+    copy. Units are SI (m, kg, s, Hz where stated).
+
+    Attributes
+    ----------
+    case : int or ControlCase
+        Table 1 case (1-4) or a custom :class:`~lambda_exu.controllers.cases.ControlCase`.
+    trajectory : str or Trajectory
+        Reference trajectory by name (``line-0.5``, ``line-2``, ``ellipse-2``) or object.
+    load : float
+        Extra load mass in the plant at ``plant.extra_load.position`` [kg], unknown to
+        the model (feedforward and controllers).
+    measure : {"ideal", "camera"}
+        How E is measured for e_rms / e_max.
+    seed : int
+        Seed of the measurement noise (camera and strain-gauge bridge); the same seed
+        gives a bit-identical run.
+    curvature : {"off", "p", "lqr"}
+        Curvature control on top of the drives (section 4 of the paper).
+    Pcc : float
+        P gain of the curvature controller, and the LQR's matching target [m^2/s].
+    aggressiveness : float
+        LQR velocity gain relative to the P controller's [-] (curvature ``"lqr"`` only).
+    high_pass : float
+        Corner of the curvature corrections' drift high-pass [Hz].
+    x_max : (float, float) or None
+        LQR's Bryson scales (|q_m|, |q_m'|); None: the feedforward's first-mode maxima.
+    friction : bool
+        Rail friction in the plant.
+    quantise : bool
+        Encoder quantisation of the mover positions.
+    flexible : bool
+        Flexible (default) or rigid plant.
+    anti_windup : bool
+        Conditional integration of the velocity PI while the current saturates.
+    substeps : int
+        Integration steps per controller sample.
+    step : float or None
+        Controller sample time [s]; None: ``params.drive.sample_time``.
+    t_end : float or None
+        End time [s]; None: the trajectory's end.
+    """
+
+    case: int | ControlCase = _setting(1, "Table 1 case", choices=tuple(CASES))
+    trajectory: str | Trajectory = _setting(
+        "line-0.5", "reference trajectory", choices=TRAJECTORY_NAMES)
+    load: float = _setting(0.0, "extra load in the plant, unknown to the model",
+                           unit="kg", low=0.0, high=10.0)
+    measure: str = _setting("ideal", "how E is measured for e_rms / e_max",
+                            choices=("ideal", "camera"))
+    seed: int = _setting(0, "seed of the camera and gauge noise", low=0)
+    curvature: str = _setting("off", "curvature control on top of the drives",
+                              choices=("off", "p", "lqr"))
+    Pcc: float = _setting(PCC, "P curvature gain (and the LQR's matching target)",
+                          unit="m^2/s", low=0.0, high=1e3)
+    aggressiveness: float = _setting(
+        LQR_AGGRESSIVENESS, "LQR velocity gain relative to the P controller's (lqr only)",
+        low=0.0, high=1e3, low_open=True)
+    high_pass: float = _setting(HIGH_PASS, "corner of the curvature corrections' "
+                                "drift high-pass", unit="Hz", low=0.0, high=50.0,
+                                low_open=True)
+    x_max: tuple[float, float] | None = _setting(
+        None, "LQR Bryson scales (|q_m|, |q_m'|); default the feedforward's maxima",
+        cli=False)
+    friction: bool = _setting(True, "rail friction in the plant")
+    quantise: bool = _setting(True, "encoder quantisation")
+    flexible: bool = _setting(True, "flexible plant (else rigid)")
+    anti_windup: bool = _setting(True, "conditional integration of the velocity PI")
+    substeps: int = _setting(1, "integration steps per controller sample", low=1,
+                             high=100)
+    step: float | None = _setting(None, "controller sample time", unit="s", low=1e-5,
+                                  high=0.1)
+    t_end: float | None = _setting(None, "end time (default: the trajectory's end)",
+                                   unit="s", low=0.0, high=1e3, low_open=True)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _validate(f, getattr(self, f.name))
+        if self.curvature != "off" and not self.flexible:
+            raise ParameterError(f"curvature = {self.curvature!r} needs the flexible "
+                                 "plant (flexible = True)")
+        defaults = RunSettings.__dataclass_fields__
+        if self.curvature != "lqr":
+            for name in ("aggressiveness", "x_max"):
+                if getattr(self, name) != defaults[name].default:
+                    raise ParameterError(
+                        f"{name} = {getattr(self, name)!r} applies to the LQR only: "
+                        f"curvature = {self.curvature!r}; use curvature = 'lqr'")
+        if self.curvature == "off":
+            for name in ("Pcc", "high_pass"):
+                if getattr(self, name) != defaults[name].default:
+                    raise ParameterError(
+                        f"{name} = {getattr(self, name)!r} applies to curvature control "
+                        "only: curvature = 'off'; use curvature = 'p' or 'lqr'")
+
+    # -- construction ---------------------------------------------------------------
+    def replace(self, **changes: Any) -> "RunSettings":
+        """Validated copy with some fields changed.
+
+        Raises
+        ------
+        TypeError
+            For a name that is not a setting (the message lists the allowed ones).
+        ParameterError
+            For a value outside its range or choices.
+        """
+        unknown = sorted(set(changes) - set(self.__dataclass_fields__))
+        if unknown:
+            raise TypeError(f"unknown setting(s) {unknown}; allowed: "
+                            f"{sorted(self.__dataclass_fields__)}")
+        if not changes:
+            return self
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "RunSettings":
+        """Settings from a (partial) dict as written by :meth:`to_dict`.
+
+        Raises
+        ------
+        ParameterError
+            For an unknown name or a bad value.
+        """
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ParameterError(f"unknown setting(s) {unknown}; allowed: "
+                                 f"{sorted(cls.__dataclass_fields__)}")
+        data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: a Table 1 case as its number, a trajectory by name."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        if isinstance(self.case, ControlCase):
+            out["case"] = (self.case.number if CASES.get(self.case.number) == self.case
+                           else dataclasses.asdict(self.case))
+        if isinstance(self.trajectory, Trajectory):
+            out["trajectory"] = self.trajectory.name
+        if self.x_max is not None:
+            out["x_max"] = list(self.x_max)
+        return out
+
+
+def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:
+    """The fields of :class:`RunSettings` (those with a command-line option only)."""
+    return [f for f in dataclasses.fields(RunSettings)
+            if not cli_only or f.metadata["cli"]]
+
+
+def _validate(f: dataclasses.Field, value: Any) -> None:
+    meta, name = f.metadata, f.name
+    if name == "case" and isinstance(value, ControlCase):
+        return
+    if name == "trajectory" and isinstance(value, Trajectory):
+        return
+    if value is None and f.default is None:
+        return
+    if name == "x_max":
+        ok = (isinstance(value, tuple) and len(value) == 2
+              and all(_is_number(v) and math.isfinite(v) and v > 0 for v in value))
+        if not ok:
+            raise ParameterError(f"x_max = {value!r} must be two finite values > 0 "
+                                 "(|q_m|, |q_m'|)")
+        return
+    kind = type(f.default) if f.default is not None else float
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r} must be true or false")
+        return
+    if meta["choices"]:
+        if value not in meta["choices"] or isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r}; allowed: "
+                                 + ", ".join(repr(c) for c in meta["choices"]))
+        return
+    if kind is int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r} must be an integer, not "
+                                 f"{type(value).__name__}")
+    elif not _is_number(value):
+        raise ParameterError(f"{name} = {value!r} must be a number, not "
+                             f"{type(value).__name__}")
+    lo, hi, lo_open = meta["low"], meta["high"], meta["low_open"]
+    lo = -math.inf if lo is None else lo
+    hi = math.inf if hi is None else hi
+    if math.isnan(value) or value > hi or value < lo or (lo_open and value == lo):
+        unit = f" {meta['unit']}" if meta["unit"] else ""
+        raise ParameterError(f"{name} = {value!r}{unit} is outside the allowed range "
+                             f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
