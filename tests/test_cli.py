@@ -56,5 +56,5 @@ def test_demo_writes_results(tmp_path):
     summary = json.loads(r.stdout)
     for name in summary["files"]:
         assert (tmp_path / "res" / name).stat().st_size > 100
-    e = {row["case"]: row["e_max_mm"] for row in summary["rows"]}
+    e = {row["case"]: row["e_max"] for row in summary["rows"]}
     assert e[1] < 0.1 * e[4]  # the headline: elastic feedforward beats rigid

@@ -42,15 +42,16 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     runs = {}
     for case, model in ((1, "elastic"), (4, "rigid")):
         ff = cached_feedforward(params, "line-0.5", model)
-        runs[case] = run_closed_loop(case=case, trajectory="line-0.5", params=params, feedforward=ff)
+        runs[case] = run_closed_loop(case=case, trajectory="line-0.5", params=params,
+                                     feedforward=ff)
         runs[case].save(out / f"demo_case{case}")
     plots.plot_paths({"case 1 (elastic feedforward)": runs[1],
                       "case 4 (rigid feedforward)": runs[4]}, "line-0.5",
                      out / "demo_paths.png")
-    rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics.e_rms * 1e3,
-             "e_max_mm": r.metrics.e_max * 1e3,
-             "mover1_e_rms_um": r.metrics.mover_e_rms[0] * 1e6,
-             "mover2_e_rms_um": r.metrics.mover_e_rms[1] * 1e6}
+    # SI units, as every JSON the toolkit writes
+    rows = [{"case": c, "feedforward": r.ff.model, "e_rms": r.metrics.e_rms,
+             "e_max": r.metrics.e_max, "mover_e_rms_1": r.metrics.mover_e_rms[0],
+             "mover_e_rms_2": r.metrics.mover_e_rms[1]}
             for c, r in runs.items()]
     write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": "line-0.5", "rows": rows,
