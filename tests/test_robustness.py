@@ -178,17 +178,17 @@ def test_rerun_completes_only_what_is_missing(tmp_path):
 def test_feedforward_once_per_model_and_the_plant_is_perturbed(tmp_path, monkeypatch):
     """Real closed-loop runs (case 4, rigid feedforward: no BVP) on 3 plants that differ
     in mover mass and friction: one feedforward, three different results."""
-    import lambda_exu.controllers.closed_loop as cl
+    import lambda_exu.inversion.cache as cache
 
     calls = []
-    rigid = cl.rigid_feedforward
+    rigid = cache.rigid_feedforward
 
     def counting(params, *args, **kw):
         calls.append(params)
         return rigid(params, *args, **kw)
 
-    monkeypatch.setattr(cl, "rigid_feedforward", counting)
-    cl.cached_feedforward.cache_clear()
+    monkeypatch.setattr(cache, "rigid_feedforward", counting)
+    cache._computed.cache_clear()
     monkeypatch.setenv("LAMBDA_EXU_CACHE", str(tmp_path / "empty-cache"))
     spec = {"robustness": {"out": str(tmp_path / "ff"), "samples": 2, "oat": 0.0},
             "base": {"case": 4, "trajectory": "line-2"},

@@ -534,12 +534,15 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
         # the feedforward of each model, computed here once: forked workers inherit it,
         # the others load it from the disk cache; no plant sample computes one
         from ..controllers.cases import get_case
-        from .cache import feedforward
+        from ..inversion.cache import cached_feedforward
 
         for config in {json.dumps(c, sort_keys=True): c for c in rs.configs}.values():
             s = {**DEFAULTS, **config}
-            feedforward(case_params(config), s["trajectory"],
-                        get_case(s["case"]).feedforward)
+            kinds = {get_case(s["case"]).feedforward}
+            if s["curvature"] == "lqr":
+                kinds.add("elastic")  # the LQR's Bryson scales (see run_case)
+            for kind in sorted(kinds):
+                cached_feedforward(case_params(config), s["trajectory"], kind)
     summary = run_sweep(sp, backend, workers, scheduler, progress,
                         retry_failed=retry_failed, runner=runner)
     rows = _read_rows(sp)

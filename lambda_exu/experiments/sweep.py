@@ -56,6 +56,7 @@ from tqdm import tqdm
 from ..controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
 from ..inversion.trajectories import TRAJECTORY_NAMES
 from ..models.parameters import ManipulatorParameters
+from ..exceptions import SweepInterrupted, SweepSpecError
 from ..storage import versions, write_csv_atomic, write_text_atomic
 
 SETTINGS: dict[str, tuple[type, ...]] = {
@@ -80,16 +81,7 @@ __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
            "write_table"]
 
 
-class SweepSpecError(ValueError):
-    """An invalid sweep specification (raised before any case runs)."""
 
-
-class SweepInterrupted(KeyboardInterrupt):
-    """Ctrl-C stopped a sweep; the finished cases are kept and a rerun resumes.
-
-    A ``KeyboardInterrupt`` so that code which does not know it still stops; the
-    message says how many cases are kept and how to resume.
-    """
 
 
 @dataclass(frozen=True)
@@ -266,52 +258,43 @@ def case_plant(settings: dict) -> ManipulatorParameters:
 def run_case(settings: dict) -> dict:
     """One case of a sweep: pure (settings in, metrics out), picklable, no global state.
 
-    The feedforward comes from the model (``params.*``) through the disk cache, so it
-    is computed once per model however many plants (``plant.*``) run it. The LQR of a
-    case with the rigid feedforward takes its Bryson scales from the elastic
-    feedforward of the same model and trajectory (the rigid one has no curvature).
+    The feedforward comes from the model (``params.*``) through the feedforward
+    cache, so it is computed once per model however many plants (``plant.*``) run it.
+    The LQR of a case with the rigid feedforward takes its Bryson scales from the
+    elastic feedforward of the same model and trajectory (the rigid one has no
+    curvature).
 
     Parameters
     ----------
     settings : dict
         Sweep keys (:data:`SETTINGS`, ``params.*``, ``plant.*``); missing ones take
-        :data:`DEFAULTS`.
+        the defaults of :class:`~lambda_exu.controllers.settings.RunSettings`.
 
     Returns
     -------
     dict
-        The flattened scalar metrics of the closed-loop run (SI units; two-mover
-        values as ``<name>_1``, ``<name>_2``).
+        The flattened scalar metrics of the run
+        (:meth:`~lambda_exu.controllers.closed_loop.RunMetrics.flat`, SI units).
     """
     from ..controllers.cases import get_case
-    from ..controllers.closed_loop import simulate
-    from .cache import feedforward
+    from ..controllers.closed_loop import run_closed_loop
+    from ..controllers.settings import RunSettings
+    from ..inversion.cache import cached_feedforward
 
-    s = {**DEFAULTS, **settings}
     params = case_params(settings)
     plant = _with_overrides(params, settings, "plant")
-    case = get_case(s["case"])
-    ff = feedforward(params, s["trajectory"], case.feedforward)
-    extra = {} if plant is params else {"plant": plant}
-    if s["curvature"] == "lqr" and ff.kappa is None:
+    st = RunSettings.from_dict({k: v for k, v in settings.items()
+                                if k.split(".")[0] not in PARAM_PREFIXES})
+    ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward)
+    if st.curvature == "lqr" and st.x_max is None and ff.kappa is None:
         # a rigid feedforward has no curvature to take Bryson's scales from: the LQR is
         # designed as with the elastic one (the same path, the same model)
         from ..controllers.curvature import design_mode, state_maxima
 
-        extra["x_max"] = state_maxima(design_mode(params),
-                                      feedforward(params, s["trajectory"], "elastic"))
-    run = simulate(case, s["trajectory"], load=float(s["load"]), params=params,
-                   feedforward=ff, curvature=s["curvature"], Pcc=float(s["Pcc"]),
-                   aggressiveness=float(s["aggressiveness"]),
-                   high_pass=float(s["high_pass"]), measure=s["measure"],
-                   seed=int(s["seed"]), friction=bool(s["friction"]), **extra)
-    out = {}
-    for k, v in run.metrics.items():
-        if isinstance(v, (int, float)):
-            out[k] = v
-        elif isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float))
-                                                         for x in v):
-            out[f"{k}_1"], out[f"{k}_2"] = v
+        st = st.replace(x_max=state_maxima(
+            design_mode(params), cached_feedforward(params, st.trajectory, "elastic")))
+    run = run_closed_loop(st, params=params, plant=plant, feedforward=ff)
+    out = run.metrics.flat()
     return out
 
 
@@ -606,8 +589,8 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         write_table(sp)
         total = len(sp.cases)
         kept = skipped + done + failed
-        raise SweepInterrupted(f"interrupted: {kept} of {total} cases finished and kept "
-                               f"in {sp.out}; run the same command again to resume"
+        raise SweepInterrupted(f"stopped by Ctrl-C: {kept} of {total} cases finished and "
+                               f"kept in {sp.out}; run the same command again to resume"
                                ) from None
     table = write_table(sp)
     return SweepSummary(done, failed, skipped, table)
