@@ -236,12 +236,19 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     time.sleep(0.3)  # into the next case's solver
     t0 = time.time()
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=30)
-    elapsed = time.time() - t0
+    message = proc.stderr.readline()
+    stopped = time.time() - t0
+    stdout, rest = proc.communicate(timeout=30)
+    exited = time.time() - t0
+    stderr = message + rest
     finished = len(list((out / "cases").glob("*.json")))
     assert 1 <= finished < 6, "interrupt the sweep midway"
-    # 3 s: the workers are killed at once, only the table is left to write
-    assert elapsed < 3.0, f"took {elapsed:.1f} s to stop"
+    # the workers are killed at once: the message comes within 2 s (0.1-0.2 s
+    # measured on a loaded machine); the exit adds the interpreter's teardown of the
+    # scientific stack, 0.25 s of CPU but up to 3 s of wall time at a load of 8 on 2
+    # cores, hence 6 s (before: 24 s, the running cases finished first)
+    assert stopped < 2.0, f"took {stopped:.1f} s to stop"
+    assert exited < 6.0, f"took {exited:.1f} s to exit"
     assert proc.returncode == 130
     assert stderr.count("\n") == 1 and "run the same command again" in stderr, stderr
     assert "Traceback" not in stderr and "SOLVER" not in stdout + stderr

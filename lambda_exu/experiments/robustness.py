@@ -52,10 +52,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
 from ..storage import write_csv_atomic, write_text_atomic
-from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSpecError, SweepSummary, _check_value,
-                    case_key, case_params, parse_spec, read_spec, run_case, run_sweep)
+from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSummary, _check_value, case_key,
+                    case_params, parse_spec, read_spec, run_case, run_sweep)
 
 __all__ = ["DISTRIBUTIONS", "METRICS", "PERTURBATIONS", "Perturbation",
            "RobustnessResult", "RobustnessSpec", "draw", "parse_robustness",
@@ -242,7 +243,8 @@ def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
     sweep = {"sweep": sweep_meta, **{k: data[k] for k in ("base", "grid", "list")
                                      if k in data}}
     if "grid" not in sweep and "list" not in sweep:
-        sweep["list"] = [{}]  # one configuration: the base settings
+        # one configuration: the base settings (a sweep needs a non-empty entry)
+        sweep["list"] = [dict(data.get("base", {})) or {"case": DEFAULTS["case"]}]
     # relative paths resolve against the spec's folder, as in a sweep
     sweep["sweep"]["out"] = str(root / sweep_meta["out"])
     sp = parse_spec(sweep)
@@ -282,29 +284,30 @@ def _config_label(config: dict, varying: list[str]) -> str:
 
 
 def _cases(rs: RobustnessSpec) -> list[dict]:
+    """Every plant of the study, plant-major: the configurations of one plant follow
+    each other, so a worker reuses that plant's reduced link (cached per parameter
+    set) instead of rebuilding it for every configuration."""
     varying = [k for k in rs.configs[0] if any(c.get(k) != rs.configs[0].get(k)
                                                 for c in rs.configs)]
-    cases = []
-    for config in rs.configs:
-        model = case_params(config)
-        label = _config_label(config, varying)
-        nominal = {f: _nominal(model, config, f) for p in rs.perturbations
-                   for f in p.fields}
-        cases.append({**config, "study": "nominal", "config": label})
-        for i in range(rs.samples):
-            values = {}
-            for p in rs.perturbations:
-                z = draw(rs.seed, i, p.name, p.distribution)
-                values.update({f: p.value(nominal[f], z) for f in p.fields})
-            cases.append({**_apply(config, values), "study": "mc", "sample": i,
-                          "config": label})
-        if rs.oat > 0:
-            for p in rs.perturbations:
-                for sign in (-1.0, 1.0):
-                    values = {f: p.step(nominal[f], sign, rs.oat) for f in p.fields}
-                    cases.append({**_apply(config, values), "study": "oat",
-                                  "parameter": p.name, "delta": sign, "config": label})
-    return cases
+    models = [case_params(c) for c in rs.configs]
+    nominal = [{f: _nominal(m, c, f) for p in rs.perturbations for f in p.fields}
+               for m, c in zip(models, rs.configs)]
+    labels = [_config_label(c, varying) for c in rs.configs]
+    plants: list[tuple[dict, Callable[[dict], dict]]] = [({"study": "nominal"},
+                                                          lambda nom: {})]
+    for i in range(rs.samples):
+        z = {p.name: draw(rs.seed, i, p.name, p.distribution) for p in rs.perturbations}
+        plants.append(({"study": "mc", "sample": i}, lambda nom, z=z: {
+            f: p.value(nom[f], z[p.name]) for p in rs.perturbations for f in p.fields}))
+    if rs.oat > 0:
+        for p in rs.perturbations:
+            for sign in (-1.0, 1.0):
+                plants.append(({"study": "oat", "parameter": p.name, "delta": sign},
+                               lambda nom, p=p, sign=sign: {
+                                   f: p.step(nom[f], sign, rs.oat) for f in p.fields}))
+    return [{**_apply(config, values(nom)), **label, "config": name}
+            for label, values in plants
+            for config, nom, name in zip(rs.configs, nominal, labels)]
 
 
 def run_sample(settings: dict) -> dict:
