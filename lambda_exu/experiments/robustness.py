@@ -286,7 +286,9 @@ def _config_label(config: dict, varying: list[str]) -> str:
 def _cases(rs: RobustnessSpec) -> list[dict]:
     """Every plant of the study, plant-major: the configurations of one plant follow
     each other, so a worker reuses that plant's reduced link (cached per parameter
-    set) instead of rebuilding it for every configuration."""
+    set) instead of rebuilding it for every configuration. The nominal and the
+    one-at-a-time plants come first, then the samples in order, so that a study
+    stopped early has its tornado and the first samples of every configuration."""
     varying = [k for k in rs.configs[0] if any(c.get(k) != rs.configs[0].get(k)
                                                 for c in rs.configs)]
     models = [case_params(c) for c in rs.configs]
@@ -295,16 +297,16 @@ def _cases(rs: RobustnessSpec) -> list[dict]:
     labels = [_config_label(c, varying) for c in rs.configs]
     plants: list[tuple[dict, Callable[[dict], dict]]] = [({"study": "nominal"},
                                                           lambda nom: {})]
-    for i in range(rs.samples):
-        z = {p.name: draw(rs.seed, i, p.name, p.distribution) for p in rs.perturbations}
-        plants.append(({"study": "mc", "sample": i}, lambda nom, z=z: {
-            f: p.value(nom[f], z[p.name]) for p in rs.perturbations for f in p.fields}))
     if rs.oat > 0:
         for p in rs.perturbations:
             for sign in (-1.0, 1.0):
                 plants.append(({"study": "oat", "parameter": p.name, "delta": sign},
                                lambda nom, p=p, sign=sign: {
                                    f: p.step(nom[f], sign, rs.oat) for f in p.fields}))
+    for i in range(rs.samples):
+        z = {p.name: draw(rs.seed, i, p.name, p.distribution) for p in rs.perturbations}
+        plants.append(({"study": "mc", "sample": i}, lambda nom, z=z: {
+            f: p.value(nom[f], z[p.name]) for p in rs.perturbations for f in p.fields}))
     return [{**_apply(config, values(nom)), **label, "config": name}
             for label, values in plants
             for config, nom, name in zip(rs.configs, nominal, labels)]

@@ -42,6 +42,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import tomllib
 import traceback
 from collections import deque
@@ -472,6 +473,9 @@ def _interruptible(serial: bool):
                 os.close(null)
         raise KeyboardInterrupt
 
+    if threading.current_thread() is not threading.main_thread():
+        yield state  # signals reach the main thread only: nothing to install
+        return
     previous = signal.signal(signal.SIGINT, handler)
     try:
         yield state
