@@ -198,3 +198,17 @@ def test_feedforward_once_per_model_and_the_plant_is_perturbed(tmp_path, monkeyp
     assert calls == [NOMINAL]  # once, from the model, never from a plant
     e = [float(r["e_max"]) for r in _read(res.samples_csv)]
     assert len(set(e)) == 3, "each plant gives its own result"
+
+
+def test_cli_reports_a_bad_spec_in_one_line(tmp_path, capsys):
+    from lambda_exu.cli import main
+
+    spec = tmp_path / "bad.toml"
+    spec.write_text('[robustness]\nout = "o"\n[perturb]\ndensity = {relative = 2.0}\n')
+    assert main(["robustness", str(spec)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "perturb.density.relative = 2.0" in err
+    assert main(["robustness", str(tmp_path / "missing.toml"), "--json"]) == 2
+    out = json.loads(capsys.readouterr().out)
+    assert "does not exist" in out["error"] and out["exit_code"] == 2
+    assert not (tmp_path / "o").exists()
