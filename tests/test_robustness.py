@@ -35,13 +35,16 @@ def _spec(out, samples=40, oat=0.05, **extra):
 
 def _synthetic(settings):
     """e_max linear in the plant's relative errors, 3x as sensitive to stiffness as to
-    density, none to friction; case 4 doubles it. Sample 5 fails."""
+    density, none to friction, plus a term in the friction error squared (smallest at
+    the nominal plant, as a matched feedforward is) too small to change that order;
+    case 4 doubles it. Sample 5 fails."""
     if settings.get("sample") == int(os.environ.get("LX_TEST_FAIL_SAMPLE", "-1")):
         raise ValueError("sample fails")
     dE = settings.get("plant.long_link.youngs_modulus", 70e9) / 70e9 - 1
     drho = settings.get("plant.long_link.density", 2700.0) / 2700.0 - 1
+    dF = settings.get("plant.friction.coulomb", 10.0) / 10.0 - 1
     k = 2.0 if settings["case"] == 4 else 1.0
-    e = k * (1e-3 + 3e-3 * dE + 1e-3 * drho)
+    e = k * (1e-3 + 3e-3 * dE + 1e-3 * drho + 4e-3 * dF**2)
     return {m: e for m in ("e_rms", "e_max", "end_overshoot", "mover_e_rms_1",
                            "mover_e_rms_2", "mover_e_max_1", "mover_e_max_2")}
 
@@ -153,10 +156,13 @@ def test_percentiles_and_tornado_on_a_synthetic_runner(tmp_path, monkeypatch):
         torn = [r for r in res.tornado if r["config"] == label]
         assert [r["parameter"] for r in torn][:2] == ["youngs_modulus", "density"]
         k = 2.0 if case == "4" else 1.0
-        # +-5 % on E: 2 x 0.05 x 3 mm; on density 2 x 0.05 x 1 mm; friction none
-        assert torn[0]["swing"] == pytest.approx(k * 0.3e-3, rel=1e-9)
-        assert torn[1]["swing"] == pytest.approx(k * 0.1e-3, rel=1e-9)
-        assert torn[2]["swing"] == pytest.approx(0.0, abs=1e-15)
+        # +-5 % on E: 0.05 x 3 mm either way; on density 0.05 x 1 mm; friction none
+        assert torn[0]["effect"] == pytest.approx(k * 0.15e-3, rel=1e-9)
+        assert torn[1]["effect"] == pytest.approx(k * 0.05e-3, rel=1e-9)
+        # friction raises e_max both ways by 4 mm x 0.05^2: third, though |plus - minus|
+        # is zero
+        assert torn[2]["effect"] == pytest.approx(k * 4e-3 * 0.05**2, rel=1e-6)
+        assert torn[2]["plus"] == pytest.approx(torn[2]["minus"], rel=1e-9)
         assert torn[0]["plus"] > torn[0]["nominal"] > torn[0]["minus"]
     assert res.most_sensitive() == {"case=1": "youngs_modulus", "case=4": "youngs_modulus"}
     assert res.box_png.stat().st_size > 0 and res.tornado_png.stat().st_size > 0

@@ -359,7 +359,10 @@ def percentiles(rows: list[dict], metrics: tuple[str, ...] = METRICS,
 
 def tornado(rows: list[dict], metric: str = "e_max") -> list[dict]:
     """One-at-a-time sensitivity per configuration: ``metric`` at -oat and +oat of
-    each parameter against the nominal plant, sorted by the swing |high - low|."""
+    each parameter against the nominal plant, sorted by the effect, the larger of
+    |minus - nominal| and |plus - nominal|. (Not by |plus - minus|: where the
+    feedforward matches the nominal plant exactly, e_max is smallest there and a
+    parameter that raises it both ways would rank last.)"""
     out = []
     for config in dict.fromkeys(r["config"] for r in rows):
         mine = [r for r in rows if r["config"] == config and r["status"] == "done"]
@@ -370,9 +373,10 @@ def tornado(rows: list[dict], metric: str = "e_max") -> list[dict]:
             at = {float(r["delta"]): float(r[metric]) for r in mine
                   if r["study"] == "oat" and r["parameter"] == name}
             low, high = at.get(-1.0, math.nan), at.get(1.0, math.nan)
+            effect = max(abs(low - nominal), abs(high - nominal))
             lines.append({"config": config, "parameter": name, "nominal": nominal,
-                          "minus": low, "plus": high, "swing": abs(high - low)})
-        out += sorted(lines, key=lambda r: -r["swing"] if not math.isnan(r["swing"])
+                          "minus": low, "plus": high, "effect": effect})
+        out += sorted(lines, key=lambda r: -r["effect"] if not math.isnan(r["effect"])
                       else math.inf)
     return out
 
@@ -405,7 +409,8 @@ class RobustnessResult:
     tornado: list[dict]
 
     def most_sensitive(self) -> dict[str, str]:
-        """The parameter with the largest e_max swing, per configuration."""
+        """The parameter with the largest one-at-a-time e_max effect, per
+        configuration."""
         best: dict[str, str] = {}
         for r in self.tornado:
             best.setdefault(r["config"], r["parameter"])
