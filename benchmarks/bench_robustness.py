@@ -13,12 +13,14 @@ Run:  python benchmarks/bench_robustness.py [--samples 6]
 from __future__ import annotations
 
 import argparse
+import csv
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
 
-from lambda_exu.experiments.robustness import run_robustness
+from lambda_exu.experiments.robustness import run_robustness, run_sample
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robustness_line.toml"
 
@@ -33,6 +35,13 @@ def spec(out: Path, samples: int):
     return data
 
 
+def timed_sample(settings: dict) -> dict:
+    """:func:`run_sample` plus the worker's pid and the run's CPU time [s]."""
+    t = time.process_time()
+    out = run_sample(settings)
+    return {**out, "cpu_time": time.process_time() - t, "pid": os.getpid()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=6)
@@ -40,25 +49,36 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         # warm-up: feedforwards into the disk cache, imports, the nominal reduced link
         run_robustness(spec(Path(tmp) / "warm", 1), backend="serial", progress=False)
-        times, per_run = {}, {}
+        times, cpu = {}, {}
         for backend in ("serial", "processes"):
             t = time.perf_counter()
             res = run_robustness(spec(Path(tmp) / backend, args.samples),
-                                 backend=backend, workers=2, progress=False)
+                                 backend=backend, workers=2, progress=False,
+                                 runner=timed_sample)
             times[backend] = time.perf_counter() - t
             assert res.summary.failed == 0, res.summary
-            info = json.loads(res.summary_json.read_text())
-            per_run[backend] = info["run_wall_time_median"]
+            with open(res.samples_csv) as f:
+                rows = list(csv.DictReader(f))
+            per_worker: dict[str, float] = {}
+            for r in rows:
+                per_worker[r["pid"]] = per_worker.get(r["pid"], 0.0) + float(r["cpu_time"])
+            cpu[backend] = per_worker
             runs = res.summary.done
     ratio = times["serial"] / times["processes"]
+    serial_cpu = sum(cpu["serial"].values())
+    # without other load each worker's wall time is its CPU time: the speed-up a quiet
+    # machine gives is the serial CPU over the busier worker's CPU
+    cpu_ratio = serial_cpu / max(cpu["processes"].values())
     print(f"{runs} runs (2 cases x {args.samples} plants + 2 nominal): serial "
           f"{times['serial']:.1f} s ({times['serial'] / runs:.2f} s per run), "
-          f"2 processes {times['processes']:.1f} s: speed-up {ratio:.2f}x; median run "
-          f"inside a worker {per_run['processes']:.2f} s (serial {per_run['serial']:.2f} s)")
+          f"2 processes {times['processes']:.1f} s: wall speed-up {ratio:.2f}x at load "
+          f"{os.getloadavg()[0]:.1f}; CPU: serial {serial_cpu:.1f} s, workers "
+          f"{', '.join(f'{v:.1f}' for v in cpu['processes'].values())} s: "
+          f"speed-up without other load {cpu_ratio:.2f}x")
     out = Path(__file__).parent / "results" / "bench_robustness.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"runs": runs, "times": times, "speedup": ratio,
-                               "median_run": per_run,
+                               "cpu": cpu, "cpu_speedup": cpu_ratio,
                                "per_run_serial": times["serial"] / runs}, indent=2))
 
 

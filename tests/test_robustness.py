@@ -218,3 +218,34 @@ def test_cli_reports_a_bad_spec_in_one_line(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert "does not exist" in out["error"] and out["exit_code"] == 2
     assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def _nominal_line2(tmp_path_factory):
+    from lambda_exu.experiments.sweep import run_case
+
+    return run_case({"case": 4, "trajectory": "line-2"})["e_max"]
+
+
+@pytest.mark.parametrize("name, size", [
+    ("mover_mass", 0.1),
+    ("rail_offset", 0.01),
+    pytest.param("force_constant", 0.05, marks=pytest.mark.xfail(
+        strict=True, reason="run_closed_loop turns the current into force with the "
+        "model's force constant (DriveController(params.drive)), not the plant's")),
+])
+def test_a_named_perturbation_reaches_the_plant(name, size, _nominal_line2):
+    """The one-at-a-time plant of each kind of drive and geometry error gives another
+    e_max than the nominal plant (case 4, line-2: no BVP, ~1 s a run)."""
+    from lambda_exu.experiments.robustness import PERTURBATIONS, run_sample
+    from lambda_exu.experiments.sweep import case_params
+
+    model = case_params({})
+    (field,) = PERTURBATIONS[name]
+    group, attr = field.split(".")
+    value = getattr(getattr(model, group), attr) * (1 + size)
+    e = run_sample({"case": 4, "trajectory": "line-2", f"plant.{field}": value,
+                    "study": "oat", "parameter": name})["e_max"]
+    # 1e-9 m: far above the run's round-off (bit-identical reruns), far below the
+    # effect of a 5-10 % error (um to mm)
+    assert abs(e - _nominal_line2) > 1e-9

@@ -433,7 +433,8 @@ def _read_rows(sp: SweepSpec) -> list[dict]:
     return rows
 
 
-def _plots(rows: list[dict], torn: list[dict], out: Path) -> tuple[Path | None, Path | None]:
+def _plots(rows: list[dict], torn: list[dict], oat: float,
+           out: Path) -> tuple[Path | None, Path | None]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -481,10 +482,11 @@ def _plots(rows: list[dict], torn: list[dict], out: Path) -> tuple[Path | None, 
                 continue
             y = np.arange(len(lines))
             nom = 1e3 * lines[0]["nominal"]
-            ax.barh(y, [1e3 * r["minus"] - nom for r in lines], left=nom, color="C0",
-                    label="-")
-            ax.barh(y, [1e3 * r["plus"] - nom for r in lines], left=nom, color="C3",
-                    alpha=0.7, label="+")
+            # side by side: with a matched feedforward both often raise e_max
+            ax.barh(y - 0.2, [1e3 * r["minus"] - nom for r in lines], height=0.4,
+                    left=nom, color="C0", label=f"-{100 * oat:g} %")
+            ax.barh(y + 0.2, [1e3 * r["plus"] - nom for r in lines], height=0.4,
+                    left=nom, color="C3", label=f"+{100 * oat:g} %")
             ax.axvline(nom, color="k", lw=0.8)
             ax.set_yticks(y, [r["parameter"] for r in lines], fontsize=8)
             ax.set_title(c, fontsize=9)
@@ -561,7 +563,7 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
     samples_csv = write_csv_atomic(rs.out / "results.csv", rows)
     pct_csv = write_csv_atomic(rs.out / "percentiles.csv", pct)
     torn_csv = write_csv_atomic(rs.out / "tornado.csv", torn)
-    box, tor = _plots(rows, torn, rs.out)
+    box, tor = _plots(rows, torn, rs.oat, rs.out)
     times = [float(r["wall_time"]) for r in rows if r.get("wall_time") not in (None, "")]
     info = {"samples": rs.samples, "seed": rs.seed, "oat": rs.oat,
             "perturbations": [dataclasses.asdict(p) for p in rs.perturbations],

@@ -357,6 +357,7 @@ class _Worker:
         self.process.start()
         child.close()
         self.task = None
+        self.group: str | None = None
 
     def stop(self, force: bool = False) -> None:
         if force:
@@ -373,6 +374,36 @@ class _Worker:
         self.conn.close()
 
 
+def _physical_group(settings: dict) -> str:
+    """Cases with the same physical parameters share a worker: its caches (reduced
+    link, damping, design tables) are per parameter set."""
+    return json.dumps({k: v for k, v in settings.items()
+                       if k.split(".")[0] in PARAM_PREFIXES and "." in k}, sort_keys=True)
+
+
+class _GroupQueue:
+    """Cases by physical parameter set, in order. A worker keeps to its group; an
+    idle one takes the first group no other worker has, else helps the largest."""
+
+    def __init__(self, todo) -> None:
+        self.groups: dict[str, deque] = {}
+        for item in todo:
+            self.groups.setdefault(_physical_group(item[1]), deque()).append(item)
+
+    def __bool__(self) -> bool:
+        return bool(self.groups)
+
+    def take(self, group: str | None, taken: set[str]) -> tuple[str, tuple]:
+        if group not in self.groups:
+            free = [g for g in self.groups if g not in taken]
+            group = free[0] if free else max(self.groups,
+                                             key=lambda g: len(self.groups[g]))
+        item = self.groups[group].popleft()
+        if not self.groups[group]:
+            del self.groups[group]
+        return group, item
+
+
 def _run_processes(todo, record, workers: int, runner) -> None:
     import multiprocessing
     from multiprocessing.connection import wait
@@ -381,13 +412,14 @@ def _run_processes(todo, record, workers: int, runner) -> None:
     # feedforwards); spawn would rebuild them in every worker
     method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     ctx = multiprocessing.get_context(method)
-    queue = deque(todo)
+    queue = _GroupQueue(todo)
     pool = [_Worker(ctx, runner) for _ in range(min(workers, len(todo)))]
     try:
         while queue or any(w.task for w in pool):
             for w in pool:
                 if w.task is None and queue:
-                    w.task = queue.popleft()
+                    w.group, w.task = queue.take(w.group, {v.group for v in pool
+                                                           if v is not w})
                     try:
                         w.conn.send(w.task[1])
                     except OSError:  # died meanwhile: its sentinel reports it below
