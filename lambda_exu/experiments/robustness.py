@@ -138,14 +138,31 @@ class Perturbation:
                                  "common factor: give 'relative', not 'absolute'")
 
     def value(self, nominal: float, z: float) -> float:
-        """The perturbed value for a standard draw ``z`` (normal: N(0, 1); uniform:
-        U(-1, 1); lognormal: N(0, 1)) [SI]."""
+        """The perturbed value [SI unit of the field].
+
+        Parameters
+        ----------
+        nominal : float
+            The model's value [SI].
+        z : float
+            Standard draw: N(0, 1) for normal and lognormal, U(-1, 1) for uniform.
+        """
         if self.distribution == "lognormal":
             return nominal * self.size ** z
         return nominal * (1.0 + self.size * z) if self.relative else nominal + self.size * z
 
     def step(self, nominal: float, sign: float, oat: float) -> float:
-        """One-at-a-time value: nominal (1 + sign oat), or nominal + sign size [SI]."""
+        """One-at-a-time value: nominal (1 + sign oat), or nominal + sign size [SI].
+
+        Parameters
+        ----------
+        nominal : float
+            The model's value [SI].
+        sign : float
+            -1 or +1.
+        oat : float
+            Relative step [-] (for a relative error; an absolute one steps by ``size``).
+        """
         return nominal * (1.0 + sign * oat) if self.relative else nominal + sign * self.size
 
 
@@ -208,6 +225,12 @@ def _perturbation(name: str, entry: Any) -> Perturbation:
 def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
     """Validate a robustness spec (dict, TOML text or file).
 
+    Parameters
+    ----------
+    spec : dict, str or path-like
+        A dict, TOML text or the path of a TOML file; a relative ``out`` resolves
+        against the file's folder.
+
     Raises
     ------
     SweepSpecError
@@ -258,7 +281,18 @@ def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
 def draw(seed: int, sample: int, name: str, distribution: str) -> float:
     """The standard draw of one parameter in one sample: N(0, 1), or U(-1, 1) for
     ``uniform``. Seeded by (seed, sample, parameter name), so a sample does not change
-    when samples or parameters are added to a study."""
+    when samples or parameters are added to a study.
+
+    Parameters
+    ----------
+    seed : int
+        The study's seed.
+    sample : int
+        Sample index.
+    name : str
+        Perturbation name.
+    distribution : {"normal", "uniform", "lognormal"}
+    """
     rng = np.random.default_rng([seed, sample, zlib.crc32(name.encode())])
     return float(rng.uniform(-1.0, 1.0) if distribution == "uniform"
                  else rng.standard_normal())
@@ -314,7 +348,14 @@ def _cases(rs: RobustnessSpec) -> list[dict]:
 
 def run_sample(settings: dict) -> dict:
     """One plant of a study: :func:`~lambda_exu.experiments.sweep.run_case` without
-    the study's labels, plus its wall time [s] (``wall_time``)."""
+    the study's labels, plus its wall time [s] (``wall_time``).
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of the plant and the study's labels (study, sample, parameter,
+        delta, config).
+    """
     t = time.perf_counter()
     out = run_case({k: v for k, v in settings.items() if k not in _LABELS})
     return {**out, "wall_time": time.perf_counter() - t}
@@ -362,7 +403,21 @@ def tornado(rows: list[dict], metric: str = "e_max") -> list[dict]:
     each parameter against the nominal plant, sorted by the effect, the larger of
     |minus - nominal| and |plus - nominal|. (Not by |plus - minus|: where the
     feedforward matches the nominal plant exactly, e_max is smallest there and a
-    parameter that raises it both ways would rank last.)"""
+    parameter that raises it both ways would rank last.)
+
+    Parameters
+    ----------
+    rows : list of dict
+        Per-plant records: ``config``, ``study``, ``status``, ``parameter``, ``delta``
+        and the metric.
+    metric : str
+        Column to compare, e.g. ``"e_max"`` [m].
+
+    Returns
+    -------
+    list of dict
+        Per (configuration, parameter): ``nominal``, ``minus``, ``plus``, ``effect``.
+    """
     out = []
     for config in dict.fromkeys(r["config"] for r in rows):
         mine = [r for r in rows if r["config"] == config and r["status"] == "done"]

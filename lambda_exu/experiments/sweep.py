@@ -169,6 +169,11 @@ def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
 def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
     """Validate a spec (dict, TOML text or TOML file) and expand its grid.
 
+    Parameters
+    ----------
+    spec : dict, str or path-like
+        A dict, TOML text (a string with a newline or ``=``) or a TOML file's path.
+
     A relative ``sweep.out`` resolves against the spec file's folder, so a spec works
     from any working directory (a dict or TOML text: against the working directory).
 
@@ -226,7 +231,13 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
 
 
 def case_key(settings: dict) -> str:
-    """Stable hash of a case's settings (defaults filled in)."""
+    """Stable hash of a case's settings (defaults filled in).
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of one case.
+    """
     full = {**DEFAULTS, **settings}
     return hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -247,12 +258,24 @@ def _with_overrides(params: ManipulatorParameters, settings: dict,
 
 
 def case_params(settings: dict) -> ManipulatorParameters:
-    """The case's model: reference parameters with its 'params.<group>.<field>' values."""
+    """The case's model: reference parameters with its 'params.<group>.<field>' values.
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of one case.
+    """
     return _with_overrides(ManipulatorParameters(), settings, "params")
 
 
 def case_plant(settings: dict) -> ManipulatorParameters:
-    """The case's plant: its model with the 'plant.<group>.<field>' values on top."""
+    """The case's plant: its model with the 'plant.<group>.<field>' values on top.
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of one case.
+    """
     return _with_overrides(case_params(settings), settings, "plant")
 
 
@@ -634,7 +657,12 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
 
 def write_table(sp: SweepSpec) -> Path:
     """Aggregate all finished case files of a sweep, done and failed, into
-    ``results.csv`` (atomic), in the spec's order."""
+    ``results.csv`` (atomic), in the spec's order.
+
+    Parameters
+    ----------
+    sp : SweepSpec
+    """
     rows = []
     for settings in sp.cases:
         key = case_key(settings)
