@@ -111,13 +111,20 @@ class DriveController:
 
     def update(self, s: float, s_ref: float, i_ff: float, gains: CascadeGains) -> float:
         """One sample: returns the mover force over the next step [N]."""
+        return self.step(s, s_ref, i_ff, gains.Pp, gains.Pv, gains.Iv)
+
+    def step(self, s: float, s_ref: float, i_ff: float, Pp: float, Pv: float,
+             Iv: float) -> float:
+        """:meth:`update` with the gains as plain floats (the per-sample hot path):
+        position s, reference s_ref [m], current feedforward i_ff [A], gains Pp [1/s],
+        Pv [A s/m], Iv [A/m]; returns the mover force over the next step [N]."""
         sm = self._measure(s)
         self.v_hat += self.a * ((sm - self.s_prev) / self.h - self.v_hat)
         self.s_prev = sm
         self.v_ref_hat += self.a * ((s_ref - self.r_prev) / self.h - self.v_ref_hat)
         self.r_prev = s_ref
-        e_v = self.v_ref_hat + gains.Pp * (s_ref - sm) - self.v_hat
-        i_u = i_ff + gains.Pv * e_v + gains.Iv * (self.integral + self.h * e_v)
+        e_v = self.v_ref_hat + Pp * (s_ref - sm) - self.v_hat
+        i_u = i_ff + Pv * e_v + Iv * (self.integral + self.h * e_v)
         if abs(i_u) > self.limit:
             self.saturated_steps += 1
             if not self.anti_windup or i_u * e_v < 0:  # error pulls out: integrate

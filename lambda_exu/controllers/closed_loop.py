@@ -29,7 +29,7 @@ from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from .curvature import HIGH_PASS, LQR_AGGRESSIVENESS, CurvatureController
-from .scheduling import gain_schedule
+from .scheduling import GainTable, gain_schedule
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
@@ -137,7 +137,14 @@ class Run:
 
 
 class CascadePair:
-    """Both drive controllers with their references, as a model controller callback."""
+    """Both drive controllers with their references, as a model controller callback.
+
+    The per-sample path is scalar Python on plain floats and lists: the references,
+    the current and friction feedforward and the gain schedule are tabulated here, so
+    a sample reads the state once, interpolates nothing with numpy and builds no
+    objects. Hooks (``curvature``) get the sample index, the state vector and the
+    mover positions, and return corrections of the mover references.
+    """
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
@@ -145,7 +152,7 @@ class CascadePair:
                  ) -> None:
         self.curvature = curvature
         schedule = gain_schedule(params)
-        self.mass_over_kF = schedule.nominal_mass / params.drive.force_constant
+        self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
         self.h = h
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
@@ -158,24 +165,31 @@ class CascadePair:
         self.s_ref = ff.s.tolist()
         self.v_ref = ff.v.tolist()
         # current feedforward for the middle of the held step, advanced by the current
-        # loop's lag
+        # loop's lag, plus the friction compensation from the desired velocity: smooth,
+        # and the well-tuned cascade keeps the mover close to it; the measured velocity
+        # would flip the friction sign on encoder noise at rest
         lead = h / 2 + params.drive.current_time_constant
         self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
                                       for k in range(2)]).tolist()
-        self.stroke = params.rails.stroke
-        self.schedule = schedule if case.gain_scheduling else None
         self.friction = params.friction if case.friction_compensation else None
         self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
+        self.i_fc = [[self.fc_scale * stribeck_scalar(self.friction, v) for v in row]
+                     for row in self.v_ref] if self.friction is not None else None
+        self.stroke = params.rails.stroke
+        self.schedule = schedule if case.gain_scheduling else None
+        nominal = (float(self.nominal.Pp), float(self.nominal.Pv), float(self.nominal.Iv))
+        self._gains = GainTable(schedule, self.nominal) if case.gain_scheduling \
+            else (lambda k, s_sum: nominal)
         self.failure: str | None = None
         self.log_t: list[float] = []
         self.log_i: list[tuple[float, float]] = []
         self.last_sample = -1
         self.held = (0.0, 0.0)
+        self._indices: tuple[int, int] | None = None
 
     def gains(self, k: int, s_sum: float) -> CascadeGains:
-        if self.schedule is None:
-            return self.nominal
-        return self.schedule.gains(self.nominal, k, s_sum)
+        """Gains of mover ``k`` (0 or 1) at s1 + s2 = ``s_sum`` [m]."""
+        return CascadeGains(*self._gains(k, s_sum))
 
     def __call__(self, model, t: float) -> tuple[float, float] | None:
         sample = int(math.floor((t - self.t_ff0) / self.h + 1e-6))
@@ -183,25 +197,29 @@ class CascadePair:
             return self.held
         self.last_sample = sample
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
-        s, _ = model.mover_state()
+        if self._indices is None:
+            self._indices = model.mover_indices
+        q = model.mbs.systemData.GetODE2Coordinates()
+        # drive coordinates x1 = -s1, x2 = s2 (assembly)
+        s = (-float(q[self._indices[0]]), float(q[self._indices[1]]))
         s_sum = s[0] + s[1]
         s_ref = self.s_ref[j]
+        i_ff = self.i_ref[j]
         if self.curvature is not None:
-            s_cc = self.curvature.update(j, model.current_curvature(), s_ref, s_sum)
+            kappa = float(model.curvature(q[model.modal_indices]))
+            s_cc = self.curvature.update(j, kappa, s_ref, s_sum)
             s_ref = (s_ref[0] + s_cc[0], s_ref[1] + s_cc[1])
-        out = []
+            # the drives follow the corrections as position actuators: give them the
+            # corrective acceleration as current feedforward too
+            a = self.curvature.a
+            i_ff = (i_ff[0] + self.mass_over_kF[0] * a[0],
+                    i_ff[1] + self.mass_over_kF[1] * a[1])
+        if self.i_fc is not None:
+            i_fc = self.i_fc[j]
+            i_ff = (i_ff[0] + i_fc[0], i_ff[1] + i_fc[1])
+        out = [0.0, 0.0]
         for k in range(2):
-            i_ff = self.i_ref[j][k]
-            if self.curvature is not None:
-                # the drives follow the corrections as position actuators: give them the
-                # corrective acceleration as current feedforward too
-                i_ff += self.mass_over_kF[k] * self.curvature.a[k]
-            if self.friction is not None:
-                # compensation from the desired velocity: smooth, and the well-tuned
-                # cascade keeps the mover close to it; the measured velocity would
-                # flip the friction sign on encoder noise at rest
-                i_ff += self.fc_scale * stribeck_scalar(self.friction, self.v_ref[j][k])
-            out.append(self.drive[k].update(s[k], s_ref[k], i_ff, self.gains(k, s_sum)))
+            out[k] = self.drive[k].step(s[k], s_ref[k], i_ff[k], *self._gains(k, s_sum))
             err = abs(s[k] - s_ref[k])
             if err > UNSTABLE_ERROR or abs(s[k]) > self.stroke:
                 self.failure = (f"mover {k + 1} error {err:.3g} m at t = {t:.4g} s "

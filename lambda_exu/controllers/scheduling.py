@@ -20,6 +20,8 @@ from ..models.linear import feasible_sum_range
 from ..models.parameters import ManipulatorParameters
 from .cascade import CascadeGains
 
+__all__ = ["GainSchedule", "GainTable", "gain_schedule", "velocity_loop_poles"]
+
 
 @dataclass(frozen=True)
 class GainSchedule:
@@ -44,6 +46,57 @@ class GainSchedule:
         m = float(np.interp(s_sum, self.sums, self.mass[:, mover]))
         r = m / self.nominal_mass[mover]
         return CascadeGains(nominal.Pp / r, nominal.Pv, nominal.Iv * r)
+
+
+class GainTable:
+    """Scheduled gains of both drives as plain floats, for the controller's hot path.
+
+    Gives the same numbers as :meth:`GainSchedule.gains` to the last bit (the same
+    interpolation and arithmetic as ``np.interp`` and the division by the nominal mass),
+    without building a validated :class:`CascadeGains` and calling ``np.interp`` per
+    sample and mover.
+
+    Parameters
+    ----------
+    schedule : GainSchedule
+        Its s1 + s2 grid must be uniform (index arithmetic finds the interval).
+    nominal : CascadeGains
+        Gains at the nominal mass.
+    """
+
+    def __init__(self, schedule: GainSchedule, nominal: CascadeGains) -> None:
+        x = schedule.sums
+        dx = np.diff(x)
+        if not (np.all(dx > 0) and np.allclose(dx, dx[0], rtol=1e-9, atol=0.0)):
+            raise ValueError("GainTable needs a uniform, increasing s1 + s2 grid")
+        self._x = x.tolist()
+        self._x0, self._inv_dx, self._last = float(x[0]), 1.0 / float(dx[0]), x.size - 1
+        self._m = [schedule.mass[:, k].tolist() for k in range(2)]
+        self._mn = schedule.nominal_mass.tolist()
+        self._Pp, self._Pv, self._Iv = float(nominal.Pp), float(nominal.Pv), \
+            float(nominal.Iv)
+
+    def _mass(self, mover: int, s_sum: float) -> float:
+        x, fp = self._x, self._m[mover]
+        if s_sum <= x[0]:
+            return fp[0]
+        if s_sum >= x[self._last]:
+            return fp[self._last]
+        j = min(int((s_sum - self._x0) * self._inv_dx), self._last - 1)
+        # the index estimate can be one off by round-off: the interval with
+        # x[j] <= s_sum < x[j + 1], as np.interp's search finds it
+        while x[j] > s_sum:
+            j -= 1
+        while x[j + 1] <= s_sum:
+            j += 1
+        if x[j] == s_sum:
+            return fp[j]
+        return (fp[j + 1] - fp[j]) / (x[j + 1] - x[j]) * (s_sum - x[j]) + fp[j]
+
+    def __call__(self, mover: int, s_sum: float) -> tuple[float, float, float]:
+        """(Pp [1/s], Pv [A s/m], Iv [A/m]) of ``mover`` (0 or 1) at s1 + s2 [m]."""
+        r = self._mass(mover, s_sum) / self._mn[mover]
+        return self._Pp / r, self._Pv, self._Iv * r
 
 
 @lru_cache(maxsize=8)

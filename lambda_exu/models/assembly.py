@@ -13,6 +13,14 @@ Planar model inside Exudyn's 3D code:
 - end-effector mass inside the FE mass matrix (E section); optional extra load the same
   way at its position.
 
+Joint markers: every mode of the reduced basis keeps each interface section (P1, J, E)
+rigid to round-off and P1 has no modal motion, so the section's centre node moves
+exactly as the section's mean: ``RevoluteJoint2D`` gets a single-node
+``MarkerSuperElementPosition`` there (``joint_markers="centre"``, the default), which
+costs no rotations, angular velocities or rotation Jacobians on every residual; the
+15-node ``MarkerSuperElementRigid`` of the whole section (``"section"``) is the
+reference formulation it is checked against (``tests/test_speed_equivalence.py``).
+
 Actuation ``"position"`` prescribes s(t) through the offsets of the mover constraints,
 updated once per step by a pre-step user function; ``"force"`` applies mover forces
 that a Python callback sets once per step (zero-order hold, the controller hook).
@@ -24,7 +32,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
 
-import exudyn as exu
+from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import exudyn.itemInterface as eii
 import numpy as np
 from exudyn.FEM import ObjectFFRFreducedOrderInterface
@@ -32,7 +40,7 @@ from threadpoolctl import threadpool_limits
 
 from . import kinematics
 from .fe import rigid_link_inertia
-from .friction import stribeck_scalar
+from .friction import stribeck_scalar, symbolic_stribeck
 from .parameters import Friction, ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
@@ -92,6 +100,9 @@ class Model:
     """Global ODE2 indices of the drive coordinates (x of each mover)."""
     modal_indices: np.ndarray | None = None
     """Global ODE2 indices of the elastic coordinates (None for a rigid link)."""
+    user_functions: list = field(default_factory=list)
+    """Symbolic user functions of the model: their expression trees must live as long
+    as the model."""
 
     @property
     def n_modes(self) -> int:
@@ -124,6 +135,25 @@ class Model:
         return np.asarray(q_modal) @ self.reduced.gauge_row
 
 
+def section_centre(reduced: ReducedLink, name: str) -> int:
+    """Mesh node at the centroid of interface section ``name`` ("P1", "J", "E").
+
+    Raises
+    ------
+    ValueError
+        If no node of the section lies at its centroid (an even number of nodes across
+        the section).
+    """
+    nodes = reduced.interfaces[name]
+    X = reduced.mesh.nodes[nodes]
+    d = np.linalg.norm(X - X.mean(axis=0), axis=1)
+    k = int(np.argmin(d))
+    if d[k] > 1e-9:  # [m]; a node at the centroid differs from the mean by round-off only
+        raise ValueError(f"interface section {name!r} has no node at its centroid "
+                         f"(nearest {d[k]:.3g} m away): use joint_markers='section'")
+    return int(nodes[k])
+
+
 def _ground_coordinate_marker(mbs: exu.MainSystem) -> int:
     n = mbs.AddNode(eii.NodePointGround())
     return mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
@@ -150,8 +180,10 @@ def stiffness_damping(params: ManipulatorParameters, method: str = "gramian") ->
     from .linear import locked_frequencies  # linear analysis builds models itself
 
     pose = kinematics.inverse(params, params.long_link.damping_pose)
+    # on the reference markers: the centre-node ones move f1 by round-off (1e-16
+    # relative), and a calibrated parameter should not depend on a speed option
     f1 = locked_frequencies(params, float(pose.s1), float(pose.s2), damping=0.0,
-                            method=method, n=1)[0]
+                            method=method, n=1, joint_markers="section")[0]
     return 2.0 * params.long_link.damping_ratio / (2.0 * np.pi * f1)
 
 
@@ -170,7 +202,9 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 reduced: ReducedLink | None = None,
                 node_type: str = "planar",
                 damping: float | None = None,
-                sensors: bool = True) -> Model:
+                sensors: bool = True,
+                joint_markers: str = "centre",
+                friction_function: str = "symbolic") -> Model:
     """Build the Exudyn model of the manipulator.
 
     Parameters
@@ -214,6 +248,14 @@ def build_model(params: ManipulatorParameters | None = None, *,
         Stiffness-proportional damping beta [s]; default from :func:`stiffness_damping`.
     sensors : bool
         Add the standard sensors.
+    joint_markers : {"centre", "section"}
+        Markers of the flexible link's joints and of E: the centre node of each
+        interface section (default) or the rigid 15-node section (the reference
+        formulation; same constraint, about 1.8x slower; module docstring).
+    friction_function : {"symbolic", "python"}
+        Rail friction as an ``exudyn.symbolic`` user function evaluated in C++ (default)
+        or as a Python callback (the reference; same function, a Python call per
+        evaluation).
 
     Notes
     -----
@@ -228,6 +270,11 @@ def build_model(params: ManipulatorParameters | None = None, *,
         raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
     if node_type not in ("planar", "3d"):
         raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
+    if joint_markers not in ("centre", "section"):
+        raise ValueError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
+    if friction_function not in ("symbolic", "python"):
+        raise ValueError(f"friction_function = {friction_function!r}; allowed: "
+                         "'symbolic', 'python'")
     load_mass = params.extra_load.mass if load is True else float(load)
     if not load_mass >= 0.0:
         raise ValueError(f"load = {load!r} kg must be >= 0")
@@ -282,9 +329,14 @@ def build_model(params: ManipulatorParameters | None = None, *,
         modal_node = ffrf["nGenericODE2"]
         for name in INTERFACES:
             nodes = red.interfaces[name]
-            markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
-                bodyNumber=o_long, meshNodeNumbers=nodes,
-                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
+            if joint_markers == "centre":
+                markers[name] = mbs.AddMarker(eii.MarkerSuperElementPosition(
+                    bodyNumber=o_long, meshNodeNumbers=[section_centre(red, name)],
+                    weightingFactors=[1.0]))
+            else:
+                markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
+                    bodyNumber=o_long, meshNodeNumbers=nodes,
+                    weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
         half = params.end_effector.marker_spacing / 2
         for k, off in (("marker1", -half), ("marker2", half)):
             nodes = red.interfaces["E"]
@@ -295,8 +347,12 @@ def build_model(params: ManipulatorParameters | None = None, *,
             for c in (2, 3, 4):  # z, phi_x, phi_y of the Rxyz frame node
                 _fix_coordinate(mbs, m_ground, n_frame, c)
         else:
+            nodes = red.interfaces["P1"]
+            m_P1 = mbs.AddMarker(eii.MarkerSuperElementRigid(  # the joint needs rotations
+                bodyNumber=o_long, meshNodeNumbers=nodes,
+                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
             m_g = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=o_ground, localPosition=P1))
-            mbs.AddObject(eii.GenericJoint(markerNumbers=[m_g, markers["P1"]],
+            mbs.AddObject(eii.GenericJoint(markerNumbers=[m_g, m_P1],
                                            constrainedAxes=[0, 0, 1, 1, 1, 0],
                                            rotationMarker0=rot))
     else:
@@ -378,13 +434,21 @@ def build_model(params: ManipulatorParameters | None = None, *,
             mbs.SetPreStepUserFunction(pre_step)
 
     if friction is not None:
+        connectors = []
         for n in mover_nodes:
             m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
             # the connector's force acts against its "spring force": return +F(v)
-            mbs.AddObject(eii.CoordinateSpringDamper(
+            connectors.append(mbs.AddObject(eii.CoordinateSpringDamper(
                 markerNumbers=[m_ground, m],
                 springForceUserFunction=lambda mbs_, t, i, d, v, k, c, o, f=friction:
-                stribeck_scalar(f, v)))
+                stribeck_scalar(f, v))))
+        if friction_function == "symbolic":
+            # the same function recorded as an expression tree: evaluated in C++,
+            # without a Python call per residual and Jacobian column
+            uf = symbolic_stribeck(mbs, friction, connectors[0])
+            model.user_functions.append(uf)
+            for c in connectors:
+                mbs.SetObjectParameter(c, "springForceUserFunction", uf)
 
     if sensors:
         _add_sensors(model)

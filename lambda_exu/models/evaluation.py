@@ -6,7 +6,7 @@ generalised forces f(q, q') or the constraint Jacobian at arbitrary states.
 
 from __future__ import annotations
 
-import exudyn as exu
+from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import numpy as np
 
 from .assembly import Model

@@ -11,7 +11,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import exudyn as exu
+from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import numpy as np
 
 from ..storage import load_npz, save_npz_atomic, versions
@@ -22,16 +22,43 @@ DEFAULT_STEP = 1e-3
 #: generalized-alpha spectral radius at infinity (light numerical damping of the
 #: discretisation-dependent high modes)
 DEFAULT_SPECTRAL_RADIUS = 0.8
+#: Newton's relative tolerance: against 1e-8 it moves E of the closed loop by
+#: 0.04 um and halves the iterations per step; 1e-3 moves it by microns
+#: (benchmarks/bench_step.py)
+DEFAULT_NEWTON_TOLERANCE = 1e-4
+#: linear solvers by name; dense LU is faster than sparse on the ~30 unknowns
+LINEAR_SOLVERS = {"dense": "EXUdense", "sparse": "EigenSparse"}
+DEFAULT_LINEAR_SOLVER = "dense"
 
 
 def solver_settings(t_end: float, step: float = DEFAULT_STEP,
                     spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-                    t_start: float = 0.0) -> exu.SimulationSettings:
-    """Generalized-alpha settings used by all simulations of the toolkit."""
+                    t_start: float = 0.0, *,
+                    newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+                    linear_solver: str = DEFAULT_LINEAR_SOLVER) -> exu.SimulationSettings:
+    """Generalized-alpha settings used by all simulations of the toolkit.
+
+    Parameters
+    ----------
+    t_end, t_start : float
+        Time span [s].
+    step : float
+        Step size [s].
+    spectral_radius : float
+        Generalized-alpha spectral radius at infinity [-].
+    newton_tolerance : float
+        Newton's relative tolerance [-] (0 < tol < 1).
+    linear_solver : {"dense", "sparse"}
+    """
     if not step > 0:
         raise ValueError(f"step = {step!r} s must be > 0")
     if not t_end > t_start:
         raise ValueError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
+    if not 0.0 < newton_tolerance < 1.0:
+        raise ValueError(f"newton_tolerance = {newton_tolerance!r}; allowed: 0 < tol < 1")
+    if linear_solver not in LINEAR_SOLVERS:
+        raise ValueError(f"linear_solver = {linear_solver!r}; allowed: "
+                         + ", ".join(repr(k) for k in LINEAR_SOLVERS))
     ss = exu.SimulationSettings()
     ti = ss.timeIntegration
     ti.startTime = t_start
@@ -42,13 +69,60 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
     # the loop geometry changes along a motion: one Jacobian per step halves the
     # Newton iterations of a stale one (benchmarks/bench_model.py)
     ti.newton.modifiedNewtonJacUpdatePerStep = True
+    ti.newton.relativeTolerance = newton_tolerance
     ti.verboseMode = 0
     ss.solution.file.write = False
     ss.solution.sensors.writePeriod = step
     ss.show.computationTime = False
     ss.show.statistics = False
-    ss.linearSolver.solverType = exu.LinearSolverType.EigenSparse
+    ss.linearSolver.solverType = getattr(exu.LinearSolverType, LINEAR_SOLVERS[linear_solver])
     return ss
+
+
+@dataclass(frozen=True)
+class SolverStatistics:
+    """Work of one integration, from Exudyn's solver counters and timers.
+
+    Attributes
+    ----------
+    steps : int
+        Time steps taken (including halved ones).
+    newton_iterations : int
+        Newton iterations over all steps.
+    jacobians : int
+        Jacobian computations and factorisations.
+    total_time : float
+        Solver wall time [s].
+    python_time : float
+        Of that, time in Python user functions (pre-step controller, Python
+        callbacks) [s].
+    """
+
+    steps: int
+    newton_iterations: int
+    jacobians: int
+    total_time: float
+    python_time: float
+
+    @property
+    def iterations_per_step(self) -> float:
+        return self.newton_iterations / max(self.steps, 1)
+
+    @property
+    def jacobians_per_step(self) -> float:
+        return self.jacobians / max(self.steps, 1)
+
+    @property
+    def python_share(self) -> float:
+        """Share of the solver time spent in Python [-]."""
+        return self.python_time / self.total_time if self.total_time > 0 else 0.0
+
+    @classmethod
+    def of(cls, solver) -> "SolverStatistics":
+        """Read the statistics of an Exudyn ``MainSolverImplicitSecondOrder``."""
+        it, timer = solver.it, solver.timer
+        return cls(int(it.currentStepIndex), int(it.newtonStepsCount),
+                   int(it.newtonJacobiCount), float(timer.total), float(timer.python))
 
 
 @dataclass
@@ -73,6 +147,9 @@ class SimulationResult:
         Gauge curvature [1/m].
     meta : dict
         Parameters and versions of the run.
+    solver : SolverStatistics or None
+        Steps, Newton iterations, Jacobians and times of the integration (None for a
+        result read from a file).
     """
 
     t: np.ndarray
@@ -87,6 +164,7 @@ class SimulationResult:
     q_modal: np.ndarray
     kappa: np.ndarray
     meta: dict = field(default_factory=dict)
+    solver: SolverStatistics | None = None
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write an ``.npz`` atomically (temporary file, then rename) with ``meta`` as
@@ -109,15 +187,21 @@ def run_meta(model: Model, **extra) -> dict:
 
 def simulate(model: Model, t_end: float, step: float = DEFAULT_STEP,
              spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-             t_start: float = 0.0) -> SimulationResult:
+             t_start: float = 0.0, *,
+             newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+             linear_solver: str = DEFAULT_LINEAR_SOLVER) -> SimulationResult:
     """Integrate ``model`` from its initial state and collect the sensor signals.
+
+    Parameters are those of :func:`solver_settings`; the result carries the solver's
+    statistics (``result.solver``).
 
     Raises
     ------
     RuntimeError
         If Exudyn's solver does not converge.
     """
-    ss = solver_settings(t_end, step, spectral_radius, t_start)
+    ss = solver_settings(t_end, step, spectral_radius, t_start,
+                         newton_tolerance=newton_tolerance, linear_solver=linear_solver)
     try:
         ok = model.mbs.SolveDynamic(ss)
     except exu.SolverError as err:
@@ -128,7 +212,9 @@ def simulate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     if ok is False:
         raise RuntimeError(f"time integration did not converge (step {step} s, "
                            f"t_end {t_end} s) {reason}".strip())
-    return collect(model, meta=run_meta(model, step=step, t_end=t_end))
+    res = collect(model, meta=run_meta(model, step=step, t_end=t_end))
+    res.solver = SolverStatistics.of(model.mbs.sys["dynamicSolver"])
+    return res
 
 
 def collect(model: Model, meta: dict | None = None) -> SimulationResult:
