@@ -139,11 +139,22 @@ class Run:
 class CascadePair:
     """Both drive controllers with their references, as a model controller callback.
 
-    The per-sample path is scalar Python on plain floats and lists: the references,
-    the current and friction feedforward and the gain schedule are tabulated here, so
-    a sample reads the state once, interpolates nothing with numpy and builds no
-    objects. Hooks (``curvature``) get the sample index, the state vector and the
-    mover positions, and return corrections of the mover references.
+    The per-sample path is scalar Python on plain floats: the references, the current
+    feedforward and the gain schedule are tabulated here as flat lists (no containers
+    per sample, which would also wake the garbage collector), the state is read once
+    per sample and nothing is interpolated with numpy. The ``curvature`` hook gets the
+    sample index, the curvature, the mover references and s1 + s2 and returns
+    corrections of the references.
+
+    Attributes
+    ----------
+    off_grid_samples : int
+        Samples taken off the controller's grid t0 + k h: an integration step that
+        straddled a sample instant, after Exudyn halved a step where Newton failed.
+        Such a sample comes late and its velocity differences are wrong; with one
+        Jacobian per step (the default) the measured runs have none, with a Jacobian
+        kept across steps two thirds of the samples of ellipse-2 were half a step late
+        (benchmarks/bench_step.py), which is what moved E by tenths of a millimetre.
     """
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
@@ -161,75 +172,92 @@ class CascadePair:
         self.t_ff0 = float(ff.t[0])
         self.dt_ff = float(ff.t[1] - ff.t[0])
         self.n_ff = ff.t.size
-        # references as plain lists: scalar indexing in the hot path
-        self.s_ref = ff.s.tolist()
-        self.v_ref = ff.v.tolist()
+        self._s1, self._s2 = ff.s[:, 0].tolist(), ff.s[:, 1].tolist()
+        self._v1, self._v2 = ff.v[:, 0].tolist(), ff.v[:, 1].tolist()
         # current feedforward for the middle of the held step, advanced by the current
-        # loop's lag, plus the friction compensation from the desired velocity: smooth,
-        # and the well-tuned cascade keeps the mover close to it; the measured velocity
-        # would flip the friction sign on encoder noise at rest
+        # loop's lag
         lead = h / 2 + params.drive.current_time_constant
-        self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
-                                      for k in range(2)]).tolist()
-        self.friction = params.friction if case.friction_compensation else None
-        self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
-        self.i_fc = [[self.fc_scale * stribeck_scalar(self.friction, v) for v in row]
-                     for row in self.v_ref] if self.friction is not None else None
+        self._i1, self._i2 = (np.interp(ff.t + lead, ff.t, ff.i[:, k]).tolist()
+                              for k in range(2))
         self.stroke = params.rails.stroke
         self.schedule = schedule if case.gain_scheduling else None
-        nominal = (float(self.nominal.Pp), float(self.nominal.Pv), float(self.nominal.Iv))
-        self._gains = GainTable(schedule, self.nominal) if case.gain_scheduling \
-            else (lambda k, s_sum: nominal)
+        self.friction = params.friction if case.friction_compensation else None
+        self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
+        g = self.nominal
+        self._Pv = float(g.Pv)
+        if case.gain_scheduling:
+            table = GainTable(schedule, g)
+            self._gains, self._both = table, table.both
+        else:
+            fixed = (float(g.Pp), float(g.Pv), float(g.Iv))
+            both = (float(g.Pp), float(g.Iv), float(g.Pp), float(g.Iv))
+            self._gains, self._both = (lambda k, s_sum: fixed), (lambda s_sum: both)
         self.failure: str | None = None
         self.log_t: list[float] = []
-        self.log_i: list[tuple[float, float]] = []
+        self._log_i1: list[float] = []
+        self._log_i2: list[float] = []
         self.last_sample = -1
+        self.off_grid_samples = 0
         self.held = (0.0, 0.0)
-        self._indices: tuple[int, int] | None = None
+        self._state = None  # (GetODE2Coordinates, i1, i2) of the model, on first call
+
+    @property
+    def log_i(self) -> list[tuple[float, float]]:
+        """Current commands of both drives at the samples ``log_t`` [A]."""
+        return list(zip(self._log_i1, self._log_i2))
 
     def gains(self, k: int, s_sum: float) -> CascadeGains:
         """Gains of mover ``k`` (0 or 1) at s1 + s2 = ``s_sum`` [m]."""
         return CascadeGains(*self._gains(k, s_sum))
 
     def __call__(self, model, t: float) -> tuple[float, float] | None:
-        sample = int(math.floor((t - self.t_ff0) / self.h + 1e-6))
+        x = (t - self.t_ff0) / self.h
+        sample = int(math.floor(x + 1e-6))
         if sample == self.last_sample:  # between samples: hold (integration substep)
             return self.held
         self.last_sample = sample
+        if x - sample > 1e-6:
+            self.off_grid_samples += 1
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
-        if self._indices is None:
-            self._indices = model.mover_indices
-        q = model.mbs.systemData.GetODE2Coordinates()
+        if self._state is None:
+            self._state = (model.mbs.systemData.GetODE2Coordinates, *model.mover_indices)
+        coordinates, i1, i2 = self._state
+        q = coordinates()
         # drive coordinates x1 = -s1, x2 = s2 (assembly)
-        s = (-float(q[self._indices[0]]), float(q[self._indices[1]]))
-        s_sum = s[0] + s[1]
-        s_ref = self.s_ref[j]
-        i_ff = self.i_ref[j]
+        s1, s2 = -float(q[i1]), float(q[i2])
+        s_sum = s1 + s2
+        r1, r2 = self._s1[j], self._s2[j]
+        f1, f2 = self._i1[j], self._i2[j]
         if self.curvature is not None:
             kappa = float(model.curvature(q[model.modal_indices]))
-            s_cc = self.curvature.update(j, kappa, s_ref, s_sum)
-            s_ref = (s_ref[0] + s_cc[0], s_ref[1] + s_cc[1])
+            c1, c2 = self.curvature.update(j, kappa, (r1, r2), s_sum)
+            r1, r2 = r1 + c1, r2 + c2
             # the drives follow the corrections as position actuators: give them the
             # corrective acceleration as current feedforward too
             a = self.curvature.a
-            i_ff = (i_ff[0] + self.mass_over_kF[0] * a[0],
-                    i_ff[1] + self.mass_over_kF[1] * a[1])
-        if self.i_fc is not None:
-            i_fc = self.i_fc[j]
-            i_ff = (i_ff[0] + i_fc[0], i_ff[1] + i_fc[1])
-        out = [0.0, 0.0]
-        for k in range(2):
-            out[k] = self.drive[k].step(s[k], s_ref[k], i_ff[k], *self._gains(k, s_sum))
-            err = abs(s[k] - s_ref[k])
-            if err > UNSTABLE_ERROR or abs(s[k]) > self.stroke:
-                self.failure = (f"mover {k + 1} error {err:.3g} m at t = {t:.4g} s "
-                                f"(s = {s[k]:.4g} m, stroke +-{self.stroke:g} m, error "
+            f1 += self.mass_over_kF[0] * a[0]
+            f2 += self.mass_over_kF[1] * a[1]
+        if self.friction is not None:
+            # compensation from the desired velocity: smooth, and the well-tuned
+            # cascade keeps the mover close to it; the measured velocity would flip
+            # the friction sign on encoder noise at rest
+            f1 += self.fc_scale * stribeck_scalar(self.friction, self._v1[j])
+            f2 += self.fc_scale * stribeck_scalar(self.friction, self._v2[j])
+        Pp1, Iv1, Pp2, Iv2 = self._both(s_sum)
+        d1, d2 = self.drive
+        self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
+                     d2.step(s2, r2, f2, Pp2, self._Pv, Iv2))
+        for k, s, r in ((1, s1, r1), (2, s2, r2)):
+            err = abs(s - r)
+            if err > UNSTABLE_ERROR or abs(s) > self.stroke:
+                self.failure = (f"mover {k} error {err:.3g} m at t = {t:.4g} s "
+                                f"(s = {s:.4g} m, stroke +-{self.stroke:g} m, error "
                                 f"bound {UNSTABLE_ERROR:g} m): closed loop unstable or "
                                 "out of the stroke; stopped")
                 return None
         self.log_t.append(t)
-        self.log_i.append((self.drive[0].i_cmd, self.drive[1].i_cmd))
-        self.held = (out[0], out[1])
+        self._log_i1.append(d1.i_cmd)
+        self._log_i2.append(d2.i_cmd)
         return self.held
 
 

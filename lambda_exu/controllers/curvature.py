@@ -290,8 +290,12 @@ class CurvatureController:
         x = (s_sum - self._s0) * self._inv_ds
         i = min(max(int(math.floor(x)), 0), self._last)
         w = min(max(x - i, 0.0), 1.0)
-        lo, hi = self._rows[i], self._rows[i + 1]
-        return tuple(a + w * (b - a) for a, b in zip(lo, hi))
+        a, b = self._rows[i], self._rows[i + 1]
+        # written out: a generator over the five columns cost as much as the rest of
+        # the controller's sample
+        return (a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1]),
+                a[2] + w * (b[2] - a[2]), a[3] + w * (b[3] - a[3]),
+                a[4] + w * (b[4] - a[4]))
 
     def update(self, j: int, kappa: float, s_ff: tuple[float, float], s_sum: float
                ) -> tuple[float, float]:
@@ -303,17 +307,18 @@ class CurvatureController:
             u = self.Pcc * (kd_r - kd_m)
         else:
             u = -(k1 * (k_r - k_m) + k2 * (kd_r - kd_m)) / c_m
-        h = self.h
-        for i, q in enumerate((q11, q21)):
+        h, two_w, w2, stroke = self.h, self.two_w, self.w2, self.stroke
+        a, v, sc = self.a, self.v, self.s  # locals: this runs once per sample
+        for i, q in ((0, q11), (1, q21)):
             # s'' + 2 w s' + w^2 s = a_cc: high-pass and double integration in one,
             # semi-implicit Euler (stable for w h << 1)
-            self.a[i] = q * u - self.two_w * self.v[i] - self.w2 * self.s[i]
-            self.v[i] += h * self.a[i]
-            s_new = self.s[i] + h * self.v[i]
-            if abs(s_ff[i] + s_new) > self.stroke:
-                s_new = math.copysign(self.stroke, s_ff[i] + s_new) - s_ff[i]
-                self.v[i] = self.a[i] = 0.0
+            a[i] = q * u - two_w * v[i] - w2 * sc[i]
+            v[i] += h * a[i]
+            s_new = sc[i] + h * v[i]
+            if abs(s_ff[i] + s_new) > stroke:
+                s_new = math.copysign(stroke, s_ff[i] + s_new) - s_ff[i]
+                v[i] = a[i] = 0.0
                 self.clipped[i] += 1
-            self.s[i] = s_new
-        self.log.append((k_m, u, self.s[0], self.s[1]))
-        return self.s[0], self.s[1]
+            sc[i] = s_new
+        self.log.append((k_m, u, sc[0], sc[1]))
+        return sc[0], sc[1]

@@ -76,27 +76,40 @@ class GainTable:
         self._Pp, self._Pv, self._Iv = float(nominal.Pp), float(nominal.Pv), \
             float(nominal.Iv)
 
-    def _mass(self, mover: int, s_sum: float) -> float:
-        x, fp = self._x, self._m[mover]
+    def _interval(self, s_sum: float) -> int:
+        """-1 / -2 beyond the low / high end, else j with x[j] <= s_sum < x[j + 1]
+        (the interval np.interp's search finds)."""
+        x = self._x
         if s_sum <= x[0]:
-            return fp[0]
+            return -1
         if s_sum >= x[self._last]:
-            return fp[self._last]
+            return -2
         j = min(int((s_sum - self._x0) * self._inv_dx), self._last - 1)
-        # the index estimate can be one off by round-off: the interval with
-        # x[j] <= s_sum < x[j + 1], as np.interp's search finds it
-        while x[j] > s_sum:
+        while x[j] > s_sum:  # the index estimate can be one off by round-off
             j -= 1
         while x[j + 1] <= s_sum:
             j += 1
+        return j
+
+    def _mass(self, j: int, mover: int, s_sum: float) -> float:
+        x, fp = self._x, self._m[mover]
+        if j < 0:
+            return fp[0] if j == -1 else fp[self._last]
         if x[j] == s_sum:
             return fp[j]
         return (fp[j + 1] - fp[j]) / (x[j + 1] - x[j]) * (s_sum - x[j]) + fp[j]
 
     def __call__(self, mover: int, s_sum: float) -> tuple[float, float, float]:
         """(Pp [1/s], Pv [A s/m], Iv [A/m]) of ``mover`` (0 or 1) at s1 + s2 [m]."""
-        r = self._mass(mover, s_sum) / self._mn[mover]
+        r = self._mass(self._interval(s_sum), mover, s_sum) / self._mn[mover]
         return self._Pp / r, self._Pv, self._Iv * r
+
+    def both(self, s_sum: float) -> tuple[float, float, float, float]:
+        """(Pp1, Iv1, Pp2, Iv2) of both movers at s1 + s2 [m] (Pv is nominal)."""
+        j = self._interval(s_sum)
+        r1 = self._mass(j, 0, s_sum) / self._mn[0]
+        r2 = self._mass(j, 1, s_sum) / self._mn[1]
+        return self._Pp / r1, self._Iv * r1, self._Pp / r2, self._Iv * r2
 
 
 @lru_cache(maxsize=8)

@@ -28,6 +28,7 @@ that a Python callback sets once per step (zero-order hold, the controller hook)
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
@@ -100,6 +101,9 @@ class Model:
     """Global ODE2 indices of the drive coordinates (x of each mover)."""
     modal_indices: np.ndarray | None = None
     """Global ODE2 indices of the elastic coordinates (None for a rigid link)."""
+    mover_force_values: tuple = ()
+    """``exudyn.symbolic.Real`` values of the mover loads (force actuation), set by
+    :meth:`set_mover_forces`."""
     user_functions: list = field(default_factory=list)
     """Symbolic user functions of the model: their expression trees must live as long
     as the model."""
@@ -110,8 +114,10 @@ class Model:
 
     def set_mover_forces(self, F1: float, F2: float) -> None:
         """Set the mover forces along s1, s2 [N] (force actuation only)."""
-        self.mbs.SetLoadParameter(self.mover_loads[0], "load", -F1)
-        self.mbs.SetLoadParameter(self.mover_loads[1], "load", F2)
+        # the loads read these symbolic values in C++: a quarter of the cost of
+        # SetLoadParameter, which the controller calls twice per sample
+        self.mover_force_values[0].SetValue(-F1)
+        self.mover_force_values[1].SetValue(F2)
 
     def mover_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Current (s, v) of both movers [m, m/s]."""
@@ -133,6 +139,50 @@ class Model:
         if self.reduced is None:
             return np.zeros(np.shape(q_modal)[:-1])
         return np.asarray(q_modal) @ self.reduced.gauge_row
+
+
+#: ObjectFFRFreducedOrderInterface per reduced link (by id, with a weak reference that
+#: drops the entry with the link), load and frame node type: its reduced mass
+#: invariants over 4545 dofs are most of a model build (about 25 ms), and
+#: AddObjectFFRFreducedOrder only reads them
+_FFRF_INTERFACES: dict[int, tuple[weakref.ref, dict]] = {}
+
+
+def _ffrf_interface(red: ReducedLink, load_mass: float, load_position: float,
+                    node_kind: str) -> ObjectFFRFreducedOrderInterface:
+    entry = _FFRF_INTERFACES.get(id(red))
+    if entry is None or entry[0]() is not red:
+        key = id(red)
+        entry = (weakref.ref(red, lambda _, key=key: _FFRF_INTERFACES.pop(key, None)), {})
+        _FFRF_INTERFACES[key] = entry
+    cache = entry[1]
+    k = (load_mass, load_position, node_kind)
+    if k not in cache:
+        M_fe = red.mass_matrix
+        if load_mass > 0:
+            M_fe = red.mesh.with_point_masses([(load_position, load_mass)], base=M_fe)
+        cache[k] = ObjectFFRFreducedOrderInterface(red.fem_interface(M_fe),
+                                                   rigidBodyNodeType=node_kind)
+    return cache[k]
+
+
+def symbolic_value(mbs: exu.MainSystem, load) -> tuple:
+    """A ``LoadCoordinate`` user function that returns a value Python sets.
+
+    Returns
+    -------
+    value : exudyn.symbolic.Real
+        ``value.SetValue(x)`` sets the load [N].
+    user_function : exudyn.symbolic.UserFunction
+        For the load's ``loadUserFunction``; keep it alive as long as the model.
+    """
+    from exudyn.advancedUtilities import CreateSymbolicUserFunction
+
+    value = exu.symbolic.Real("load", 0.0)
+
+    def held(mbs, t, load):
+        return value
+    return value, CreateSymbolicUserFunction(mbs, held, "loadUserFunction", load)
 
 
 def section_centre(reduced: ReducedLink, name: str) -> int:
@@ -314,14 +364,9 @@ def build_model(params: ManipulatorParameters | None = None, *,
             beta = float(damping)
         if not beta >= 0.0:
             raise ValueError(f"damping = {damping!r} s must be >= 0")
-        M_fe = red.mass_matrix
-        if load_mass > 0:
-            M_fe = red.mesh.with_point_masses([(params.extra_load.position, load_mass)],
-                                              base=M_fe)
-        fem = red.fem_interface(M_fe)
         node_kind = "NodeType.RotationRxyz" if node_type == "planar" \
             else "NodeType.RotationEulerParameters"
-        cms = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=node_kind)
+        cms = _ffrf_interface(red, load_mass, float(params.extra_load.position), node_kind)
         ffrf = cms.AddObjectFFRFreducedOrder(mbs, positionRef=P1, rotationMatrixRef=rot,
                                              stiffnessProportionalDamping=beta,
                                              name="longLink")
@@ -406,15 +451,20 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 return True
             mbs.SetPreStepUserFunction(pre_step)
     else:
-        loads = []
+        loads, values = [], []
         for k, (n, sign) in enumerate(zip(mover_nodes, (-1.0, 1.0))):
             m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
             loads.append(mbs.AddLoad(eii.LoadCoordinate(markerNumber=m, load=0.0)))
+            value, uf = symbolic_value(mbs, loads[-1])
+            mbs.SetLoadParameter(loads[-1], "loadUserFunction", uf)
+            values.append(value)
+            model.user_functions.append(uf)
             if forces is not None:
                 mbs.AddLoad(eii.LoadCoordinate(
                     markerNumber=m, loadUserFunction=lambda mbs_, t, load, k=k, sign=sign:
                     sign * forces(t)[k]))
         model.mover_loads = tuple(loads)
+        model.mover_force_values = tuple(values)
         for k in lock:
             if k not in (1, 2):
                 raise ValueError(f"lock = {lock!r}: movers are numbered 1 and 2")
@@ -422,14 +472,17 @@ def build_model(params: ManipulatorParameters | None = None, *,
                             offset=(-s0[0], s0[1])[k - 1])
         if controller is not None:
             start = exu.ConfigurationType.StartOfStep
+            get_time = mbs.systemData.GetTime
+            set1, set2 = (v.SetValue for v in values)
 
             def pre_step(mbs_, t):
                 # t is the end of the step; the state the controller samples (and its
                 # clock) is the one at the start: a zero-order hold over the step
-                F = controller(model, mbs_.systemData.GetTime(start))
+                F = controller(model, get_time(start))
                 if F is None:  # the controller asks to stop the simulation
                     return False
-                model.set_mover_forces(*F)
+                set1(-F[0])  # as set_mover_forces, without its lookups per sample
+                set2(F[1])
                 return True
             mbs.SetPreStepUserFunction(pre_step)
 

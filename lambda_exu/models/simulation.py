@@ -22,10 +22,13 @@ DEFAULT_STEP = 1e-3
 #: generalized-alpha spectral radius at infinity (light numerical damping of the
 #: discretisation-dependent high modes)
 DEFAULT_SPECTRAL_RADIUS = 0.8
-#: Newton's relative tolerance: against 1e-8 it moves E of the closed loop by
-#: 0.04 um and halves the iterations per step; 1e-3 moves it by microns
-#: (benchmarks/bench_step.py)
-DEFAULT_NEWTON_TOLERANCE = 1e-4
+#: Newton's relative tolerance. 1e-4 would save 0.9 of 2.2 iterations per step (about
+#: 6 % of a closed-loop run) and moves E by 0.04 um without encoder quantisation, but
+#: with it any change beyond round-off flips encoder counts and moves E by 1-2 um
+#: (1.4 um on the line-0.5 reference with 1e-4, 2.2 um with 1e-6), more than the
+#: 1 um the reference solutions are kept to; 1e-8 keeps them to 1e-13 m
+#: (benchmarks/bench_step.py --ablation)
+DEFAULT_NEWTON_TOLERANCE = 1e-8
 #: linear solvers by name; dense LU is faster than sparse on the ~30 unknowns
 LINEAR_SOLVERS = {"dense": "EXUdense", "sparse": "EigenSparse"}
 DEFAULT_LINEAR_SOLVER = "dense"
