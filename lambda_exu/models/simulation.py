@@ -95,17 +95,14 @@ class SolverStatistics:
     jacobians : int
         Jacobian computations and factorisations.
     total_time : float
-        Solver wall time [s].
-    python_time : float
-        Of that, time in Python user functions (pre-step controller, Python
-        callbacks) [s].
+        Solver wall time [s] (Exudyn 1.13.6 fills only this one of its timers; the
+        Python share is measured by benchmarks/bench_step.py).
     """
 
     steps: int
     newton_iterations: int
     jacobians: int
     total_time: float
-    python_time: float
 
     @property
     def iterations_per_step(self) -> float:
@@ -115,17 +112,12 @@ class SolverStatistics:
     def jacobians_per_step(self) -> float:
         return self.jacobians / max(self.steps, 1)
 
-    @property
-    def python_share(self) -> float:
-        """Share of the solver time spent in Python [-]."""
-        return self.python_time / self.total_time if self.total_time > 0 else 0.0
-
     @classmethod
     def of(cls, solver) -> "SolverStatistics":
         """Read the statistics of an Exudyn ``MainSolverImplicitSecondOrder``."""
-        it, timer = solver.it, solver.timer
+        it = solver.it
         return cls(int(it.currentStepIndex), int(it.newtonStepsCount),
-                   int(it.newtonJacobiCount), float(timer.total), float(timer.python))
+                   int(it.newtonJacobiCount), float(solver.timer.total))
 
 
 @dataclass
