@@ -24,12 +24,12 @@ from lambda_exu.models.simulation import simulate
 T_END = 2.0
 
 
-def run(params, step, node_type="planar", repeat=3):
+def run(params, step, node_type="planar", repeat=3, **build_kw):
     s0, motion = example_mover_motion(params)
     best, res = np.inf, None
     for _ in range(repeat):
         t = time.perf_counter()
-        model = build_model(params, s0=s0, motion=motion, node_type=node_type)
+        model = build_model(params, s0=s0, motion=motion, node_type=node_type, **build_kw)
         t_build = time.perf_counter() - t
         t = time.perf_counter()
         res = simulate(model, T_END, step)
@@ -54,13 +54,22 @@ def main():
                   f"{rows[-1]['steps_per_s']:7.0f} steps/s  {rows[-1]['real_time_factor']:5.1f}x "
                   f"real time  E error {rows[-1]['E_error_max_m'] * 1e6:7.3f} um  "
                   f"(build {t_build:.2f} s)")
+    # issue 15: the joints on the 15-node rigid sections (the previous formulation)
+    wall, _, res = run(params, 1e-3, joint_markers="section")
+    wall_c, _, res_c = run(params, 1e-3)
+    section = {"wall_s": wall, "centre_wall_s": wall_c,
+               "E_difference_m": float(np.abs(res.E - res_c.E).max())}
+    print(f"planar h=1.0 ms, 15-node section markers: wall {wall:5.2f} s, "
+          f"{wall / wall_c:.2f}x the centre-node markers' {wall_c:.2f} s, E differs by "
+          f"{section['E_difference_m']:.2g} m")
     planar = {r["step_s"]: r["wall_s"] for r in rows if r["node_type"] == "planar"}
     d3 = {r["step_s"]: r["wall_s"] for r in rows if r["node_type"] == "3d"}
     ratio = {str(h): d3[h] / planar[h] for h in planar}
     print("3d / planar wall-time ratio:", {k: round(v, 2) for k, v in ratio.items()})
     out = Path(__file__).parent / "results" / "bench_model.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"rows": rows, "ratio_3d_over_planar": ratio}, indent=2))
+    out.write_text(json.dumps({"rows": rows, "ratio_3d_over_planar": ratio,
+                               "section_markers": section}, indent=2))
 
 
 if __name__ == "__main__":

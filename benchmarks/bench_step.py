@@ -212,15 +212,17 @@ def ablation(params, ff, repeat: int) -> list[dict]:
         for name, build_kw, solver_kw in ABLATION:
             fastest, res = float("inf"), None
             for _ in range(repeat):
-                t = time.process_time()
-                res = _manual_closed_loop(params, ff, quantise, STEP, build_kw, solver_kw)
-                fastest = min(fastest, time.process_time() - t)
+                timers = Timers()
+                with timers.active():
+                    res = _manual_closed_loop(params, ff, quantise, STEP, build_kw,
+                                              solver_kw)
+                fastest = min(fastest, timers.solve_cpu)
             previous = res if previous is None else previous
             E_ref = np.column_stack([np.interp(res.t, ref.t, ref.E[:, k]) for k in (0, 1)])
             E_prev = np.column_stack([np.interp(res.t, previous.t, previous.E[:, k])
                                       for k in (0, 1)])
-            rows.append({"name": name, "quantise": quantise, "cpu_s": fastest,
-                         "steps_per_s": res.solver.steps / res.solver.total_time,
+            rows.append({"name": name, "quantise": quantise, "integration_cpu_s": fastest,
+                         "steps_per_s": res.solver.steps / fastest,
                          "iterations_per_step": res.solver.iterations_per_step,
                          "jacobians_per_step": res.solver.jacobians_per_step,
                          "dE_previous_m": float(np.abs(res.E - E_prev).max()),
@@ -306,7 +308,7 @@ def _print(out: dict) -> None:
               f"{b['speedup_lqr']:.2f}x faster")
     for r in out.get("ablation", []):
         print(f"  [quantise {'on ' if r['quantise'] else 'off'}] {r['name']:62s} "
-              f"{r['cpu_s']:.3f} s {r['steps_per_s']:6.0f} steps/s "
+              f"integration {r['integration_cpu_s']:.3f} s {r['steps_per_s']:6.0f} steps/s "
               f"{r['iterations_per_step']:.2f} it/step  E vs previous "
               f"{r['dE_previous_m']:.2g} m, vs 0.1 ms ref {r['E_error_m']:.2g} m")
 
