@@ -149,12 +149,14 @@ class CascadePair:
     Attributes
     ----------
     off_grid_samples : int
-        Samples taken off the controller's grid t0 + k h: an integration step that
-        straddled a sample instant, after Exudyn halved a step where Newton failed.
-        Such a sample comes late and its velocity differences are wrong; with one
-        Jacobian per step (the default) the measured runs have none, with a Jacobian
-        kept across steps two thirds of the samples of ellipse-2 were half a step late
-        (benchmarks/bench_step.py), which is what moved E by tenths of a millimetre.
+        Samples taken off the controller's grid t0 + k h: after Exudyn halves a step
+        where Newton fails on the steep rail friction, its steps can stay shifted by
+        half a step, so the sample comes late and the velocity differences span the
+        wrong interval. Measured with one Jacobian per step (the default), case 1:
+        none on line-2 and on ellipse-2 without load, 32 of 3000 on line-0.5, and
+        half or more of the samples with the 0.4 kg load (1491 of 3000 on line-0.5,
+        3080 of 4500 on ellipse-2); with a Jacobian kept across steps 3055 of 4500
+        on ellipse-2 without load, which is what moved E by tenths of a millimetre.
     """
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
