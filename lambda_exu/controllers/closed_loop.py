@@ -142,8 +142,10 @@ class CascadePair:
     The per-sample path is scalar Python on plain floats: the references, the current
     feedforward and the gain schedule are tabulated here as flat lists (no containers
     per sample, which would also wake the garbage collector), the state is read once
-    per sample and nothing is interpolated with numpy. The ``curvature`` hook gets the
-    sample index, the curvature, the mover references and s1 + s2 and returns
+    per sample (``model.mover_state()``, the controller protocol of
+    :func:`~lambda_exu.models.assembly.build_model`) and nothing is interpolated with
+    numpy. The ``curvature`` hook gets the sample index, the curvature
+    (``model.current_curvature()``), the mover references and s1 + s2 and returns
     corrections of the references.
 
     Attributes
@@ -201,7 +203,6 @@ class CascadePair:
         self.last_sample = -1
         self.off_grid_samples = 0
         self.held = (0.0, 0.0)
-        self._state = None  # (GetODE2Coordinates, i1, i2) of the model, on first call
 
     @property
     def log_i(self) -> list[tuple[float, float]]:
@@ -221,18 +222,13 @@ class CascadePair:
         if x - sample > 1e-6:
             self.off_grid_samples += 1
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
-        if self._state is None:
-            self._state = (model.mbs.systemData.GetODE2Coordinates, *model.mover_indices)
-        coordinates, i1, i2 = self._state
-        q = coordinates()
-        # drive coordinates x1 = -s1, x2 = s2 (assembly)
-        s1, s2 = -float(q[i1]), float(q[i2])
+        s, _ = model.mover_state()
+        s1, s2 = float(s[0]), float(s[1])  # plain floats: numpy scalars are slower
         s_sum = s1 + s2
         r1, r2 = self._s1[j], self._s2[j]
         f1, f2 = self._i1[j], self._i2[j]
         if self.curvature is not None:
-            kappa = float(model.curvature(q[model.modal_indices]))
-            c1, c2 = self.curvature.update(j, kappa, (r1, r2), s_sum)
+            c1, c2 = self.curvature.update(j, model.current_curvature(), (r1, r2), s_sum)
             r1, r2 = r1 + c1, r2 + c2
             # the drives follow the corrections as position actuators: give them the
             # corrective acceleration as current feedforward too
