@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 from ..models.parameters import Drive
 
+__all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TAU"]
+
 #: time constant of the velocity-estimate low-pass [s] (160 Hz, well above the
 #: velocity loop, well below the 500 Hz Nyquist frequency of 1 ms sampling)
 VELOCITY_FILTER_TAU = 1e-3

@@ -45,6 +45,8 @@ from .friction import stribeck_scalar, symbolic_stribeck
 from .parameters import Friction, ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
+__all__ = ["Model", "build_model", "section_centre", "stiffness_damping", "symbolic_value"]
+
 MoverMotionFn = Callable[[float], "tuple[float, float]"]
 ForceCallback = Callable[["Model", float], "tuple[float, float]"]
 

@@ -11,6 +11,8 @@ import numpy as np
 
 from .assembly import Model
 
+__all__ = ["SystemEvaluator"]
+
 
 class SystemEvaluator:
     """Mass matrix and ODE2 right-hand side of a model at given states.

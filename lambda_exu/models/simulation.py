@@ -17,6 +17,10 @@ import numpy as np
 from ..storage import load_npz, save_npz_atomic, versions
 from .assembly import Model
 
+__all__ = ["DEFAULT_STEP", "DEFAULT_SPECTRAL_RADIUS", "DEFAULT_NEWTON_TOLERANCE",
+           "DEFAULT_LINEAR_SOLVER", "LINEAR_SOLVERS", "SimulationResult",
+           "SolverStatistics", "collect", "run_meta", "simulate", "solver_settings"]
+
 #: default step size [s]; chosen from benchmarks/bench_model.py (README, performance)
 DEFAULT_STEP = 1e-3
 #: generalized-alpha spectral radius at infinity (light numerical damping of the
