@@ -115,7 +115,13 @@ class Model:
         return 0 if self.reduced is None else self.reduced.n_modes
 
     def set_mover_forces(self, F1: float, F2: float) -> None:
-        """Set the mover forces along s1, s2 [N] (force actuation only)."""
+        """Set the mover forces (force actuation only).
+
+        Parameters
+        ----------
+        F1, F2 : float
+            Forces along s1 and s2 [N].
+        """
         # the loads read these symbolic values in C++: a quarter of the cost of
         # SetLoadParameter, which the controller calls twice per sample
         self.mover_force_values[0].SetValue(-F1)
@@ -137,7 +143,13 @@ class Model:
         return float(q @ self.reduced.gauge_row)
 
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
-        """Gauge curvature [1/m] from modal coordinates (..., n_modes)."""
+        """Gauge curvature [1/m] from modal coordinates.
+
+        Parameters
+        ----------
+        q_modal : ndarray, shape (..., n_modes)
+            Elastic coordinates.
+        """
         if self.reduced is None:
             return np.zeros(np.shape(q_modal)[:-1])
         return np.asarray(q_modal) @ self.reduced.gauge_row
