@@ -135,6 +135,13 @@ class Run:
             plot_run(self, out)
         return out
 
+    def animate(self, path: str | os.PathLike, **kw) -> Path:
+        """Animate this run to a GIF or MP4; keywords of
+        :func:`lambda_exu.visual.mechanism.animate_run` (fps, speed, magnification ...)."""
+        from ..visual.mechanism import animate_run
+
+        return animate_run(self, path, **kw)
+
 
 class CascadePair:
     """Both drive controllers with their references, as a model controller callback."""

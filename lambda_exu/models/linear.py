@@ -167,3 +167,26 @@ def frequencies_over_stroke(params: ManipulatorParameters, sums: np.ndarray,
     (movers placed symmetrically, s1 = s2; the shape depends on the sum only)."""
     return np.array([locked_frequencies(params, s / 2, s / 2, n=n, **build_kw)
                      for s in np.asarray(sums, dtype=float)])
+
+
+def free_frequencies_over_stroke(params: ManipulatorParameters, sums: np.ndarray,
+                                 n: int = 3, **build_kw) -> np.ndarray:
+    """Lowest ``n`` elastic frequencies [Hz] with both movers free, shape
+    (len(sums), n), over s1 + s2 [m] (s1 = s2; the shape depends on the sum only).
+
+    Free movers add the mechanism's two rigid-body modes (0 Hz, motion along the
+    rails); they are dropped.
+
+    Raises
+    ------
+    RuntimeError
+        If the two lowest frequencies are not rigid-body modes (below 0.01 Hz).
+    """
+    out = []
+    for s in np.asarray(sums, dtype=float):
+        f = linearize(params, s / 2, s / 2, movers="free", **build_kw).frequencies(n + 2)
+        if np.any(f[:2] > 0.01):
+            raise RuntimeError(f"free movers at s1 + s2 = {s:.4g} m: the two lowest "
+                               f"frequencies {f[:2]} Hz are not rigid-body modes")
+        out.append(f[2:])
+    return np.array(out)
