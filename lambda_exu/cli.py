@@ -19,7 +19,7 @@ def _params(args) -> ManipulatorParameters:
 def _cmd_demo(args) -> int:
     from .experiments.demo import run_demo
 
-    summary = run_demo(args.out, _params(args))
+    summary = run_demo(args.out, _params(args), progress=not args.json)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -35,7 +35,8 @@ def _cmd_modes(args) -> int:
     import numpy as np
 
     from .models import kinematics
-    from .models.linear import feasible_sum_range, frequencies_over_stroke, linearize
+    from .models.linear import (feasible_sum_range, free_frequencies_over_stroke,
+                                frequencies_over_stroke, linearize)
 
     params = _params(args)
     kinematics.forward(params, args.s1, args.s2)  # clear error for bad poses
@@ -52,7 +53,9 @@ def _cmd_modes(args) -> int:
         lo, hi = feasible_sum_range(params)
         sums = np.linspace(lo, hi, args.points)
         freqs = frequencies_over_stroke(params, sums, n=3)
-        plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot)
+        free = free_frequencies_over_stroke(params, sums, n=3)
+        plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot,
+                                     free=free)
         out["plot"] = args.plot
     if args.json:
         print(json.dumps(out))
@@ -196,6 +199,54 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_animate(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .visual.mechanism import RunRecord, animate_run, snapshot
+
+    magnification = "auto" if args.magnification is None else args.magnification
+    if args.run:
+        if args.case is not None or args.trajectory is not None:
+            raise ValueError("give either --run DIR or --case/--trajectory, not both")
+        record = RunRecord.load(args.run)
+        default = Path(args.run) / "animation.gif"
+    else:
+        from .controllers.closed_loop import simulate
+
+        if args.case is None or args.trajectory is None:
+            raise ValueError("give --run DIR (a folder written by simulate --out) or "
+                             "both --case N and --trajectory T")
+        t0 = time.perf_counter()
+        print(f"simulating case {args.case} on {args.trajectory}, load {args.load:g} kg "
+              "...", flush=True)
+        run = simulate(args.case, args.trajectory, load=args.load, params=_params(args))
+        print(f"  done in {time.perf_counter() - t0:.1f} s")
+        record = RunRecord.from_run(run)
+        load = f"-load{args.load:g}" if args.load else ""
+        default = Path("results") / f"animation_case{args.case}_{args.trajectory}{load}.gif"
+    if args.snapshot is not None:
+        out = Path(args.out or default.with_name(default.stem + f"_t{args.snapshot:g}.png"))
+        snapshot(record, args.snapshot, out, magnification=magnification,
+                 error_panel=True)
+        print(f"snapshot at t = {args.snapshot:g} s: {out}")
+        return 0
+    out = Path(args.out or default)
+    animate_run(record, out, fps=args.fps, speed=args.speed, magnification=magnification,
+                progress=True)
+    return 0
+
+
+def _cmd_workspace(args) -> int:
+    from .visual.workspace import parse_path, plot_workspace
+
+    params = _params(args)
+    user = {"user path": parse_path(args.path)} if args.path else None
+    out = plot_workspace(params, args.plot, user, progress=True)
+    print(f"workspace figure: {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__)
     p.add_argument("--params", help="JSON file with parameter overrides")
@@ -284,6 +335,30 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="results/paper")
     rp.add_argument("--quick", action="store_true", help="one seed instead of three")
     rp.set_defaults(func=_cmd_reproduce)
+
+    an = sub.add_parser("animate", help="animate a closed-loop run (GIF, or MP4 with "
+                        "ffmpeg): linkage, bent link, E trace, error")
+    an.add_argument("--run", help="run folder written by simulate --out (run.npz)")
+    an.add_argument("--case", type=int, choices=[1, 2, 3, 4],
+                    help="simulate this Table 1 case instead of reading --run")
+    an.add_argument("--trajectory", help="line-0.5, line-2 or ellipse-2 (with --case)")
+    an.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
+    an.add_argument("--out", help="output .gif / .mp4 (default: animation.gif in the run "
+                    "folder, or under results/)")
+    an.add_argument("--fps", type=float, default=25.0, help="frames per second")
+    an.add_argument("--speed", type=float, default=1.0,
+                    help="simulated seconds per second of animation (0.25: slow motion)")
+    an.add_argument("--magnification", type=float, default=None,
+                    help="factor on the link's bending (default: automatic, shown)")
+    an.add_argument("--snapshot", type=float, default=None, metavar="T",
+                    help="write a still PNG at time T [s] instead of an animation")
+    an.set_defaults(func=_cmd_animate)
+
+    ws = sub.add_parser("workspace", help="workspace figure: reachable region coloured by "
+                        "the free-mover f1, stroke, toggle, trajectories")
+    ws.add_argument("--plot", default="results/workspace.png", help="output PNG")
+    ws.add_argument("--path", help="extra E path to draw, 'x,y;x,y;...' [m]")
+    ws.set_defaults(func=_cmd_workspace)
     return p
 
 

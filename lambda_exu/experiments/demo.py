@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
-
 
 from ..inversion.trajectories import rest_to_rest
 from ..models import kinematics
@@ -25,35 +25,63 @@ def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,
     return s0, motion
 
 
-def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | None = None
-             ) -> dict:
+def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | None = None,
+             progress: bool = True) -> dict:
     """The headline experiment: line-0.5 with elastic (case 1) and rigid (case 4)
     feedforward, closed loop with drive control.
 
     Writes ``demo_case1/`` and ``demo_case4/`` (npz, json, PNGs), ``demo_paths.png``
-    and ``demo_table.csv`` / ``demo.json`` under ``out_dir`` and returns the summary.
+    (the headline figure: paths with the deviation magnified next to |E - E_d| over
+    time) and ``demo_table.csv`` / ``demo.json`` under ``out_dir`` and returns the
+    summary.
+
+    Parameters
+    ----------
+    progress : bool
+        Print each step and its wall time on stdout.
     """
     from ..controllers.closed_loop import simulate
+    from ..inversion.trajectories import get_trajectory
     from .cache import feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
+    def step(what, fn):
+        if progress:
+            print(f"{what} ...", end=" ", flush=True)
+        t0 = time.perf_counter()
+        value = fn()
+        if progress:
+            print(f"{time.perf_counter() - t0:.1f} s", flush=True)
+        return value
+
     params = ManipulatorParameters() if params is None else params
     out = Path(out_dir)
+    name = "line-0.5"
     runs = {}
     for case, model in ((1, "elastic"), (4, "rigid")):
-        ff = feedforward(params, "line-0.5", model)
-        runs[case] = simulate(case, "line-0.5", params=params, feedforward=ff)
-        runs[case].save(out / f"demo_case{case}")
-    plots.plot_paths({"case 1 (elastic feedforward)": runs[1],
-                      "case 4 (rigid feedforward)": runs[4]}, "line-0.5",
-                     out / "demo_paths.png")
+        how = "stable inversion of the flexible model" if model == "elastic" \
+            else "algebraic rigid inversion"
+        ff = step(f"{model} feedforward of {name} ({how}; cached on disk)",
+                  lambda: feedforward(params, name, model))
+        runs[case] = step(f"case {case}: closed loop with drive control, {model} "
+                          "feedforward", lambda: simulate(case, name, params=params,
+                                                          feedforward=ff))
+        step(f"  saving {out / f'demo_case{case}'}",
+             lambda: runs[case].save(out / f"demo_case{case}"))
+    e1, e4 = (runs[c].metrics["e_max"] for c in (1, 4))
+    title = (f"{name}: elastic feedforward (case 1) keeps E within {e1 * 1e3:.3g} mm of "
+             f"the path, rigid feedforward (case 4) within {e4 * 1e3:.3g} mm "
+             f"({e4 / e1:.0f}x larger)")
+    step(f"headline figure {out / 'demo_paths.png'}", lambda: plots.plot_headline(
+        {"case 1: elastic feedforward": runs[1], "case 4: rigid feedforward": runs[4]},
+        title, out / "demo_paths.png", window=get_trajectory(name).window))
     rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics["e_rms"] * 1e3,
              "e_max_mm": r.metrics["e_max"] * 1e3,
              "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,
              "mover2_e_rms_um": r.metrics["mover_e_rms"][1] * 1e6}
             for c, r in runs.items()]
     write_csv_atomic(out / "demo_table.csv", rows)
-    summary = {"trajectory": "line-0.5", "rows": rows,
+    summary = {"trajectory": name, "rows": rows,
                "files": ["demo_paths.png", "demo_table.csv", "demo_case1/run.npz",
                          "demo_case4/run.npz"]}
     write_text_atomic(out / "demo.json", json.dumps(summary, indent=2))

@@ -9,6 +9,8 @@ with every seed; curvature control sees seeded gauge noise and is simulated per 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -129,22 +131,95 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
                       "kappa_max": rs[0].metrics["kappa_max"]})
     write_csv_atomic(out / "fig11_curvature_control.csv", fig11)
 
-    figs = [plotting.plot_paths({f"case {c}": runs[c, n] for c in (1, 4)}, n,
-                                out / f"fig3_{n}.png") for n in ("line-0.5", "ellipse-2")]
-    figs.append(plotting.plot_bars(table1, "case", out / "fig4_errors.png",
-                                   "Fig. 4: E tracking errors (camera)"))
-    figs.append(plotting.plot_bars(fig5, "case", out / "fig5_replayed_movers.png",
-                                   "Fig. 5: closed-loop mover motion replayed"))
-    figs.append(plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png"))
-    figs.append(plotting.plot_schedule(design_mode(params), toggle_sum(params),
-                                       out / "fig8_Q11_Q21.png"))
     loaded = {cc: cc_runs["line-0.5", 0.4, cc][0] for cc in ("off", "p", "lqr")}
-    figs.append(plotting.plot_paths(loaded, "line-0.5 + 0.4 kg", out / "fig9_load_path.png"))
-    figs.append(plotting.plot_curvature_runs(loaded, out / "fig10_load_curvature.png"))
-    figs.append(plotting.plot_curvature_bars(fig11, out / "fig11_curvature_control.png"))
-    report = write_report(out, table1, fig5, fig6, fig11, seeds, params, match)
+    figures = write_figures(out, params, runs, table1, fig5, fig6, fig11, loaded,
+                            len(seeds))
+    figs = list(figures.values())
+    report = write_report(out, table1, fig5, fig6, fig11, seeds, params, match,
+                          figures=figures)
     return {"figures": [str(f) for f in figs], "report": str(report),
             "tables": sorted(str(p) for p in out.glob("*.csv"))}
+
+
+#: what every figure of the report shows, keyed as in :func:`write_figures`
+FIGURE_CAPTIONS = {
+    "fig3_line-0.5": "Fig. 3: E path on line-0.5, elastic (case 1) vs rigid (case 4) "
+                     "feedforward; the deviation from the desired path is magnified by "
+                     "the factor in the title.",
+    "fig3_ellipse-2": "Fig. 3: the same on ellipse-2.",
+    "fig4_errors": "Fig. 4: camera-measured e_rms and e_max of the Table 1 cases.",
+    "fig5_replayed_movers": "Fig. 5: E error when the closed-loop mover motion is "
+                            "replayed on the model (what the mover accuracy alone gives).",
+    "fig6_mover_errors": "Fig. 6: mover tracking errors of cases 1-3.",
+    "fig8_Q11_Q21": "Fig. 8: the curvature controller's input directions Q11, Q21 "
+                    "over s1 + s2; Q21 changes sign next to the toggle.",
+    "fig9_load_path": "Fig. 9: line-0.5 with the 0.4 kg load unknown to feedforward and "
+                      "controllers, without and with curvature control.",
+    "fig10_load_curvature": "Fig. 10: curvature, E_y error and mover corrections of "
+                            "the loaded line-0.5.",
+    "fig11_curvature_control": "Fig. 11: e_rms and e_max without and with curvature "
+                               "control.",
+}
+
+
+def write_figures(out: Path, params: ManipulatorParameters, runs: dict, table1, fig5,
+                  fig6, fig11, loaded: dict, n_seeds: int,
+                  animation: bool = True) -> dict[str, Path]:
+    """All reproduction figures (PNG) and the animation of the loaded line (GIF).
+
+    Parameters
+    ----------
+    runs : dict
+        (case, trajectory) -> Run of the Table 1 cases.
+    loaded : dict
+        "off", "p", "lqr" -> Run of line-0.5 with the 0.4 kg load.
+    n_seeds : int
+        Camera seeds behind the bars (says what the error bars are).
+
+    Returns
+    -------
+    dict
+        Key (file stem, as in :data:`FIGURE_CAPTIONS`) -> path.
+    """
+    bars = plotting.error_bar_caption(n_seeds)
+    fig = {}
+    for n in ("line-0.5", "ellipse-2"):
+        fig[f"fig3_{n}"] = plotting.plot_paths(
+            {"case 1: elastic feedforward": runs[1, n],
+             "case 4: rigid feedforward": runs[4, n]},
+            f"Fig. 3: {n}, elastic (case 1) vs rigid (case 4) feedforward",
+            out / f"fig3_{n}.png")
+    labels = {c: f"case {c}" for c in CASES}
+    fig["fig4_errors"] = plotting.plot_bars(
+        table1, "case", out / "fig4_errors.png",
+        "Fig. 4: E tracking errors of the Table 1 cases (camera-measured)", bars, labels)
+    fig["fig5_replayed_movers"] = plotting.plot_bars(
+        fig5, "case", out / "fig5_replayed_movers.png",
+        "Fig. 5: E errors with the closed-loop mover motion replayed on the model",
+        "Ideal E, deterministic replay: one value per bar, no error bars.", labels)
+    fig["fig6_mover_errors"] = plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png")
+    fig["fig8_Q11_Q21"] = plotting.plot_schedule(design_mode(params), toggle_sum(params),
+                                                 out / "fig8_Q11_Q21.png")
+    named = {plotting.CURVATURE_LABELS[k]: r for k, r in loaded.items()}
+    fig["fig9_load_path"] = plotting.plot_paths(
+        named, "Fig. 9: line-0.5 + 0.4 kg load, without and with curvature control",
+        out / "fig9_load_path.png")
+    fig["fig10_load_curvature"] = plotting.plot_curvature_runs(
+        loaded, out / "fig10_load_curvature.png")
+    fig["fig11_curvature_control"] = plotting.plot_curvature_bars(
+        fig11, out / "fig11_curvature_control.png", bars)
+    if animation:
+        from ..visual.mechanism import animate_run
+
+        # 20 frames/s over the motion and the first second after it: a few seconds
+        # and about 200 kB
+        traj = get_trajectory("line-0.5")
+        for cc in ("off", "lqr"):
+            fig[f"animation_load_{cc}"] = animate_run(
+                loaded[cc], out / f"animation_load_{cc}.gif", fps=20,
+                t_range=(traj.window[0] - 0.2, min(traj.window[1] + 1.0,
+                                                   float(loaded[cc].t[-1]))))
+    return fig
 
 
 def _settling(row) -> str:
@@ -159,13 +234,65 @@ def _get(rows, **kw):
     raise KeyError(kw)
 
 
+@dataclass(frozen=True)
+class ReportSection:
+    """An extra section of REPORT.md (e.g. model error, end-effector feedback).
+
+    Attributes
+    ----------
+    title : str
+        Heading (without the ``##``).
+    lines : tuple of str
+        Markdown lines of the body.
+    figures : tuple of (path, caption)
+        Images embedded after the body, paths relative to the report or absolute
+        inside its folder.
+    """
+
+    title: str
+    lines: tuple[str, ...] = ()
+    figures: tuple[tuple[str | os.PathLike, str], ...] = ()
+
+    def markdown(self, out: Path) -> list[str]:
+        body = ["", f"## {self.title}", "", *self.lines]
+        for path, caption in self.figures:
+            body += figure_markdown(out, path, caption)
+        return body
+
+
+def figure_markdown(out: Path, path: str | os.PathLike, caption: str) -> list[str]:
+    """An embedded image (relative link from the report in ``out``) with its caption."""
+    rel = Path(os.path.relpath(Path(out) / path, out))  # an absolute path stays itself
+    return ["", f"![{caption}]({rel.as_posix()})", "", f"*{caption}*"]
+
+
 def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
-                 lqr_match=None) -> Path:
-    """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers."""
+                 lqr_match=None, figures: dict[str, Path] | None = None,
+                 extra_sections: Sequence[ReportSection] = ()) -> Path:
+    """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers, the figures
+    embedded (relative links) next to their tables.
+
+    Parameters
+    ----------
+    figures : dict, optional
+        Key -> path as returned by :func:`write_figures`; the keys of
+        :data:`FIGURE_CAPTIONS` are embedded, ``animation_load_*`` linked.
+    extra_sections : sequence of ReportSection
+        Further sections, placed after the claims and before the differences.
+    """
     mm = 1e3
+    figures = figures or {}
+
+    def embed(*keys) -> list[str]:
+        out_lines = []
+        for k in keys:
+            if k in figures:
+                out_lines += figure_markdown(out, figures[k], FIGURE_CAPTIONS[k])
+        return out_lines
     lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
              "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
-             "video tracking) unless marked 'ideal'. All numbers in mm.", "",
+             "video tracking) unless marked 'ideal'; +- is the standard deviation over the "
+             "seeds. All numbers in mm.", "",
              "## Table 1 cases (Fig. 4)", "",
              "| trajectory | case | e_rms | e_max | ideal e_rms | ideal e_max |",
              "|---|---|---|---|---|---|"]
@@ -173,6 +300,8 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
         lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f} +- "
                      f"{r['e_rms_std'] * mm:.3f} | {r['e_max'] * mm:.3f} | "
                      f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
+    lines += embed("fig3_line-0.5", "fig3_ellipse-2", "fig4_errors",
+                   "fig5_replayed_movers", "fig6_mover_errors")
     claims = []
 
     def claim(text, ok, numbers):
@@ -235,7 +364,24 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                   f"aggressiveness {lqr_match.aggressiveness:.3f}, R = {lqr_match.R:.4g}, "
                   f"{lqr_match.runs} runs; the ellipse uses aggressiveness "
                   f"{AGGRESSIVE_LQR:g}."]
-    lines += ["", "## Claims of sections 3.2 and 4.2", ""] + claims + [
+    curvature_figs = embed("fig8_Q11_Q21", "fig9_load_path", "fig10_load_curvature",
+                           "fig11_curvature_control")
+    anims = [(k, figures[k]) for k in ("animation_load_off", "animation_load_lqr")
+             if k in figures]
+    if curvature_figs or anims:
+        lines += ["", "## Curvature control with the unknown load (Figs. 8-11)"]
+        lines += curvature_figs
+        if anims:
+            names = {"animation_load_off": "without curvature control",
+                     "animation_load_lqr": "with the LQR curvature controller"}
+            links = ", ".join(f"[{names[k]}]({Path(os.path.relpath(p, out)).as_posix()})"
+                              for k, p in anims)
+            lines += ["", f"Animations of the loaded line-0.5 (mechanism with the long "
+                      f"link's bending magnified, E trace, |E - E_d|): {links}."]
+    lines += ["", "## Claims of sections 3.2 and 4.2", ""] + claims
+    for section in extra_sections:
+        lines += section.markdown(out)
+    lines += [
         "", "## Where and why the simulation differs", "",
         "- The simulation has no modelling error between feedforward and plant, so the "
         "elastic cases are limited by the drives and the camera, not by model "
