@@ -181,6 +181,7 @@ def _path_panel(ax, runs: dict, magnification: float | str = "auto") -> float:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
     ax.grid(True, alpha=0.3)
     return m
 

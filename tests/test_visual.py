@@ -74,10 +74,13 @@ def test_rendered_raster_has_E_where_the_data_puts_it(record):
     red = np.array(matplotlib.colors.to_rgb("tab:red")) * 255
     for rgb, k in zip(frames, idx):
         px, py = drawing.ax.transData.transform(record.E[k])
-        row, col = int(round(rgb.shape[0] - py)), int(round(px))
-        # the E marker is 7 pt wide: its centre pixel has the marker colour (GIF-free
-        # raster, so within antialiasing of a few counts)
-        assert np.abs(rgb[row, col].astype(float) - red).max() < 12, (k, rgb[row, col])
+        row, col = rgb.shape[0] - py, px
+        # the E marker (7 pt = 7.8 px at 80 dpi) is on top: a ring of radius 2 px
+        # around the data position has the marker colour in every direction (the
+        # link and the trace reach E from one side each); antialiasing: 40 counts
+        for ang in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+            i, j = int(round(row + 2 * np.sin(ang))), int(round(col + 2 * np.cos(ang)))
+            assert np.abs(rgb[i, j].astype(float) - red).max() < 40, (k, ang, rgb[i, j])
     plt.close(fig)
 
 

@@ -25,6 +25,23 @@ def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,
     return s0, motion
 
 
+def headline_figure(elastic, rigid, path: str | Path | None, **kw):
+    """The demo's figure: E paths (deviation magnified) and |E - E_d| over time of an
+    elastic-feedforward (case 1) and a rigid-feedforward (case 4) run of the same
+    trajectory; the title states their e_max and ratio. Keywords go to
+    :func:`lambda_exu.plotting.plot_headline`."""
+    from ..inversion.trajectories import get_trajectory
+
+    name = elastic.meta["trajectory"]
+    e1, e4 = elastic.metrics["e_max"], rigid.metrics["e_max"]
+    title = (f"{name} in closed loop: elastic feedforward (case 1) vs rigid feedforward "
+             f"(case 4)\ne_max during the motion and 0.5 s after: {e1 * 1e3:.3g} mm vs "
+             f"{e4 * 1e3:.3g} mm ({e4 / e1:.0f}x larger with the rigid model)")
+    return plots.plot_headline({"case 1: elastic feedforward": elastic,
+                                "case 4: rigid feedforward": rigid}, title, path,
+                               window=get_trajectory(name).window, **kw)
+
+
 def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | None = None,
              progress: bool = True) -> dict:
     """The headline experiment: line-0.5 with elastic (case 1) and rigid (case 4)
@@ -41,7 +58,6 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
         Print each step and its wall time on stdout.
     """
     from ..controllers.closed_loop import simulate
-    from ..inversion.trajectories import get_trajectory
     from .cache import feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
@@ -68,13 +84,8 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
                                                           feedforward=ff))
         step(f"  saving {out / f'demo_case{case}'}",
              lambda: runs[case].save(out / f"demo_case{case}"))
-    e1, e4 = (runs[c].metrics["e_max"] for c in (1, 4))
-    title = (f"{name}: elastic feedforward (case 1) keeps E within {e1 * 1e3:.3g} mm of "
-             f"the path, rigid feedforward (case 4) within {e4 * 1e3:.3g} mm "
-             f"({e4 / e1:.0f}x larger)")
-    step(f"headline figure {out / 'demo_paths.png'}", lambda: plots.plot_headline(
-        {"case 1: elastic feedforward": runs[1], "case 4: rigid feedforward": runs[4]},
-        title, out / "demo_paths.png", window=get_trajectory(name).window))
+    step(f"headline figure {out / 'demo_paths.png'}",
+         lambda: headline_figure(runs[1], runs[4], out / "demo_paths.png"))
     rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics["e_rms"] * 1e3,
              "e_max_mm": r.metrics["e_max"] * 1e3,
              "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,

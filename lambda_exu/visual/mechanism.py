@@ -36,7 +36,7 @@ __all__ = ["AnimationError", "RunRecord", "MechanismDrawing", "auto_magnificatio
 #: frames per second of animations (smooth enough for a 0.5 s motion, small files)
 DEFAULT_FPS = 25
 #: the automatic magnification draws the largest bending deviation this large [m]
-_AUTO_DEFLECTION = 0.04
+_AUTO_DEFLECTION = 0.05
 _MOVER_SIZE = (0.08, 0.035)  # drawn mover block, width x height [m]
 
 
@@ -142,8 +142,8 @@ def _record(run) -> RunRecord:
 
 
 def auto_magnification(frames: MechanismFrames, joint_position: float) -> float:
-    """Factor (1, 2, 5 x 10^k, at least 1) that draws the largest deviation of the axis
-    from its chord P1-J-E about 4 cm large."""
+    """Factor (1, 2, 5 x 10^k, at least 1, nearest on a log scale) that draws the
+    largest deviation of the axis from its chord P1-J-E over the run about 5 cm."""
     dev = np.abs(magnified_axis(frames, joint_position, 2.0) - frames.axis).max()
     if not dev > 0:
         return 1.0
@@ -151,8 +151,8 @@ def auto_magnification(frames: MechanismFrames, joint_position: float) -> float:
     if raw <= 1.0:
         return 1.0
     k = np.floor(np.log10(raw))
-    mant = raw / 10**k
-    return float(max(m for m in (1.0, 2.0, 5.0) if m <= mant) * 10**k)
+    cands = np.array([1.0, 2.0, 5.0, 10.0]) * 10**k
+    return float(cands[np.argmin(np.abs(np.log(cands / raw)))])
 
 
 def frame_times(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = 1.0,
@@ -364,7 +364,8 @@ def _render_frames(fig, drawing: MechanismDrawing, idx: np.ndarray):
     background = canvas.copy_from_bbox(fig.bbox)
     for k in idx:
         canvas.restore_region(background)
-        for a in drawing.update(int(k)):
+        # in zorder, as a full draw would stack them
+        for a in sorted(drawing.update(int(k)), key=lambda a: a.get_zorder()):
             a.axes.draw_artist(a)
         yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
