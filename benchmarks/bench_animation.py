@@ -35,7 +35,7 @@ def _best(fn, n=3) -> float:
 def main():
     run = simulate(4, "ellipse-2")
     rec = mech.RunRecord.from_run(run)
-    idx = mech.frame_times(rec.t, mech.DEFAULT_FPS)
+    idx = mech.frame_indices(rec.t, mech.DEFAULT_FPS)
     tmp = Path(tempfile.mkdtemp(prefix="bench-animation-"))
     mech.animate_run(rec, tmp / "warm.gif")  # imports, fonts, the reduced link's axis
 
@@ -62,11 +62,13 @@ def main():
            "naive_funcanimation_s": _best(naive, n=1)}
     res["gif_bytes"] = (tmp / "a.gif").stat().st_size
     print(f"{res['run_s']:.1f} s run, {res['frames']} frames at {mech.DEFAULT_FPS} fps:")
-    print(f"  GIF {res['gif_s']:.2f} s ({res['gif_s'] / res['frames'] * 1e3:.1f} ms/frame,"
-          f" {res['gif_bytes'] / 1e3:.0f} kB), of which rendering {res['raster_only_s']:.2f} s")
+    per_frame = res["gif_s"] / res["frames"] * 1e3
+    print(f"  GIF {res['gif_s']:.2f} s ({per_frame:.1f} ms/frame, "
+          f"{res['gif_bytes'] / 1e3:.0f} kB); rendering alone {res['raster_only_s']:.2f} s")
     print(f"  snapshot PNG {res['snapshot_s']:.2f} s")
-    print(f"  FuncAnimation.save (full redraw per frame) {res['naive_funcanimation_s']:.1f} s"
-          f" = {res['naive_funcanimation_s'] / res['gif_s']:.1f}x the blitted GIF")
+    naive = res["naive_funcanimation_s"]
+    print(f"  FuncAnimation.save (full redraw per frame) {naive:.1f} s = "
+          f"{naive / res['gif_s']:.1f}x the blitted GIF")
     out = Path(__file__).parent / "results" / "bench_animation.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(res, indent=2))

@@ -47,7 +47,7 @@ def test_deformed_axis_reproduces_the_recorded_joints(params, run):
 
 def test_frame_shows_the_run_at_its_time(record, run):
     fig, drawing = mech._figure(record, "auto", True, (8.6, 5.0))
-    idx = mech.frame_times(record.t, fps=25)
+    idx = mech.frame_indices(record.t, fps=25)
     assert np.allclose(np.diff(record.t[idx]), 0.04, atol=1e-3)  # 25 frames/s, 1 ms grid
     for k in idx[[5, len(idx) // 2, -1]]:
         drawing.update(int(k))
@@ -69,7 +69,7 @@ def test_frame_shows_the_run_at_its_time(record, run):
 def test_rendered_raster_has_E_where_the_data_puts_it(record):
     fig, drawing = mech._figure(record, "auto", False, (8.6, 5.0))
     fig.set_dpi(80)
-    idx = mech.frame_times(record.t, fps=25, t_range=(1.1, T_END))
+    idx = mech.frame_indices(record.t, fps=25, t_range=(1.1, T_END))
     frames = list(mech._render_frames(fig, drawing, idx))
     red = np.array(matplotlib.colors.to_rgb("tab:red")) * 255
     for rgb, k in zip(frames, idx):
@@ -119,7 +119,7 @@ def test_gif_from_run_folder_and_run_animate(tmp_path, run):
     assert main(["animate", "--run", str(tmp_path / "run"), "--out", str(gif),
                  "--fps", "10"]) == 0
     with Image.open(gif) as im:
-        assert im.n_frames == mech.frame_times(run.t, fps=10).size
+        assert im.n_frames == mech.frame_indices(run.t, fps=10).size
     out = run.animate(tmp_path / "short.gif", t_range=(1.0, 1.2), fps=25)
     with Image.open(out) as im:
         assert im.n_frames == 6  # 1.00, 1.04, ... 1.20 s

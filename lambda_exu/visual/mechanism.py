@@ -31,7 +31,7 @@ from .geometry import (MechanismFrames, magnified_axis, mechanism_frames,  # noq
                        stroke_limits, toggle_height)
 
 __all__ = ["AnimationError", "RunRecord", "MechanismDrawing", "auto_magnification",
-           "frame_times", "snapshot", "animate_run", "DEFAULT_FPS"]
+           "frame_indices", "snapshot", "animate_run", "DEFAULT_FPS"]
 
 #: frames per second of animations (smooth enough for a 0.5 s motion, small files)
 DEFAULT_FPS = 25
@@ -62,6 +62,8 @@ class RunRecord:
         Desired E [m].
     label : str
         What the run is (case, trajectory, load), for titles.
+    meta : dict
+        The run's meta record (settings, parameters, versions).
     """
 
     params: ManipulatorParameters
@@ -81,6 +83,15 @@ class RunRecord:
         return np.linalg.norm(self.E - self.E_desired, axis=1)
 
     @staticmethod
+    def _params(meta: dict) -> ManipulatorParameters:
+        # the drawing shows the simulated system: the plant where a run records one
+        # apart from the model its controllers were designed on
+        for key in ("plant", "params"):
+            if key in meta:
+                return ManipulatorParameters.from_dict(meta[key])
+        return ManipulatorParameters()
+
+    @staticmethod
     def _label(meta: dict) -> str:
         if "case" not in meta:
             return ""
@@ -93,22 +104,18 @@ class RunRecord:
 
     @classmethod
     def from_run(cls, run) -> "RunRecord":
-        """From a closed-loop ``Run`` (its ``meta`` holds the parameters)."""
-        params = ManipulatorParameters.from_dict(run.meta["params"]) \
-            if "params" in run.meta else ManipulatorParameters()
+        """From a closed-loop ``Run`` (its ``meta`` holds the parameters; the plant's
+        where it records one)."""
         r = run.result
-        return cls(params, r.t, r.s, r.E, r.q_modal, run.E_desired, cls._label(run.meta),
-                   dict(run.meta))
+        return cls(cls._params(run.meta), r.t, r.s, r.E, r.q_modal, run.E_desired,
+                   cls._label(run.meta), dict(run.meta))
 
     @classmethod
     def from_result(cls, result, params: ManipulatorParameters | None = None,
                     E_desired: np.ndarray | None = None, label: str = "") -> "RunRecord":
         """From a :class:`~lambda_exu.models.simulation.SimulationResult`."""
-        if params is None:
-            params = ManipulatorParameters.from_dict(result.meta["params"]) \
-                if "params" in result.meta else ManipulatorParameters()
-        return cls(params, result.t, result.s, result.E, result.q_modal, E_desired, label,
-                   dict(result.meta))
+        return cls(cls._params(result.meta) if params is None else params, result.t,
+                   result.s, result.E, result.q_modal, E_desired, label, dict(result.meta))
 
     @classmethod
     def load(cls, run_dir: str | os.PathLike) -> "RunRecord":
@@ -122,10 +129,8 @@ class RunRecord:
         missing = {"t", "s", "E", "q_modal"} - set(arrays)
         if missing:
             raise ValueError(f"{path} lacks {sorted(missing)}: not a closed-loop run file")
-        params = ManipulatorParameters.from_dict(meta["params"]) if "params" in meta \
-            else ManipulatorParameters()
-        return cls(params, arrays["t"], arrays["s"], arrays["E"], arrays["q_modal"],
-                   arrays.get("E_desired"), cls._label(meta), meta)
+        return cls(cls._params(meta), arrays["t"], arrays["s"], arrays["E"],
+                   arrays["q_modal"], arrays.get("E_desired"), cls._label(meta), meta)
 
 
 def _record(run) -> RunRecord:
@@ -155,7 +160,7 @@ def auto_magnification(frames: MechanismFrames, joint_position: float) -> float:
     return float(cands[np.argmin(np.abs(np.log(cands / raw)))])
 
 
-def frame_times(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = 1.0,
+def frame_indices(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = 1.0,
                 t_range: tuple[float, float] | None = None) -> np.ndarray:
     """Indices into ``t`` of the animation frames: one every ``speed / fps`` seconds of
     simulated time (nearest sample), over ``t_range`` [s] or the whole run."""
@@ -442,7 +447,7 @@ def animate_run(run, path: str | os.PathLike, *, fps: float = DEFAULT_FPS,
     path = Path(path)
     suffix = _check_format(path)
     rec = _record(run)
-    idx = frame_times(rec.t, fps, speed, t_range)
+    idx = frame_indices(rec.t, fps, speed, t_range)
     t_start = time.perf_counter()
     fig, drawing = _figure(rec, magnification, error_panel, (8.6, 5.0))
     fig.set_dpi(dpi)
