@@ -49,7 +49,13 @@ def _caption(fig, text: str, bottom: float) -> None:
 
 
 def error_bar_caption(n_seeds: int) -> str:
-    """What the error bars of the camera-measured figures are."""
+    """What the error bars of the camera-measured figures are.
+
+    Parameters
+    ----------
+    n_seeds : int
+        Camera-noise seeds behind each bar.
+    """
     if n_seeds < 2:
         return ("One camera seed (--quick): no error bars; the full run shows the "
                 "spread over three seeds.")
@@ -67,9 +73,11 @@ def plot_frequencies_over_stroke(sums: np.ndarray, freqs: np.ndarray, toggle: fl
     sums : ndarray, shape (n,)
         s1 + s2 [m].
     freqs, free : ndarray, shape (n, k)
-        Locked-mover and free-mover elastic frequencies [Hz].
+        Locked-mover and free-mover elastic frequencies [Hz] (``free`` optional).
     toggle : float
         s1 + s2 at the toggle [m].
+    path : path or None
+        PNG to write; None returns the open figure.
     """
     fig, ax = plt.subplots(figsize=(7.5, 5.6))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -99,7 +107,16 @@ def plot_frequencies_over_stroke(sums: np.ndarray, freqs: np.ndarray, toggle: fl
 
 def plot_motion_response(result, path: str | Path | None,
                          E_desired: np.ndarray | None = None) -> Path:
-    """E path, gauge curvature and modal coordinates of a simulation."""
+    """E path, gauge curvature and modal coordinates of a simulation.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    path : path or None
+        PNG to write; None returns the open figure.
+    E_desired : ndarray, shape (n, 2), optional
+        Desired E [m], drawn dashed.
+    """
     fig, axs = plt.subplots(1, 3, figsize=(13, 3.8))
     axs[0].plot(result.E[:, 0], result.E[:, 1], label="E (simulated)")
     if E_desired is not None:
@@ -126,7 +143,14 @@ def plot_motion_response(result, path: str | Path | None,
 
 
 def plot_feedforward(ff, path: str | Path | None) -> Path:
-    """Mover positions, velocities, forces and currents of a feedforward."""
+    """Mover positions, velocities, forces and currents of a feedforward.
+
+    Parameters
+    ----------
+    ff : Feedforward
+    path : path or None
+        PNG to write; None returns the open figure.
+    """
     fig, axs = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for ax, key, label in ((axs[0, 0], "s", "s [m]"), (axs[0, 1], "v", "v [m/s]"),
                            (axs[1, 0], "F", "F [N]"), (axs[1, 1], "i", "i [A]")):
@@ -145,8 +169,18 @@ def plot_feedforward(ff, path: str | Path | None) -> Path:
 
 def deviation_magnification(E_desired: np.ndarray, deviations: list[np.ndarray],
                             share: float = 0.3) -> float:
-    """Factor (1, 2, 5 x 10^k, at least 1) that draws the largest deviation from the
-    desired path about ``share`` of the path's extent."""
+    """Factor (1, 2, 5 x 10^k, at least 1, nearest on a log scale) that draws the
+    largest deviation from the desired path about ``share`` of the path's extent.
+
+    Parameters
+    ----------
+    E_desired : ndarray, shape (n, 2)
+        Desired path [m].
+    deviations : list of ndarray, shape (n, 2)
+        E - E_d of each run [m].
+    share : float
+        Drawn size of the largest deviation relative to the path's extent [-].
+    """
     extent = float(np.ptp(E_desired, axis=0).max())
     dev = max(float(np.linalg.norm(d, axis=1).max()) for d in deviations)
     if not (dev > 0 and extent > 0):
@@ -160,7 +194,15 @@ def deviation_magnification(E_desired: np.ndarray, deviations: list[np.ndarray],
 
 
 def magnified_path(E: np.ndarray, E_desired: np.ndarray, factor: float) -> np.ndarray:
-    """E_d + factor (E - E_d): the path with its deviation magnified [m]."""
+    """E_d + factor (E - E_d): the path with its deviation magnified [m].
+
+    Parameters
+    ----------
+    E, E_desired : ndarray, shape (n, 2)
+        Actual and desired E [m].
+    factor : float
+        Magnification of the deviation [-].
+    """
     return E_desired + factor * (E - E_desired)
 
 
@@ -189,7 +231,18 @@ def _path_panel(ax, runs: dict, magnification: float | str = "auto") -> float:
 def plot_paths(runs: dict, title: str, path: str | Path | None,
                magnification: float | str = "auto") -> Path:
     """Desired and simulated E paths of several runs, deviation magnified (Figs. 3
-    and 9)."""
+    and 9).
+
+    Parameters
+    ----------
+    runs : dict of label -> Run
+        Runs of one trajectory; the first one's desired path is drawn.
+    title : str
+    path : path or None
+        PNG to write; None returns the open figure.
+    magnification : float or "auto"
+        Factor on the deviation from the desired path (shown in the title).
+    """
     fig, ax = plt.subplots(figsize=(6.2, 6.0))
     m = _path_panel(ax, runs, magnification)
     ax.set_title(f"{title}\n(deviation from the desired path magnified x{m:g})",
@@ -200,7 +253,14 @@ def plot_paths(runs: dict, title: str, path: str | Path | None,
 
 
 def plot_run(run, out_dir: str | Path) -> list[Path]:
-    """E path vs desired, E error over time and mover errors of a closed-loop run."""
+    """E path vs desired, E error over time and mover errors of a closed-loop run.
+
+    Parameters
+    ----------
+    run : Run
+    out_dir : path
+        Folder for ``path.png``, ``error.png`` and ``mover_error.png``.
+    """
     out = Path(out_dir)
     r = run.result
     title = f"case {run.meta.get('case')}, {run.meta.get('trajectory')}"
@@ -227,7 +287,17 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
 
 
 def plot_schedule(mode, toggle: float, path: str | Path | None) -> Path:
-    """Q11 and Q21 of the curvature controller over s1 + s2 (the paper's Fig. 8)."""
+    """Q11 and Q21 of the curvature controller over s1 + s2 (the paper's Fig. 8).
+
+    Parameters
+    ----------
+    mode : FirstMode
+        Design tables over s1 + s2 (``sums``, ``Q11``, ``Q21``).
+    toggle : float
+        s1 + s2 at the toggle [m].
+    path : path or None
+        PNG to write; None returns the open figure.
+    """
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     ax.plot(mode.sums, mode.Q11, label="Q11 (mover 1)")
     ax.plot(mode.sums, mode.Q21, label="Q21 (mover 2)")
@@ -245,8 +315,20 @@ def plot_bars(rows: list[dict], key: str, path: str | Path | None, title: str,
               caption: str | None = None, labels: dict | None = None) -> Path:
     """e_rms and e_max bars per trajectory and ``key`` (Figs. 4, 5 and 11).
 
-    Error bars are the rows' ``e_rms_std`` / ``e_max_std`` where present; ``caption``
-    says what they are. ``labels`` maps ``key`` values to legend names.
+    Parameters
+    ----------
+    rows : list of dict
+        ``trajectory``, ``key``, ``e_rms``, ``e_max`` [m] and optionally
+        ``e_rms_std`` / ``e_max_std`` [m], drawn as error bars.
+    key : str
+        Row field that makes the groups (e.g. ``"case"``).
+    path : path or None
+        PNG to write; None returns the open figure.
+    title : str
+    caption : str, optional
+        Printed under the axes (say what the error bars are).
+    labels : dict, optional
+        Legend name of each ``key`` value.
     """
     trajs = list(dict.fromkeys(r["trajectory"] for r in rows))
     groups = list(dict.fromkeys(r[key] for r in rows))
@@ -278,7 +360,15 @@ def plot_bars(rows: list[dict], key: str, path: str | Path | None, title: str,
 
 
 def plot_mover_bars(rows: list[dict], path: str | Path | None) -> Path:
-    """Mover rms errors, cases 1-3 (Fig. 6)."""
+    """Mover rms errors, cases 1-3 (Fig. 6).
+
+    Parameters
+    ----------
+    rows : list of dict
+        ``trajectory``, ``case``, ``mover1_e_rms``, ``mover2_e_rms`` [m].
+    path : path or None
+        PNG to write; None returns the open figure.
+    """
     trajs = list(dict.fromkeys(r["trajectory"] for r in rows))
     cases = list(dict.fromkeys(r["case"] for r in rows))
     fig, ax = plt.subplots(figsize=(8.5, 4.4))
@@ -301,10 +391,19 @@ def plot_mover_bars(rows: list[dict], path: str | Path | None) -> Path:
 
 
 def plot_curvature_runs(runs: dict, path: str | Path | None,
-                        title: str = "Fig. 10: line-0.5 with a 0.4 kg load unknown to "
-                        "the controllers,\nwithout vs with curvature control") -> Path:
+                        title: str = "Fig. 10: line-0.5 with a load unknown to the "
+                        "controllers,\nwithout vs with curvature control") -> Path:
     """Curvature, E y error and mover corrections without / with curvature control
-    (Fig. 10); ``runs`` keyed by ``"off"``, ``"p"``, ``"lqr"`` or by legend names."""
+    (Fig. 10).
+
+    Parameters
+    ----------
+    runs : dict
+        ``"off"``, ``"p"``, ``"lqr"`` (or legend names) -> Run.
+    path : path or None
+        PNG to write; None returns the open figure.
+    title : str
+    """
     fig, axs = plt.subplots(3, 1, figsize=(8, 8.4), sharex=True)
     for i, (key, run) in enumerate(runs.items()):
         label = CURVATURE_LABELS.get(key, key)
@@ -330,7 +429,17 @@ def plot_curvature_runs(runs: dict, path: str | Path | None,
 
 def plot_curvature_bars(rows: list[dict], path: str | Path | None,
                         caption: str | None = None) -> Path:
-    """e_rms / e_max without, with P and with LQR curvature control (Fig. 11)."""
+    """e_rms / e_max without, with P and with LQR curvature control (Fig. 11).
+
+    Parameters
+    ----------
+    rows : list of dict
+        As for :func:`plot_bars`, with ``load`` [kg] and ``curvature``.
+    path : path or None
+        PNG to write; None returns the open figure.
+    caption : str, optional
+        What the error bars are.
+    """
     labelled = [dict(r, trajectory=f"{r['trajectory']}" + (f" +{r['load']:g} kg"
                                                              if r["load"] else ""))
                 for r in rows]
@@ -348,6 +457,12 @@ def plot_headline(runs: dict, title: str, path: str | Path | None,
     ----------
     runs : dict of label -> Run
         Same trajectory; the first one's desired path is drawn.
+    title : str
+        Figure title: what is compared.
+    path : path or None
+        PNG to write; None returns the open figure.
+    magnification : float or "auto"
+        Factor on the deviation from the desired path (shown on the figure).
     window : (float, float), optional
         Motion window [s], shaded on the error axis.
     """

@@ -18,7 +18,7 @@ from lambda_exu.visual import mechanism as mech  # noqa: E402
 from lambda_exu.visual.geometry import mechanism_frames  # noqa: E402
 
 # rigid feedforward (algebraic, instant) on the flexible plant bends the link most
-T_END = 1.6  # the 0.5 s motion of line-0.5 and 0.1 s after it (the metrics need it)
+T_END = 2.0  # line-0.5 and its 0.5 s evaluation tail (the metrics need it)
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_frame_shows_the_run_at_its_time(record, run):
 def test_rendered_raster_has_E_where_the_data_puts_it(record):
     fig, drawing = mech._figure(record, "auto", False, (8.6, 5.0))
     fig.set_dpi(80)
-    idx = mech.frame_indices(record.t, fps=25, t_range=(1.1, T_END))
+    idx = mech.frame_indices(record.t, fps=25, t_range=(1.1, 1.6))
     frames = list(mech._render_frames(fig, drawing, idx))
     red = np.array(matplotlib.colors.to_rgb("tab:red")) * 255
     for rgb, k in zip(frames, idx):

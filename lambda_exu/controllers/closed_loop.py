@@ -136,8 +136,16 @@ class Run:
         return out
 
     def animate(self, path: str | os.PathLike, **kw) -> Path:
-        """Animate this run to a GIF or MP4; keywords of
-        :func:`lambda_exu.visual.mechanism.animate_run` (fps, speed, magnification ...)."""
+        """Animate this run (mechanism, bent link, E trace, |E - E_d|).
+
+        Parameters
+        ----------
+        path : path
+            ``.gif`` (Pillow) or ``.mp4`` (needs ffmpeg).
+        **kw
+            ``fps``, ``speed``, ``magnification``, ``t_range`` ... of
+            :func:`lambda_exu.visual.mechanism.animate_run`.
+        """
         from ..visual.mechanism import animate_run
 
         return animate_run(self, path, **kw)

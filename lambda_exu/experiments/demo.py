@@ -11,12 +11,31 @@ from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
 from .. import plotting as plots
 
+__all__ = ["example_mover_motion", "headline_figure", "run_demo"]
+
 
 def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,
                          t0: float = 0.2, T: float = 0.5):
-    """Start pose (E at (-0.6, -0.5)) and a rest-to-rest motion of mover 1 by
-    ``stroke`` [m] in ``T`` [s] from ``t0`` [s], mover 2 at rest; it changes s1 + s2
-    and so bends the long link."""
+    """Start pose (E at the damping pose, (-0.6, -0.5)) and a rest-to-rest motion of
+    mover 1, mover 2 at rest; it changes s1 + s2 and so bends the long link.
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+    stroke : float
+        Travel of mover 1 [m].
+    t0 : float
+        Start of the motion [s].
+    T : float
+        Duration of the motion [s].
+
+    Returns
+    -------
+    s0 : (float, float)
+        Initial mover positions [m].
+    motion : callable
+        ``motion(t) -> (s1, s2)`` [m].
+    """
     pose = kinematics.inverse(params, params.long_link.damping_pose)
     s0 = (float(pose.s1), float(pose.s2))
 
@@ -27,9 +46,18 @@ def example_mover_motion(params: ManipulatorParameters, stroke: float = 0.05,
 
 def headline_figure(elastic, rigid, path: str | Path | None, **kw):
     """The demo's figure: E paths (deviation magnified) and |E - E_d| over time of an
-    elastic-feedforward (case 1) and a rigid-feedforward (case 4) run of the same
-    trajectory; the title states their e_max and ratio. Keywords go to
-    :func:`lambda_exu.plotting.plot_headline`."""
+    elastic-feedforward and a rigid-feedforward run of the same trajectory; the title
+    states their e_max and its ratio.
+
+    Parameters
+    ----------
+    elastic, rigid : Run
+        Case 1 and case 4 runs of one trajectory.
+    path : path or None
+        PNG to write; None returns the open figure.
+    **kw
+        Passed to :func:`lambda_exu.plotting.plot_headline` (``magnification``).
+    """
     from ..inversion.trajectories import get_trajectory
 
     name = elastic.meta["trajectory"]
@@ -54,6 +82,10 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
 
     Parameters
     ----------
+    out_dir : path
+        Folder for the results.
+    params : ManipulatorParameters, optional
+        Default: the reference rig.
     progress : bool
         Print each step and its wall time on stdout.
     """

@@ -153,7 +153,7 @@ FIGURE_CAPTIONS = {
     "fig6_mover_errors": "Fig. 6: mover tracking errors of cases 1-3.",
     "fig8_Q11_Q21": "Fig. 8: the curvature controller's input directions Q11, Q21 "
                     "over s1 + s2; Q21 changes sign next to the toggle.",
-    "fig9_load_path": "Fig. 9: line-0.5 with the 0.4 kg load unknown to feedforward and "
+    "fig9_load_path": "Fig. 9: line-0.5 with the extra load unknown to feedforward and "
                       "controllers, without and with curvature control.",
     "fig10_load_curvature": "Fig. 10: curvature, E_y error and mover corrections of "
                             "the loaded line-0.5.",
@@ -169,12 +169,20 @@ def write_figures(out: Path, params: ManipulatorParameters, runs: dict, table1, 
 
     Parameters
     ----------
+    out : path
+        Folder of the figures.
+    params : ManipulatorParameters
     runs : dict
         (case, trajectory) -> Run of the Table 1 cases.
+    table1, fig5, fig6, fig11 : list of dict
+        Rows of the figures' tables (as written to the CSVs).
     loaded : dict
-        "off", "p", "lqr" -> Run of line-0.5 with the 0.4 kg load.
+        "off", "p", "lqr" -> Run of line-0.5 with the extra load
+        (``params.extra_load.mass``).
     n_seeds : int
         Camera seeds behind the bars (says what the error bars are).
+    animation : bool
+        Also write the GIFs of the loaded line without and with LQR curvature control.
 
     Returns
     -------
@@ -200,12 +208,15 @@ def write_figures(out: Path, params: ManipulatorParameters, runs: dict, table1, 
     fig["fig6_mover_errors"] = plotting.plot_mover_bars(fig6, out / "fig6_mover_errors.png")
     fig["fig8_Q11_Q21"] = plotting.plot_schedule(design_mode(params), toggle_sum(params),
                                                  out / "fig8_Q11_Q21.png")
+    load = params.extra_load.mass
     named = {plotting.CURVATURE_LABELS[k]: r for k, r in loaded.items()}
     fig["fig9_load_path"] = plotting.plot_paths(
-        named, "Fig. 9: line-0.5 + 0.4 kg load, without and with curvature control",
+        named, f"Fig. 9: line-0.5 + {load:g} kg load, without and with curvature control",
         out / "fig9_load_path.png")
     fig["fig10_load_curvature"] = plotting.plot_curvature_runs(
-        loaded, out / "fig10_load_curvature.png")
+        loaded, out / "fig10_load_curvature.png",
+        f"Fig. 10: line-0.5 with a {load:g} kg load unknown to the controllers,\n"
+        "without vs with curvature control")
     fig["fig11_curvature_control"] = plotting.plot_curvature_bars(
         fig11, out / "fig11_curvature_control.png", bars)
     if animation:
@@ -274,6 +285,15 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
 
     Parameters
     ----------
+    out : path
+        Folder of the report and its figures.
+    table1, fig5, fig6, fig11 : list of dict
+        Rows of the figures' tables.
+    seeds : sequence of int
+        Camera seeds of the measured figures.
+    params : ManipulatorParameters
+    lqr_match : LqrMatch, optional
+        The LQR tuning run, reported when given.
     figures : dict, optional
         Key -> path as returned by :func:`write_figures`; the keys of
         :data:`FIGURE_CAPTIONS` are embedded, ``animation_load_*`` linked.

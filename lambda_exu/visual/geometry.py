@@ -48,7 +48,13 @@ class AxisOperator:
     U: np.ndarray
 
     def displacement(self, q_modal: np.ndarray) -> np.ndarray:
-        """Axis displacements in the link frame, shape (..., n_x, 2) [m]."""
+        """Axis displacements in the link frame, shape (..., n_x, 2) [m].
+
+        Parameters
+        ----------
+        q_modal : ndarray, shape (..., n_modes)
+            Elastic coordinates.
+        """
         q = np.asarray(q_modal, dtype=float)
         if q.shape[-1] != self.U.shape[2]:
             raise ValueError(f"q_modal has {q.shape[-1]} coordinates, the reduced link "
@@ -58,7 +64,14 @@ class AxisOperator:
 
 @lru_cache(maxsize=4)
 def axis_operator(params: ManipulatorParameters, method: str = "gramian") -> AxisOperator:
-    """Cross-section operator of the reduced link of ``params`` (cached)."""
+    """Cross-section operator of the reduced link (cached).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+    method : str
+        Reduction method of :func:`~lambda_exu.models.reduction.reduce_link`.
+    """
     from ..models.reduction import reduce_link
 
     red = reduce_link(params, method)
@@ -101,7 +114,13 @@ class MechanismFrames:
     theta: np.ndarray
 
     def point_on_axis(self, x: float) -> np.ndarray:
-        """Axis point at axial position ``x`` [m] (linear between sections), (n, 2)."""
+        """Axis point at an axial position (linear between sections), (n, 2) [m].
+
+        Parameters
+        ----------
+        x : float
+            Distance from P1 along the undeformed link [m].
+        """
         if not 0.0 <= x <= self.x[-1]:
             raise ValueError(f"x = {x} m must lie on the link, [0, {self.x[-1]:g}] m")
         return _axis_point(self.axis, self.x, x)
@@ -127,6 +146,8 @@ def mechanism_frames(params: ManipulatorParameters, t: np.ndarray, s: np.ndarray
 
     Parameters
     ----------
+    params : ManipulatorParameters
+        The simulated system (its reduced link gives the mode shapes).
     t : ndarray, shape (n,)
         Time [s].
     s : ndarray, shape (n, 2)
@@ -135,6 +156,8 @@ def mechanism_frames(params: ManipulatorParameters, t: np.ndarray, s: np.ndarray
         End-effector position [m] (fixes the frame angle).
     q_modal : ndarray, shape (n, n_modes), optional
         Elastic coordinates; None or zero columns: a rigid link.
+    method : str
+        Reduction method the coordinates belong to.
 
     Returns
     -------
@@ -174,6 +197,14 @@ def magnified_axis(frames: MechanismFrames, joint_position: float,
     """Axis with its deviation from the chord P1-J-E scaled, shape (n, n_x, 2) [m].
 
     P1, J and E stay where they are (see the module docstring).
+
+    Parameters
+    ----------
+    frames : MechanismFrames
+    joint_position : float
+        Distance P1-J along the link [m].
+    magnification : float
+        Factor on the deviation (> 0; 1 is the true axis).
     """
     if not (np.isfinite(magnification) and magnification > 0):
         raise ValueError(f"magnification = {magnification!r} must be a finite number > 0")
@@ -189,7 +220,12 @@ def magnified_axis(frames: MechanismFrames, joint_position: float,
 
 def stroke_limits(params: ManipulatorParameters) -> tuple[tuple[float, float],
                                                           tuple[float, float]]:
-    """x ranges [m] of the two mover joints over the stroke (rail 1, rail 2)."""
+    """x ranges [m] of the two mover joints over the stroke (rail 1, rail 2).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+    """
     r = params.rails
     return ((r.center1 - r.stroke, r.center1 + r.stroke),
             (r.center2 - r.stroke, r.center2 + r.stroke))
@@ -197,6 +233,11 @@ def stroke_limits(params: ManipulatorParameters) -> tuple[tuple[float, float],
 
 def toggle_height(params: ManipulatorParameters) -> float:
     """E_y at the toggle, -b L / a [m] (J straight below P2); the working mode lies
-    between this line and the rails (E_y = 0 is the stretched pose, d = a + b)."""
+    between this line and the rails (E_y = 0 is the stretched pose, d = a + b).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+    """
     a, b = params.long_link.joint_position, params.short_link.length
     return -b * params.long_link.length / a

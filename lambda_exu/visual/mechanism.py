@@ -104,8 +104,13 @@ class RunRecord:
 
     @classmethod
     def from_run(cls, run) -> "RunRecord":
-        """From a closed-loop ``Run`` (its ``meta`` holds the parameters; the plant's
-        where it records one)."""
+        """From a closed-loop run.
+
+        Parameters
+        ----------
+        run : Run
+            Its ``meta`` holds the parameters (the plant's where it records one).
+        """
         r = run.result
         return cls(cls._params(run.meta), r.t, r.s, r.E, r.q_modal, run.E_desired,
                    cls._label(run.meta), dict(run.meta))
@@ -113,13 +118,36 @@ class RunRecord:
     @classmethod
     def from_result(cls, result, params: ManipulatorParameters | None = None,
                     E_desired: np.ndarray | None = None, label: str = "") -> "RunRecord":
-        """From a :class:`~lambda_exu.models.simulation.SimulationResult`."""
+        """From a plain simulation.
+
+        Parameters
+        ----------
+        result : SimulationResult
+        params : ManipulatorParameters, optional
+            Default: from ``result.meta``, else the reference rig.
+        E_desired : ndarray, shape (n, 2), optional
+            Desired E [m] (enables the error display).
+        label : str
+            What the run is, for titles.
+        """
         return cls(cls._params(result.meta) if params is None else params, result.t,
                    result.s, result.E, result.q_modal, E_desired, label, dict(result.meta))
 
     @classmethod
     def load(cls, run_dir: str | os.PathLike) -> "RunRecord":
-        """From a folder written by ``Run.save`` (``run.npz`` with ``meta``)."""
+        """From a run file.
+
+        Parameters
+        ----------
+        run_dir : path
+            Folder written by ``Run.save`` (``run.npz`` with ``meta``), or the
+            ``run.npz`` itself.
+
+        Raises
+        ------
+        ValueError
+            No run file there, or one without the signals a drawing needs.
+        """
         path = Path(run_dir)
         path = path / "run.npz" if path.is_dir() else path
         if not path.is_file():
@@ -148,7 +176,14 @@ def _record(run) -> RunRecord:
 
 def auto_magnification(frames: MechanismFrames, joint_position: float) -> float:
     """Factor (1, 2, 5 x 10^k, at least 1, nearest on a log scale) that draws the
-    largest deviation of the axis from its chord P1-J-E over the run about 5 cm."""
+    largest deviation of the axis from its chord P1-J-E over the run about 5 cm.
+
+    Parameters
+    ----------
+    frames : MechanismFrames
+    joint_position : float
+        Distance P1-J along the link [m].
+    """
     dev = np.abs(magnified_axis(frames, joint_position, 2.0) - frames.axis).max()
     if not dev > 0:
         return 1.0
@@ -163,7 +198,19 @@ def auto_magnification(frames: MechanismFrames, joint_position: float) -> float:
 def frame_indices(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = 1.0,
                 t_range: tuple[float, float] | None = None) -> np.ndarray:
     """Indices into ``t`` of the animation frames: one every ``speed / fps`` seconds of
-    simulated time (nearest sample), over ``t_range`` [s] or the whole run."""
+    simulated time (nearest sample).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Sample times of the run [s], increasing.
+    fps : float
+        Frames per second of the animation.
+    speed : float
+        Simulated seconds per second of animation.
+    t_range : (float, float), optional
+        Part of the run [s]; default the whole run.
+    """
     if not (fps > 0 and speed > 0):
         raise ValueError(f"fps = {fps!r} and speed = {speed!r} must be > 0")
     t0, t1 = (float(t[0]), float(t[-1])) if t_range is None else map(float, t_range)
@@ -265,7 +312,13 @@ class MechanismDrawing:
             self.cursor = error_ax.axvline(record.t[0], color="k", lw=1)
 
     def update(self, k: int) -> list:
-        """Draw sample ``k`` of the run; returns the changed artists."""
+        """Draw one sample of the run; returns the changed artists.
+
+        Parameters
+        ----------
+        k : int
+            Sample index into the record's time grid.
+        """
         fr, rec = self.frames, self.record
         w, h = _MOVER_SIZE
         for m, P in zip(self.movers, (fr.P1[k], fr.P2[k])):
@@ -322,6 +375,10 @@ def snapshot(run, t: float, path: str | os.PathLike | None = None, ax=None, *,
         Draw into this axes instead of a new figure.
     magnification : float or "auto"
         Factor on the bending (see :mod:`.geometry`).
+    dpi : int
+        Resolution of the PNG.
+    error_panel : bool
+        |E - E_d| over time below the mechanism (new figures only).
 
     Returns
     -------

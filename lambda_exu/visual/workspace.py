@@ -70,6 +70,7 @@ def workspace_map(params: ManipulatorParameters, nx: int = 240, ny: int = 160,
 
     Parameters
     ----------
+    params : ManipulatorParameters
     nx, ny : int
         Grid points in x and y.
     n_freq : int
@@ -119,6 +120,11 @@ def _inverse_grid(params: ManipulatorParameters, X: np.ndarray, Y: np.ndarray):
 def parse_path(text: str) -> np.ndarray:
     """Points ``"x,y;x,y;..."`` [m] as an (n, 2) array.
 
+    Parameters
+    ----------
+    text : str
+        Points separated by ``;``, coordinates by ``,`` [m].
+
     Raises
     ------
     ValueError
@@ -145,12 +151,17 @@ def plot_workspace(params: ManipulatorParameters, path: str | os.PathLike | None
 
     Parameters
     ----------
+    params : ManipulatorParameters
+    path : path, optional
+        Write a PNG (and close the figure); else return the figure.
     user_paths : dict of label -> (n, 2) array, optional
         Extra E paths [m]; points outside the reachable region are marked x.
     wmap : WorkspaceMap, optional
         Precomputed map (default: :func:`workspace_map`).
-    path : path, optional
-        Write a PNG (and close the figure); else return the figure.
+    progress : bool
+        Print what is computed and how long it took.
+    ax : matplotlib Axes, optional
+        Draw into this axes (the figure is returned, not written).
     """
     from ..inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
 
