@@ -37,6 +37,17 @@ class InputError(ParameterError):
     """A file or folder named on the command line that cannot be used."""
 
 
+class _UsageError(ParameterError):
+    """An option that does not parse (argparse's message, on one line)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors raised, so that they print as one line (or JSON)."""
+
+    def error(self, message: str):
+        raise _UsageError(f"{message} (see {self.prog} --help)")
+
+
 # -- argument types and checks -----------------------------------------------------------
 def _positive_int(text: str) -> int:
     try:
@@ -49,7 +60,10 @@ def _positive_int(text: str) -> int:
 
 
 def _at_least_two(text: str) -> int:
-    value = _positive_int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 2:
         raise argparse.ArgumentTypeError(f"{value} must be >= 2 (a plot needs two poses)")
     return value
@@ -338,8 +352,8 @@ def _add_setting_options(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the console script."""
-    p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__.split("\n")[0],
-                                epilog=EPILOG)
+    p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
                                     "as written by ManipulatorParameters.to_json)")
     p.add_argument("--plant", help="JSON file with plant overrides on top of the model "
@@ -435,7 +449,11 @@ def _fail(args, kind: str, message: str, code: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as err:
+        return _fail(argparse.Namespace(json="--json" in argv), "usage", str(err), 2)
     try:
         return args.func(args)
     except KeyboardInterrupt:

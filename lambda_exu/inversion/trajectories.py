@@ -66,6 +66,10 @@ def ellipse_path(center: ArrayLike, semi_x: float, semi_y: float,
     return path
 
 
+#: fewest grid steps a motion must span (:meth:`Trajectory.time_grid`)
+MIN_MOTION_STEPS = 10
+
+
 @dataclass(frozen=True)
 class Trajectory:
     """A timed end-effector trajectory.
@@ -118,9 +122,22 @@ class Trajectory:
         return self.t0 + self.T + self.rest_after
 
     def time_grid(self, dt: float = 1e-3) -> np.ndarray:
-        """Uniform grid from 0 to :attr:`t_end` [s]."""
+        """Uniform grid from 0 to :attr:`t_end` [s].
+
+        Parameters
+        ----------
+        dt : float
+            Grid spacing [s]; the motion must span at least ``MIN_MOTION_STEPS`` of it
+            (fewer samples would miss the acceleration phases, and the feedforward
+            would jump between rests).
+        """
         if not dt > 0:
             raise TrajectoryError(f"dt = {dt!r} s must be > 0")
+        if self.T < MIN_MOTION_STEPS * dt:
+            raise TrajectoryError(
+                f"motion duration T = {self.T:g} s of {self.name!r} spans fewer than "
+                f"{MIN_MOTION_STEPS} grid steps of dt = {dt:g} s; allowed: T >= "
+                f"{MIN_MOTION_STEPS * dt:g} s (or a smaller dt)")
         n = int(round(self.t_end / dt))
         return np.linspace(0.0, n * dt, n + 1)
 

@@ -15,6 +15,7 @@ import exudyn as exu
 import numpy as np
 import scipy.linalg as sla
 
+from ..exceptions import KinematicsError
 from .parameters import ManipulatorParameters
 
 
@@ -121,17 +122,31 @@ def linearize_model(model) -> LinearSystem:
     return LinearSystem(M, K, D, N.T @ Bq, JE @ N, Ck @ N, N)
 
 
+#: a locked-mover mode below this frequency marks a singular (stretched/folded) pose [Hz]
+SINGULAR_FREQUENCY = 1e-2
+
+
 def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
               movers: str = "locked", **build_kw) -> LinearSystem:
     """Linear model at the rest pose (s1, s2) [m].
 
     Parameters
     ----------
+    params : ManipulatorParameters
+        The model.
+    s1, s2 : float
+        Mover positions [m].
     movers : {"locked", "free"}
         Locked: drive coordinates constrained; free: mover forces are the inputs.
     **build_kw
         Passed to :func:`~lambda_exu.models.assembly.build_model` (``method``, ``load``,
         ``damping``, ``reduced``, ``flexible`` ...).
+
+    Raises
+    ------
+    KinematicsError
+        A pose outside the workspace, or a singular (stretched or folded) one, which
+        shows as a zero-frequency mode with the movers locked.
     """
     from .assembly import build_model
 
@@ -140,7 +155,19 @@ def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
     model = build_model(params, s0=(s1, s2),
                         actuation="position" if movers == "locked" else "force",
                         sensors=False, **build_kw)
-    return linearize_model(model)
+    lin = linearize_model(model)
+    if movers == "locked":
+        # with both movers locked the linkage is a rigid triangle: a mode of (almost)
+        # zero frequency only appears where the loop is stretched or folded, where the
+        # triangle degenerates and J moves freely to first order
+        f1 = lin.frequencies(1)[0]
+        if not f1 > SINGULAR_FREQUENCY:
+            raise KinematicsError(
+                f"pose s1 = {s1:g} m, s2 = {s2:g} m (s1 + s2 = {s1 + s2:g} m) is "
+                f"singular: a {f1:.3g} Hz mode with both movers locked means the loop is "
+                "stretched or folded there; allowed: s1 + s2 inside the range of "
+                "feasible_sum_range(params)")
+    return lin
 
 
 def locked_frequencies(params: ManipulatorParameters, s1: float, s2: float,
