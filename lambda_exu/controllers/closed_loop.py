@@ -377,12 +377,16 @@ def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
     diff = {k: v for k, v in ManipulatorParameters.from_dict(record).difference(params)
             .items() if k.startswith(fields)}
     if diff:
-        shown = ", ".join(f"{k} (feedforward {a!r}, model {b!r})"
+        shown = ", ".join(f"{k} (feedforward {_fmt(a)}, model {_fmt(b)})"
                           for k, (a, b) in list(diff.items())[:4])
         more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
         raise FeedforwardMismatch(f"feedforward computed on other parameters than the "
                                   f"model: {shown}{more}; pass the model it was computed "
                                   "on as params=, the simulated one as plant=")
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else repr(value)
 
 
 def run_closed_loop(settings: RunSettings | None = None, /, *,
