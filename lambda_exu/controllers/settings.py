@@ -147,6 +147,11 @@ class RunSettings:
     def replace(self, **changes: Any) -> "RunSettings":
         """Validated copy with some fields changed.
 
+        Parameters
+        ----------
+        **changes
+            Fields of :class:`RunSettings` and their new values.
+
         Raises
         ------
         TypeError
@@ -165,6 +170,11 @@ class RunSettings:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RunSettings":
         """Settings from a (partial) dict as written by :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            Field names and values; missing fields keep their defaults.
 
         Raises
         ------

@@ -73,13 +73,25 @@ class Feedforward:
                 if isinstance(getattr(self, f.name), np.ndarray)}
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write an ``.npz`` atomically, ``meta`` included."""
+        """Write an ``.npz`` atomically, ``meta`` included.
+
+        Parameters
+        ----------
+        path : path
+            File to write.
+        """
         meta = dict(self.meta, model=self.model, trajectory=self.trajectory)
         return save_npz_atomic(path, self._arrays(), meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Feedforward":
-        """Inverse of :meth:`save`."""
+        """Inverse of :meth:`save`.
+
+        Parameters
+        ----------
+        path : path
+            File written by :meth:`save`.
+        """
         arrays, meta = load_npz(path)
         return cls(model=meta.pop("model"), trajectory=meta.pop("trajectory"), meta=meta,
                    **arrays)
@@ -119,7 +131,13 @@ class Feedforward:
         return self._interp(self.F)
 
     def plot(self, path: str | os.PathLike) -> Path:
-        """Mover positions, velocities, forces and currents over time (PNG)."""
+        """Mover positions, velocities, forces and currents over time (PNG).
+
+        Parameters
+        ----------
+        path : path
+            PNG file to write.
+        """
         from ..plotting import plot_feedforward
 
         return plot_feedforward(self, path)

@@ -79,6 +79,14 @@ def replay(plant: ManipulatorParameters, ff: Feedforward, *, actuation: str = "p
 
 
 def path_error(res: SimulationResult, ff: Feedforward) -> np.ndarray:
-    """e(t) = |E(t) - E_desired(t)| [m] on the result's time grid."""
+    """e(t) = |E(t) - E_desired(t)| [m] on the result's time grid.
+
+    Parameters
+    ----------
+    res : SimulationResult
+        A replay (or any simulation) of ``ff``.
+    ff : Feedforward
+        Its ``E`` is the desired path.
+    """
     Ed = np.column_stack([np.interp(res.t, ff.t, ff.E[:, k]) for k in range(2)])
     return np.linalg.norm(res.E - Ed, axis=1)

@@ -142,13 +142,25 @@ class Trajectory:
         return np.linspace(0.0, n * dt, n + 1)
 
     def sigma(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
-        """Path parameter and its time derivatives at ``t``."""
+        """Path parameter and its time derivatives at ``t``.
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         tau = (np.asarray(t, dtype=float) - self.t0) / self.T
         s, ds, dds, ddds = rest_to_rest(tau)  # derivatives vanish at both rests
         return s, ds / self.T, dds / self.T**2, ddds / self.T**3
 
     def evaluate(self, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """r, r', r'', r''' [m, m/s, m/s^2, m/s^3] at times ``t``, shape (..., 2)."""
+        """r, r', r'', r''' [m, m/s, m/s^2, m/s^3] at times ``t``, shape (..., 2).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         t = np.asarray(t, dtype=float)
         if not np.all(np.isfinite(t)):
             raise TrajectoryError("time samples contain NaN or inf")
@@ -158,20 +170,54 @@ class Trajectory:
                 r3 * ds**3 + 3 * r2 * ds * dds + r1 * ddds)
 
     def position(self, t: ArrayLike) -> np.ndarray:
-        """Desired end-effector position at ``t`` [m]."""
+        """Desired end-effector position at ``t`` [m], shape (..., 2).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         s = self.sigma(t)[0]
         return self.path(s)[0]
 
 
 def line(start: ArrayLike, end: ArrayLike, T: float, name: str | None = None,
          **kw) -> Trajectory:
-    """Rest-to-rest straight line."""
+    """Rest-to-rest straight line.
+
+    Parameters
+    ----------
+    start, end : array_like, shape (2,)
+        End points [m].
+    T : float
+        Motion duration [s].
+    name : str, optional
+        Default ``line-<T>``.
+    **kw
+        ``t0``, ``rest_after`` of :class:`Trajectory`.
+    """
     return Trajectory(name or f"line-{T:g}", line_path(start, end), T, kind="line", **kw)
 
 
 def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
             name: str | None = None, phase0: float = np.pi, **kw) -> Trajectory:
-    """Rest-to-rest ellipse, one counter-clockwise turn from ``phase0``."""
+    """Rest-to-rest ellipse, one counter-clockwise turn from ``phase0``.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Centre [m].
+    semi_x, semi_y : float
+        Semi-axes along x and y [m].
+    T : float
+        Motion duration [s].
+    name : str, optional
+        Default ``ellipse-<T>``.
+    phase0 : float
+        Start phase [rad] (pi: the left end of the x axis).
+    **kw
+        ``t0``, ``rest_after`` of :class:`Trajectory`.
+    """
     return Trajectory(name or f"ellipse-{T:g}", ellipse_path(center, semi_x, semi_y, phase0),
                       T, kind="ellipse", **kw)
 
@@ -190,6 +236,11 @@ TRAJECTORY_NAMES = tuple(_NAMED)
 
 def get_trajectory(name: str) -> Trajectory:
     """One of the paper's reference trajectories by name.
+
+    Parameters
+    ----------
+    name : str or Trajectory
+        ``line-0.5``, ``line-2`` or ``ellipse-2``; a Trajectory is returned unchanged.
 
     Raises
     ------

@@ -207,7 +207,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
     method : str
         Reduction method passed to :func:`reduce_link` (ignored with ``reduced``).
     reduced : ReducedLink, optional
-        Use this reduced body instead of :func:`reduce_link` ``(params, method)``.
+        Use this reduced body instead of :func:`reduce_link` ``(params, method)``;
+        needs ``damping``.
     node_type : {"planar", "3d"}
         Frame node of the flexible link (see module docstring).
     damping : float, optional
@@ -226,6 +227,23 @@ def build_model(params: ManipulatorParameters | None = None, *,
     params = ManipulatorParameters() if params is None else params
     if actuation not in ("position", "force"):
         raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
+    # arguments that do not apply are refused rather than ignored
+    for name, value, applies in (("motion", motion, "position"),
+                                 ("controller", controller, "force"),
+                                 ("forces", forces, "force"), ("lock", lock, "force")):
+        if value and actuation != applies:
+            raise ValueError(f"{name}= applies to actuation = {applies!r} only, not "
+                             f"{actuation!r}")
+    if not flexible and (reduced is not None or damping is not None
+                         or method != "gramian" or node_type != "planar"):
+        raise ValueError("reduced=, damping=, method= and node_type= apply to the "
+                         "flexible link only: flexible = False")
+    if reduced is not None and damping is None:
+        raise ValueError("reduced= needs damping= (the stiffness-proportional damping "
+                         "beta [s] of a reduced body that is not made from params)")
+    if reduced is not None and method != "gramian":
+        raise ValueError("method= applies to the reduction build_model makes, not to a "
+                         "given reduced= body")
     if node_type not in ("planar", "3d"):
         raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
     load_mass = params.extra_load.mass if load is True else float(load)
@@ -262,7 +280,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
     if flexible:
         red = reduced if reduced is not None else reduce_link(params, method)
         if damping is None:
-            beta = stiffness_damping(params, method) if reduced is None else 0.0
+            beta = stiffness_damping(params, method)
         else:
             beta = float(damping)
         if not beta >= 0.0:

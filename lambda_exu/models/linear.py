@@ -45,7 +45,13 @@ class LinearSystem:
     N: np.ndarray
 
     def frequencies(self, n: int | None = None) -> np.ndarray:
-        """Undamped eigenfrequencies [Hz], ascending (rigid modes included as ~0)."""
+        """Undamped eigenfrequencies [Hz], ascending (rigid modes included as ~0).
+
+        Parameters
+        ----------
+        n : int, optional
+            How many, from the lowest; default all.
+        """
         w = sla.eigh(self.K, self.M, eigvals_only=True)
         f = np.sqrt(np.abs(w)) / (2 * np.pi)
         return f if n is None else f[:n]
@@ -63,8 +69,14 @@ class LinearSystem:
         return sla.eig(A, E, right=False)
 
     def zeros(self, outputs: str = "E") -> np.ndarray:
-        """Finite transmission zeros [1/s] from the mover forces to ``outputs``
-        (``"E"``: end-effector x, y), sorted by modulus."""
+        """Finite transmission zeros [1/s] from the mover forces to ``outputs``, sorted
+        by modulus.
+
+        Parameters
+        ----------
+        outputs : {"E"}
+            End-effector x, y (the only output implemented).
+        """
         if outputs != "E":
             raise ValueError(f"outputs = {outputs!r}; allowed: 'E'")
         n, m = self.M.shape[0], self.B.shape[1]

@@ -483,18 +483,35 @@ class ManipulatorParameters:
         return dataclasses.replace(self, **kwargs)
 
     def difference(self, other: "ManipulatorParameters") -> dict[str, list]:
-        """Fields that differ from ``other``: ``{"group.field": [self, other]}``."""
+        """Fields that differ from ``other``: ``{"group.field": [self, other]}``.
+
+        Parameters
+        ----------
+        other : ManipulatorParameters
+            The set to compare with.
+        """
         a, b = self.to_dict(), other.to_dict()
         return {f"{g}.{k}": [a[g][k], b[g][k]] for g in a for k in a[g]
                 if a[g][k] != b[g][k]}
 
     def to_json(self, **kwargs: Any) -> str:
-        """JSON text of :meth:`to_dict`."""
+        """JSON text of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        **kwargs
+            Passed to :func:`json.dumps` (e.g. ``indent``).
+        """
         return json.dumps(self.to_dict(), **kwargs)
 
     @classmethod
     def from_json(cls, text: str) -> "ManipulatorParameters":
         """Inverse of :meth:`to_json` (partial JSON allowed, as for :meth:`from_dict`).
+
+        Parameters
+        ----------
+        text : str
+            JSON of ``{group: {field: value}}``.
 
         Raises
         ------
@@ -508,5 +525,11 @@ class ManipulatorParameters:
         return cls.from_dict(data)
 
     def replace(self, **groups: Any) -> "ManipulatorParameters":
-        """Copy with whole groups replaced, e.g. ``p.replace(rails=Rails(stroke=0.2))``."""
+        """Copy with whole groups replaced, e.g. ``p.replace(rails=Rails(stroke=0.2))``.
+
+        Parameters
+        ----------
+        **groups
+            Parameter groups by name (``long_link``, ``rails``, ...); :meth:`updated` changes single fields.
+        """
         return dataclasses.replace(self, **groups)

@@ -90,13 +90,25 @@ class SimulationResult:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write an ``.npz`` atomically (temporary file, then rename) with ``meta`` as
-        JSON inside."""
+        JSON inside.
+
+        Parameters
+        ----------
+        path : path
+            File to write.
+        """
         arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
         return save_npz_atomic(path, arrays, self.meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
-        """Inverse of :meth:`save`."""
+        """Inverse of :meth:`save`.
+
+        Parameters
+        ----------
+        path : path
+            File written by :meth:`save`.
+        """
         arrays, meta = load_npz(path)
         return cls(meta=meta, **arrays)
 

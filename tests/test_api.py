@@ -1,0 +1,181 @@
+"""The public API as a package to build on (the pattern of python-control's
+``docstrings_test.py`` and ``kwargs_test.py``): every module declares ``__all__``, every
+public function documents every parameter, unknown and non-applicable keyword arguments
+raise, and the README's usage example runs as written."""
+import dataclasses
+import importlib
+import inspect
+import pkgutil
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lambda_exu as lx
+
+ROOT = Path(__file__).parents[1]
+
+
+def _modules():
+    for info in pkgutil.walk_packages(lx.__path__, "lambda_exu."):
+        if info.name.endswith("__main__"):
+            continue
+        yield importlib.import_module(info.name)
+
+
+def test_every_module_declares_all():
+    missing = [m.__name__ for m in _modules()
+               if not m.__name__.endswith("__init__") and not hasattr(m, "__all__")
+               and _has_defs(m)]
+    assert not missing, f"modules without __all__: {missing}"
+    for m in _modules():
+        for name in getattr(m, "__all__", ()):
+            assert hasattr(m, name), f"{m.__name__}.__all__ names missing {name!r}"
+
+
+def _has_defs(module) -> bool:
+    return any(getattr(v, "__module__", None) == module.__name__
+               for v in vars(module).values() if inspect.isfunction(v) or inspect.isclass(v))
+
+
+def test_top_level_api():
+    for name in lx.__all__:
+        assert hasattr(lx, name), name
+    # one name per concept: the plain integration and the closed-loop run differ
+    assert lx.integrate is not lx.run_closed_loop
+    assert not hasattr(lx, "simulate")
+
+
+_SECTION = re.compile(r"^\s*(Parameters|Attributes|Returns|Raises|Yields|Notes|Examples|"
+                      r"See Also|References|Other Parameters)\s*\n\s*-{3,}\s*$", re.M)
+
+
+def _documented(doc: str, section: str = "Parameters") -> set[str]:
+    """Names in a numpy-style section: ``name : type``, ``a, b : type``, ``**kw``."""
+    parts = _SECTION.split(doc or "")
+    names: set[str] = set()
+    for title, body in zip(parts[1::2], parts[2::2]):
+        if title not in (section, "Other Parameters"):
+            continue
+        lines = [ln for ln in body.splitlines() if ln.strip()]
+        if not lines:
+            continue
+        indent = min(len(ln) - len(ln.lstrip()) for ln in lines)
+        for ln in lines:
+            if len(ln) - len(ln.lstrip()) != indent:
+                continue
+            head = ln.split(" : ")[0] if " : " in ln else ln.rstrip(" :")
+            for n in head.split(","):
+                names.add(n.strip().lstrip("*"))
+    return names
+
+
+def _public_callables():
+    for name in lx.__all__:
+        obj = getattr(lx, name)
+        if inspect.isfunction(obj) and obj.__module__.startswith("lambda_exu"):
+            yield name, obj
+        elif inspect.isclass(obj) and obj.__module__.startswith("lambda_exu") \
+                and not issubclass(obj, BaseException):
+            for mname, meth in vars(obj).items():
+                if mname.startswith("_"):
+                    continue
+                fn = meth.__func__ if isinstance(meth, (classmethod, staticmethod)) else meth
+                if inspect.isfunction(fn):
+                    yield f"{name}.{mname}", fn
+
+
+@pytest.mark.parametrize("name,fn", list(_public_callables()),
+                         ids=[n for n, _ in _public_callables()])
+def test_docstring_documents_every_parameter(name, fn):
+    assert fn.__doc__, f"{name} has no docstring"
+    params = [p for p in inspect.signature(fn).parameters.values()
+              if p.name not in ("self", "cls")]
+    if not params:
+        return
+    documented = _documented(inspect.getdoc(fn))
+    missing = [p.name for p in params if p.name not in documented]
+    assert not missing, f"{name}: parameters not in its docstring: {missing}"
+
+
+def test_parameter_sets_document_their_fields():
+    groups = [f.default_factory for f in dataclasses.fields(lx.ManipulatorParameters)]
+    for cls in groups + [lx.RunSettings, lx.RunMetrics]:
+        documented = _documented(inspect.getdoc(cls), "Attributes")
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in documented]
+        assert not missing, f"{cls.__name__}: fields not documented: {missing}"
+
+
+def test_metrics_carry_units():
+    units = lx.RunMetrics.units()
+    assert set(units) == {f.name for f in dataclasses.fields(lx.RunMetrics)}
+    assert units["e_max"] == "m" and units["peak_current"] == "A"
+
+
+# -- keyword arguments ---------------------------------------------------------------
+def test_unknown_keywords_raise():
+    with pytest.raises(TypeError, match=r"unknown setting\(s\) \['bogus'\]"):
+        lx.run_closed_loop(case=1, bogus=1)
+    with pytest.raises(TypeError, match="bogus"):
+        lx.build_model(bogus=1)
+    with pytest.raises(TypeError, match="bogus"):
+        lx.linearize(lx.ManipulatorParameters(), 0.0, 0.0, bogus=1)
+    ff = lx.rigid_feedforward(lx.ManipulatorParameters(), "line-2")
+    with pytest.raises(TypeError, match="bogus"):
+        lx.replay(lx.ManipulatorParameters(), ff, bogus=1)
+    with pytest.raises(TypeError, match="bogus"):
+        lx.match_lqr_corrections(bogus=1)
+    with pytest.raises(TypeError, match="unknown setting"):
+        lx.RunSettings().replace(bogus=1)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(curvature="p", aggressiveness=2.0), "aggressiveness = 2.0 applies to the LQR"),
+    (dict(curvature="off", x_max=(1e-3, 0.1)), "x_max = .* applies to the LQR only"),
+    (dict(curvature="off", Pcc=2.0), "Pcc = 2.0 applies to curvature control only"),
+    (dict(curvature="off", high_pass=0.3), "high_pass = 0.3 applies to curvature"),
+    (dict(curvature="lqr", flexible=False), "needs the flexible plant"),
+    (dict(load="0.4"), "load = '0.4' must be a number, not str"),
+    (dict(case=7), "case = 7; allowed: 1, 2, 3, 4"),
+    (dict(seed=-1), r"seed = -1 is outside the allowed range \[0, inf\]"),
+    (dict(trajectory="circle"), "trajectory = 'circle'; allowed: 'line-0.5'"),
+    (dict(friction=1), "friction = 1 must be true or false"),
+])
+def test_settings_refuse_bad_and_non_applicable_values(kwargs, match):
+    with pytest.raises(lx.ParameterError, match=match):
+        lx.RunSettings(**kwargs)
+
+
+def test_build_model_refuses_arguments_that_do_not_apply():
+    motion = lambda t: (0.0, 0.0)  # noqa: E731
+    with pytest.raises(ValueError, match="motion= applies to actuation = 'position'"):
+        lx.build_model(actuation="force", motion=motion)
+    with pytest.raises(ValueError, match="controller= applies to actuation = 'force'"):
+        lx.build_model(controller=lambda m, t: (0.0, 0.0))
+    with pytest.raises(ValueError, match="forces= applies to actuation = 'force'"):
+        lx.build_model(forces=motion)
+    with pytest.raises(ValueError, match="reduced= needs damping="):
+        from lambda_exu.models.reduction import reduce_link
+        lx.build_model(reduced=reduce_link(lx.ManipulatorParameters()))
+    with pytest.raises(ValueError, match="apply to the flexible link only"):
+        lx.build_model(flexible=False, damping=1e-3)
+    ff = lx.rigid_feedforward(lx.ManipulatorParameters(), "line-2")
+    with pytest.raises(ValueError, match="pd applies to force actuation only"):
+        lx.replay(lx.ManipulatorParameters(), ff, pd=(1.0, 1.0))
+
+
+# -- the README's example --------------------------------------------------------------
+def test_readme_example_runs_as_written(tmp_path, monkeypatch):
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    example = next(b for b in blocks if b.startswith("import lambda_exu as lx"))
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(example, "README.md", "exec"), scope)
+    run = scope["run"]
+    assert isinstance(run, lx.Run) and isinstance(run.metrics, lx.RunMetrics)
+    assert run.meta["plant_difference"]  # the example runs on a perturbed plant
+    pngs = list((tmp_path / "results").rglob("*.png"))
+    assert pngs and all(p.stat().st_size > 1000 for p in pngs)
+    assert np.isfinite(run.metrics.e_max)
