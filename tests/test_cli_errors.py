@@ -1,0 +1,138 @@
+"""Every expected failure of the console script: the documented exit code, one line
+naming the value, no traceback, no partial file."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import lambda_exu as lx
+from lambda_exu.inversion import cache
+
+
+def run_cli(*args, env=None, cwd=None):
+    return subprocess.run([sys.executable, "-m", "lambda_exu", *args], capture_output=True,
+                          text=True, timeout=600, env=env, cwd=cwd)
+
+
+def one_line_error(r, code, *fragments):
+    assert r.returncode == code, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr + r.stdout
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for f in fragments:
+        assert f in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture
+def files(tmp_path):
+    paths = {}
+    for name, text in {"list": "[1, 2]", "int_group": '{"rails": 3}',
+                       "string": '{"rails": {"stroke": "abc"}}', "bad_json": "{nope",
+                       "range": '{"rails": {"stroke": -1}}'}.items():
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(text)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    paths["blocked"] = blocker / "out"
+    return paths
+
+
+@pytest.mark.parametrize("name,fragments", [
+    ("missing", ["cannot read --params file", "No such file"]),
+    ("list", ["parameters must be a table of groups", "not list"]),
+    ("int_group", ["parameter group 'rails' must be a table of fields, not int 3"]),
+    ("string", ["Rails.stroke = 'abc' must be a number, not str"]),
+    ("bad_json", ["is not valid JSON"]),
+    ("range", ["Rails.stroke = -1 is outside the allowed range"]),
+])
+def test_bad_params_file(files, tmp_path, name, fragments):
+    path = tmp_path / "missing.json" if name == "missing" else files[name]
+    r = run_cli("--params", str(path), "modes", "--s1", "0", "--s2", "0")
+    one_line_error(r, 2, *fragments)
+    # the plant file is read the same way
+    r = run_cli("--plant", str(path), "simulate", "--case", "4", "--trajectory", "line-2")
+    one_line_error(r, 2, "--plant", *fragments[1:])
+
+
+def test_errors_as_json(files):
+    r = run_cli("--params", str(files["list"]), "modes", "--s1", "0", "--s2", "0", "--json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    err = json.loads(r.stdout)
+    assert err["exit_code"] == 2 and "not list" in err["error"]
+    r = run_cli("simulate", "--seeds", "0", "--json")
+    assert json.loads(r.stdout)["kind"] == "usage"
+
+
+def test_unwritable_out_is_refused_before_computing(files):
+    blocked = files["blocked"]
+    for args in (["simulate", "--case", "4", "--out", str(blocked)],
+                 ["demo", "--out", str(blocked)],
+                 ["reproduce", "--quick", "--out", str(blocked)],
+                 ["modes", "--s1", "0", "--s2", "0", "--plot", str(blocked / "f.png")]):
+        r = run_cli(*args)
+        one_line_error(r, 2, "cannot write to", str(blocked), "Not a directory")
+    assert not blocked.parent.is_dir()
+
+
+@pytest.mark.parametrize("args,fragments", [
+    (["simulate", "--seeds", "0"], ["argument --seeds: 0 must be >= 1"]),
+    (["modes", "--s1", "0", "--s2", "0", "--points", "0", "--plot", "x.png"],
+     ["argument --points: 0 must be >= 2"]),
+    (["simulate", "--load", "abc"], ["argument --load: invalid float value: 'abc'"]),
+    (["simulate", "--load", "-1"], ["load = -1.0 kg is outside the allowed range [0, 10]"]),
+    (["simulate", "--case", "7"], ["argument --case: invalid choice: 7"]),
+    (["simulate", "--aggressiveness", "2"], ["aggressiveness = 2.0 applies to the LQR"]),
+    (["simulate", "--curvature", "p", "--match-p"],
+     ["--match-p tunes the LQR: use it with --curvature lqr"]),
+    (["simulate", "--t-end", "1"], ["t_end = 1 s ends before the evaluation window"]),
+    (["modes", "--s1", "0.5", "--s2", "0"], ["s1 = 0.5 m exceeds the stroke"]),
+    (["modes", "--s1=-0.0425", "--s2=-0.0425"], ["is singular", "stretched or folded"]),
+    (["feedforward", "--trajectory", "circle"], ["unknown trajectory 'circle'"]),
+])
+def test_bad_options(tmp_path, args, fragments):
+    one_line_error(run_cli(*args, cwd=tmp_path), 2, *fragments)
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_unwritable_cache_does_not_stop_a_run(files, monkeypatch):
+    """The feedforward cache is an optimisation: a cache folder that cannot be created
+    gives a warning and the run goes on."""
+    monkeypatch.setenv("LAMBDA_EXU_CACHE", str(files["blocked"]))
+    cache._computed.cache_clear()
+    with pytest.warns(RuntimeWarning, match="feedforward cache not written"):
+        ff = lx.cached_feedforward(lx.ManipulatorParameters(), "line-2", "rigid")
+    assert ff.model == "rigid"
+    cache._computed.cache_clear()
+
+
+def test_cache_entry_is_verified_on_load(tmp_path, monkeypatch):
+    """A rigid feedforward copied over the elastic entry is not used as case 1's."""
+    monkeypatch.setenv("LAMBDA_EXU_CACHE", str(tmp_path))
+    params = lx.ManipulatorParameters()
+    cache._computed.cache_clear()
+    rigid = lx.cached_feedforward(params, "line-2", "rigid")
+    key = cache.cache_key(params, "line-2", "elastic", params.drive.sample_time)
+    entry = tmp_path / f"ff-line-2-elastic-{key}.npz"
+    rigid.save(entry)  # the foreign file under the elastic entry's name
+    cache._computed.cache_clear()
+    ff = lx.cached_feedforward(params, "line-2", "elastic")
+    assert ff.model == "elastic" and ff.q_e is not None  # recomputed, not the copy
+    assert lx.Feedforward.load(entry).model == "elastic"  # and the entry repaired
+    # an entry of other parameters under the right name is refused as well
+    other = params.updated({"end_effector": {"mass": 0.3}})
+    lx.rigid_feedforward(other, "line-2").save(
+        tmp_path / f"ff-line-2-rigid-{cache.cache_key(params, 'line-2', 'rigid', 1e-3)}.npz")
+    cache._computed.cache_clear()
+    again = lx.cached_feedforward(params, "line-2", "rigid")
+    np.testing.assert_array_equal(again.F, rigid.F)
+    cache._computed.cache_clear()
+
+
+def test_key_covers_the_code(monkeypatch):
+    params = lx.ManipulatorParameters()
+    k = cache.cache_key(params, "line-2", "elastic", 1e-3)
+    monkeypatch.setattr(cache, "_code_hash", lambda: "another version of the code")
+    assert cache.cache_key(params, "line-2", "elastic", 1e-3) != k
