@@ -32,13 +32,21 @@ def test_bridge_with_noise_within_three_sigma(params):
     bridge = StrainGaugeBridge(gauge, np.random.default_rng(3))
     bridge.calibrate(n=2000)
     assert bridge.gain_estimate == pytest.approx(gauge.amplifier_gain, rel=0.01)
-    sigma = gauge.noise_rms / (gauge.amplifier_gain * gauge.gauge_factor * gauge.distance
-                               * gauge.excitation)
+    # the whole chain in volts per curvature: amplifier gain times eq. (1)
+    volts_per_kappa = (gauge.amplifier_gain * gauge.gauge_factor * gauge.distance
+                       * gauge.excitation)
+    noise = gauge.noise_rms / volts_per_kappa
+    step = gauge.adc_resolution / volts_per_kappa  # ADC step in curvature [1/m]
+    # Gaussian noise plus the ADC's rounding error, uniform over one step
+    sigma = math.sqrt(noise**2 + step**2 / 12)
     kappa = 0.02 * np.sin(np.linspace(0, 20, 3000))
     err = bridge.measure_signal(kappa) - kappa
-    # Gaussian noise: 99.7 % inside 3 sigma; calibration and ADC add a little
-    assert np.mean(np.abs(err) < 3 * sigma + gauge.adc_resolution / 1e-3) > 0.99
-    assert err.std() == pytest.approx(sigma, rel=0.1)
+    # 99.73 % inside 3 sigma for a Gaussian; 3000 samples scatter that share by 0.1 %
+    assert np.mean(np.abs(err) < 3 * sigma) > 0.99
+    # the std of 3000 samples scatters by 1.3 %; the zero offset from 2000 noisy
+    # samples (2 % of sigma) is the only bias
+    assert err.std() == pytest.approx(sigma, rel=0.04)
+    assert abs(err.mean()) < 0.1 * sigma
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +60,7 @@ def test_camera_without_noise_below_quantisation_bound(params, line_run):
     r = line_run.result
     cal = calibrate_camera(cam, REFERENCE_LINE)
     meas = camera_measurement(cam, cam.fps_line, r.t, r.marker1, r.marker2, cal,
-                              traj.position(0.0), r.t, line_run.E_desired, traj.window[0])
+                              traj.position(0.0), r.t, r.E, traj.window[0])
     window = (r.t >= 1.0) & (r.t <= 2.0)
     e_cam = np.linalg.norm(meas.at(r.t[window]) - r.E[window], axis=1)
     # rounding to whole pixels: 0.5 px per axis for the E mid-point (0.71 px), the same
@@ -72,7 +80,7 @@ def test_time_offset_recovered_within_one_frame(params, line_run):
     cal = calibrate_camera(cam, REFERENCE_LINE)
     for shift in (0.0, 0.0137, 0.25):
         meas = camera_measurement(cam, cam.fps_line, r.t, r.marker1, r.marker2, cal,
-                                  traj.position(0.0), r.t, line_run.E_desired,
+                                  traj.position(0.0), r.t, r.E,
                                   traj.window[0], np.random.default_rng(1),
                                   clock_offset=shift)
         assert abs(meas.offset - shift) < 1.0 / cam.fps_line
