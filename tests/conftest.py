@@ -9,7 +9,7 @@ from lambda_exu.models.parameters import ManipulatorParameters
 # feedforward disk cache of the test session (subprocesses inherit it), not ~/.cache
 os.environ.setdefault("LAMBDA_EXU_CACHE", tempfile.mkdtemp(prefix="lambda-exu-test-"))
 
-# the three reference poses of shared/design/parameters.md
+# the three reference poses of docs/parameters.md
 POSES = [(-0.6, -0.5), (-0.8, -0.3), (-0.75, -0.25)]
 
 

@@ -3,7 +3,7 @@ import pytest
 
 from lambda_exu.models import kinematics as kin
 
-# rows of the table in shared/design/parameters.md: E, s1, s2, alpha1, alpha2 [deg]
+# rows of the table in docs/parameters.md: E, s1, s2, alpha1, alpha2 [deg]
 TABLE = [((-0.60, -0.50), 0.0340, 0.1114, -150.0, -53.1),
          ((-0.75, -0.25), 0.0818, -0.1164, -165.5, -23.6),
          ((-0.80, -0.30), 0.1461, -0.1574, -162.5, -28.7)]

@@ -56,14 +56,14 @@ def test_transmission_zeros(systems):
 
 
 def test_against_internal_dynamics_reference(systems):
-    """shared/design/internal-dynamics.md: independent models; 'a few per cent'."""
+    """docs/internal-dynamics.md: independent models; 'a few per cent'."""
     row = systems[0]  # E = (-0.6, -0.5)
     f_locked = row["g6", "locked"].frequencies(4)
     np.testing.assert_allclose(f_locked, [4.8, 31.8, 74.7, 120], rtol=0.03)
     f_free = row["g6", "free"].frequencies(3)
     assert f_free[2] == pytest.approx(5.1, rel=0.03)
     z = row["g6", "free"].zeros()
-    # above ~1000 1/s the zeros depend on the discretisation (internal-dynamics.md)
+    # above ~1000 1/s the zeros depend on the discretisation (docs/internal-dynamics.md)
     z = z[np.abs(z) < 1000.0]
     unstable = z[z.real > 1.0]
     assert unstable.size == 1 and unstable[0].real == pytest.approx(184.5, rel=0.03)

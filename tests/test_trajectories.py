@@ -87,5 +87,5 @@ def test_workspace_errors_name_time_point_and_limit(params):
 def test_reference_trajectories_in_workspace(params, name):
     pose = tr.check_workspace(params, tr.get_trajectory(name))
     s_sum = pose.s1 + pose.s2
-    # parameters.md: along the reference trajectories s1 + s2 stays in [-0.06, 0.15] m
+    # docs/parameters.md: along the reference trajectories s1 + s2 stays in [-0.06, 0.15] m
     assert s_sum.min() > -0.065 and s_sum.max() < 0.155

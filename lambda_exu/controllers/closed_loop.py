@@ -33,7 +33,7 @@ from .scheduling import gain_schedule
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
-#: the evaluation window ends this long after the motion [s] (parameters.md)
+#: the evaluation window ends this long after the motion [s] (docs/parameters.md)
 EVALUATION_TAIL = 0.5
 #: residual vibration has settled once |kappa - kappa_rest| stays below this share of
 #: the peak curvature during the motion

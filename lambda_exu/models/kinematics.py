@@ -1,6 +1,6 @@
 """Closed-form kinematics of the rigid lambda mechanism.
 
-Geometry (``shared/design/parameters.md``): P1 = (c1 - s1, 0), P2 = (c2 + s2, 0); the long
+Geometry (``docs/parameters.md``): P1 = (c1 - s1, 0), P2 = (c2 + s2, 0); the long
 link runs from P1 through J (distance a) to E (distance L); the short link joins P2 and
 J (length b). The shape depends on the mover distance d = c1 - c2 - (s1 + s2) only.
 

@@ -1,7 +1,7 @@
 """Parameter sets of the reference lambda manipulator.
 
 This module is the single place where the physical numbers of the reference rig live
-(see ``shared/design/parameters.md``). Every other module receives a
+(see ``docs/parameters.md``). Every other module receives a
 :class:`ManipulatorParameters` instance; override values with
 :func:`dataclasses.replace` or :meth:`ManipulatorParameters.from_dict`.
 

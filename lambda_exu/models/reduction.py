@@ -12,7 +12,7 @@ H(i w) = (K - w^2 M + i w D)^-1 B over [0, f_max]) are balanced and the leading
 ``n_elastic`` directions kept, M-orthonormalised. The final basis V_cb T is written back
 to the ``FEMinterface`` so Exudyn builds the body from it.
 
-See ``shared/design/reduction.md``.
+See ``docs/reduction.md``.
 """
 
 from __future__ import annotations
