@@ -16,7 +16,7 @@ import scipy.linalg as sla
 from lambda_exu.controllers.cascade import CascadeGains, DriveController
 from lambda_exu.controllers.cases import ControlCase
 from lambda_exu.controllers.closed_loop import CascadePair, camera_error
-from lambda_exu.controllers.curvature import curvature_schedule
+from lambda_exu.controllers.curvature import LQR_AGGRESSIVENESS, curvature_schedule
 from lambda_exu.controllers.scheduling import gain_schedule
 from lambda_exu.experiments.paper import write_report
 from lambda_exu.inversion.feedforward import Feedforward
@@ -340,7 +340,8 @@ def test_lqr_gains_use_bryson_weights_on_the_right_states(params):
     """Position scale 5e-3, rate scale 0.07 1/s: Q = diag(1/5e-3^2, 1/0.07^2). The gains
     must be the Riccati solution of eq. (10) with these weights and the schedule's R."""
     x_max = (5e-3, 0.07)
-    sch = curvature_schedule(params, x_max)
+    # called as CurvatureController calls it, so the two share the schedule's cache
+    sch = curvature_schedule(params, x_max, 1.0, LQR_AGGRESSIVENESS)
     m = sch.mode
     Q = np.diag([1 / x_max[0] ** 2, 1 / x_max[1] ** 2])
     for j in (0, 25, 50, 75, 100):
