@@ -28,7 +28,7 @@ from lambda_exu.models.friction import stribeck, stribeck_scalar
 from lambda_exu.models.linear import linearize_model
 from lambda_exu.models.parameters import Camera, Drive
 from lambda_exu.models.sensors import calibrate_camera, camera_frames
-from lambda_exu.models.simulation import SimulationResult, simulate as integrate
+from lambda_exu.models.simulation import SimulationResult, integrate
 
 #: values of the reference rig (docs/parameters.md), written out here so that a changed
 #: default in parameters.py fails a test instead of silently changing every result
