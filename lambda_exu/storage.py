@@ -7,6 +7,9 @@ import os
 import tempfile
 from pathlib import Path
 
+__all__ = ['save_npz_atomic', 'load_npz', 'write_text_atomic', 'write_csv_atomic',
+           'versions']
+
 
 def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
     """Write ``arrays`` and ``meta`` (JSON) to ``path`` via a temporary file and a

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from .cascade import CascadeGains
 
+__all__ = ['ControlCase', 'CASES', 'get_case']
+
 
 @dataclass(frozen=True)
 class ControlCase:

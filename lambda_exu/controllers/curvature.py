@@ -49,6 +49,10 @@ from ..models.parameters import ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge
 from .settings import HIGH_PASS, LQR_AGGRESSIVENESS, PCC
 
+__all__ = ['N_SCHEDULE', 'BAND', 'STROKE_MARGIN', 'CurvatureSchedule', 'design_system',
+           'p_closed_loop_damping', 'design_mode', 'state_maxima', 'curvature_schedule',
+           'CurvatureController']
+
 #: number of design points over s1 + s2 (paper: 101)
 N_SCHEDULE = 101
 #: band-pass of the gauge signal [Hz] (light, the curvature is tracked)

@@ -7,6 +7,8 @@ import numpy as np
 
 from ..controllers.closed_loop import Run, run_closed_loop
 
+__all__ = ['DEFAULT_SEEDS', 'score', 'scored_runs']
+
 #: runs per reported figure (paper: "each bar represents the average of three
 #: measurements")
 DEFAULT_SEEDS = (0, 1, 2)

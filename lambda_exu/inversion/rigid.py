@@ -20,6 +20,9 @@ from ..storage import versions
 from .feedforward import Feedforward
 from .trajectories import Trajectory, TrajectoryError, check_workspace, get_trajectory
 
+__all__ = ['angle_jacobians', 'inverse_dynamics', 'check_current', 'rigid_feedforward',
+           'rigid_mass_matrix']
+
 
 def _perp(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     c, s = np.cos(angle), np.sin(angle)

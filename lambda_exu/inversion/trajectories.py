@@ -18,6 +18,10 @@ from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import TrajectoryError
 
+__all__ = ['REST_BEFORE', 'REST_AFTER', 'rest_to_rest', 'line_path', 'ellipse_path',
+           'MIN_MOTION_STEPS', 'Trajectory', 'line', 'ellipse', 'REFERENCE_LINE',
+           'REFERENCE_ELLIPSE', 'TRAJECTORY_NAMES', 'get_trajectory', 'check_workspace']
+
 #: default rest before the motion [s] (the motion starts at t0)
 REST_BEFORE = 1.0
 #: default rest after the motion [s]

@@ -21,6 +21,9 @@ import scipy.sparse as sp
 
 from .parameters import LongLink, ManipulatorParameters
 
+__all__ = ['element_matrices', 'BeamMesh', 'build_mesh', 'in_plane_fraction',
+           'rigid_fields', 'planar_rigid_inertia', 'rigid_link_inertia']
+
 # corner order of the Hex8 element used by Exudyn's FEMinterface (bottom face, top face)
 _CORNERS = np.array([[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
                      [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=float)

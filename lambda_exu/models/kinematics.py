@@ -20,6 +20,9 @@ from numpy.typing import ArrayLike
 from .parameters import ManipulatorParameters
 from ..exceptions import KinematicsError
 
+__all__ = ['Pose', 'toggle_distance', 'toggle_sum', 'mover_distance', 'check_stroke',
+           'forward', 'inverse', 'MoverMotion', 'inverse_motion']
+
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,9 @@ import scipy.linalg as sla
 from ..exceptions import KinematicsError
 from .parameters import ManipulatorParameters
 
+__all__ = ['LinearSystem', 'linearize_model', 'SINGULAR_FREQUENCY', 'linearize',
+           'locked_frequencies', 'feasible_sum_range', 'frequencies_over_stroke']
+
 
 @dataclass(frozen=True)
 class LinearSystem:

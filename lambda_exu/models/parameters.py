@@ -18,6 +18,9 @@ from typing import Any
 
 from ..exceptions import ParameterError
 
+__all__ = ['LongLink', 'ShortLink', 'Rails', 'EndEffector', 'ExtraLoad', 'StrainGauge',
+           'Camera', 'Drive', 'Friction', 'Reduction', 'ManipulatorParameters']
+
 
 def _check(owner: str, name: str, value: float, low: float = 0.0,
            high: float = math.inf, low_open: bool = True,

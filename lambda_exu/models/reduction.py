@@ -30,6 +30,9 @@ from threadpoolctl import threadpool_limits
 from .fe import BeamMesh, build_mesh, in_plane_fraction, rigid_fields
 from .parameters import ManipulatorParameters
 
+__all__ = ['INTERFACES', 'ReducedLink', 'gauge_operator', 'craig_bampton',
+           'gramian_reduce', 'reduce_link']
+
 INTERFACES = ("P1", "J", "E")
 # RBE2 static modes per interface: (tx, ty, tz, rx, ry, rz); in-plane ones
 _IN_PLANE_STATIC = (0, 1, 5)

@@ -16,6 +16,9 @@ from scipy.interpolate import CubicSpline
 from .parameters import Camera, StrainGauge
 from ..exceptions import MeasurementError
 
+__all__ = ['StrainGaugeBridge', 'CameraMeasurement', 'motion_onset', 'camera_frames',
+           'CameraCalibration', 'calibrate_camera', 'camera_measurement']
+
 
 
 def _finite(name: str, x: np.ndarray) -> np.ndarray:
