@@ -19,7 +19,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 from matplotlib import animation
 
-from lambda_exu.controllers.closed_loop import simulate
+from lambda_exu.controllers.closed_loop import run_closed_loop
 from lambda_exu.visual import mechanism as mech
 
 
@@ -33,7 +33,7 @@ def _best(fn, n=3) -> float:
 
 
 def main():
-    run = simulate(4, "ellipse-2")
+    run = run_closed_loop(case=4, trajectory="ellipse-2")
     rec = mech.RunRecord.from_run(run)
     idx = mech.frame_indices(rec.t, mech.DEFAULT_FPS)
     tmp = Path(tempfile.mkdtemp(prefix="bench-animation-"))

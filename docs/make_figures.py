@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lambda_exu.controllers.closed_loop import simulate
-from lambda_exu.experiments.cache import feedforward
+from lambda_exu.controllers.closed_loop import run_closed_loop
+from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.experiments.demo import headline_figure
 from lambda_exu.models.parameters import ManipulatorParameters
 from lambda_exu.visual.geometry import magnified_axis, mechanism_frames
@@ -39,8 +39,9 @@ def most_bent(run) -> float:
 def main() -> None:
     params = ManipulatorParameters()
     t0 = time.perf_counter()
-    runs = {case: simulate(case, "line-0.5", params=params,
-                           feedforward=feedforward(params, "line-0.5", model))
+    runs = {case: run_closed_loop(case=case, trajectory="line-0.5", params=params,
+                                  feedforward=cached_feedforward(params, "line-0.5",
+                                                                 model))
             for case, model in ((1, "elastic"), (4, "rigid"))}
     print(f"runs: {time.perf_counter() - t0:.1f} s")
     files = [headline_figure(runs[1], runs[4], OUT / "headline.png"),

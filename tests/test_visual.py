@@ -12,7 +12,7 @@ from PIL import Image  # noqa: E402
 
 from lambda_exu import plotting  # noqa: E402
 from lambda_exu.cli import main  # noqa: E402
-from lambda_exu.controllers.closed_loop import simulate  # noqa: E402
+from lambda_exu.controllers.closed_loop import run_closed_loop  # noqa: E402
 from lambda_exu.models import kinematics  # noqa: E402
 from lambda_exu.visual import mechanism as mech  # noqa: E402
 from lambda_exu.visual.geometry import mechanism_frames  # noqa: E402
@@ -23,7 +23,7 @@ T_END = 2.0  # line-0.5 and its 0.5 s evaluation tail (the metrics need it)
 
 @pytest.fixture(scope="module")
 def run():
-    return simulate(4, "line-0.5", t_end=T_END)
+    return run_closed_loop(case=4, trajectory="line-0.5", t_end=T_END)
 
 
 @pytest.fixture(scope="module")

@@ -61,7 +61,7 @@ def headline_figure(elastic, rigid, path: str | Path | None, **kw):
     from ..inversion.trajectories import get_trajectory
 
     name = elastic.meta["trajectory"]
-    e1, e4 = elastic.metrics["e_max"], rigid.metrics["e_max"]
+    e1, e4 = elastic.metrics.e_max, rigid.metrics.e_max
     title = (f"{name} in closed loop: elastic feedforward (case 1) vs rigid feedforward "
              f"(case 4)\ne_max during the motion and 0.5 s after: {e1 * 1e3:.3g} mm vs "
              f"{e4 * 1e3:.3g} mm ({e4 / e1:.0f}x larger with the rigid model)")
@@ -89,8 +89,8 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     progress : bool
         Print each step and its wall time on stdout.
     """
-    from ..controllers.closed_loop import simulate
-    from .cache import feedforward
+    from ..controllers.closed_loop import run_closed_loop
+    from ..inversion.cache import cached_feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
     def step(what, fn):
@@ -110,18 +110,18 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
         how = "stable inversion of the flexible model" if model == "elastic" \
             else "algebraic rigid inversion"
         ff = step(f"{model} feedforward of {name} ({how}; cached on disk)",
-                  lambda: feedforward(params, name, model))
+                  lambda: cached_feedforward(params, name, model))
         runs[case] = step(f"case {case}: closed loop with drive control, {model} "
-                          "feedforward", lambda: simulate(case, name, params=params,
-                                                          feedforward=ff))
+                          "feedforward", lambda: run_closed_loop(
+                              case=case, trajectory=name, params=params, feedforward=ff))
         step(f"  saving {out / f'demo_case{case}'}",
              lambda: runs[case].save(out / f"demo_case{case}"))
     step(f"headline figure {out / 'demo_paths.png'}",
          lambda: headline_figure(runs[1], runs[4], out / "demo_paths.png"))
-    rows = [{"case": c, "feedforward": r.ff.model, "e_rms_mm": r.metrics["e_rms"] * 1e3,
-             "e_max_mm": r.metrics["e_max"] * 1e3,
-             "mover1_e_rms_um": r.metrics["mover_e_rms"][0] * 1e6,
-             "mover2_e_rms_um": r.metrics["mover_e_rms"][1] * 1e6}
+    # SI units, as every JSON the toolkit writes
+    rows = [{"case": c, "feedforward": r.ff.model, "e_rms": r.metrics.e_rms,
+             "e_max": r.metrics.e_max, "mover_e_rms_1": r.metrics.mover_e_rms[0],
+             "mover_e_rms_2": r.metrics.mover_e_rms[1]}
             for c, r in runs.items()]
     write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": name, "rows": rows,

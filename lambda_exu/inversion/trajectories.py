@@ -16,6 +16,11 @@ from numpy.typing import ArrayLike
 
 from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
+from ..exceptions import TrajectoryError
+
+__all__ = ['REST_BEFORE', 'REST_AFTER', 'rest_to_rest', 'line_path', 'ellipse_path',
+           'MIN_MOTION_STEPS', 'Trajectory', 'line', 'ellipse', 'REFERENCE_LINE',
+           'REFERENCE_ELLIPSE', 'TRAJECTORY_NAMES', 'get_trajectory', 'check_workspace']
 
 #: default rest before the motion [s] (the motion starts at t0)
 REST_BEFORE = 1.0
@@ -24,9 +29,6 @@ REST_AFTER = 1.5
 
 PathFn = Callable[[np.ndarray], "tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]"]
 
-
-class TrajectoryError(ValueError):
-    """A trajectory is ill-defined or leaves the workspace."""
 
 
 def rest_to_rest(tau: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -66,6 +68,10 @@ def ellipse_path(center: ArrayLike, semi_x: float, semi_y: float,
         d1 = np.stack([-semi_x * sp, semi_y * cp], axis=-1) * w
         return c + r, d1, -r * w**2, -d1 * w**2
     return path
+
+
+#: fewest grid steps a motion must span (:meth:`Trajectory.time_grid`)
+MIN_MOTION_STEPS = 10
 
 
 @dataclass(frozen=True)
@@ -120,20 +126,45 @@ class Trajectory:
         return self.t0 + self.T + self.rest_after
 
     def time_grid(self, dt: float = 1e-3) -> np.ndarray:
-        """Uniform grid from 0 to :attr:`t_end` [s]."""
+        """Uniform grid from 0 to :attr:`t_end` [s].
+
+        Parameters
+        ----------
+        dt : float
+            Grid spacing [s]; the motion must span at least ``MIN_MOTION_STEPS`` of it
+            (fewer samples would miss the acceleration phases, and the feedforward
+            would jump between rests).
+        """
         if not dt > 0:
             raise TrajectoryError(f"dt = {dt!r} s must be > 0")
+        if self.T < MIN_MOTION_STEPS * dt:
+            raise TrajectoryError(
+                f"motion duration T = {self.T:g} s of {self.name!r} spans fewer than "
+                f"{MIN_MOTION_STEPS} grid steps of dt = {dt:g} s; allowed: T >= "
+                f"{MIN_MOTION_STEPS * dt:g} s (or a smaller dt)")
         n = int(round(self.t_end / dt))
         return np.linspace(0.0, n * dt, n + 1)
 
     def sigma(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
-        """Path parameter and its time derivatives at ``t``."""
+        """Path parameter and its time derivatives at ``t``.
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         tau = (np.asarray(t, dtype=float) - self.t0) / self.T
         s, ds, dds, ddds = rest_to_rest(tau)  # derivatives vanish at both rests
         return s, ds / self.T, dds / self.T**2, ddds / self.T**3
 
     def evaluate(self, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """r, r', r'', r''' [m, m/s, m/s^2, m/s^3] at times ``t``, shape (..., 2)."""
+        """r, r', r'', r''' [m, m/s, m/s^2, m/s^3] at times ``t``, shape (..., 2).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         t = np.asarray(t, dtype=float)
         if not np.all(np.isfinite(t)):
             raise TrajectoryError("time samples contain NaN or inf")
@@ -143,20 +174,54 @@ class Trajectory:
                 r3 * ds**3 + 3 * r2 * ds * dds + r1 * ddds)
 
     def position(self, t: ArrayLike) -> np.ndarray:
-        """Desired end-effector position at ``t`` [m]."""
+        """Desired end-effector position at ``t`` [m], shape (..., 2).
+
+        Parameters
+        ----------
+        t : array_like
+            Times [s].
+        """
         s = self.sigma(t)[0]
         return self.path(s)[0]
 
 
 def line(start: ArrayLike, end: ArrayLike, T: float, name: str | None = None,
          **kw) -> Trajectory:
-    """Rest-to-rest straight line."""
+    """Rest-to-rest straight line.
+
+    Parameters
+    ----------
+    start, end : array_like, shape (2,)
+        End points [m].
+    T : float
+        Motion duration [s].
+    name : str, optional
+        Default ``line-<T>``.
+    **kw
+        ``t0``, ``rest_after`` of :class:`Trajectory`.
+    """
     return Trajectory(name or f"line-{T:g}", line_path(start, end), T, kind="line", **kw)
 
 
 def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
             name: str | None = None, phase0: float = np.pi, **kw) -> Trajectory:
-    """Rest-to-rest ellipse, one counter-clockwise turn from ``phase0``."""
+    """Rest-to-rest ellipse, one counter-clockwise turn from ``phase0``.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,)
+        Centre [m].
+    semi_x, semi_y : float
+        Semi-axes along x and y [m].
+    T : float
+        Motion duration [s].
+    name : str, optional
+        Default ``ellipse-<T>``.
+    phase0 : float
+        Start phase [rad] (pi: the left end of the x axis).
+    **kw
+        ``t0``, ``rest_after`` of :class:`Trajectory`.
+    """
     return Trajectory(name or f"ellipse-{T:g}", ellipse_path(center, semi_x, semi_y, phase0),
                       T, kind="ellipse", **kw)
 
@@ -175,6 +240,11 @@ TRAJECTORY_NAMES = tuple(_NAMED)
 
 def get_trajectory(name: str) -> Trajectory:
     """One of the paper's reference trajectories by name.
+
+    Parameters
+    ----------
+    name : str or Trajectory
+        ``line-0.5``, ``line-2`` or ``ellipse-2``; a Trajectory is returned unchanged.
 
     Raises
     ------

@@ -25,6 +25,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from ..models.parameters import ManipulatorParameters
 
 __all__ = ["AxisOperator", "MechanismFrames", "axis_operator", "mechanism_frames",
@@ -57,7 +58,7 @@ class AxisOperator:
         """
         q = np.asarray(q_modal, dtype=float)
         if q.shape[-1] != self.U.shape[2]:
-            raise ValueError(f"q_modal has {q.shape[-1]} coordinates, the reduced link "
+            raise ParameterError(f"q_modal has {q.shape[-1]} coordinates, the reduced link "
                              f"{self.U.shape[2]}")
         return np.einsum("xcm,...m->...xc", self.U, q)
 
@@ -122,7 +123,7 @@ class MechanismFrames:
             Distance from P1 along the undeformed link [m].
         """
         if not 0.0 <= x <= self.x[-1]:
-            raise ValueError(f"x = {x} m must lie on the link, [0, {self.x[-1]:g}] m")
+            raise ParameterError(f"x = {x} m must lie on the link, [0, {self.x[-1]:g}] m")
         return _axis_point(self.axis, self.x, x)
 
 
@@ -169,7 +170,7 @@ def mechanism_frames(params: ManipulatorParameters, t: np.ndarray, s: np.ndarray
     s = np.asarray(s, dtype=float).reshape(-1, 2)
     E = np.asarray(E, dtype=float).reshape(-1, 2)
     if not (s.shape[0] == E.shape[0] == t.size):
-        raise ValueError(f"t, s and E must have the same length, got {t.size}, "
+        raise ParameterError(f"t, s and E must have the same length, got {t.size}, "
                          f"{s.shape[0]}, {E.shape[0]}")
     ll, r = params.long_link, params.rails
     n = t.size
@@ -207,7 +208,7 @@ def magnified_axis(frames: MechanismFrames, joint_position: float,
         Factor on the deviation (> 0; 1 is the true axis).
     """
     if not (np.isfinite(magnification) and magnification > 0):
-        raise ValueError(f"magnification = {magnification!r} must be a finite number > 0")
+        raise ParameterError(f"magnification = {magnification!r} must be a finite number > 0")
     x = frames.x
     L = x[-1]
     knots = np.array([0.0, joint_position, L])

@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from ..exceptions import LambdaExuError, ParameterError  # noqa: E402
 from ..models.parameters import ManipulatorParameters  # noqa: E402
 from ..storage import load_npz  # noqa: E402
 from .geometry import (MechanismFrames, magnified_axis, mechanism_frames,  # noqa: E402
@@ -40,7 +41,7 @@ _AUTO_DEFLECTION = 0.05
 _MOVER_SIZE = (0.08, 0.035)  # drawn mover block, width x height [m]
 
 
-class AnimationError(RuntimeError):
+class AnimationError(LambdaExuError, RuntimeError):
     """An animation cannot be written (e.g. MP4 without ffmpeg)."""
 
 
@@ -151,12 +152,12 @@ class RunRecord:
         path = Path(run_dir)
         path = path / "run.npz" if path.is_dir() else path
         if not path.is_file():
-            raise ValueError(f"run folder {run_dir!s} holds no run.npz (write one with "
+            raise ParameterError(f"run folder {run_dir!s} holds no run.npz (write one with "
                              "Run.save or lambda-exu simulate --out DIR)")
         arrays, meta = load_npz(path)
         missing = {"t", "s", "E", "q_modal"} - set(arrays)
         if missing:
-            raise ValueError(f"{path} lacks {sorted(missing)}: not a closed-loop run file")
+            raise ParameterError(f"{path} lacks {sorted(missing)}: not a closed-loop run file")
         return cls(cls._params(meta), arrays["t"], arrays["s"], arrays["E"],
                    arrays["q_modal"], arrays.get("E_desired"), cls._label(meta), meta)
 
@@ -212,10 +213,10 @@ def frame_indices(t: np.ndarray, fps: float = DEFAULT_FPS, speed: float = 1.0,
         Part of the run [s]; default the whole run.
     """
     if not (fps > 0 and speed > 0):
-        raise ValueError(f"fps = {fps!r} and speed = {speed!r} must be > 0")
+        raise ParameterError(f"fps = {fps!r} and speed = {speed!r} must be > 0")
     t0, t1 = (float(t[0]), float(t[-1])) if t_range is None else map(float, t_range)
     if not (t[0] <= t0 < t1 <= t[-1] + 1e-12):
-        raise ValueError(f"t_range = ({t0}, {t1}) s must be increasing inside the run "
+        raise ParameterError(f"t_range = ({t0}, {t1}) s must be increasing inside the run "
                          f"[{t[0]:g}, {t[-1]:g}] s")
     want = np.arange(t0, t1 + 1e-9, speed / fps)
     return np.unique(np.clip(np.searchsorted(t, want - 0.5 * (t[1] - t[0])), 0,
@@ -386,7 +387,7 @@ def snapshot(run, t: float, path: str | os.PathLike | None = None, ax=None, *,
     """
     rec = _record(run)
     if not rec.t[0] <= t <= rec.t[-1]:
-        raise ValueError(f"t = {t} s is outside the run [{rec.t[0]:g}, {rec.t[-1]:g}] s")
+        raise ParameterError(f"t = {t} s is outside the run [{rec.t[0]:g}, {rec.t[-1]:g}] s")
     k = int(np.argmin(np.abs(rec.t - t)))
     if ax is not None:
         drawing = MechanismDrawing(rec, ax, magnification)
@@ -410,7 +411,7 @@ def _check_format(path: Path) -> str:
             raise AnimationError(f"cannot write {path}: MP4 needs ffmpeg on the PATH, "
                                  "which was not found; write a .gif instead")
     elif suffix != ".gif":
-        raise ValueError(f"animation file {path} must end in .gif or .mp4")
+        raise ParameterError(f"animation file {path} must end in .gif or .mp4")
     return suffix
 
 

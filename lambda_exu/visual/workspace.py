@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib import patheffects  # noqa: E402
 
+from ..exceptions import ParameterError  # noqa: E402
 from ..models import kinematics  # noqa: E402
 from ..models.parameters import ManipulatorParameters  # noqa: E402
 
@@ -78,7 +79,7 @@ def workspace_map(params: ManipulatorParameters, nx: int = 240, ny: int = 160,
     """
     for name, v, lo in (("nx", nx, 2), ("ny", ny, 2), ("n_freq", n_freq, 2)):
         if not (isinstance(v, int) and v >= lo):
-            raise ValueError(f"{name} = {v!r} must be an integer >= {lo}")
+            raise ParameterError(f"{name} = {v!r} must be an integer >= {lo}")
     from ..models.linear import free_frequencies_over_stroke
 
     ll, sl, r = params.long_link, params.short_link, params.rails
@@ -136,10 +137,10 @@ def parse_path(text: str) -> np.ndarray:
             xs, ys = item.split(",")
             pts.append((float(xs), float(ys)))
         except ValueError:
-            raise ValueError(f"path point {item!r} must be 'x,y' in metres, points "
+            raise ParameterError(f"path point {item!r} must be 'x,y' in metres, points "
                              "separated by ';' (e.g. '-0.6,-0.5;-0.75,-0.25')") from None
     if not pts or not np.all(np.isfinite(pts)):
-        raise ValueError(f"path {text!r} must hold finite points 'x,y;x,y;...' [m]")
+        raise ParameterError(f"path {text!r} must hold finite points 'x,y;x,y;...' [m]")
     return np.array(pts)
 
 
