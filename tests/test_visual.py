@@ -1,6 +1,8 @@
 """Pictures (issue 17): the drawn mechanism, animation frames and figures are checked
 against the data they show, read back from the matplotlib artists and the raster."""
 import re
+import sys
+import textwrap
 
 import matplotlib
 
@@ -139,6 +141,24 @@ def test_mp4_without_ffmpeg_and_bad_names_are_clear_errors(monkeypatch, tmp_path
     with pytest.raises(ValueError, match="outside the run"):
         mech.snapshot(run, 99.0)
     assert main(["animate", "--run", str(tmp_path / "none")]) == 2
+
+
+def test_mp4_frames_reach_ffmpeg_as_raw_rgb(monkeypatch, tmp_path, record):
+    # a stand-in ffmpeg (none on the test machine) that records what it is given
+    fake = tmp_path / "ffmpeg"
+    fake.write_text(f"#!{sys.executable}\n" + textwrap.dedent("""\
+        import sys
+        a = sys.argv
+        n = len(sys.stdin.buffer.read())
+        open(a[-1], "w").write(f"{a[a.index('-s') + 1]} {a[a.index('-r') + 1]} {n}")
+        """))
+    fake.chmod(0o755)
+    monkeypatch.setitem(matplotlib.rcParams, "animation.ffmpeg_path", str(fake))
+    out = mech.animate_run(record, tmp_path / "a.mp4", t_range=(1.0, 1.2), fps=25)
+    size, fps, n = out.read_text().split()
+    w, h = map(int, size.split("x"))
+    assert float(fps) == 25
+    assert int(n) == 6 * w * h * 3  # 6 frames of rgb24, nothing else on the pipe
 
 
 def test_headline_figure_magnifies_the_deviation_only(run):
