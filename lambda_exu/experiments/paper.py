@@ -31,6 +31,9 @@ from ..storage import versions, write_csv_atomic, write_text_atomic
 from .cache import feedforward
 from .scoring import DEFAULT_SEEDS
 
+__all__ = ["reproduce", "replay_movers", "write_figures", "write_report", "ReportSection",
+           "figure_markdown", "FIGURE_CAPTIONS", "CASES", "AGGRESSIVE_LQR"]
+
 CASES = (1, 2, 3, 4)
 #: LQR aggressiveness of the ellipse experiment (velocity gain 3x the P controller's)
 AGGRESSIVE_LQR = 3.0
@@ -68,8 +71,19 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
 
     Parameters
     ----------
+    out : path
+        Folder of the results.
     quick : bool
         One seed (instead of three); everything else is produced the same way.
+    params : ManipulatorParameters, optional
+        Default: the reference rig.
+    progress : bool
+        Progress bars of the experiments.
+
+    Returns
+    -------
+    dict
+        ``figures`` (paths, the GIFs included), ``report``, ``tables``.
     """
     params = ManipulatorParameters() if params is None else params
     out = Path(out)
@@ -265,6 +279,13 @@ class ReportSection:
     figures: tuple[tuple[str | os.PathLike, str], ...] = ()
 
     def markdown(self, out: Path) -> list[str]:
+        """The section as Markdown lines, images linked relative to ``out``.
+
+        Parameters
+        ----------
+        out : path
+            Folder of the report.
+        """
         body = ["", f"## {self.title}", "", *self.lines]
         for path, caption in self.figures:
             body += figure_markdown(out, path, caption)
@@ -272,7 +293,17 @@ class ReportSection:
 
 
 def figure_markdown(out: Path, path: str | os.PathLike, caption: str) -> list[str]:
-    """An embedded image (relative link from the report in ``out``) with its caption."""
+    """An embedded image with its caption, as Markdown lines.
+
+    Parameters
+    ----------
+    out : path
+        Folder of the report (links are relative to it).
+    path : path
+        The image, relative to ``out`` or absolute inside it.
+    caption : str
+        Alt text and the italic caption under the image.
+    """
     rel = Path(os.path.relpath(Path(out) / path, out))  # an absolute path stays itself
     return ["", f"![{caption}]({rel.as_posix()})", "", f"*{caption}*"]
 
