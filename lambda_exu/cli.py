@@ -323,7 +323,8 @@ def _cmd_reproduce(args) -> int:
     from .experiments.paper import reproduce
 
     _writable_dir(args.out, "--out")
-    out = reproduce(args.out, quick=args.quick, params=_params(args))
+    out = reproduce(args.out, quick=args.quick, params=_params(args), workers=args.workers,
+                    model_error=not args.no_model_error)
     if args.json:
         _print_json(out)
     else:
@@ -487,6 +488,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
     rp.add_argument("--out", default="results/paper")
     rp.add_argument("--quick", action="store_true", help="one seed instead of three")
+    rp.add_argument("--workers", type=_positive_int, default=None,
+                    help="processes the runs are spread over (default: the cores, at "
+                         "most 4); results do not depend on it")
+    rp.add_argument("--no-model-error", action="store_true",
+                    help="skip the section that re-checks the claims on a perturbed plant")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
 

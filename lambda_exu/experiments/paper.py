@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from .. import plotting
@@ -32,6 +33,8 @@ from ..inversion.cache import cached_feedforward
 from .scoring import DEFAULT_SEEDS
 
 __all__ = ["reproduce", "replay_movers", "write_figures", "write_report", "ReportSection",
+           "Claim", "claims", "model_error_section", "model_error_plant",
+           "MODEL_ERROR_STIFFNESS",
            "figure_markdown", "FIGURE_CAPTIONS", "CASES", "AGGRESSIVE_LQR"]
 
 CASES = (1, 2, 3, 4)
@@ -51,22 +54,154 @@ def _camera_scores(params, run: Run, seeds) -> dict:
             "e_max_std": mx.std()}
 
 
-def replay_movers(params: ManipulatorParameters, run: Run) -> dict:
+def replay_movers(plant: ManipulatorParameters, run: Run) -> dict:
     """rms and max of the E error when the closed-loop mover trajectories are
-    prescribed on the model (the paper's Fig. 5: what the mover accuracy alone gives)."""
+    prescribed on the plant (the paper's Fig. 5: what the mover accuracy alone gives).
+
+    Parameters
+    ----------
+    plant : ManipulatorParameters
+        The link the mover motion is replayed on (the run's plant).
+    run : Run
+        A closed-loop run.
+    """
     s = run.result.s
     t = run.t
 
     def motion(tt):
         return float(np.interp(tt, t, s[:, 0])), float(np.interp(tt, t, s[:, 1]))
-    model = build_model(params, s0=(float(s[0, 0]), float(s[0, 1])), motion=motion)
+    model = build_model(plant, s0=(float(s[0, 0]), float(s[0, 1])), motion=motion)
     res = integrate(model, float(t[-1]), float(t[1] - t[0]))
     window = tracking_window(get_trajectory(run.meta["trajectory"]))
     return error_metrics(res.t, path_error(res, run.ff), window)
 
 
+#: the perturbed plant of the report's "under model error" section: the link's Young's
+#: modulus this factor times the model's (5 % stiffer: one standard deviation of the
+#: robustness example, and the parameter the elastic feedforward is most sensitive to)
+MODEL_ERROR_STIFFNESS = 1.05
+
+
+def model_error_plant(params: ManipulatorParameters) -> ManipulatorParameters:
+    """The plant of the report's "under model error" section (``MODEL_ERROR_STIFFNESS``).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        The model.
+    """
+    E = params.long_link.youngs_modulus
+    return params.updated({"long_link": {"youngs_modulus": MODEL_ERROR_STIFFNESS * E}})
+
+
+def _table1_job(params, plant, case: int, name: str, seeds) -> tuple:
+    ff = cached_feedforward(params, name, "rigid" if case == 4 else "elastic")
+    run = run_closed_loop(case=case, trajectory=name, params=params, plant=plant,
+                          feedforward=ff)
+    return run, _camera_scores(plant, run, seeds), replay_movers(plant, run)
+
+
+def _curvature_job(params, plant, name: str, load: float, cc: str, aggressiveness,
+                   seed: int) -> Run:
+    lqr = {"aggressiveness": aggressiveness} if cc == "lqr" else {}
+    return run_closed_loop(case=1, trajectory=name, load=load, params=params, plant=plant,
+                           feedforward=cached_feedforward(params, name, "elastic"),
+                           curvature=cc, measure="camera", seed=seed, **lqr)
+
+
+def _call(job):
+    fn, args = job
+    # one BLAS thread wherever a job runs: the thread count changes round-off, which
+    # stick-slip friction amplifies (results are the same serial and in parallel)
+    with threadpool_limits(limits=1):
+        return fn(*args)
+
+
+class _Pool:
+    """Jobs on forked worker processes (they inherit the warm caches), or in this
+    process with ``workers=1``; results in submission order."""
+
+    def __init__(self, workers: int) -> None:
+        self.executor = None
+        if workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+            self.executor = ProcessPoolExecutor(
+                workers, mp_context=multiprocessing.get_context(method))
+
+    def submit(self, jobs: list) -> list:
+        if self.executor is None:
+            return [_Done(_call(j)) for j in jobs]
+        return [self.executor.submit(_call, j) for j in jobs]
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown(cancel_futures=True)
+
+
+@dataclass
+class _Done:
+    value: object
+
+    def result(self):
+        return self.value
+
+
+def _experiments(params, plant, seeds, pool: _Pool, match_aggressiveness, progress: bool,
+                 label: str) -> dict:
+    """Every run of the report on one plant: Table 1 cases with camera scores and
+    replays, curvature control with and without the load."""
+    load = params.extra_load.mass  # the paper's section 4.2 load
+    t1_jobs = [(case, name) for name in TRAJECTORY_NAMES for case in CASES]
+    t1 = pool.submit([(_table1_job, (params, plant, c, n, seeds)) for c, n in t1_jobs])
+    cc_jobs = [(name, m_load, cc, s) for name, m_load in
+               (("line-0.5", load), ("line-0.5", 0.0), ("ellipse-2", 0.0))
+               for cc in ("off", "p", "lqr") for s in seeds]
+    aggr = match_aggressiveness() if callable(match_aggressiveness) else match_aggressiveness
+    cc = pool.submit([(_curvature_job, (params, plant, name, m_load, c,
+                                        AGGRESSIVE_LQR if name == "ellipse-2" else aggr, s))
+                      for name, m_load, c, s in cc_jobs])
+    runs, table1, fig5, fig6 = {}, [], [], []
+    for (case, name), fut in tqdm(list(zip(t1_jobs, t1)), desc=f"Table 1 cases{label}",
+                                  disable=not progress):
+        run, sc, rep = fut.result()
+        runs[case, name] = run
+        table1.append({"trajectory": name, "case": case, **sc,
+                       "ideal_e_rms": run.metrics.e_rms, "ideal_e_max": run.metrics.e_max})
+        fig5.append({"trajectory": name, "case": case, "e_rms": rep["rms"],
+                     "e_max": rep["max"]})
+        if case in (1, 2, 3):
+            me = run.metrics.mover_e_rms
+            fig6.append({"trajectory": name, "case": case, "mover1_e_rms": me[0],
+                         "mover2_e_rms": me[1]})
+    cc_runs: dict = {}
+    for (name, m_load, c, _), fut in tqdm(list(zip(cc_jobs, cc)),
+                                          desc=f"curvature control{label}",
+                                          disable=not progress):
+        cc_runs.setdefault((name, m_load, c), []).append(fut.result())
+    fig11 = []
+    for (name, m_load, c), rs in cc_runs.items():
+        e_rms = np.array([r.metrics.e_rms for r in rs])
+        e_max = np.array([r.metrics.e_max for r in rs])
+        fig11.append({"trajectory": name, "load": m_load, "curvature": c,
+                      "e_rms": e_rms.mean(), "e_rms_std": e_rms.std(),
+                      "e_max": e_max.mean(), "e_max_std": e_max.std(),
+                      "end_overshoot": np.mean([r.metrics.end_overshoot for r in rs]),
+                      "ideal_e_rms": np.mean([r.metrics.ideal_e_rms for r in rs]),
+                      "ideal_e_max": np.mean([r.metrics.ideal_e_max for r in rs]),
+                      "settling_time": rs[0].metrics.curvature_settling_time,
+                      "settled": rs[0].metrics.curvature_settled,
+                      "kappa_max": rs[0].metrics.kappa_max})
+    loaded = {c: cc_runs["line-0.5", load, c][0] for c in ("off", "p", "lqr")}
+    return {"runs": runs, "table1": table1, "fig5": fig5, "fig6": fig6, "fig11": fig11,
+            "loaded": loaded}
+
+
 def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
-              params: ManipulatorParameters | None = None, progress: bool = True) -> dict:
+              params: ManipulatorParameters | None = None, progress: bool = True,
+              workers: int | None = None, model_error: bool = True) -> dict:
     """Run all experiments and write figures (PNG), tables (CSV) and REPORT.md.
 
     Parameters
@@ -79,6 +214,12 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
         Default: the reference rig.
     progress : bool
         Progress bars of the experiments.
+    workers : int, optional
+        Processes the runs are spread over; default the cores (at most 4). Results
+        are the same for any number.
+    model_error : bool
+        Also re-check the claims on the perturbed plant of :func:`model_error_plant`
+        (the report's "under model error" section).
 
     Returns
     -------
@@ -89,73 +230,99 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = DEFAULT_SEEDS[:1] if quick else DEFAULT_SEEDS
-    ffs = {}
+    workers = min(os.cpu_count() or 1, 4) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers = {workers!r}; allowed: >= 1")
     jobs = [(name, model) for name in TRAJECTORY_NAMES for model in ("elastic", "rigid")]
+    # computed before the workers fork, so they inherit the feedforwards and the link
     for name, model in tqdm(jobs, desc="feedforward", disable=not progress):
-        ffs[name, model] = cached_feedforward(params, name, model)
+        cached_feedforward(params, name, model)
+    load = params.extra_load.mass
+    match = None
 
-    runs: dict = {}
-    for name in tqdm(TRAJECTORY_NAMES, desc="Table 1 cases", disable=not progress):
-        for case in CASES:
-            ff = ffs[name, "rigid" if case == 4 else "elastic"]
-            runs[case, name] = run_closed_loop(case=case, trajectory=name, params=params,
-                                               feedforward=ff)
-    table1, fig5, fig6 = [], [], []
-    for (case, name), run in runs.items():
-        sc = _camera_scores(params, run, seeds)
-        table1.append({"trajectory": name, "case": case, **sc,
-                       "ideal_e_rms": run.metrics.e_rms,
-                       "ideal_e_max": run.metrics.e_max})
-        rep = replay_movers(params, run)
-        fig5.append({"trajectory": name, "case": case, "e_rms": rep["rms"],
-                     "e_max": rep["max"]})
-        if case in (1, 2, 3):
-            me = run.metrics.mover_e_rms
-            fig6.append({"trajectory": name, "case": case, "mover1_e_rms": me[0],
-                         "mover2_e_rms": me[1]})
-    write_csv_atomic(out / "table1_fig4.csv", table1)
-    write_csv_atomic(out / "fig5_replayed_movers.csv", fig5)
-    write_csv_atomic(out / "fig6_mover_errors.csv", fig6)
+    def matched() -> float:
+        nonlocal match
+        # the LQR tuned on the loaded line to the P controller's largest correction
+        # (the paper's rule), while the workers run the jobs that do not need it
+        match = match_lqr_corrections(params, "line-0.5", load=load, progress=progress,
+                                      feedforward=cached_feedforward(params, "line-0.5",
+                                                                     "elastic"))
+        return match.aggressiveness
 
-    # curvature control: line-0.5 with and without load, the LQR tuned on the loaded
-    # line to the P controller's largest correction (the paper's rule); the ellipse
-    # with an LQR more aggressive than P
-    load = params.extra_load.mass  # the paper's section 4.2 load
-    match = match_lqr_corrections(params, "line-0.5", load=load, progress=progress,
-                                  feedforward=ffs["line-0.5", "elastic"])
-    cc_runs: dict = {}
-    cc_jobs = [("line-0.5", load), ("line-0.5", 0.0), ("ellipse-2", 0.0)]
-    for name, m_load in tqdm(cc_jobs, desc="curvature control", disable=not progress):
-        for cc in ("off", "p", "lqr"):
-            aggr = AGGRESSIVE_LQR if name == "ellipse-2" else match.aggressiveness
-            lqr = {"aggressiveness": aggr} if cc == "lqr" else {}
-            cc_runs[name, m_load, cc] = [
-                run_closed_loop(case=1, trajectory=name, load=m_load, params=params,
-                                feedforward=ffs[name, "elastic"], curvature=cc,
-                                measure="camera", seed=s, **lqr) for s in seeds]
-    fig11 = []
-    for (name, m_load, cc), rs in cc_runs.items():
-        e_rms = np.array([r.metrics.e_rms for r in rs])
-        e_max = np.array([r.metrics.e_max for r in rs])
-        fig11.append({"trajectory": name, "load": m_load, "curvature": cc,
-                      "e_rms": e_rms.mean(), "e_rms_std": e_rms.std(),
-                      "e_max": e_max.mean(), "e_max_std": e_max.std(),
-                      "end_overshoot": np.mean([r.metrics.end_overshoot for r in rs]),
-                      "ideal_e_rms": np.mean([r.metrics.ideal_e_rms for r in rs]),
-                      "ideal_e_max": np.mean([r.metrics.ideal_e_max for r in rs]),
-                      "settling_time": rs[0].metrics.curvature_settling_time,
-                      "settled": rs[0].metrics.curvature_settled,
-                      "kappa_max": rs[0].metrics.kappa_max})
-    write_csv_atomic(out / "fig11_curvature_control.csv", fig11)
-
-    loaded = {cc: cc_runs["line-0.5", load, cc][0] for cc in ("off", "p", "lqr")}
-    figures = write_figures(out, params, runs, table1, fig5, fig6, fig11, loaded,
-                            len(seeds))
-    figs = list(figures.values())
-    report = write_report(out, table1, fig5, fig6, fig11, seeds, params, match,
-                          figures=figures)
-    return {"figures": [str(f) for f in figs], "report": str(report),
+    pool = _Pool(workers)
+    try:
+        exact = _experiments(params, params, seeds, pool, matched, progress, "")
+        perturbed = None
+        if model_error:
+            perturbed = _experiments(params, model_error_plant(params), seeds, pool,
+                                     match.aggressiveness, progress, " (model error)")
+    finally:
+        pool.close()
+    write_csv_atomic(out / "table1_fig4.csv", exact["table1"])
+    write_csv_atomic(out / "fig5_replayed_movers.csv", exact["fig5"])
+    write_csv_atomic(out / "fig6_mover_errors.csv", exact["fig6"])
+    write_csv_atomic(out / "fig11_curvature_control.csv", exact["fig11"])
+    sections = []
+    if perturbed is not None:
+        for name in ("table1_fig4", "fig5_replayed_movers", "fig6_mover_errors",
+                     "fig11_curvature_control"):
+            key = name.split("_")[0]
+            write_csv_atomic(out / f"model_error_{name}.csv", perturbed[key])
+        sections.append(model_error_section(exact, perturbed, params))
+    figures = write_figures(out, params, exact["runs"], exact["table1"], exact["fig5"],
+                            exact["fig6"], exact["fig11"], exact["loaded"], len(seeds))
+    report = write_report(out, exact["table1"], exact["fig5"], exact["fig6"],
+                          exact["fig11"], seeds, params, match, figures=figures,
+                          extra_sections=sections)
+    return {"figures": [str(f) for f in figures.values()], "report": str(report),
             "tables": sorted(str(p) for p in out.glob("*.csv"))}
+
+
+def model_error_section(exact: dict, perturbed: dict, params: ManipulatorParameters
+                        ) -> "ReportSection":
+    """The claims re-checked on the perturbed plant, next to the exact plant's.
+
+    Parameters
+    ----------
+    exact, perturbed : dict
+        Rows (``table1``, ``fig5``, ``fig6``, ``fig11``) of the exact and the perturbed
+        plant.
+    params : ManipulatorParameters
+        The model.
+    """
+    mm = 1e3
+    a = claims(exact["table1"], exact["fig5"], exact["fig6"], exact["fig11"], params)
+    b = claims(perturbed["table1"], perturbed["fig5"], perturbed["fig6"],
+               perturbed["fig11"], params)
+    verdict = {True: "agrees", False: "does not agree"}
+    changed = sum(x.ok != y.ok for x, y in zip(a, b))
+    plant = model_error_plant(params)
+    lines = [f"The same experiments on a plant that differs from the model: the long link "
+             f"{(MODEL_ERROR_STIFFNESS - 1) * 100:.0f} % stiffer (Young's modulus "
+             f"{plant.long_link.youngs_modulus / 1e9:.4g} instead of "
+             f"{params.long_link.youngs_modulus / 1e9:.4g} GPa). Feedforward, gain schedule, friction compensation and "
+             "curvature design stay those of the model; a stiffness error of a few percent "
+             "is what identifying a flat bar's bending stiffness leaves, and it is the "
+             "parameter the elastic feedforward is most sensitive to.",
+             f"{changed} of {len(a)} verdicts change.", "",
+             "| trajectory | case | e_max exact plant | e_max under model error | ideal "
+             "e_max exact | ideal e_max under model error |", "|---|---|---|---|---|---|"]
+    for r, q in zip(exact["table1"], perturbed["table1"]):
+        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_max'] * mm:.3f} | "
+                     f"{q['e_max'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} | "
+                     f"{q['ideal_e_max'] * mm:.3f} |")
+    lines += ["", "| trajectory | load [kg] | curvature control | e_rms exact | e_rms under "
+              "model error | e_max exact | e_max under model error |",
+              "|---|---|---|---|---|---|---|"]
+    for r, q in zip(exact["fig11"], perturbed["fig11"]):
+        lines.append(f"| {r['trajectory']} | {r['load']:g} | {r['curvature']} | "
+                     f"{r['e_rms'] * mm:.3f} | {q['e_rms'] * mm:.3f} | "
+                     f"{r['e_max'] * mm:.2f} | {q['e_max'] * mm:.2f} |")
+    lines += ["", "| claim | exact plant | under model error |", "|---|---|---|"]
+    for x, y in zip(a, b):
+        lines.append(f"| {x.text} | {verdict[x.ok]} ({x.numbers}) | {verdict[y.ok]} "
+                     f"({y.numbers}) |")
+    return ReportSection("Under model error", tuple(lines))
 
 
 #: what every figure of the report shows, keyed as in :func:`write_figures`
@@ -311,56 +478,41 @@ def figure_markdown(out: Path, path: str | os.PathLike, caption: str) -> list[st
     return ["", f"![{caption}]({rel.as_posix()})", "", f"*{caption}*"]
 
 
-def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
-                 lqr_match=None, figures: dict[str, Path] | None = None,
-                 extra_sections: Sequence[ReportSection] = ()) -> Path:
-    """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers, the figures
-    embedded (relative links) next to their tables.
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper checked against our numbers.
+
+    Attributes
+    ----------
+    text : str
+        The claim.
+    ok : bool
+        Whether our numbers agree.
+    numbers : str
+        The numbers behind the verdict.
+    """
+
+    text: str
+    ok: bool
+    numbers: str
+
+
+def claims(table1, fig5, fig6, fig11, params: ManipulatorParameters) -> list[Claim]:
+    """The claims of sections 3.2 and 4.2, each with its verdict and numbers.
 
     Parameters
     ----------
-    out : path
-        Folder of the report and its figures.
     table1, fig5, fig6, fig11 : list of dict
         Rows of the figures' tables.
-    seeds : sequence of int
-        Camera seeds of the measured figures.
     params : ManipulatorParameters
-    lqr_match : LqrMatch, optional
-        The LQR tuning run, reported when given.
-    figures : dict, optional
-        Key -> path as returned by :func:`write_figures`; the keys of
-        :data:`FIGURE_CAPTIONS` are embedded, ``animation_load_*`` linked.
-    extra_sections : sequence of ReportSection
-        Further sections, placed after the claims and before the differences.
+        The model (its extra load is the paper's section 4.2 load).
     """
     mm = 1e3
     load = params.extra_load.mass
-    figures = figures or {}
-
-    def embed(*keys) -> list[str]:
-        out_lines = []
-        for k in keys:
-            if k in figures:
-                out_lines += figure_markdown(out, figures[k], FIGURE_CAPTIONS[k])
-        return out_lines
-    lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
-             "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
-             "video tracking) unless marked 'ideal'; +- is the standard deviation over the "
-             "seeds. All numbers in mm.", "",
-             "## Table 1 cases (Fig. 4)", "",
-             "| trajectory | case | e_rms | e_max | ideal e_rms | ideal e_max |",
-             "|---|---|---|---|---|---|"]
-    for r in table1:
-        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f} +- "
-                     f"{r['e_rms_std'] * mm:.3f} | {r['e_max'] * mm:.3f} | "
-                     f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
-    lines += embed("fig3_line-0.5", "fig3_ellipse-2", "fig4_errors",
-                   "fig5_replayed_movers", "fig6_mover_errors")
-    claims = []
+    out: list[Claim] = []
 
     def claim(text, ok, numbers):
-        claims.append(f"- **{'agrees' if ok else 'does not agree'}**: {text} ({numbers})")
+        out.append(Claim(text, bool(ok), numbers))
 
     for name in ("line-0.5", "ellipse-2"):
         c1, c4 = _get(table1, trajectory=name, case=1), _get(table1, trajectory=name, case=4)
@@ -412,6 +564,58 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                   "(Fig. 11)", r["e_rms"] < off["e_rms"],
                   f"camera e_rms {r['e_rms'] * mm:.3f} vs {off['e_rms'] * mm:.3f}; ideal "
                   f"{r['ideal_e_rms'] * mm:.3f} vs {off['ideal_e_rms'] * mm:.3f}")
+    return out
+
+
+def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
+                 lqr_match=None, figures: dict[str, Path] | None = None,
+                 extra_sections: Sequence[ReportSection] = ()) -> Path:
+    """REPORT.md: each claim of sections 3.2 and 4.2 with our numbers, the figures
+    embedded (relative links) next to their tables.
+
+    Parameters
+    ----------
+    out : path
+        Folder of the report and its figures.
+    table1, fig5, fig6, fig11 : list of dict
+        Rows of the figures' tables.
+    seeds : sequence of int
+        Camera seeds of the measured figures.
+    params : ManipulatorParameters
+    lqr_match : LqrMatch, optional
+        The LQR tuning run, reported when given.
+    figures : dict, optional
+        Key -> path as returned by :func:`write_figures`; the keys of
+        :data:`FIGURE_CAPTIONS` are embedded, ``animation_load_*`` linked.
+    extra_sections : sequence of ReportSection
+        Further sections, placed after the claims and before the differences.
+    """
+    mm = 1e3
+    load = params.extra_load.mass
+    figures = figures or {}
+
+    def embed(*keys) -> list[str]:
+        out_lines = []
+        for k in keys:
+            if k in figures:
+                out_lines += figure_markdown(out, figures[k], FIGURE_CAPTIONS[k])
+        return out_lines
+    lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
+             "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
+             "video tracking) unless marked 'ideal'; +- is the standard deviation over the "
+             "seeds. All numbers in mm.", "",
+             "## Table 1 cases (Fig. 4)", "",
+             "| trajectory | case | e_rms | e_max | ideal e_rms | ideal e_max |",
+             "|---|---|---|---|---|---|"]
+    for r in table1:
+        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f} +- "
+                     f"{r['e_rms_std'] * mm:.3f} | {r['e_max'] * mm:.3f} | "
+                     f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
+    lines += embed("fig3_line-0.5", "fig3_ellipse-2", "fig4_errors",
+                   "fig5_replayed_movers", "fig6_mover_errors")
+    lines += ["", "## Claims of sections 3.2 and 4.2", ""]
+    claim_lines = [f"- **{'agrees' if c.ok else 'does not agree'}**: {c.text} ({c.numbers})"
+                   for c in claims(table1, fig5, fig6, fig11, params)]
     if lqr_match is not None:
         lines += ["", f"LQR input weight tuned on line-0.5 with the {load:g} kg load so that its "
                   f"largest mover correction ({lqr_match.correction_lqr * mm:.2f}) equals "
@@ -433,14 +637,15 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                               for k, p in anims)
             lines += ["", f"Animations of the loaded line-0.5 (mechanism with the long "
                       f"link's bending magnified, E trace, |E - E_d|): {links}."]
-    lines += ["", "## Claims of sections 3.2 and 4.2", ""] + claims
+    lines += ["", "## Claims of sections 3.2 and 4.2", ""] + claim_lines
     for section in extra_sections:
         lines += section.markdown(out)
     lines += [
         "", "## Where and why the simulation differs", "",
-        "- The simulation has no modelling error between feedforward and plant, so the "
-        "elastic cases are limited by the drives and the camera, not by model "
-        "inaccuracies as in the paper's measurements (section 3.2).",
+        "- Outside the section 'Under model error' the simulated plant is the model the "
+        "feedforward was computed on, so the elastic cases are limited by the drives and "
+        "the camera, not by model inaccuracies as in the paper's measurements (section "
+        "3.2).",
         "- Curvature control damps the residual vibration by orders of magnitude, and "
         "its position corrections move E. The result hangs on the drift high-pass, "
         "which the paper leaves to its reference [6]. The P controller's correction is "
