@@ -40,3 +40,26 @@ def test_report_lists_claims_with_numbers(paper):
                      "shortens the residual vibration"):
             assert f"**agrees**: with the 0.4 kg load, {cc} curvature control {what}" in text
     assert "## Where and why the simulation differs" in text
+
+
+def test_claims_rechecked_under_model_error(paper):
+    """The section re-evaluates every claim on the stated perturbed plant: its numbers
+    are the perturbed runs' (the 5 % stiffer link moves case 1's ideal e_max on line-0.5
+    from 0.087 to 0.77 mm, tests/test_model_error.py), not copies of the exact ones."""
+    text = (paper / "REPORT.md").read_text()
+    section = text.split("## Under model error")[1].split("\n## ")[0]
+    assert "5 % stiffer (Young's modulus 73.5 instead of 70 GPa)" in section
+    n_claims = text.split("## Claims of sections 3.2 and 4.2")[1].split("\n## ")[0] \
+        .count("\n- **")
+    rows = [ln for ln in section.splitlines() if ln.startswith("| ") and
+            ("agrees" in ln)]
+    assert len(rows) == n_claims >= 20
+    with open(paper / "model_error_table1_fig4.csv") as fh:
+        perturbed = {(r["trajectory"], r["case"]): float(r["ideal_e_max"])
+                     for r in csv.DictReader(fh)}
+    with open(paper / "table1_fig4.csv") as fh:
+        exact = {(r["trajectory"], r["case"]): float(r["ideal_e_max"])
+                 for r in csv.DictReader(fh)}
+    # measured 0.766 mm against 0.087 mm; the closed-loop tolerance of test_model_error
+    assert perturbed["line-0.5", "1"] == pytest.approx(0.766e-3, abs=30e-6)
+    assert exact["line-0.5", "1"] == pytest.approx(0.087e-3, abs=5e-6)
