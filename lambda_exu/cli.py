@@ -277,7 +277,7 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_schedule(args) -> int:
     from .controllers.curvature import curvature_schedule, design_mode, state_maxima
-    from .controllers.settings import LQR_AGGRESSIVENESS
+    from .controllers.settings import LQR_AGGRESSIVENESS, PCC
     from .inversion.cache import cached_feedforward
     from .models.kinematics import toggle_sum
 
@@ -287,7 +287,8 @@ def _cmd_schedule(args) -> int:
     x_max = state_maxima(design_mode(params),
                          cached_feedforward(params, args.trajectory, "elastic"))
     aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
-    sched = curvature_schedule(params, x_max, args.pcc, aggressiveness)
+    sched = curvature_schedule(params, x_max, PCC if args.pcc is None else args.pcc,
+                               aggressiveness)
     table = dict(sched.as_table(), trajectory=args.trajectory,
                  aggressiveness=aggressiveness)
     if args.plot:
@@ -466,7 +467,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_simulate)
 
     sc = sub.add_parser("schedule", help="curvature-controller design tables over s1+s2")
-    sc.add_argument("--pcc", type=float, default=1.0, help="P gain the LQR matches")
+    sc.add_argument("--pcc", type=float, default=None,
+                    help="P gain the LQR matches [m^2/s] (default: RunSettings' Pcc)")
     sc.add_argument("--trajectory", default="line-0.5",
                     help="trajectory whose feedforward sets the LQR's Bryson scales")
     sc.add_argument("--aggressiveness", type=float, default=None,
