@@ -1,15 +1,25 @@
-"""Stable-inversion speed (issue 4 target: under 2 s per trajectory on one core).
+"""Stable-inversion speed (issue 15 target: ellipse-2 under 0.5 s, line-0.5 under 0.8 s on
+one core at tol 1e-8, the same solution to 1e-10 m).
 
-Reports wall time, mesh nodes, iterations and residual of the BVP (with the
-post-actuation tail) for each reference trajectory, and the cost of one right-hand-side
-evaluation and of one Jacobian per node.
+For each reference trajectory: wall time of :func:`elastic_feedforward` (best of
+``--repeat``), collocation nodes, iterations, tail iterations and max residual, and the
+cost of one right-hand-side evaluation and one Jacobian per node. With ``--base REV``
+the same trajectories are also timed on the code at git revision ``REV`` (checked out
+with ``git worktree add``) in a persistent subprocess, interleaved with the runs here
+so that both see the same machine load, and the ratio and the largest differences of
+the solutions (mover positions s [m], elastic coordinates q_e) are printed.
 
-Run:  taskset -c 0 python benchmarks/bench_inversion.py
+Run:  taskset -c 0 python benchmarks/bench_inversion.py [--base /tmp/base-inv]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,37 +30,103 @@ from lambda_exu.inversion.planar import PlanarModel
 from lambda_exu.inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
 
+# the worker the base checkout runs: reads a trajectory name per line, answers with the
+# wall time and the path of an .npz holding the solution
+_WORKER = r"""
+import json, sys, time
+import numpy as np
+from lambda_exu.inversion.elastic import elastic_feedforward
+from lambda_exu.inversion.planar import PlanarModel
+from lambda_exu.models.parameters import ManipulatorParameters
+params = ManipulatorParameters()
+pm = PlanarModel.from_params(params)
+for line in sys.stdin:
+    name, out = line.split()
+    c = time.perf_counter()
+    ff = elastic_feedforward(params, name, model=pm)
+    wall = time.perf_counter() - c
+    np.savez(out, s=ff.s, q=ff.q_e)
+    print(json.dumps({"wall": wall, "nodes": ff.meta["bvp"]["nodes"]}), flush=True)
+"""
 
-def main():
-    params = ManipulatorParameters()
-    pm = PlanarModel.from_params(params)
+
+def per_node_costs(pm: PlanarModel) -> tuple[float, float]:
+    """Seconds per node of one right-hand side and one Jacobian (10000 nodes)."""
     dyn = InternalDynamics(pm, get_trajectory("line-0.5"))
     t = np.linspace(0.9, 2.0, 10000)
-    y = np.zeros((12, t.size))
-    dyn.rhs(t, y)
-    c = time.perf_counter()
-    dyn.rhs(t, y)
-    per_node = (time.perf_counter() - c) / t.size
-    c = time.perf_counter()
-    dyn.jacobian(t, y)
-    jac_per_node = (time.perf_counter() - c) / t.size
-    print(f"internal-dynamics right-hand side: {per_node * 1e6:.2f} us per node, "
-          f"Jacobian {jac_per_node * 1e6:.2f} us per node")
+    y = np.full((2 * pm.n, t.size), 1e-4)
+    costs = []
+    for fun in (dyn.rhs, dyn.node_jacobian):
+        fun(t, y)
+        best = np.inf
+        for _ in range(5):
+            c = time.perf_counter()
+            fun(t, y)
+            best = min(best, time.perf_counter() - c)
+        costs.append(best / t.size)
+    return costs[0], costs[1]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", help="worktree of the code to compare with")
+    ap.add_argument("--repeat", type=int, default=5, help="repetitions, best taken")
+    args = ap.parse_args(argv)
+    params = ManipulatorParameters()
+    pm = PlanarModel.from_params(params)
+    rhs, jac = per_node_costs(pm)
+    print(f"internal-dynamics right-hand side {rhs * 1e6:.2f} us per node, "
+          f"Jacobian {jac * 1e6:.2f} us per node ({jac / rhs:.1f} right-hand sides)")
+    worker = None
+    tmp = tempfile.TemporaryDirectory()
+    if args.base:
+        env = dict(os.environ, PYTHONPATH=str(Path(args.base).resolve()))
+        worker = subprocess.Popen([sys.executable, "-c", _WORKER], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True, env=env,
+                                  cwd=tmp.name)
+
+    def base_run(name: str) -> tuple[float, dict]:
+        out = str(Path(tmp.name) / f"{name}.npz")
+        worker.stdin.write(f"{name} {out}\n")
+        worker.stdin.flush()
+        answer = json.loads(worker.stdout.readline())
+        return answer["wall"], dict(np.load(out))
+
     rows = {}
     for name in TRAJECTORY_NAMES:
-        c = time.perf_counter()
-        ff = elastic_feedforward(params, name, model=pm)
-        wall = time.perf_counter() - c
+        elastic_feedforward(params, name, model=pm)  # warm-up: imports, caches
+        if worker:
+            base_run(name)
+        best, best_base = np.inf, np.inf
+        for _ in range(args.repeat):
+            c = time.perf_counter()
+            ff = elastic_feedforward(params, name, model=pm)
+            best = min(best, time.perf_counter() - c)
+            if worker:
+                wall, ref = base_run(name)
+                best_base = min(best_base, wall)
         bvp = ff.meta["bvp"]
-        rows[name] = dict(bvp, total_s=wall)
-        print(f"{name:10s} total {wall:6.2f} s (BVP + tail {bvp['wall_time']:6.2f} s), "
-              f"{bvp['nodes']} nodes, {bvp['iterations']} iterations, "
-              f"max residual {bvp['max_residual']:.2e}; tail {bvp['t_post'] - bvp['t_bvp']:.2f} s, "
-              f"{bvp['tail_iterations']} iterations, error {bvp['tail_error']:.1e}")
+        row = dict(bvp, total_s=best)
+        line = (f"{name:10s} {best:6.3f} s, {bvp['nodes']} nodes, {bvp['iterations']} "
+                f"iterations, {bvp['tail_iterations']} tail iterations, max residual "
+                f"{bvp['max_residual']:.2e}")
+        if worker:
+            row.update(base_s=best_base, ratio=best / best_base,
+                       ds=float(np.abs(ff.s - ref["s"]).max()),
+                       dq=float(np.abs(ff.q_e - ref["q"]).max()))
+            line += (f"; base {best_base:6.3f} s, ratio {row['ratio']:.2f}, "
+                     f"|ds| {row['ds']:.1e} m, |dq_e| {row['dq']:.1e}")
+        print(line, flush=True)
+        rows[name] = row
+    if worker:
+        worker.stdin.close()
+        worker.wait()
+    tmp.cleanup()
     out = Path(__file__).parent / "results" / "bench_inversion.json"
     out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps({"rhs_s_per_node": per_node, "jacobian_s_per_node": jac_per_node,
-                               "rows": rows}, indent=2))
+    out.write_text(json.dumps({"rhs_s_per_node": rhs, "jacobian_s_per_node": jac,
+                               "repeat": args.repeat, "base": args.base, "rows": rows},
+                              indent=2))
 
 
 if __name__ == "__main__":

@@ -22,11 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.integrate import solve_bvp
 from scipy.signal import lfilter
 
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
+from .collocation import solve_collocation
 from .feedforward import Feedforward
 from .planar import N_RIGID, PlanarModel, PoseTerms, first_mode
 from .rigid import check_current, rigid_feedforward
@@ -34,8 +34,6 @@ from .trajectories import Trajectory, check_workspace, get_trajectory
 
 #: time constants of the slowest internal eigenvalue spent in pre- and post-actuation
 N_TAU = 12.0
-#: relative forward-difference step of the internal-dynamics Jacobian
-_FD_STEP = np.finfo(float).eps ** 0.5
 #: tolerance ratio between the stages of the boundary-value solve, and their number
 _CASCADE = 100.0
 _N_STAGES = 3
@@ -183,30 +181,92 @@ class InternalDynamics:
         return np.concatenate([y[n:], self.accelerations(ps, y[n:].T)[1][..., N_RIGID:].T], 0)
 
     def jacobian(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """dF/dy (2n, 2n, m): coordinate columns by forward differences, rate columns
-        exact (H, P and M do not depend on q', gamma and f are quadratic in z')."""
+        """dF/dy (2n, 2n, m), exact (see :meth:`node_jacobian`)."""
+        return np.moveaxis(self.node_jacobian(t, y), 0, -1)
+
+    def node_jacobian(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """dF/dy with the samples first, (m, 2n, 2n), in closed form.
+
+        Rate columns: H, P and M do not depend on q', gamma and f are quadratic in z'.
+        Coordinate columns: q moves and the kinematic coordinates follow the constraints,
+        dz/dq = T = [P; I] (the same map as for the rates), so every term is
+        differentiated along the directions T e_j. With the accelerations, lambda and
+        the velocities held, the q rows of the equations of motion projected as in
+        :meth:`accelerations` give H dq''/dq_j = -(rho_q - C_Lq^T W rho_d), rho the
+        derivative of M z'' - f - C_L^T lambda, in which the kinematic velocities and
+        accelerations change as the constraints' Jacobian C does: C dz' = -(dC) z' and
+        C dz'' = -(dC) z'' - d gamma.
+        """
         pm = self.model
         n, k = pm.n, N_RIGID
         t = np.atleast_1d(t)
         m = t.size
-        q, qd = y[:n].T, y[n:].T
-        ps = self.pose(t, q)
-        zd, zdd, _ = self.accelerations(ps, qd)
-        J = np.zeros((2 * n, 2 * n, m))
-        J[:n, n:] = np.eye(n)[:, :, None]
-        hq = _FD_STEP * (1 + np.abs(q))
-        for j in range(n):
-            qj = q.copy()
-            qj[:, j] += hq[:, j]
-            acc = self.accelerations(self.pose(t, qj), qd)[1]
-            J[n:, j] = ((acc[:, k:] - zdd[:, k:]) / hq[:, j, None]).T
-        # rates: z' = T q' + v0 with T = [P; I]
+        ps = self.pose(t, y[:n].T)
+        zd, zdd, f = self.accelerations(ps, y[n:].T)
+        pt, M = ps.terms, ps.terms.M
+        J = np.zeros((m, 2 * n, 2 * n))
+        J[:, :n, n:] = np.eye(n)
+        # rates: z' = T q' + v0
         T = np.concatenate([ps.P, np.broadcast_to(np.eye(n), (m, n, n))], -2)
-        dgE, dgL, df = (d @ T for d in pm.rate_derivatives(ps.terms, zd))
-        da0 = -_solve_kd(ps.kd, np.concatenate([dgE, dgL], -2))
-        M = ps.terms.M
-        dg = df[:, k:] - M[:, k:, :k] @ da0 + ps.CLqT_W @ (M[:, 2:4, :k] @ da0 - df[:, 2:4])
-        J[n:, n:] = np.transpose(np.linalg.solve(ps.H, dg), (1, 2, 0))
+        dgE, dgL, df = pm.rate_derivatives(pt, zd)
+        da0 = -_solve_kd(ps.kd, np.concatenate([dgE @ T, dgL @ T], -2))
+        dfT = df @ T
+        dg = dfT[:, k:] - M[:, k:, :k] @ da0 + ps.CLqT_W @ (M[:, 2:4, :k] @ da0
+                                                             - dfT[:, 2:4])
+        J[:, n:, n:] = np.linalg.solve(ps.H, dg)
+        # coordinates; per direction j: d alpha1 = a1[:, j], d alpha2 = a2[:, j], dq = e_j
+        sl = pm.params.short_link
+        b, mh = sl.length, sl.mass * sl.length / 2
+        a1, a2 = ps.P[:, 2], ps.P[:, 3]
+        qd, qdd = zd[:, k:], zdd[:, k:]
+        th_d, th_dd, s1_dd = zd[:, 2, None], zdd[:, 2, None], zdd[:, 0, None]
+        ca, sa = pt.ca[:, None], pt.sa[:, None]
+
+        def perp(v):  # rotation by +90 deg of (m, 2, ...) along axis 1
+            return np.stack([-v[:, 1], v[:, 0]], 1)
+
+        def along(v):  # derivative of A(alpha1) v along the directions, v (m, 2)
+            return perp(v)[:, :, None] * a1[:, None, :]
+        dAuE = along(pt.AuE) + pt.APhiE
+        dAuJ = along(pt.AuJ) + pt.APhiJ
+        dAsq = along(pt.Asq) + pt.AS
+        ab = b * np.stack([pt.ca, pt.sa], 1)[:, :, None] * a2[:, None, :]
+
+        def dC(v):  # (dC) v for a rate-like vector v (m, nz): (m, 4, n)
+            th, vq = v[:, 2, None, None], v[:, k:]
+            return np.concatenate([
+                perp(dAuE) * th + along(np.einsum("mij,mj->mi", pt.APhiE, vq)),
+                perp(dAuJ) * th + along(np.einsum("mij,mj->mi", pt.APhiJ, vq))
+                + ab * v[:, 3, None, None]], 1)
+        dzd = -_solve_kd(ps.kd, dC(zd))  # kinematic velocities (m, 4, n)
+        uE, uJ = (np.einsum("mij,mj->mi", A, qd) for A in (pt.APhiE, pt.APhiJ))
+        dgam = np.concatenate([
+            -th_d[:, None] ** 2 * dAuE - 2 * th_d[:, None] * uE[:, :, None] * a1[:, None],
+            -th_d[:, None] ** 2 * dAuJ - 2 * th_d[:, None] * uJ[:, :, None] * a1[:, None]
+            + b * zd[:, 3, None, None] ** 2 * np.stack([-pt.sa, pt.ca], 1)[:, :, None]
+            * a2[:, None, :]], 1)
+        dgam += np.concatenate([dgE[:, :, :k], dgL[:, :, :k]], 1) @ dzd
+        dzdd = -_solve_kd(ps.kd, dC(zdd) + dgam)
+        lam = np.einsum("mij,mj->mi", ps.W, np.einsum("mij,mj->mi", M[:, 2:4], zdd)
+                        - f[:, 2:4])
+        # rho = dM z'' + M dz'' - df - dC_L^T lambda, (m, nz, n)
+        rho = M[:, :, :k] @ dzdd - df[:, :, :k] @ dzd
+        ASy_qdd = np.einsum("mi,mi->m", pt.AS[:, 1], qdd)[:, None]
+        ASx_qd = np.einsum("mi,mi->m", pt.AS[:, 0], qd)[:, None]
+        rho[:, 0] += (dAsq[:, 1] * th_dd + ASy_qdd * a1
+                      + th_d**2 * dAsq[:, 0] + 2 * th_d * ASx_qd * a1)
+        rho[:, 1] += -mh * ca * a2 * zdd[:, 3, None] + mh * zd[:, 3, None] ** 2 * sa * a2
+        rho[:, 2] += (dAsq[:, 1] * s1_dd + 2 * pt.dJ * th_dd + qdd @ pm.G1
+                      + 2 * th_d * (qd @ pm.J2)
+                      - (-dAuJ[:, 1] * lam[:, 0, None] + dAuJ[:, 0] * lam[:, 1, None]))
+        rho[:, 3] += (-mh * ca * a2 * zdd[:, 1, None]
+                      - b * (pt.ca * lam[:, 0] + pt.sa * lam[:, 1])[:, None] * a2)
+        lam_perp = (-pt.APhiJ[:, 1] * lam[:, 0, None] + pt.APhiJ[:, 0] * lam[:, 1, None])
+        rho[:, k:] += (pt.AS[:, 1, :, None] * a1[:, None, :] * s1_dd[:, :, None]
+                       + pm.G1 * th_dd[:, :, None]
+                       - th_d[:, :, None] ** 2 * pm.J2 + pm.Kqq
+                       - lam_perp[:, :, None] * a1[:, None, :])
+        J[:, n:, :n] = -np.linalg.solve(ps.H, rho[:, k:] - ps.CLqT_W @ rho[:, 2:4])
         return J
 
     def linearise(self, t: float | np.ndarray, eps: float = 1e-7) -> np.ndarray:
@@ -277,30 +337,6 @@ def _manifold_rows(A: np.ndarray, keep: str) -> np.ndarray:
     sort = "rhp" if keep == "unstable" else "lhp"
     _, Z, k = sla.schur(A, output="real", sort=sort)
     return Z[:, k:].T
-
-
-class _NodeJacobian:
-    """``fun_jac`` for ``solve_bvp``: exact at the mesh nodes, averaged at the interval
-    midpoints.
-
-    ``solve_bvp`` asks for the Jacobian at the nodes and then at the midpoints of the
-    same mesh. Newton's method needs only an approximation there, and the mean of the
-    two node values is second-order accurate in the interval length; the collocation
-    residual itself is always evaluated exactly.
-    """
-
-    def __init__(self, dyn: InternalDynamics):
-        self.dyn = dyn
-        self._x: np.ndarray | None = None
-        self._J: np.ndarray | None = None
-
-    def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        xs = self._x
-        if xs is not None and x.size == xs.size - 1 and \
-                np.array_equal(x, xs[:-1] + 0.5 * np.diff(xs)):
-            return 0.5 * (self._J[..., :-1] + self._J[..., 1:])
-        self._x, self._J = x.copy(), self.dyn.jacobian(x, y)
-        return self._J
 
 
 @dataclass(frozen=True)
@@ -430,20 +466,20 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
                 V[:, ~stable], c[~stable, 0])
 
 
-def _solve_cascade(dyn: InternalDynamics, bc, bc_jac, mesh: np.ndarray, n2: int,
-                   tol: float, max_nodes: int):
-    """``solve_bvp`` to ``tol`` through a cascade of looser tolerances, returning the
-    solution and the total number of iterations.
+def _solve_cascade(dyn: InternalDynamics, Ra: np.ndarray, Rb: np.ndarray,
+                   mesh: np.ndarray, n2: int, tol: float, max_nodes: int):
+    """:func:`.collocation.solve_collocation` to ``tol`` through a cascade of looser
+    tolerances, returning the solution and the total number of iterations.
 
-    Started from a coarse mesh, ``solve_bvp`` spends most of its time in iterations
-    that add a handful of nodes to an almost final mesh. Each stage here shows where
-    nodes are needed; its intervals are split by the factor their residual predicts
-    for the next tolerance (the rms collocation residual scales with h^3), and the
-    next stage starts there from the previous solution.
+    Started from a coarse mesh, the collocation solver spends most of its time in
+    iterations that add a handful of nodes to an almost final mesh. Each stage here
+    shows where nodes are needed; its intervals are split by the factor their residual
+    predicts for the next tolerance (the rms collocation residual scales with h^3), and
+    the next stage starts there from the previous solution.
     """
     def run(x, y, tol_):
-        return solve_bvp(dyn.rhs, bc, x, y, fun_jac=_NodeJacobian(dyn), bc_jac=bc_jac,
-                         tol=tol_, bc_tol=tol, max_nodes=max_nodes)
+        return solve_collocation(dyn.rhs, dyn.node_jacobian, Ra, Rb, x, y, tol=tol_,
+                                 bc_tol=tol, max_nodes=max_nodes)
 
     stages = tol * _CASCADE ** np.arange(_N_STAGES - 1, -1, -1)
     sol, iterations = run(mesh, np.zeros((n2, mesh.size)), stages[0]), 0
@@ -579,9 +615,6 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
     def bc(ya, yb):
         return np.concatenate([Ra @ ya, Rb @ yb])
 
-    def bc_jac(ya, yb):
-        return (np.vstack([Ra, np.zeros_like(Rb)]), np.vstack([np.zeros_like(Ra), Rb]))
-
     # the time law is only C3 at t0 and t1: nodes there keep the kinks out of the
     # collocation intervals
     mesh = np.unique(np.concatenate([
@@ -589,7 +622,7 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
         for a, b in ((ta, t0), (t0, t1), (t1, tc))]))
     clock = time.perf_counter()
     try:
-        sol, iterations = _solve_cascade(dyn, bc, bc_jac, mesh, n2, tol, max_nodes)
+        sol, iterations = _solve_cascade(dyn, Ra, Rb, mesh, n2, tol, max_nodes)
     except InversionError as err:
         raise InversionError(f"stable inversion of {traj.name!r} diverged: a Newton "
                              f"iterate left the workspace ({err}); initial mesh "
