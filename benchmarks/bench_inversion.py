@@ -30,8 +30,8 @@ from lambda_exu.inversion.planar import PlanarModel
 from lambda_exu.inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
 
-# the worker the base checkout runs: reads a trajectory name per line, answers with the
-# wall time and the path of an .npz holding the solution
+# the worker the base checkout runs: reads a trajectory name and an .npz path per line,
+# answers with the wall and CPU times and leaves the solution in the .npz
 _WORKER = r"""
 import json, sys, time
 import numpy as np
@@ -42,11 +42,11 @@ params = ManipulatorParameters()
 pm = PlanarModel.from_params(params)
 for line in sys.stdin:
     name, out = line.split()
-    c = time.perf_counter()
+    c, p = time.perf_counter(), time.process_time()
     ff = elastic_feedforward(params, name, model=pm)
-    wall = time.perf_counter() - c
+    wall, cpu = time.perf_counter() - c, time.process_time() - p
     np.savez(out, s=ff.s, q=ff.q_e)
-    print(json.dumps({"wall": wall, "nodes": ff.meta["bvp"]["nodes"]}), flush=True)
+    print(json.dumps({"wall": wall, "cpu": cpu}), flush=True)
 """
 
 
@@ -85,36 +85,40 @@ def main(argv: list[str] | None = None) -> None:
                                   stdout=subprocess.PIPE, text=True, env=env,
                                   cwd=tmp.name)
 
-    def base_run(name: str) -> tuple[float, dict]:
+    def base_run(name: str) -> tuple[np.ndarray, dict]:
         out = str(Path(tmp.name) / f"{name}.npz")
         worker.stdin.write(f"{name} {out}\n")
         worker.stdin.flush()
         answer = json.loads(worker.stdout.readline())
-        return answer["wall"], dict(np.load(out))
+        return np.array([answer["wall"], answer["cpu"]]), dict(np.load(out))
 
     rows = {}
     for name in TRAJECTORY_NAMES:
         elastic_feedforward(params, name, model=pm)  # warm-up: imports, caches
         if worker:
             base_run(name)
-        best, best_base = np.inf, np.inf
+        # best wall and best CPU time: on a shared machine the CPU time of the process
+        # is the steadier figure
+        best, best_base = np.full(2, np.inf), np.full(2, np.inf)
         for _ in range(args.repeat):
-            c = time.perf_counter()
+            c, p = time.perf_counter(), time.process_time()
             ff = elastic_feedforward(params, name, model=pm)
-            best = min(best, time.perf_counter() - c)
+            best = np.minimum(best, [time.perf_counter() - c, time.process_time() - p])
             if worker:
-                wall, ref = base_run(name)
-                best_base = min(best_base, wall)
+                times, ref = base_run(name)
+                best_base = np.minimum(best_base, times)
         bvp = ff.meta["bvp"]
-        row = dict(bvp, total_s=best)
-        line = (f"{name:10s} {best:6.3f} s, {bvp['nodes']} nodes, {bvp['iterations']} "
-                f"iterations, {bvp['tail_iterations']} tail iterations, max residual "
-                f"{bvp['max_residual']:.2e}")
+        row = dict(bvp, total_s=best[0], cpu_s=best[1])
+        line = (f"{name:10s} {best[0]:6.3f} s (CPU {best[1]:6.3f} s), {bvp['nodes']} nodes, "
+                f"{bvp['iterations']} iterations, {bvp['tail_iterations']} tail "
+                f"iterations, max residual {bvp['max_residual']:.2e}")
         if worker:
-            row.update(base_s=best_base, ratio=best / best_base,
-                       ds=float(np.abs(ff.s - ref["s"]).max()),
+            ratio = best / best_base
+            row.update(base_s=best_base[0], base_cpu_s=best_base[1], ratio=ratio[0],
+                       cpu_ratio=ratio[1], ds=float(np.abs(ff.s - ref["s"]).max()),
                        dq=float(np.abs(ff.q_e - ref["q"]).max()))
-            line += (f"; base {best_base:6.3f} s, ratio {row['ratio']:.2f}, "
+            line += (f"\n{'':10s} base {best_base[0]:6.3f} s (CPU {best_base[1]:6.3f} s), "
+                     f"ratio {ratio[0]:.2f} (CPU {ratio[1]:.2f}); same solution: "
                      f"|ds| {row['ds']:.1e} m, |dq_e| {row['dq']:.1e}")
         print(line, flush=True)
         rows[name] = row

@@ -61,6 +61,9 @@ class CollocationResult:
         0 converged, 1 too many nodes, 2 singular Newton matrix, 3 end conditions not
         met in the allowed iterations.
     message : str
+    node_jacobian : ndarray, shape (m, n, n)
+        d fun / d y at the nodes of the last Newton matrix (at an earlier iterate, or
+        interpolated: see ``jac_guess``); None if the last mesh got no Newton matrix.
     """
 
     x: np.ndarray
@@ -70,6 +73,7 @@ class CollocationResult:
     niter: int
     status: int
     message: str
+    node_jacobian: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -131,11 +135,14 @@ def _collocation(fun, x, h, y):
     return res, f, f_mid
 
 
-def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol):
+def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol, J_guess=None):
     """``solve_bvp``'s Newton iteration (same constants and stopping rule) on one mesh.
 
-    Returns the iterate, its collocation residuals, f at nodes and midpoints, and
-    whether the Newton matrix was singular.
+    ``J_guess`` (node Jacobians) replaces the first Jacobian evaluation; a step that
+    then needs backtracking re-evaluates it exactly at the iterate.
+
+    Returns the iterate, its collocation residuals, f at nodes and midpoints, the node
+    Jacobians of the last Newton matrix, and whether that matrix was singular.
     """
     n, m = y.shape
     eye = np.eye(n)
@@ -150,17 +157,17 @@ def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol):
         return res, f, f_mid, bc, np.r_[bc[:Ra.shape[0]], res.T.ravel(), bc[Ra.shape[0]:]]
 
     res, f, f_mid, bc, vec = residual(y)
-    njev, recompute, lu = 0, True, None
+    njev, recompute, lu, J = 0, True, None, J_guess
     for _ in range(8):
         if recompute:
-            J = jac(x, y)
+            J = jac(x, y) if J is None else J
             Jm = 0.5 * (J[:-1] + J[1:])
             A0 = -eye - hh / 6 * (J[:-1] + 2 * Jm) - hh**2 / 12 * (Jm @ J[:-1])
             A1 = eye - hh / 6 * (J[1:] + 2 * Jm) + hh**2 / 12 * (Jm @ J[1:])
             njev += 1
             lu = band.factor(A0, A1)
             if lu is None:
-                return y, res, f, f_mid, True
+                return y, res, f, f_mid, J, True
             step = band.solve(lu, vec)
             cost = step @ step
         y_step = step.reshape(m, n).T
@@ -181,9 +188,11 @@ def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol):
                 np.all(np.abs(bc) < bc_tol):
             break
         recompute = alpha != 1.0
-        if not recompute:
+        if recompute:
+            J = None
+        else:
             step, cost = step_new, cost_new
-    return y, res, f, f_mid, False
+    return y, res, f, f_mid, J, False
 
 
 def _rms_residuals(fun, x, h, y, f, res, f_mid):
@@ -206,10 +215,19 @@ def _rms_residuals(fun, x, h, y, f, res, f_mid):
     return (0.5 * (32 / 45 * r_mid + 49 / 90 * (rl[:h.size] + rl[h.size:]))) ** 0.5
 
 
+def _interpolate(x_old: np.ndarray, J_old: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Node Jacobians linearly interpolated onto the mesh ``x``, (m, n, n)."""
+    i = np.clip(np.searchsorted(x_old, x) - 1, 0, x_old.size - 2)
+    w = ((x - x_old[i]) / (x_old[i + 1] - x_old[i]))[:, None, None]
+    return (1 - w) * J_old[i] + w * J_old[i + 1]
+
+
 def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
                       jac: Callable[[np.ndarray, np.ndarray], np.ndarray],
                       Ra: np.ndarray, Rb: np.ndarray, x: np.ndarray, y: np.ndarray,
-                      tol: float, bc_tol: float, max_nodes: int) -> CollocationResult:
+                      tol: float, bc_tol: float, max_nodes: int,
+                      jac_guess: tuple[np.ndarray, np.ndarray] | None = None
+                      ) -> CollocationResult:
     """Solve y' = fun(x, y) on [x[0], x[-1]] with Ra y(x[0]) = 0, Rb y(x[-1]) = 0.
 
     Parameters
@@ -230,6 +248,18 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
         Bound on the end-condition residuals.
     max_nodes : int
         Mesh size limit.
+    jac_guess : (x_old, J_old), optional
+        Node Jacobians (m_old, n, n) on a mesh ``x_old`` covering [x[0], x[-1]],
+        interpolated for the first Newton matrix instead of evaluating ``jac`` (the
+        ``node_jacobian`` of an earlier result on a coarser mesh). After a mesh
+        refinement the previous mesh's Jacobians are interpolated likewise.
+
+    Notes
+    -----
+    The Jacobian depends on the solution weakly and smoothly in time, so an
+    interpolated one costs Newton little (a step that needs backtracking re-evaluates
+    it); it changes only the Newton matrix, never the collocation equations or the
+    residual test.
     """
     Ra, Rb = np.atleast_2d(Ra), np.atleast_2d(Rb)
     n = y.shape[0]
@@ -241,7 +271,10 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
     status, iteration = 0, 0
     while True:
         h = np.diff(x)
-        y, res, f, f_mid, singular = _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol)
+        J_guess = None if jac_guess is None else _interpolate(*jac_guess, x)
+        y, res, f, f_mid, J, singular = _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol,
+                                                J_guess)
+        jac_guess = None if J is None else (x, J)
         iteration += 1
         rms = _rms_residuals(fun, x, h, y, f, res, f_mid)
         if singular:
@@ -265,4 +298,4 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
         elif iteration >= _MAX_ITERATIONS:
             status = 3
             break
-    return CollocationResult(x, y, f, rms, iteration, status, MESSAGES[status])
+    return CollocationResult(x, y, f, rms, iteration, status, MESSAGES[status], J)

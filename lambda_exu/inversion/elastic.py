@@ -477,9 +477,9 @@ def _solve_cascade(dyn: InternalDynamics, Ra: np.ndarray, Rb: np.ndarray,
     predicts for the next tolerance (the rms collocation residual scales with h^3), and
     the next stage starts there from the previous solution.
     """
-    def run(x, y, tol_):
+    def run(x, y, tol_, guess=None):
         return solve_collocation(dyn.rhs, dyn.node_jacobian, Ra, Rb, x, y, tol=tol_,
-                                 bc_tol=tol, max_nodes=max_nodes)
+                                 bc_tol=tol, max_nodes=max_nodes, jac_guess=guess)
 
     stages = tol * _CASCADE ** np.arange(_N_STAGES - 1, -1, -1)
     sol, iterations = run(mesh, np.zeros((n2, mesh.size)), stages[0]), 0
@@ -495,7 +495,9 @@ def _solve_cascade(dyn: InternalDynamics, Ra: np.ndarray, Rb: np.ndarray,
         split = np.maximum(1, split).astype(int)
         x = np.concatenate([a + (b - a) * np.arange(k) / k for a, b, k in
                             zip(sol.x[:-1], sol.x[1:], split)] + [sol.x[-1:]])
-        sol = run(x, sol.sol(x), tol_)
+        # the previous stage's Jacobians, interpolated, for the first Newton matrix
+        guess = None if sol.node_jacobian is None else (sol.x, sol.node_jacobian)
+        sol = run(x, sol.sol(x), tol_, guess)
     return sol, iterations + int(sol.niter)
 
 
