@@ -96,17 +96,16 @@ class _Banded:
         self.kl, self.ku = ka + n - 1, 2 * n - 1 - ka
         ld = 2 * self.kl + self.ku + 1
         N = n * m
-        r, c = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        k = np.arange(m - 1)[:, None, None]
-
-        def flat(i, j):  # position of A[i, j] in the column-major band array
-            return (self.kl + self.ku + i - j) + j * ld
-        self._i0 = flat(ka + n * k + r, n * k + c).ravel()
-        self._i1 = flat(ka + n * k + r, n * (k + 1) + c).ravel()
-        ra, ca = np.meshgrid(np.arange(ka), np.arange(n), indexing="ij")
-        rb, cb = np.meshgrid(np.arange(n - ka), np.arange(n), indexing="ij")
-        self._bc = np.r_[flat(ra, ca).ravel(), flat(ka + n * (m - 1) + rb,
-                                                     n * (m - 1) + cb).ravel()]
+        # A[i, j] sits at (kl + ku + i - j) + j ld of the column-major band array; the
+        # blocks of interval k are those of interval 0 shifted by n k ld
+        r, c = np.arange(n)[:, None], np.arange(n)[None, :]
+        shift = (n * ld) * np.arange(m - 1)[:, None]
+        base = self.kl + self.ku + ka + r - c + c * ld
+        self._i0 = (base.ravel()[None] + shift).ravel()
+        self._i1 = ((base + n * ld - n).ravel()[None] + shift).ravel()
+        rb = np.arange(n - ka)[:, None]
+        self._bc = np.r_[(self.kl + self.ku + np.arange(ka)[:, None] - c + c * ld).ravel(),
+                         (self.kl + self.ku + ka + rb - c + (n * (m - 1) + c) * ld).ravel()]
         self._bc_values = np.r_[Ra.ravel(), Rb.ravel()]
         self.shape = (ld, N)
 

@@ -75,6 +75,17 @@ def _solve_kd(kd, rhs):
     return np.stack([x0, x1, x2, x3], -2)
 
 
+def _solve_kd_last(kd, ex, ey, lx, ly):
+    """:func:`_solve_kd` with the samples on the last axis: the four right-hand-side
+    rows given separately, each (..., m) with kd entries (m,); returns (4, ..., m)."""
+    pEx, pEy, pJx, pJy, bsa, bca = kd
+    x2 = ey / pEy
+    x0 = pEx * x2 - ex
+    x3 = (pJy * x2 - ly) / bca
+    x1 = -x0 + pJx * x2 + bsa * x3 - lx
+    return np.stack([x0, x1, x2, x3])
+
+
 @dataclass
 class InternalDynamics:
     """Internal dynamics of the servo-constrained manipulator along a trajectory."""
@@ -175,10 +186,75 @@ class InternalDynamics:
         return {"z": ps.z, "zd": zd, "zdd": zdd, "u": u, "lam": lam, "r": ps.r}
 
     def rhs(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """y' = F(t, y) for ``solve_bvp``: y has shape (2n, m)."""
-        n = self.model.n
-        ps = self.pose(np.atleast_1d(t), y[:n].T)
-        return np.concatenate([y[n:], self.accelerations(ps, y[n:].T)[1][..., N_RIGID:].T], 0)
+        """y' = F(t, y) for the collocation solver: y has shape (2n, m).
+
+        The same equations as :meth:`pose` and :meth:`accelerations` (a test holds them
+        equal), with the samples on the last axis and only what q'' needs: the
+        mass-matrix structure of :meth:`PlanarModel.pose_terms` (the elastic
+        coordinates couple with s1 and alpha1 only, the short link with s2 and alpha2
+        only), and the link angles' sines and cosines from the constraint geometry
+        instead of trigonometric functions. It is the solver's inner loop.
+        """
+        pm, n = self.model, self.model.n
+        t = np.atleast_1d(t)
+        q, qd = y[:n], y[n:]
+        r, rd, rdd, _ = (a.T for a in self.trajectory.evaluate(t))
+        sl = pm.params.short_link
+        b, mh = sl.length, sl.mass * sl.length / 2
+        # E, J and the first moment in the link frame: rows (x, y) of each, (6, m)
+        Phi = np.concatenate([pm.PhiE, pm.PhiJ, pm.S])
+        u = np.concatenate([pm.xE, pm.xJ, pm.s0])[:, None] + Phi @ q
+        # servo constraint: |P1 E| = R, P1 on the x axis left of E
+        R = np.sqrt(u[0] ** 2 + u[1] ** 2)
+        sin_phi = r[1] / R
+        if np.any(np.abs(sin_phi) >= 1.0):
+            raise InversionError("E unreachable for the deformed link (|y| >= length)")
+        cos_phi = -np.sqrt(1 - sin_phi**2)
+        c = (cos_phi * u[0] + sin_phi * u[1]) / R  # alpha1 = phi - beta
+        s = (sin_phi * u[0] - cos_phi * u[1]) / R
+        Au = np.stack([c * u[0::2] - s * u[1::2], s * u[0::2] + c * u[1::2]], 1)  # (3, 2, m)
+        APhi = np.stack([c[None, None] * Phi[0::2, :, None] - s * Phi[1::2, :, None],
+                         s[None, None] * Phi[0::2, :, None] + c * Phi[1::2, :, None]], 1)
+        (AuE, AuJ, Asq), (APhiE, APhiJ, AS) = Au, APhi  # (2, m), (2, n, m)
+        Jy = AuJ[1]
+        w2 = b * b - Jy * Jy
+        if np.any(w2 <= 0):
+            raise InversionError("short link cannot reach J (beyond the toggle)")
+        ca, sa = np.sqrt(w2) / b, Jy / b  # alpha2 = atan2(J_y, w)
+        kd = (-AuE[1], AuE[0], -AuJ[1], AuJ[0], b * sa, b * ca)
+        P = -_solve_kd_last(kd, *APhiE, *APhiJ)  # (4, n, m)
+        zero = np.zeros_like(c)
+        v0 = _solve_kd_last(kd, rd[0], rd[1], zero, zero)  # (4, m)
+        # W = (C_L[:, 2:4]^T)^-1, C_L[:, 2] = perp(A u_J), C_L[:, 3] = b (sa, -ca)
+        det = b * (AuJ[1] * ca - sa * AuJ[0])
+        W = np.array([[-b * ca, -AuJ[0]], [-b * sa, -AuJ[1]]]) / det  # (2, 2, m)
+        CLqT_W = APhiJ[0][:, None] * W[0][None] + APhiJ[1][:, None] * W[1][None]  # (n, 2, m)
+        # the varying mass-matrix entries: M02 = Asq_y, M0q = -AS_x, M22, M2q = g,
+        # M13 = -mh sa
+        J22 = pm.J0 + pm.J1 @ q + np.einsum("im,im->m", q, pm.J2 @ q)
+        g = pm.G0[:, None] + pm.G1 @ q
+        M33 = sl.mass * (b / 2) ** 2 + sl.inertia
+        # H = M_qk P + M_qq - C_Lq^T W (M_dk P + M_dq) = M_qq + sum_k U_k V_k^T
+        U = np.stack([-AS[0], g, -CLqT_W[:, 0], -CLqT_W[:, 1]])  # (4, n, m)
+        V = np.stack([P[0], P[2], Asq[1] * P[0] + J22 * P[2] + g, -mh * sa * P[1] + M33 * P[3]])
+        H = pm.Mqq + np.einsum("kim,kjm->mij", U, V)
+        # velocities, convective terms and forces
+        zd = np.einsum("lim,im->lm", P, qd) + v0
+        th_d, a2_d = zd[2], zd[3]
+        uE, uJ, uS = (np.einsum("lim,im->lm", A, qd) for A in (APhiE, APhiJ, AS))
+        gE = -th_d**2 * AuE + 2 * th_d * np.stack([-uE[1], uE[0]])
+        gL = -th_d**2 * AuJ + 2 * th_d * np.stack([-uJ[1], uJ[0]]) + \
+            b * a2_d**2 * np.stack([ca, sa])
+        dJ = 0.5 * pm.J1[:, None] + pm.J2 @ q
+        f0 = -th_d**2 * Asq[0] - 2 * th_d * uS[1]
+        f2 = -2 * th_d * np.einsum("im,im->m", dJ, qd)
+        fq = th_d**2 * dJ - 2 * th_d * (pm.G1 @ qd) - pm.Kqq @ q - pm.Dqq @ qd
+        a0 = _solve_kd_last(kd, rdd[0] - gE[0], rdd[1] - gE[1], -gL[0], -gL[1])
+        rhs_q = (fq + AS[0] * a0[0] - g * a0[2]
+                 + CLqT_W[:, 0] * (Asq[1] * a0[0] + J22 * a0[2] - f2)
+                 + CLqT_W[:, 1] * (-mh * sa * a0[1] + M33 * a0[3]))
+        qdd = np.linalg.solve(H, rhs_q.T[..., None])[..., 0].T
+        return np.concatenate([qd, qdd], 0)
 
     def jacobian(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
         """dF/dy (2n, 2n, m), exact (see :meth:`node_jacobian`)."""
