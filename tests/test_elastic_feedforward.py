@@ -4,13 +4,14 @@ from pathlib import Path
 import exudyn as exu
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from lambda_exu.cli import main
 from lambda_exu.controllers.closed_loop import cached_feedforward
 from lambda_exu.inversion import trajectories as tr
-from lambda_exu.inversion.elastic import (InversionError, elastic_feedforward,
-                                          zero_dynamics)
-from lambda_exu.inversion.planar import PlanarModel
+from lambda_exu.inversion.elastic import (InternalDynamics, InversionError,
+                                          elastic_feedforward, zero_dynamics)
+from lambda_exu.inversion.planar import N_RIGID, PlanarModel
 from lambda_exu.inversion.replay import path_error, replay
 from lambda_exu.inversion.rigid import rigid_feedforward
 from lambda_exu.inversion.trajectories import TrajectoryError
@@ -101,10 +102,33 @@ def test_undamped_model_is_refused(params):
 
 
 @pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
-def test_converged_with_diagnostics(feedforwards, name):
-    bvp = feedforwards[name][0].meta["bvp"]
+def test_converged_with_diagnostics(params, planar, feedforwards, name):
+    """The reported convergence, re-checked from the returned solution alone."""
+    ff = feedforwards[name][0]
+    bvp = ff.meta["bvp"]
     assert bvp["success"] and bvp["max_residual"] <= 1e-8 and bvp["bc_residual"] <= 1e-8
-    assert bvp["nodes"] > 100 and bvp["iterations"] >= 1
+    dyn = InternalDynamics(planar, tr.get_trajectory(name))
+    y = np.hstack([ff.q_e, ff.q_e_t])
+    ta, tb = ff.meta["interval"]
+    # the ODE: one output step of an independent high-order integration from the
+    # solution lands on the solution again, at 40 times over pre-actuation, motion, BVP
+    # end and tail
+    errors = []
+    for k in np.searchsorted(ff.t, np.linspace(ta, tb, 41)[:-1]):
+        step = solve_ivp(lambda t, x: dyn.rhs(np.array([t]), x[:, None])[:, 0],
+                         (ff.t[k], ff.t[k + 1]), y[k], method="DOP853", rtol=1e-13,
+                         atol=1e-16)
+        errors.append(np.abs(step.y[:, -1] - y[k + 1]))
+    errors = np.max(errors, axis=0) / np.abs(y).max(axis=0)
+    # tol 1e-8 leaves at most 1.4e-9 (q_e) and 1.7e-7 (q_e') of the largest value
+    # (measured); a tol-1e-5 solution 6e-9..3.5e-8 and 6e-7..3e-6
+    assert errors[:planar.n].max() < 5e-9 and errors[planar.n:].max() < 5e-7
+    # the start condition: at the first output sample the state lies on the unstable
+    # modes of the rest pose (measured: stable part 2e-9 of the unstable one, from the
+    # bc tolerance and the nonlinear remainder; end conditions swapped would give ~1)
+    lam, V = np.linalg.eig(dyn.linearise(0.0))
+    c = np.linalg.solve(V, y[np.searchsorted(ff.t, ta)])
+    assert np.abs(c[lam.real < 0]).max() < 1e-6 * np.abs(c[lam.real > 0]).max()
 
 
 @pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
@@ -125,7 +149,7 @@ def test_replay_forces_with_weak_pd(params, feedforwards, name):
 
 
 @pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
-def test_rest_at_both_ends_and_preactuation(feedforwards, name):
+def test_rest_at_both_ends_and_preactuation(planar, feedforwards, name):
     ff = feedforwards[name][0]
     ta, tb = ff.meta["interval"]
     t0, t1 = ff.meta["window"]
@@ -138,7 +162,12 @@ def test_rest_at_both_ends_and_preactuation(feedforwards, name):
     visible = 1e-6 if name == "line-0.5" else 1e-10
     assert np.abs(ff.s[before] - ff.s[0]).max() > visible
     assert np.abs(ff.kappa[before]).max() > visible
-    assert np.abs(ff.E[before] - ff.E[0]).max() == 0.0
+    # ... and E, from the solution's coordinates (not the desired path), rests: the
+    # servo constraint holds to round-off of the ~1 m link geometry
+    z = np.hstack([ff.s, ff.alpha, ff.q_e])
+    E = planar.end_effector(z)
+    assert np.abs(E[before] - E[0]).max() < 1e-12
+    assert np.abs(E - ff.E).max() < 1e-12
     # and the movers keep moving after the motion ends (post-actuation)
     after = ff.t > t1 + 0.1
     assert np.abs(ff.v[after]).max() > visible
@@ -196,20 +225,43 @@ def test_cli_zero_dynamics(capsys):
 
 
 def test_internal_dynamics_jacobian(planar):
-    from lambda_exu.inversion.elastic import InternalDynamics
-
     dyn = InternalDynamics(planar, tr.get_trajectory("line-0.5"))
     rng = np.random.default_rng(3)
     t = rng.uniform(0.9, 1.6, 50)
-    y = rng.normal(size=(12, 50)) * np.r_[[3e-3] * 6, [0.1] * 6][:, None]
+    # rates 8x beyond the solutions' (0.13): the velocity terms must show next to the
+    # stiffness
+    y = rng.normal(size=(12, 50)) * np.r_[[3e-3] * 6, [1.0] * 6][:, None]
     J = dyn.jacobian(t, y)
     for j in range(12):
+        # F is quadratic in the rates, so their differences are exact at any step and
+        # a large one keeps round-off out
         h = np.zeros_like(y)
-        h[j] = 1e-6 * (1 + np.abs(y[j]))
-        ref = (dyn.rhs(t, y + h) - dyn.rhs(t, y - h)) / (2 * h[j])
-        # forward differences in q (error ~ sqrt(eps) relative); the rate columns are
-        # exact, so only the central-difference error of the reference remains
-        np.testing.assert_allclose(J[:, j], ref, rtol=0, atol=1e-4 * np.abs(ref).max())
+        h[j] = (1e-6 if j < 6 else 1e-3) * (1 + np.abs(y[j]))
+
+        def diff(k):
+            return dyn.rhs(t, y + k * h) - dyn.rhs(t, y - k * h)
+        ref = (8 * diff(1) - diff(2)) / (12 * h[j])
+        # the Jacobian is exact; the fourth-order differences of the reference leave
+        # up to 7e-8 of the column (measured; truncation near the toggle, round-off
+        # eps / h amplified by the condition of H)
+        np.testing.assert_allclose(J[:, j], ref, rtol=0, atol=1e-6 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("name", tr.TRAJECTORY_NAMES)
+def test_lean_rhs_matches_general_path(planar, name):
+    """The solver's right-hand side against :meth:`accelerations` (the general path
+    that :meth:`evaluate` and the Jacobian use)."""
+    traj = tr.get_trajectory(name)
+    dyn = InternalDynamics(planar, traj)
+    rng = np.random.default_rng(5)
+    t = rng.uniform(-0.1, traj.t_end + 0.1, 500)
+    y = rng.normal(size=(12, t.size)) * np.r_[[3e-3] * 6, [0.3] * 6][:, None]
+    lean = dyn.rhs(t, y)
+    ref = dyn.accelerations(dyn.pose(t, y[:6].T), y[6:].T)[1][:, N_RIGID:].T
+    np.testing.assert_array_equal(lean[:6], y[6:])
+    # measured 5e-11 of the largest q'': sines and cosines from the geometry instead of
+    # arctan2/arcsin round differently, and 1e-15 changes of q alone move q'' by 1e-12
+    np.testing.assert_allclose(lean[6:], ref, rtol=0, atol=1e-9 * np.abs(ref).max())
 
 
 def test_exponential_integrator_third_order():

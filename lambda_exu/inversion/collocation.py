@@ -61,9 +61,6 @@ class CollocationResult:
         0 converged, 1 too many nodes, 2 singular Newton matrix, 3 end conditions not
         met in the allowed iterations.
     message : str
-    node_jacobian : ndarray, shape (m, n, n)
-        d fun / d y at the nodes of the last Newton matrix (at an earlier iterate, or
-        interpolated: see ``jac_guess``); None if the last mesh got no Newton matrix.
     """
 
     x: np.ndarray
@@ -73,7 +70,6 @@ class CollocationResult:
     niter: int
     status: int
     message: str
-    node_jacobian: np.ndarray | None = None
 
     @property
     def success(self) -> bool:
@@ -249,9 +245,9 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
         Mesh size limit.
     jac_guess : (x_old, J_old), optional
         Node Jacobians (m_old, n, n) on a mesh ``x_old`` covering [x[0], x[-1]],
-        interpolated for the first Newton matrix instead of evaluating ``jac`` (the
-        ``node_jacobian`` of an earlier result on a coarser mesh). After a mesh
-        refinement the previous mesh's Jacobians are interpolated likewise.
+        interpolated for the first Newton matrix instead of evaluating ``jac`` (e.g.
+        at the solution of a looser tolerance on a coarser mesh). After a mesh
+        refinement the previous Newton matrix's Jacobians are interpolated likewise.
 
     Notes
     -----
@@ -297,4 +293,4 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
         elif iteration >= _MAX_ITERATIONS:
             status = 3
             break
-    return CollocationResult(x, y, f, rms, iteration, status, MESSAGES[status], J)
+    return CollocationResult(x, y, f, rms, iteration, status, MESSAGES[status])

@@ -571,9 +571,9 @@ def _solve_cascade(dyn: InternalDynamics, Ra: np.ndarray, Rb: np.ndarray,
         split = np.maximum(1, split).astype(int)
         x = np.concatenate([a + (b - a) * np.arange(k) / k for a, b, k in
                             zip(sol.x[:-1], sol.x[1:], split)] + [sol.x[-1:]])
-        # the previous stage's Jacobians, interpolated, for the first Newton matrix
-        guess = None if sol.node_jacobian is None else (sol.x, sol.node_jacobian)
-        sol = run(x, sol.sol(x), tol_, guess)
+        # the Jacobian at the previous stage's solution, on its (coarser) mesh,
+        # interpolated for the first Newton matrix
+        sol = run(x, sol.sol(x), tol_, (sol.x, dyn.node_jacobian(sol.x, sol.y)))
     return sol, iterations + int(sol.niter)
 
 
