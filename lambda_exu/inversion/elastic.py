@@ -12,7 +12,9 @@ remains is the internal dynamics y' = F(t, y), y = (q, q'), 2n states. With E as
 they are unstable (non-minimum phase), so the bounded solution is found as a two-point
 boundary-value problem on [t0 - T_pre, t0 + T + T_post]: the start state on the unstable
 manifold, the end state on the stable manifold of the linearised internal dynamics at
-the rest poses (both equilibria are q = 0: no in-plane gravity).
+the rest poses (both equilibria are q = 0: no in-plane gravity). It is solved by the
+fourth-order collocation of :mod:`.collocation` (the method of ``solve_bvp`` with a
+banded LU) with the Jacobian of F in closed form, through a cascade of tolerances.
 """
 
 from __future__ import annotations
@@ -611,7 +613,7 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
                         dt: float = 1e-3, t_pre: float | None = None,
                         t_post: float | None = None, tol: float = 1e-8,
                         max_nodes: int = 200_000, model: PlanarModel | None = None,
-                        friction: bool = False, mesh_step: float = 2e-3,
+                        friction: bool = False, mesh_step: float = 4e-3,
                         t_bvp: float | None = None) -> Feedforward:
     """Elastic feedforward of a trajectory by stable inversion.
 
@@ -633,13 +635,16 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
         slowest unstable eigenvalue at the start and of the slowest stable eigenvalue at
         the end of the linearised internal dynamics.
     tol : float
-        Tolerance of ``scipy.integrate.solve_bvp``: bound on the rms relative
-        collocation residual of every mesh interval and on the boundary residual; the
-        tail is converged to the same bound on the state.
+        Tolerance of the collocation (:func:`.collocation.solve_collocation`, the
+        method and tolerance of ``scipy.integrate.solve_bvp``): bound on the rms
+        relative collocation residual of every mesh interval and on the boundary
+        residual; the tail is converged to the same bound on the state.
     max_nodes : int
         Mesh size limit of the solver.
     mesh_step : float
-        Initial collocation mesh spacing [s]; the solver refines where needed.
+        Initial collocation mesh spacing [s]; the solver refines where needed. It only
+        has to resolve the time law for the loosest stage of the cascade (tol * 1e4):
+        at 2 ms 90 % of the intervals of the 2 s trajectories were 100x below it.
     t_bvp : float, optional
         How far past the motion the BVP reaches [s] (at most ``t_post``, which turns
         the tail off). Default: ``N_TAU`` time constants of the slowest unstable
