@@ -39,6 +39,9 @@ MESSAGES = {
 }
 #: outer iterations (Newton solve, residual estimate, mesh insertion), as solve_bvp
 _MAX_ITERATIONS = 10
+#: solve_bvp's Newton constants: Jacobian evaluations, iterations, Armijo constant,
+#: backtracking factor and number of backtracking steps
+_MAX_NJEV, _MAX_ITER, _SIGMA, _TAU, _N_TRIAL = 4, 8, 0.2, 0.5, 4
 #: Lobatto points of the residual estimate inside an interval, fraction of h
 _LOBATTO = 0.5 + 0.5 * np.array([1.0, -1.0]) * (3 / 7) ** 0.5
 
@@ -117,8 +120,7 @@ class _Banded:
         return None if info > 0 else (lu, piv)
 
     def solve(self, lu, b: np.ndarray) -> np.ndarray:
-        x, info = lapack.dgbtrs(lu[0], self.kl, self.ku, b, lu[1])
-        return x
+        return lapack.dgbtrs(lu[0], self.kl, self.ku, b, lu[1])[0]
 
 
 def _collocation(fun, x, h, y):
@@ -153,7 +155,7 @@ def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol, J_guess=None):
 
     res, f, f_mid, bc, vec = residual(y)
     njev, recompute, lu, J = 0, True, None, J_guess
-    for _ in range(8):
+    for _ in range(_MAX_ITER):
         if recompute:
             J = jac(x, y) if J is None else J
             Jm = 0.5 * (J[:-1] + J[1:])
@@ -167,17 +169,18 @@ def _newton(fun, jac, x, h, y, Ra, Rb, tol, bc_tol, J_guess=None):
             cost = step @ step
         y_step = step.reshape(m, n).T
         alpha = 1.0
-        for trial in range(5):
+        # backtracking on the affine-invariant cost |J^-1 res|^2
+        for trial in range(_N_TRIAL + 1):
             y_new = y - alpha * y_step
             res, f, f_mid, bc, vec = residual(y_new)
             step_new = band.solve(lu, vec)
             cost_new = step_new @ step_new
-            if cost_new < (1 - 2 * alpha * 0.2) * cost:
+            if cost_new < (1 - 2 * alpha * _SIGMA) * cost:
                 break
-            if trial < 4:
-                alpha *= 0.5
+            if trial < _N_TRIAL:
+                alpha *= _TAU
         y = y_new
-        if njev == 4:
+        if njev == _MAX_NJEV:
             break
         if np.all(np.abs(res) < tol_r * (1 + np.abs(f_mid))) and \
                 np.all(np.abs(bc) < bc_tol):

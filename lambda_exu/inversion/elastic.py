@@ -243,12 +243,11 @@ class InternalDynamics:
         # velocities, convective terms and forces
         zd = np.einsum("lim,im->lm", P, qd) + v0
         th_d, a2_d = zd[2], zd[3]
-        uE, uJ, uS = (np.einsum("lim,im->lm", A, qd) for A in (APhiE, APhiJ, AS))
+        uE, uJ = (np.einsum("lim,im->lm", A, qd) for A in (APhiE, APhiJ))
         gE = -th_d**2 * AuE + 2 * th_d * np.stack([-uE[1], uE[0]])
         gL = -th_d**2 * AuJ + 2 * th_d * np.stack([-uJ[1], uJ[0]]) + \
             b * a2_d**2 * np.stack([ca, sa])
         dJ = 0.5 * pm.J1[:, None] + pm.J2 @ q
-        f0 = -th_d**2 * Asq[0] - 2 * th_d * uS[1]
         f2 = -2 * th_d * np.einsum("im,im->m", dJ, qd)
         fq = th_d**2 * dJ - 2 * th_d * (pm.G1 @ qd) - pm.Kqq @ q - pm.Dqq @ qd
         a0 = _solve_kd_last(kd, rdd[0] - gE[0], rdd[1] - gE[1], -gL[0], -gL[1])
