@@ -510,8 +510,8 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
         return np.real(V[:, stable] @ (np.exp(np.outer(lam[stable], tt - tt[0]))
                                        * c0[stable, None]))
 
-    def solve(tt):
-        y, it, delta = linear(tt), 0, np.inf
+    def solve(tt, y):
+        it, delta = 0, np.inf
         while delta > 1e-3 * tol:
             if it == max_iter:
                 raise InversionError(
@@ -529,7 +529,12 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
     previous, k = None, 1
     while True:
         tt = np.linspace(t[0], t[-1], k * (t.size - 1) + 1)
-        y, it, c = solve(tt)
+        y = linear(tt)
+        if previous is not None:
+            # start from the coarser grid's nonlinear correction (smooth on the grid
+            # scale), which leaves only the grid error to iterate away
+            y += np.stack([np.interp(tt, t, row) for row in previous - linear(t)])
+        y, it, c = solve(tt, y)
         y = y[:, ::k]
         if previous is not None:
             error = float(np.abs(y - previous).max())
