@@ -1,13 +1,15 @@
 """Stable-inversion speed (issue 15 target: ellipse-2 under 0.5 s, line-0.5 under 0.8 s on
 one core at tol 1e-8, the same solution to 1e-10 m).
 
-For each reference trajectory: wall time of :func:`elastic_feedforward` (best of
-``--repeat``), collocation nodes, iterations, tail iterations and max residual, and the
-cost of one right-hand-side evaluation and one Jacobian per node. With ``--base REV``
-the same trajectories are also timed on the code at git revision ``REV`` (checked out
-with ``git worktree add``) in a persistent subprocess, interleaved with the runs here
-so that both see the same machine load, and the ratio and the largest differences of
-the solutions (mover positions s [m], elastic coordinates q_e) are printed.
+For each reference trajectory: wall and CPU time of :func:`elastic_feedforward` (best
+of ``--repeat``), collocation nodes, iterations, tail iterations and max residual, and
+the cost of one right-hand-side evaluation and one Jacobian per node. With ``--base
+DIR`` the same trajectories are also timed on another checkout of the package (e.g.
+``git worktree add /tmp/base-inv a51f1a8``) in a persistent subprocess, interleaved
+with the runs here so that both see the same machine load, and the ratios and the
+largest differences of the solutions (mover positions s [m], elastic coordinates q_e)
+are printed. line-0.5 is also compared with the stored reference of the tests (one
+boundary-value problem over the whole post-actuation, every 10th sample).
 
 Run:  taskset -c 0 python benchmarks/bench_inversion.py [--base /tmp/base-inv]
 """
@@ -29,6 +31,10 @@ from lambda_exu.inversion.elastic import InternalDynamics, elastic_feedforward
 from lambda_exu.inversion.planar import PlanarModel
 from lambda_exu.inversion.trajectories import TRAJECTORY_NAMES, get_trajectory
 from lambda_exu.models.parameters import ManipulatorParameters
+
+#: stored reference solutions of the tests, sampled every 10th output step
+REFERENCES = {"line-0.5": Path(__file__).parents[1] / "tests" / "reference"
+              / "elastic_line_0p5.npz"}
 
 # the worker the base checkout runs: reads a trajectory name and an .npz path per line,
 # answers with the wall and CPU times and leaves the solution in the .npz
@@ -69,7 +75,7 @@ def per_node_costs(pm: PlanarModel) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--base", help="worktree of the code to compare with")
+    ap.add_argument("--base", help="checkout of the code to compare with")
     ap.add_argument("--repeat", type=int, default=5, help="repetitions, best taken")
     args = ap.parse_args(argv)
     params = ManipulatorParameters()
@@ -120,6 +126,11 @@ def main(argv: list[str] | None = None) -> None:
             line += (f"\n{'':10s} base {best_base[0]:6.3f} s (CPU {best_base[1]:6.3f} s), "
                      f"ratio {ratio[0]:.2f} (CPU {ratio[1]:.2f}); same solution: "
                      f"|ds| {row['ds']:.1e} m, |dq_e| {row['dq']:.1e}")
+        stored = REFERENCES.get(name)
+        if stored is not None and stored.exists():
+            ref = np.load(stored)
+            row["ds_stored"] = float(np.abs(ff.s[::10] - ref["s"]).max())
+            line += f"; stored reference |ds| {row['ds_stored']:.1e} m"
         print(line, flush=True)
         rows[name] = row
     if worker:
