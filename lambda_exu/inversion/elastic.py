@@ -35,6 +35,9 @@ from .rigid import check_current, rigid_feedforward
 from .trajectories import Trajectory, check_workspace, get_trajectory
 from ..exceptions import InversionError
 
+__all__ = ['N_TAU', 'InternalDynamics', 'ZeroDynamics', 'zero_dynamics', 'Tail',
+           'stable_tail', 'BVPReport', 'elastic_feedforward']
+
 #: time constants of the slowest internal eigenvalue spent in pre- and post-actuation
 N_TAU = 12.0
 #: tolerance ratio between the stages of the boundary-value solve, and their number
@@ -397,7 +400,17 @@ class ZeroDynamics:
 
 def zero_dynamics(params: ManipulatorParameters, point, model: PlanarModel | None = None
                   ) -> ZeroDynamics:
-    """Linearised internal dynamics at rest with E held at ``point`` = (x, y) [m]."""
+    """Linearised internal dynamics at rest with E held at ``point`` = (x, y) [m].
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        The model.
+    point : (float, float)
+        End-effector position [m]; must lie in the workspace.
+    model : PlanarModel, optional
+        Inversion model; default the one built for ``params``.
+    """
     from .trajectories import line
 
     pm = PlanarModel.from_params(params) if model is None else model
@@ -608,6 +621,7 @@ class BVPReport:
     tail_error: float = 0.0
 
     def as_dict(self) -> dict:
+        """The report as a plain (JSON-ready) dict."""
         return dict(self.__dict__)
 
 

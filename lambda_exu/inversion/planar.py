@@ -29,6 +29,8 @@ from ..models.fe import rigid_fields
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import ReducedLink, reduce_link
 
+__all__ = ['N_RIGID', 'PlanarModel', 'PoseTerms', 'FirstMode', 'first_mode']
+
 N_RIGID = 4  # s1, s2, alpha1, alpha2
 
 
