@@ -2,12 +2,12 @@
 regression is visible.
 
 Case 1 on ellipse-2, 4.5 s simulated, 1 ms steps, one core, feedforward computed
-beforehand. For each run: wall time of the whole ``simulate`` call (model build,
+beforehand. For each run: CPU time of the whole ``run_closed_loop`` call (model build,
 integration, metrics), steps per second and real-time factor of the integration,
 Newton iterations and Jacobians per step (Exudyn's solver counters) and the share of
 the solver time spent in Python (pre-step user function, timed from inside).
 
-- closed loop: ``closed_loop.simulate(1, "ellipse-2")``, the drive cascades in the
+- closed loop: ``run_closed_loop(case=1, trajectory="ellipse-2")``, the drive cascades in the
   pre-step user function, rail friction as a symbolic connector;
 - the same with curvature LQR;
 - the floor: the same flexible model with the movers prescribed along the same
@@ -47,11 +47,12 @@ import numpy as np
 
 from lambda_exu.exudyn_module import exu, loaded_module
 from lambda_exu.controllers.cases import get_case
-from lambda_exu.controllers.closed_loop import CascadePair, cached_feedforward, simulate
+from lambda_exu.controllers.closed_loop import CascadePair, run_closed_loop
+from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.inversion.trajectories import get_trajectory
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.parameters import ManipulatorParameters
-from lambda_exu.models.simulation import simulate as integrate
+from lambda_exu.models.simulation import integrate
 
 TRAJECTORY = "ellipse-2"
 STEP = 1e-3
@@ -128,7 +129,8 @@ def closed_loop(params, ff, **kw) -> dict:
     timers = Timers()
     with timers.active():
         t = time.process_time()
-        run = simulate(1, TRAJECTORY, params=params, feedforward=ff, **kw)
+        run = run_closed_loop(case=1, trajectory=TRAJECTORY, params=params,
+                              feedforward=ff, **kw)
         cpu = time.process_time() - t
     name = "closed loop" + (f", curvature {kw['curvature']}" if kw else "")
     return _row(name, cpu, timers, run.result.solver, get_trajectory(TRAJECTORY).t_end)
@@ -237,7 +239,8 @@ def measure(repeat: int, with_ablation: bool, baseline: str | None = None) -> di
     if given) so that a change of the machine's load hits all of them alike."""
     params = ManipulatorParameters()
     ff = cached_feedforward(params, TRAJECTORY, "elastic", STEP)
-    simulate(1, TRAJECTORY, params=params, feedforward=ff, curvature="lqr")  # warm caches
+    run_closed_loop(case=1, trajectory=TRAJECTORY, params=params, feedforward=ff,
+                    curvature="lqr")  # warm caches
     base = None
     if baseline:
         code = _BASELINE.format(traj=TRAJECTORY, step=STEP)

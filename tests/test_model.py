@@ -10,7 +10,7 @@ from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.evaluation import SystemEvaluator
 from lambda_exu.models.linear import linearize, linearize_model
-from lambda_exu.models.simulation import SimulationResult, simulate
+from lambda_exu.models.simulation import SimulationResult, integrate
 
 REF = Path(__file__).parent / "reference"
 
@@ -18,12 +18,12 @@ REF = Path(__file__).parent / "reference"
 @pytest.fixture(scope="module")
 def example_run(params):
     s0, motion = example_mover_motion(params)
-    return simulate(build_model(params, s0=s0, motion=motion), 2.0)
+    return integrate(build_model(params, s0=s0, motion=motion), 2.0)
 
 
 def test_rest_with_locked_movers(params, pose_s):
     model = build_model(params, s0=pose_s[1])
-    res = simulate(model, 0.5)
+    res = integrate(model, 0.5)
     E0 = kinematics.forward(params, *pose_s[1]).E
     assert np.abs(res.E - E0).max() < 1e-9  # issue 2: E stays put to 1e-9 m
     assert np.abs(res.q_modal).max() < 1e-9
@@ -31,7 +31,7 @@ def test_rest_with_locked_movers(params, pose_s):
 
 def test_initial_state_matches_kinematics(params, pose_s):
     model = build_model(params, s0=pose_s[2], actuation="force")
-    res = simulate(model, 0.01)
+    res = integrate(model, 0.01)
     pose = kinematics.forward(params, *pose_s[2])
     assert np.abs(res.E[0] - pose.E).max() < 1e-12
     assert np.abs(res.J[0] - pose.J).max() < 1e-12
@@ -64,7 +64,7 @@ def test_energy_conservation_without_damping(params, pose_s):
     states = []
     model.mbs.SetPreStepUserFunction(lambda mbs, t: states.append(
         (np.array(sd.GetODE2Coordinates()), np.array(sd.GetODE2Coordinates_t()))) or True)
-    simulate(model, 2.0)
+    integrate(model, 2.0)
     ev = SystemEvaluator(model)
     energy = np.array([ev.mechanical_energy(q, qt) for q, qt in states[1::10]])
     assert energy[0] > 1e-5
@@ -123,14 +123,32 @@ def test_extra_load_lowers_first_frequency(params, pose_s):
     assert f1 < 0.9 * f0
 
 
-def test_rigid_model_has_same_mass_properties(params, pose_s):
-    # same mass: the rigid and the flexible model carry the same mover-force load
-    # under a slow pure translation (s1 + s2 constant)
-    flex = build_model(params, s0=pose_s[0])
-    rig = build_model(params, s0=pose_s[0], flexible=False)
-    Mf = SystemEvaluator(flex).mass_matrix(flex.mbs.systemData.GetODE2Coordinates())
-    Mr = SystemEvaluator(rig).mass_matrix(rig.mbs.systemData.GetODE2Coordinates())
-    assert np.trace(Mf[:2, :2]) == pytest.approx(np.trace(Mr[:2, :2]))
+def _mover_mass_matrix(model):
+    """Mass matrix in the mover coordinates (s1, s2) for rigid-body motion of the whole
+    mechanism (elastic coordinates held at zero) [kg]: T^T M T on the constraint
+    nullspace, T mapping (s1', s2') to the minimal velocities."""
+    lin = linearize_model(model)
+    i1, i2 = model.mover_indices
+    rows = [lin.N[i1], lin.N[i2]]
+    rhs = [[-1.0, 0.0], [0.0, 1.0]]  # drive coordinates x1 = -s1, x2 = s2
+    if model.modal_node is not None:
+        rows += list(lin.N[model.modal_indices])
+        rhs += [[0.0, 0.0]] * model.modal_indices.size
+    T = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
+    return T.T @ lin.M @ T
+
+
+@pytest.mark.parametrize("pose, load", [(0, 0.0), (1, 0.0), (1, 0.4)])
+def test_rigid_model_has_same_mass_properties(params, pose_s, pose, load):
+    # the 2 x 2 mass matrix the drives feel depends on the mass, centre of mass and
+    # inertia of every body of the linkage; two poses give 6 equations for the three
+    # properties of the long link with E mass (and load)
+    kw = dict(s0=pose_s[pose], actuation="force", sensors=False, load=load)
+    Mf = _mover_mass_matrix(build_model(params, **kw))
+    Mr = _mover_mass_matrix(build_model(params, flexible=False, **kw))
+    assert Mr[0, 0] > params.rails.mover_mass + 0.1  # the links really contribute
+    # the same FE mass matrix in both: linear-algebra round-off
+    np.testing.assert_allclose(Mr, Mf, rtol=1e-8, atol=1e-8 * np.abs(Mf).max())
 
 
 @pytest.mark.parametrize("kw, match", [

@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 
 from lambda_exu.controllers.cases import get_case
-from lambda_exu.controllers.closed_loop import CascadePair, cached_feedforward
+from lambda_exu.controllers.closed_loop import CascadePair
 from lambda_exu.controllers.scheduling import GainTable, gain_schedule
 from lambda_exu.experiments.demo import example_mover_motion
+from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.models.assembly import build_model, section_centre
 from lambda_exu.models.friction import stribeck_scalar
 from lambda_exu.models.reduction import INTERFACES, reduce_link
-from lambda_exu.models.simulation import simulate as integrate
+from lambda_exu.models.simulation import integrate
 
 T_END = 2.5  # [s] of line-0.5: rest, the 0.5 s motion and the movers coming to rest
 

@@ -12,7 +12,7 @@ H(i w) = (K - w^2 M + i w D)^-1 B over [0, f_max]) are balanced and the leading
 ``n_elastic`` directions kept, M-orthonormalised. The final basis V_cb T is written back
 to the ``FEMinterface`` so Exudyn builds the body from it.
 
-See ``shared/design/reduction.md``.
+See ``docs/reduction.md``.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ from threadpoolctl import threadpool_limits
 
 from .fe import BeamMesh, build_mesh, in_plane_fraction, rigid_fields
 from .parameters import ManipulatorParameters
+
+__all__ = ['INTERFACES', 'ReducedLink', 'gauge_operator', 'craig_bampton',
+           'gramian_reduce', 'reduce_link']
 
 INTERFACES = ("P1", "J", "E")
 # RBE2 static modes per interface: (tx, ty, tz, rx, ry, rz); in-plane ones

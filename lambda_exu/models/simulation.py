@@ -19,7 +19,7 @@ from .assembly import Model
 
 __all__ = ["DEFAULT_STEP", "DEFAULT_SPECTRAL_RADIUS", "DEFAULT_NEWTON_TOLERANCE",
            "DEFAULT_LINEAR_SOLVER", "LINEAR_SOLVERS", "SimulationResult",
-           "SolverStatistics", "collect", "run_meta", "simulate", "solver_settings"]
+           "SolverStatistics", "collect", "integrate", "run_meta", "solver_settings"]
 
 #: default step size [s]; chosen from benchmarks/bench_model.py (README, performance)
 DEFAULT_STEP = 1e-3
@@ -170,14 +170,41 @@ class SimulationResult:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write an ``.npz`` atomically (temporary file, then rename) with ``meta`` as
-        JSON inside."""
+        JSON inside.
+
+        Parameters
+        ----------
+        path : path
+            File to write.
+        """
         arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
         return save_npz_atomic(path, arrays, self.meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
+        """Inverse of :meth:`save`.
+
+        Parameters
+        ----------
+        path : path
+            File written by :meth:`save`.
+        """
         arrays, meta = load_npz(path)
         return cls(meta=meta, **arrays)
+
+    def plot(self, path: str | os.PathLike, E_desired: np.ndarray | None = None) -> Path:
+        """E, mover positions and curvature over time (PNG).
+
+        Parameters
+        ----------
+        path : path
+            PNG file to write.
+        E_desired : ndarray, shape (n, 2), optional
+            Desired E on the same time grid, drawn for comparison [m].
+        """
+        from ..plotting import plot_motion_response
+
+        return plot_motion_response(self, path, E_desired)
 
 
 def run_meta(model: Model, **extra) -> dict:
@@ -187,15 +214,34 @@ def run_meta(model: Model, **extra) -> dict:
             "stiffness_damping": model.stiffness_damping, **extra}
 
 
-def simulate(model: Model, t_end: float, step: float = DEFAULT_STEP,
-             spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-             t_start: float = 0.0, *,
-             newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
-             linear_solver: str = DEFAULT_LINEAR_SOLVER) -> SimulationResult:
+def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
+              spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
+              t_start: float = 0.0, *,
+              newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+              linear_solver: str = DEFAULT_LINEAR_SOLVER) -> SimulationResult:
     """Integrate ``model`` from its initial state and collect the sensor signals.
 
-    Parameters are those of :func:`solver_settings`; the result carries the solver's
-    statistics (``result.solver``).
+    This is the plain time integration of a built model (prescribed motion, forces or
+    a controller callback given to :func:`~lambda_exu.models.assembly.build_model`);
+    :func:`~lambda_exu.controllers.closed_loop.run_closed_loop` is the closed-loop run
+    of a Table 1 case. The result carries the solver's statistics (``result.solver``).
+
+    Parameters
+    ----------
+    model : Model
+        From :func:`~lambda_exu.models.assembly.build_model`.
+    t_end : float
+        End time [s].
+    step : float
+        Integration step [s].
+    spectral_radius : float
+        Generalized-alpha spectral radius at infinity, in [0, 1].
+    t_start : float
+        Start time [s].
+    newton_tolerance : float
+        Newton's relative tolerance [-] (0 < tol < 1).
+    linear_solver : {"dense", "exudyn-dense", "sparse"}
+        Linear solver of the Newton iteration (:func:`solver_settings`).
 
     Raises
     ------
