@@ -546,6 +546,9 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(args, "interrupted", "interrupted by the user", 130)
     except SweepInterrupted as err:
         return _fail(args, "interrupted", str(err), 130)
+    except BrokenPipeError:  # the reader of stdout went away (e.g. ``| head``)
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except ValueError as err:  # bad input (ParameterError and its kinds are ValueErrors)
         return _fail(args, type(err).__name__, str(err), 2)
     except OSError as err:  # files named in a spec, full disks, ...
