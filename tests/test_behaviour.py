@@ -214,6 +214,20 @@ def test_current_feedforward_arrives_in_the_middle_of_the_held_step(params, pose
     np.testing.assert_allclose(F[20:] / kF, expected[20:], rtol=0, atol=1e-9)
 
 
+def test_samples_off_the_grid_are_counted(params, pose_s):
+    """Steps that arrive half a step late (after Exudyn halved one) are samples off the
+    controller's grid; substeps between grid points are held, not counted."""
+    h = params.drive.sample_time
+    t = np.arange(0.0, 0.05 + h / 2, h)
+    ff = _feedforward(t, np.tile(pose_s[0], (t.size, 1)))
+    ctrl = CascadePair(params, NO_EXTRAS, ff, h, quantise=False)
+    stub = _MoverStub(pose_s[0])
+    # a halved step at 2 h, then full steps again: shifted by h / 2 from there on
+    for tk in (0.0, h / 2, h, 2 * h, 2.5 * h, 3.5 * h, 4.5 * h):
+        ctrl(stub, tk)
+    assert ctrl.off_grid_samples == 2  # 3.5 h and 4.5 h; h / 2 and 2.5 h are held
+
+
 @pytest.mark.parametrize("v", [0.002, 0.02, 0.06, -0.035])
 def test_friction_compensation_is_90_percent_of_the_plant_at_the_desired_velocity(
         params, pose_s, v):

@@ -110,6 +110,12 @@ class RunMetrics:
         Largest curvature-controller correction of each mover reference [m].
     clipped_corrections : (int, int)
         Samples at which a correction was clipped at the stroke [-].
+    off_grid_samples : int
+        Controller samples taken off the sample grid t0 + k h, up to half a step late:
+        after Exudyn halves a step where Newton fails on the steep rail friction its
+        steps can stay shifted (:class:`CascadePair`). Zero on the unloaded reference
+        runs; with an unknown load it can reach half the samples, which adds up to
+        h / 2 of delay to the drive loops [-].
     """
 
     e_rms: float = _metric("m", "rms |E - E_d| over the window, as measured")
@@ -127,6 +133,7 @@ class RunMetrics:
     kappa_max: float = _metric("1/m", "largest |gauge curvature|")
     max_correction: tuple[float, float] = _metric("m", "largest curvature correction")
     clipped_corrections: tuple[int, int] = _metric("-", "corrections clipped at the stroke")
+    off_grid_samples: int = _metric("-", "controller samples off the sample grid")
 
     @staticmethod
     def units() -> dict[str, str]:
@@ -574,7 +581,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         window=pair(window), curvature_settling_time=settling,
         curvature_settled=bool(settled), kappa_max=float(np.abs(kappa).max()),
         max_correction=pair(np.abs(s_cc).max(axis=0)),
-        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped))
+        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped),
+        off_grid_samples=int(ctrl.off_grid_samples))
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
