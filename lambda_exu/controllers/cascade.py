@@ -89,17 +89,22 @@ class DriveController:
         Apply the encoder resolution.
     anti_windup : bool
         Conditional integration while saturated (off only for demonstrations).
+    motor : Drive, optional
+        The motor and amplifier as they are (the plant's): their force constant turns
+        the current into force and their current loop lags the command. Default
+        ``drive``, the data the controller is designed with.
     """
 
     def __init__(self, drive: Drive, h: float, s0: float, quantise: bool = True,
-                 anti_windup: bool = True) -> None:
+                 anti_windup: bool = True, motor: Drive | None = None) -> None:
+        motor = drive if motor is None else motor
         self.anti_windup = anti_windup
         self.h = h
         self.limit = drive.current_limit
-        self.kF = drive.force_constant
+        self.kF = motor.force_constant
         self.q = drive.encoder_resolution if quantise else 0.0
         self.a = h / (VELOCITY_FILTER_TAU + h)
-        self.current = CurrentLoop(drive.current_time_constant, h)
+        self.current = CurrentLoop(motor.current_time_constant, h)
         self.s_prev = self._measure(s0)
         self.v_hat = 0.0
         self.r_prev = s0

@@ -30,7 +30,7 @@ from ..inversion.rigid import rigid_feedforward
 from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
-from ..models.parameters import ManipulatorParameters
+from ..models.parameters import Drive, ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
 from ..models.simulation import SimulationResult, integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
@@ -285,15 +285,16 @@ class CascadePair:
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
-                 anti_windup: bool = True, curvature: CurvatureController | None = None
-                 ) -> None:
+                 anti_windup: bool = True, curvature: CurvatureController | None = None,
+                 motor: Drive | None = None) -> None:
         self.curvature = curvature
         schedule = gain_schedule(params)
         self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
         self.h = h
+        # the plant's motors (force constant, current loop) under the model's controller
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
-                                      anti_windup) for k in range(2)]
+                                      anti_windup, motor) for k in range(2)]
         self.nominal = case.gains
         self.t_ff0 = float(ff.t[0])
         self.dt_ff = float(ff.t[1] - ff.t[0])
@@ -525,7 +526,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                                    assumed=params.gauge)
         cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
                                  st.aggressiveness, st.high_pass, st.x_max)
-    ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc)
+    ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
+                       motor=plant.drive)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=st.load,
                         flexible=st.flexible,
