@@ -26,6 +26,8 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
+# first: chooses Exudyn's compiled module (LAMBDA_EXU_EXUDYN) before anything imports it
+from . import exudyn_module  # noqa: F401  # isort: skip
 from .controllers.cases import CASES, ControlCase
 from .controllers.closed_loop import Run, RunMetrics, run_closed_loop
 from .controllers.settings import RunSettings

@@ -37,6 +37,17 @@ class InputError(ParameterError):
     """A file or folder named on the command line that cannot be used."""
 
 
+class _UsageError(ParameterError):
+    """An option that does not parse (argparse's message, on one line)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors raised, so that they print as one line (or JSON)."""
+
+    def error(self, message: str):
+        raise _UsageError(f"{message} (see {self.prog} --help)")
+
+
 # -- argument types and checks -----------------------------------------------------------
 def _positive_int(text: str) -> int:
     try:
@@ -49,7 +60,10 @@ def _positive_int(text: str) -> int:
 
 
 def _at_least_two(text: str) -> int:
-    value = _positive_int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < 2:
         raise argparse.ArgumentTypeError(f"{value} must be >= 2 (a plot needs two poses)")
     return value
@@ -117,7 +131,7 @@ def _cmd_demo(args) -> int:
     from .experiments.demo import run_demo
 
     _writable_dir(args.out, "--out")
-    summary = run_demo(args.out, _params(args))
+    summary = run_demo(args.out, _params(args), progress=not args.json)
     if args.json:
         _print_json(summary)
     else:
@@ -133,7 +147,8 @@ def _cmd_modes(args) -> int:
     import numpy as np
 
     from .models import kinematics
-    from .models.linear import feasible_sum_range, frequencies_over_stroke, linearize
+    from .models.linear import (feasible_sum_range, free_frequencies_over_stroke,
+                                frequencies_over_stroke, linearize)
 
     params = _params(args)
     _writable_file(args.plot, "--plot")
@@ -151,7 +166,9 @@ def _cmd_modes(args) -> int:
         lo, hi = feasible_sum_range(params)
         sums = np.linspace(lo, hi, args.points)
         freqs = frequencies_over_stroke(params, sums, n=3)
-        plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot)
+        free = free_frequencies_over_stroke(params, sums, n=3)
+        plot_frequencies_over_stroke(sums, freqs, kinematics.toggle_sum(params), args.plot,
+                                     free=free)
         out["plot"] = args.plot
     if args.json:
         _print_json(out)
@@ -260,7 +277,7 @@ def _cmd_simulate(args) -> int:
 
 def _cmd_schedule(args) -> int:
     from .controllers.curvature import curvature_schedule, design_mode, state_maxima
-    from .controllers.settings import LQR_AGGRESSIVENESS
+    from .controllers.settings import LQR_AGGRESSIVENESS, PCC
     from .inversion.cache import cached_feedforward
     from .models.kinematics import toggle_sum
 
@@ -270,7 +287,8 @@ def _cmd_schedule(args) -> int:
     x_max = state_maxima(design_mode(params),
                          cached_feedforward(params, args.trajectory, "elastic"))
     aggressiveness = LQR_AGGRESSIVENESS if args.aggressiveness is None else args.aggressiveness
-    sched = curvature_schedule(params, x_max, args.pcc, aggressiveness)
+    sched = curvature_schedule(params, x_max, PCC if args.pcc is None else args.pcc,
+                               aggressiveness)
     table = dict(sched.as_table(), trajectory=args.trajectory,
                  aggressiveness=aggressiveness)
     if args.plot:
@@ -334,12 +352,64 @@ def _cmd_reproduce(args) -> int:
     from .experiments.paper import reproduce
 
     _writable_dir(args.out, "--out")
-    out = reproduce(args.out, quick=args.quick, params=_params(args))
+    out = reproduce(args.out, quick=args.quick, params=_params(args), workers=args.workers,
+                    model_error=not args.no_model_error)
     if args.json:
         _print_json(out)
     else:
         print(f"report {out['report']}; {len(out['figures'])} figures, "
               f"{len(out['tables'])} tables under {args.out}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .visual.mechanism import RunRecord, animate_run, snapshot
+
+    _writable_file(args.out, "--out")
+    magnification = "auto" if args.magnification is None else args.magnification
+    if args.run:
+        if args.case is not None or args.trajectory is not None:
+            raise ValueError("give either --run DIR or --case/--trajectory, not both")
+        record = RunRecord.load(args.run)
+        default = Path(args.run) / "animation.gif"
+    else:
+        from .controllers.closed_loop import run_closed_loop
+
+        if args.case is None or args.trajectory is None:
+            raise ValueError("give --run DIR (a folder written by simulate --out) or "
+                             "both --case N and --trajectory T")
+        t0 = time.perf_counter()
+        print(f"simulating case {args.case} on {args.trajectory}, load {args.load:g} kg "
+              "...", flush=True)
+        run = run_closed_loop(case=args.case, trajectory=args.trajectory, load=args.load,
+                              params=_params(args))
+        print(f"  done in {time.perf_counter() - t0:.1f} s")
+        record = RunRecord.from_run(run)
+        load = f"-load{args.load:g}" if args.load else ""
+        default = Path("results") / f"animation_case{args.case}_{args.trajectory}{load}.gif"
+    if args.snapshot is not None:
+        out = Path(args.out or default.with_name(default.stem + f"_t{args.snapshot:g}.png"))
+        snapshot(record, args.snapshot, out, magnification=magnification,
+                 error_panel=True)
+        print(f"snapshot at t = {args.snapshot:g} s: {out}")
+        return 0
+    out = Path(args.out or default)
+    animate_run(record, out, fps=args.fps, speed=args.speed, magnification=magnification,
+                progress=True)
+    return 0
+
+
+def _cmd_workspace(args) -> int:
+    from .visual.workspace import parse_path, plot_workspace
+
+    _writable_file(args.plot, "--plot")
+    params = _params(args)
+    user = {"user path": parse_path(args.path)} if args.path else None
+    out = plot_workspace(params, args.plot, user, progress=True)
+    print(f"workspace figure: {out}")
     return 0
 
 
@@ -366,8 +436,8 @@ def _add_setting_options(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the console script."""
-    p = argparse.ArgumentParser(prog="lambda-exu", description=__doc__.split("\n")[0],
-                                epilog=EPILOG)
+    p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
                                     "as written by ManipulatorParameters.to_json)")
     p.add_argument("--plant", help="JSON file with plant overrides on top of the model "
@@ -425,7 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_simulate)
 
     sc = sub.add_parser("schedule", help="curvature-controller design tables over s1+s2")
-    sc.add_argument("--pcc", type=float, default=1.0, help="P gain the LQR matches")
+    sc.add_argument("--pcc", type=float, default=None,
+                    help="P gain the LQR matches [m^2/s] (default: RunSettings' Pcc)")
     sc.add_argument("--trajectory", default="line-0.5",
                     help="trajectory whose feedforward sets the LQR's Bryson scales")
     sc.add_argument("--aggressiveness", type=float, default=None,
@@ -462,8 +533,37 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
     rp.add_argument("--out", default="results/paper")
     rp.add_argument("--quick", action="store_true", help="one seed instead of three")
+    rp.add_argument("--workers", type=_positive_int, default=None,
+                    help="processes the runs are spread over (default: the cores, at "
+                         "most 4); results do not depend on it")
+    rp.add_argument("--no-model-error", action="store_true",
+                    help="skip the section that re-checks the claims on a perturbed plant")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
+
+    an = sub.add_parser("animate", help="animate a closed-loop run (GIF, or MP4 with "
+                        "ffmpeg): linkage, bent link, E trace, error")
+    an.add_argument("--run", help="run folder written by simulate --out (run.npz)")
+    an.add_argument("--case", type=int, choices=[1, 2, 3, 4],
+                    help="simulate this Table 1 case instead of reading --run")
+    an.add_argument("--trajectory", help="line-0.5, line-2 or ellipse-2 (with --case)")
+    an.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
+    an.add_argument("--out", help="output .gif / .mp4 (default: animation.gif in the run "
+                    "folder, or under results/)")
+    an.add_argument("--fps", type=float, default=25.0, help="frames per second")
+    an.add_argument("--speed", type=float, default=1.0,
+                    help="simulated seconds per second of animation (0.25: slow motion)")
+    an.add_argument("--magnification", type=float, default=None,
+                    help="factor on the link's bending (default: automatic, shown)")
+    an.add_argument("--snapshot", type=float, default=None, metavar="T",
+                    help="write a still PNG at time T [s] instead of an animation")
+    an.set_defaults(func=_cmd_animate)
+
+    ws = sub.add_parser("workspace", help="workspace figure: reachable region coloured by "
+                        "the free-mover f1, stroke, toggle, trajectories")
+    ws.add_argument("--plot", default="results/workspace.png", help="output PNG")
+    ws.add_argument("--path", help="extra E path to draw, 'x,y;x,y;...' [m]")
+    ws.set_defaults(func=_cmd_workspace)
     return p
 
 
@@ -478,13 +578,20 @@ def _fail(args, kind: str, message: str, code: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as err:
+        return _fail(argparse.Namespace(json="--json" in argv), "usage", str(err), 2)
     try:
         return args.func(args)
     except KeyboardInterrupt:
         return _fail(args, "interrupted", "interrupted by the user", 130)
     except SweepInterrupted as err:
         return _fail(args, "interrupted", str(err), 130)
+    except BrokenPipeError:  # the reader of stdout went away (e.g. ``| head``)
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except ValueError as err:  # bad input (ParameterError and its kinds are ValueErrors)
         return _fail(args, type(err).__name__, str(err), 2)
     except OSError as err:  # files named in a spec, full disks, ...

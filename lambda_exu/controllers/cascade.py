@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 from ..models.parameters import Drive
 
+__all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TAU"]
+
 #: time constant of the velocity-estimate low-pass [s] (160 Hz, well above the
 #: velocity loop, well below the 500 Hz Nyquist frequency of 1 ms sampling)
 VELOCITY_FILTER_TAU = 1e-3
@@ -87,17 +89,22 @@ class DriveController:
         Apply the encoder resolution.
     anti_windup : bool
         Conditional integration while saturated (off only for demonstrations).
+    motor : Drive, optional
+        The motor and amplifier as they are (the plant's): their force constant turns
+        the current into force and their current loop lags the command. Default
+        ``drive``, the data the controller is designed with.
     """
 
     def __init__(self, drive: Drive, h: float, s0: float, quantise: bool = True,
-                 anti_windup: bool = True) -> None:
+                 anti_windup: bool = True, motor: Drive | None = None) -> None:
+        motor = drive if motor is None else motor
         self.anti_windup = anti_windup
         self.h = h
         self.limit = drive.current_limit
-        self.kF = drive.force_constant
+        self.kF = motor.force_constant
         self.q = drive.encoder_resolution if quantise else 0.0
         self.a = h / (VELOCITY_FILTER_TAU + h)
-        self.current = CurrentLoop(drive.current_time_constant, h)
+        self.current = CurrentLoop(motor.current_time_constant, h)
         self.s_prev = self._measure(s0)
         self.v_hat = 0.0
         self.r_prev = s0
@@ -111,13 +118,20 @@ class DriveController:
 
     def update(self, s: float, s_ref: float, i_ff: float, gains: CascadeGains) -> float:
         """One sample: returns the mover force over the next step [N]."""
+        return self.step(s, s_ref, i_ff, gains.Pp, gains.Pv, gains.Iv)
+
+    def step(self, s: float, s_ref: float, i_ff: float, Pp: float, Pv: float,
+             Iv: float) -> float:
+        """:meth:`update` with the gains as plain floats (the per-sample hot path):
+        position s, reference s_ref [m], current feedforward i_ff [A], gains Pp [1/s],
+        Pv [A s/m], Iv [A/m]; returns the mover force over the next step [N]."""
         sm = self._measure(s)
         self.v_hat += self.a * ((sm - self.s_prev) / self.h - self.v_hat)
         self.s_prev = sm
         self.v_ref_hat += self.a * ((s_ref - self.r_prev) / self.h - self.v_ref_hat)
         self.r_prev = s_ref
-        e_v = self.v_ref_hat + gains.Pp * (s_ref - sm) - self.v_hat
-        i_u = i_ff + gains.Pv * e_v + gains.Iv * (self.integral + self.h * e_v)
+        e_v = self.v_ref_hat + Pp * (s_ref - sm) - self.v_hat
+        i_u = i_ff + Pv * e_v + Iv * (self.integral + self.h * e_v)
         if abs(i_u) > self.limit:
             self.saturated_steps += 1
             if not self.anti_windup or i_u * e_v < 0:  # error pulls out: integrate

@@ -30,14 +30,14 @@ from ..inversion.rigid import rigid_feedforward
 from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
-from ..models.parameters import ManipulatorParameters
+from ..models.parameters import Drive, ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
 from ..models.simulation import SimulationResult, integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from .curvature import CurvatureController
-from .scheduling import gain_schedule
+from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
@@ -110,6 +110,12 @@ class RunMetrics:
         Largest curvature-controller correction of each mover reference [m].
     clipped_corrections : (int, int)
         Samples at which a correction was clipped at the stroke [-].
+    off_grid_samples : int
+        Controller samples taken off the sample grid t0 + k h, up to half a step late:
+        after Exudyn halves a step where Newton fails on the steep rail friction its
+        steps can stay shifted (:class:`CascadePair`). Zero on the unloaded reference
+        runs; with an unknown load it can reach half the samples, which adds up to
+        h / 2 of delay to the drive loops [-].
     """
 
     e_rms: float = _metric("m", "rms |E - E_d| over the window, as measured")
@@ -127,6 +133,7 @@ class RunMetrics:
     kappa_max: float = _metric("1/m", "largest |gauge curvature|")
     max_correction: tuple[float, float] = _metric("m", "largest curvature correction")
     clipped_corrections: tuple[int, int] = _metric("-", "corrections clipped at the stroke")
+    off_grid_samples: int = _metric("-", "controller samples off the sample grid")
 
     @staticmethod
     def units() -> dict[str, str]:
@@ -235,83 +242,143 @@ class Run:
 
         return plot_run(self, Path(out_dir))
 
+    def animate(self, path: str | os.PathLike, **kw) -> Path:
+        """Animate this run (mechanism, bent link, E trace, |E - E_d|).
+
+        Parameters
+        ----------
+        path : path
+            ``.gif`` (Pillow) or ``.mp4`` (needs ffmpeg).
+        **kw
+            ``fps``, ``speed``, ``magnification``, ``t_range`` ... of
+            :func:`lambda_exu.visual.mechanism.animate_run`.
+        """
+        from ..visual.mechanism import animate_run
+
+        return animate_run(self, path, **kw)
+
 
 class CascadePair:
-    """Both drive controllers with their references, as a model controller callback."""
+    """Both drive controllers with their references, as a model controller callback.
+
+    The per-sample path is scalar Python on plain floats: the references, the current
+    feedforward and the gain schedule are tabulated here as flat lists (no containers
+    per sample, which would also wake the garbage collector), the state is read once
+    per sample (``model.mover_state()``, the controller protocol of
+    :func:`~lambda_exu.models.assembly.build_model`) and nothing is interpolated with
+    numpy. The ``curvature`` hook gets the sample index, the curvature
+    (``model.current_curvature()``), the mover references and s1 + s2 and returns
+    corrections of the references.
+
+    Attributes
+    ----------
+    off_grid_samples : int
+        Samples taken off the controller's grid t0 + k h: after Exudyn halves a step
+        where Newton fails on the steep rail friction, its steps can stay shifted by
+        half a step, so the sample comes late and the velocity differences span the
+        wrong interval. Measured with one Jacobian per step (the default), case 1:
+        none on line-2 and on ellipse-2 without load, 32 of 3000 on line-0.5, and
+        half or more of the samples with the 0.4 kg load (1491 of 3000 on line-0.5,
+        3080 of 4500 on ellipse-2); with a Jacobian kept across steps 3055 of 4500
+        on ellipse-2 without load, which is what moved E by tenths of a millimetre.
+    """
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
-                 anti_windup: bool = True, curvature: CurvatureController | None = None
-                 ) -> None:
+                 anti_windup: bool = True, curvature: CurvatureController | None = None,
+                 motor: Drive | None = None) -> None:
         self.curvature = curvature
         schedule = gain_schedule(params)
-        self.mass_over_kF = schedule.nominal_mass / params.drive.force_constant
+        self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
         self.h = h
+        # the plant's motors (force constant, current loop) under the model's controller
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
-                                      anti_windup) for k in range(2)]
+                                      anti_windup, motor) for k in range(2)]
         self.nominal = case.gains
         self.t_ff0 = float(ff.t[0])
         self.dt_ff = float(ff.t[1] - ff.t[0])
         self.n_ff = ff.t.size
-        # references as plain lists: scalar indexing in the hot path
-        self.s_ref = ff.s.tolist()
-        self.v_ref = ff.v.tolist()
+        self._s1, self._s2 = ff.s[:, 0].tolist(), ff.s[:, 1].tolist()
+        self._v1, self._v2 = ff.v[:, 0].tolist(), ff.v[:, 1].tolist()
         # current feedforward for the middle of the held step, advanced by the current
         # loop's lag
         lead = h / 2 + params.drive.current_time_constant
-        self.i_ref = np.column_stack([np.interp(ff.t + lead, ff.t, ff.i[:, k])
-                                      for k in range(2)]).tolist()
+        self._i1, self._i2 = (np.interp(ff.t + lead, ff.t, ff.i[:, k]).tolist()
+                              for k in range(2))
         self.stroke = params.rails.stroke
         self.schedule = schedule if case.gain_scheduling else None
         self.friction = params.friction if case.friction_compensation else None
         self.fc_scale = params.friction.identified_fraction / params.drive.force_constant
+        g = self.nominal
+        self._Pv = float(g.Pv)
+        if case.gain_scheduling:
+            table = GainTable(schedule, g)
+            self._gains, self._both = table, table.both
+        else:
+            fixed = (float(g.Pp), float(g.Pv), float(g.Iv))
+            both = (float(g.Pp), float(g.Iv), float(g.Pp), float(g.Iv))
+            self._gains, self._both = (lambda k, s_sum: fixed), (lambda s_sum: both)
         self.failure: str | None = None
         self.log_t: list[float] = []
-        self.log_i: list[tuple[float, float]] = []
+        self._log_i1: list[float] = []
+        self._log_i2: list[float] = []
         self.last_sample = -1
+        self.off_grid_samples = 0
         self.held = (0.0, 0.0)
 
+    @property
+    def log_i(self) -> list[tuple[float, float]]:
+        """Current commands of both drives at the samples ``log_t`` [A]."""
+        return list(zip(self._log_i1, self._log_i2))
+
     def gains(self, k: int, s_sum: float) -> CascadeGains:
-        if self.schedule is None:
-            return self.nominal
-        return self.schedule.gains(self.nominal, k, s_sum)
+        """Gains of mover ``k`` (0 or 1) at s1 + s2 = ``s_sum`` [m]."""
+        return CascadeGains(*self._gains(k, s_sum))
 
     def __call__(self, model, t: float) -> tuple[float, float] | None:
-        sample = int(math.floor((t - self.t_ff0) / self.h + 1e-6))
+        x = (t - self.t_ff0) / self.h
+        sample = int(math.floor(x + 1e-6))
         if sample == self.last_sample:  # between samples: hold (integration substep)
             return self.held
         self.last_sample = sample
+        if x - sample > 1e-6:
+            self.off_grid_samples += 1
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
         s, _ = model.mover_state()
-        s_sum = s[0] + s[1]
-        s_ref = self.s_ref[j]
+        s1, s2 = float(s[0]), float(s[1])  # plain floats: numpy scalars are slower
+        s_sum = s1 + s2
+        r1, r2 = self._s1[j], self._s2[j]
+        f1, f2 = self._i1[j], self._i2[j]
         if self.curvature is not None:
-            s_cc = self.curvature.update(j, model.current_curvature(), s_ref, s_sum)
-            s_ref = (s_ref[0] + s_cc[0], s_ref[1] + s_cc[1])
-        out = []
-        for k in range(2):
-            i_ff = self.i_ref[j][k]
-            if self.curvature is not None:
-                # the drives follow the corrections as position actuators: give them the
-                # corrective acceleration as current feedforward too
-                i_ff += self.mass_over_kF[k] * self.curvature.a[k]
-            if self.friction is not None:
-                # compensation from the desired velocity: smooth, and the well-tuned
-                # cascade keeps the mover close to it; the measured velocity would
-                # flip the friction sign on encoder noise at rest
-                i_ff += self.fc_scale * stribeck_scalar(self.friction, self.v_ref[j][k])
-            out.append(self.drive[k].update(s[k], s_ref[k], i_ff, self.gains(k, s_sum)))
-            err = abs(s[k] - s_ref[k])
-            if err > UNSTABLE_ERROR or abs(s[k]) > self.stroke:
-                self.failure = (f"mover {k + 1} error {err:.3g} m at t = {t:.4g} s "
-                                f"(s = {s[k]:.4g} m, stroke +-{self.stroke:g} m, error "
+            c1, c2 = self.curvature.update(j, model.current_curvature(), (r1, r2), s_sum)
+            r1, r2 = r1 + c1, r2 + c2
+            # the drives follow the corrections as position actuators: give them the
+            # corrective acceleration as current feedforward too
+            a = self.curvature.a
+            f1 += self.mass_over_kF[0] * a[0]
+            f2 += self.mass_over_kF[1] * a[1]
+        if self.friction is not None:
+            # compensation from the desired velocity: smooth, and the well-tuned
+            # cascade keeps the mover close to it; the measured velocity would flip
+            # the friction sign on encoder noise at rest
+            f1 += self.fc_scale * stribeck_scalar(self.friction, self._v1[j])
+            f2 += self.fc_scale * stribeck_scalar(self.friction, self._v2[j])
+        Pp1, Iv1, Pp2, Iv2 = self._both(s_sum)
+        d1, d2 = self.drive
+        self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
+                     d2.step(s2, r2, f2, Pp2, self._Pv, Iv2))
+        for k, s, r in ((1, s1, r1), (2, s2, r2)):
+            err = abs(s - r)
+            if err > UNSTABLE_ERROR or abs(s) > self.stroke:
+                self.failure = (f"mover {k} error {err:.3g} m at t = {t:.4g} s "
+                                f"(s = {s:.4g} m, stroke +-{self.stroke:g} m, error "
                                 f"bound {UNSTABLE_ERROR:g} m): closed loop unstable or "
                                 "out of the stroke; stopped")
                 return None
         self.log_t.append(t)
-        self.log_i.append((self.drive[0].i_cmd, self.drive[1].i_cmd))
-        self.held = (out[0], out[1])
+        self._log_i1.append(d1.i_cmd)
+        self._log_i2.append(d2.i_cmd)
         return self.held
 
 
@@ -377,12 +444,16 @@ def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
     diff = {k: v for k, v in ManipulatorParameters.from_dict(record).difference(params)
             .items() if k.startswith(fields)}
     if diff:
-        shown = ", ".join(f"{k} (feedforward {a!r}, model {b!r})"
+        shown = ", ".join(f"{k} (feedforward {_fmt(a)}, model {_fmt(b)})"
                           for k, (a, b) in list(diff.items())[:4])
         more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
         raise FeedforwardMismatch(f"feedforward computed on other parameters than the "
                                   f"model: {shown}{more}; pass the model it was computed "
                                   "on as params=, the simulated one as plant=")
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else repr(value)
 
 
 def run_closed_loop(settings: RunSettings | None = None, /, *,
@@ -455,7 +526,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                                    assumed=params.gauge)
         cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
                                  st.aggressiveness, st.high_pass, st.x_max)
-    ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc)
+    ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
+                       motor=plant.drive)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=st.load,
                         flexible=st.flexible,
@@ -511,7 +583,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         window=pair(window), curvature_settling_time=settling,
         curvature_settled=bool(settled), kappa_max=float(np.abs(kappa).max()),
         max_correction=pair(np.abs(s_cc).max(axis=0)),
-        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped))
+        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped),
+        off_grid_samples=int(ctrl.off_grid_samples))
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},

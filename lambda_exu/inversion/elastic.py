@@ -12,7 +12,9 @@ remains is the internal dynamics y' = F(t, y), y = (q, q'), 2n states. With E as
 they are unstable (non-minimum phase), so the bounded solution is found as a two-point
 boundary-value problem on [t0 - T_pre, t0 + T + T_post]: the start state on the unstable
 manifold, the end state on the stable manifold of the linearised internal dynamics at
-the rest poses (both equilibria are q = 0: no in-plane gravity).
+the rest poses (both equilibria are q = 0: no in-plane gravity). It is solved by the
+fourth-order collocation of :mod:`.collocation` (the method of ``solve_bvp`` with a
+banded LU) with the Jacobian of F in closed form, through a cascade of tolerances.
 """
 
 from __future__ import annotations
@@ -22,21 +24,22 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.integrate import solve_bvp
 from scipy.signal import lfilter
 
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
+from .collocation import solve_collocation
 from .feedforward import Feedforward
 from .planar import N_RIGID, PlanarModel, PoseTerms, first_mode
 from .rigid import check_current, rigid_feedforward
 from .trajectories import Trajectory, check_workspace, get_trajectory
 from ..exceptions import InversionError
 
+__all__ = ['N_TAU', 'InternalDynamics', 'ZeroDynamics', 'zero_dynamics', 'Tail',
+           'stable_tail', 'BVPReport', 'elastic_feedforward']
+
 #: time constants of the slowest internal eigenvalue spent in pre- and post-actuation
 N_TAU = 12.0
-#: relative forward-difference step of the internal-dynamics Jacobian
-_FD_STEP = np.finfo(float).eps ** 0.5
 #: tolerance ratio between the stages of the boundary-value solve, and their number
 _CASCADE = 100.0
 _N_STAGES = 3
@@ -73,6 +76,17 @@ def _solve_kd(kd, rhs):
     x3 = (pJy * x2 - ly) / bca
     x1 = -x0 + pJx * x2 + bsa * x3 - lx
     return np.stack([x0, x1, x2, x3], -2)
+
+
+def _solve_kd_last(kd, ex, ey, lx, ly):
+    """:func:`_solve_kd` with the samples on the last axis: the four right-hand-side
+    rows given separately, each (..., m) with kd entries (m,); returns (4, ..., m)."""
+    pEx, pEy, pJx, pJy, bsa, bca = kd
+    x2 = ey / pEy
+    x0 = pEx * x2 - ex
+    x3 = (pJy * x2 - ly) / bca
+    x1 = -x0 + pJx * x2 + bsa * x3 - lx
+    return np.stack([x0, x1, x2, x3])
 
 
 @dataclass
@@ -175,36 +189,162 @@ class InternalDynamics:
         return {"z": ps.z, "zd": zd, "zdd": zdd, "u": u, "lam": lam, "r": ps.r}
 
     def rhs(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """y' = F(t, y) for ``solve_bvp``: y has shape (2n, m)."""
-        n = self.model.n
-        ps = self.pose(np.atleast_1d(t), y[:n].T)
-        return np.concatenate([y[n:], self.accelerations(ps, y[n:].T)[1][..., N_RIGID:].T], 0)
+        """y' = F(t, y) for the collocation solver: y has shape (2n, m).
+
+        The same equations as :meth:`pose` and :meth:`accelerations` (a test holds them
+        equal), with the samples on the last axis and only what q'' needs: the
+        mass-matrix structure of :meth:`PlanarModel.pose_terms` (the elastic
+        coordinates couple with s1 and alpha1 only, the short link with s2 and alpha2
+        only), and the link angles' sines and cosines from the constraint geometry
+        instead of trigonometric functions. It is the solver's inner loop.
+        """
+        pm, n = self.model, self.model.n
+        t = np.atleast_1d(t)
+        q, qd = y[:n], y[n:]
+        r, rd, rdd, _ = (a.T for a in self.trajectory.evaluate(t))
+        sl = pm.params.short_link
+        b, mh = sl.length, sl.mass * sl.length / 2
+        # E, J and the first moment in the link frame: rows (x, y) of each, (6, m)
+        Phi = np.concatenate([pm.PhiE, pm.PhiJ, pm.S])
+        u = np.concatenate([pm.xE, pm.xJ, pm.s0])[:, None] + Phi @ q
+        # servo constraint: |P1 E| = R, P1 on the x axis left of E
+        R = np.sqrt(u[0] ** 2 + u[1] ** 2)
+        sin_phi = r[1] / R
+        if np.any(np.abs(sin_phi) >= 1.0):
+            raise InversionError("E unreachable for the deformed link (|y| >= length)")
+        cos_phi = -np.sqrt(1 - sin_phi**2)
+        c = (cos_phi * u[0] + sin_phi * u[1]) / R  # alpha1 = phi - beta
+        s = (sin_phi * u[0] - cos_phi * u[1]) / R
+        Au = np.stack([c * u[0::2] - s * u[1::2], s * u[0::2] + c * u[1::2]], 1)  # (3, 2, m)
+        APhi = np.stack([c[None, None] * Phi[0::2, :, None] - s * Phi[1::2, :, None],
+                         s[None, None] * Phi[0::2, :, None] + c * Phi[1::2, :, None]], 1)
+        (AuE, AuJ, Asq), (APhiE, APhiJ, AS) = Au, APhi  # (2, m), (2, n, m)
+        Jy = AuJ[1]
+        w2 = b * b - Jy * Jy
+        if np.any(w2 <= 0):
+            raise InversionError("short link cannot reach J (beyond the toggle)")
+        ca, sa = np.sqrt(w2) / b, Jy / b  # alpha2 = atan2(J_y, w)
+        kd = (-AuE[1], AuE[0], -AuJ[1], AuJ[0], b * sa, b * ca)
+        P = -_solve_kd_last(kd, *APhiE, *APhiJ)  # (4, n, m)
+        zero = np.zeros_like(c)
+        v0 = _solve_kd_last(kd, rd[0], rd[1], zero, zero)  # (4, m)
+        # W = (C_L[:, 2:4]^T)^-1, C_L[:, 2] = perp(A u_J), C_L[:, 3] = b (sa, -ca)
+        det = b * (AuJ[1] * ca - sa * AuJ[0])
+        W = np.array([[-b * ca, -AuJ[0]], [-b * sa, -AuJ[1]]]) / det  # (2, 2, m)
+        CLqT_W = APhiJ[0][:, None] * W[0][None] + APhiJ[1][:, None] * W[1][None]  # (n, 2, m)
+        # the varying mass-matrix entries: M02 = Asq_y, M0q = -AS_x, M22, M2q = g,
+        # M13 = -mh sa
+        J22 = pm.J0 + pm.J1 @ q + np.einsum("im,im->m", q, pm.J2 @ q)
+        g = pm.G0[:, None] + pm.G1 @ q
+        M33 = sl.mass * (b / 2) ** 2 + sl.inertia
+        # H = M_qk P + M_qq - C_Lq^T W (M_dk P + M_dq) = M_qq + sum_k U_k V_k^T
+        U = np.stack([-AS[0], g, -CLqT_W[:, 0], -CLqT_W[:, 1]])  # (4, n, m)
+        V = np.stack([P[0], P[2], Asq[1] * P[0] + J22 * P[2] + g, -mh * sa * P[1] + M33 * P[3]])
+        H = pm.Mqq + np.einsum("kim,kjm->mij", U, V)
+        # velocities, convective terms and forces
+        zd = np.einsum("lim,im->lm", P, qd) + v0
+        th_d, a2_d = zd[2], zd[3]
+        uE, uJ = (np.einsum("lim,im->lm", A, qd) for A in (APhiE, APhiJ))
+        gE = -th_d**2 * AuE + 2 * th_d * np.stack([-uE[1], uE[0]])
+        gL = -th_d**2 * AuJ + 2 * th_d * np.stack([-uJ[1], uJ[0]]) + \
+            b * a2_d**2 * np.stack([ca, sa])
+        dJ = 0.5 * pm.J1[:, None] + pm.J2 @ q
+        f2 = -2 * th_d * np.einsum("im,im->m", dJ, qd)
+        fq = th_d**2 * dJ - 2 * th_d * (pm.G1 @ qd) - pm.Kqq @ q - pm.Dqq @ qd
+        a0 = _solve_kd_last(kd, rdd[0] - gE[0], rdd[1] - gE[1], -gL[0], -gL[1])
+        rhs_q = (fq + AS[0] * a0[0] - g * a0[2]
+                 + CLqT_W[:, 0] * (Asq[1] * a0[0] + J22 * a0[2] - f2)
+                 + CLqT_W[:, 1] * (-mh * sa * a0[1] + M33 * a0[3]))
+        qdd = np.linalg.solve(H, rhs_q.T[..., None])[..., 0].T
+        return np.concatenate([qd, qdd], 0)
 
     def jacobian(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """dF/dy (2n, 2n, m): coordinate columns by forward differences, rate columns
-        exact (H, P and M do not depend on q', gamma and f are quadratic in z')."""
+        """dF/dy (2n, 2n, m), exact (see :meth:`node_jacobian`)."""
+        return np.moveaxis(self.node_jacobian(t, y), 0, -1)
+
+    def node_jacobian(self, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """dF/dy with the samples first, (m, 2n, 2n), in closed form.
+
+        Rate columns: H, P and M do not depend on q', gamma and f are quadratic in z'.
+        Coordinate columns: q moves and the kinematic coordinates follow the constraints,
+        dz/dq = T = [P; I] (the same map as for the rates), so every term is
+        differentiated along the directions T e_j. With the accelerations, lambda and
+        the velocities held, the q rows of the equations of motion projected as in
+        :meth:`accelerations` give H dq''/dq_j = -(rho_q - C_Lq^T W rho_d), rho the
+        derivative of M z'' - f - C_L^T lambda, in which the kinematic velocities and
+        accelerations change as the constraints' Jacobian C does: C dz' = -(dC) z' and
+        C dz'' = -(dC) z'' - d gamma.
+        """
         pm = self.model
         n, k = pm.n, N_RIGID
         t = np.atleast_1d(t)
         m = t.size
-        q, qd = y[:n].T, y[n:].T
-        ps = self.pose(t, q)
-        zd, zdd, _ = self.accelerations(ps, qd)
-        J = np.zeros((2 * n, 2 * n, m))
-        J[:n, n:] = np.eye(n)[:, :, None]
-        hq = _FD_STEP * (1 + np.abs(q))
-        for j in range(n):
-            qj = q.copy()
-            qj[:, j] += hq[:, j]
-            acc = self.accelerations(self.pose(t, qj), qd)[1]
-            J[n:, j] = ((acc[:, k:] - zdd[:, k:]) / hq[:, j, None]).T
-        # rates: z' = T q' + v0 with T = [P; I]
+        ps = self.pose(t, y[:n].T)
+        zd, zdd, f = self.accelerations(ps, y[n:].T)
+        pt, M = ps.terms, ps.terms.M
+        J = np.zeros((m, 2 * n, 2 * n))
+        J[:, :n, n:] = np.eye(n)
+        # rates: z' = T q' + v0
         T = np.concatenate([ps.P, np.broadcast_to(np.eye(n), (m, n, n))], -2)
-        dgE, dgL, df = (d @ T for d in pm.rate_derivatives(ps.terms, zd))
-        da0 = -_solve_kd(ps.kd, np.concatenate([dgE, dgL], -2))
-        M = ps.terms.M
-        dg = df[:, k:] - M[:, k:, :k] @ da0 + ps.CLqT_W @ (M[:, 2:4, :k] @ da0 - df[:, 2:4])
-        J[n:, n:] = np.transpose(np.linalg.solve(ps.H, dg), (1, 2, 0))
+        dgE, dgL, df = pm.rate_derivatives(pt, zd)
+        da0 = -_solve_kd(ps.kd, np.concatenate([dgE @ T, dgL @ T], -2))
+        dfT = df @ T
+        dg = dfT[:, k:] - M[:, k:, :k] @ da0 + ps.CLqT_W @ (M[:, 2:4, :k] @ da0
+                                                             - dfT[:, 2:4])
+        J[:, n:, n:] = np.linalg.solve(ps.H, dg)
+        # coordinates; per direction j: d alpha1 = a1[:, j], d alpha2 = a2[:, j], dq = e_j
+        sl = pm.params.short_link
+        b, mh = sl.length, sl.mass * sl.length / 2
+        a1, a2 = ps.P[:, 2], ps.P[:, 3]
+        qd, qdd = zd[:, k:], zdd[:, k:]
+        th_d, th_dd, s1_dd = zd[:, 2, None], zdd[:, 2, None], zdd[:, 0, None]
+        ca, sa = pt.ca[:, None], pt.sa[:, None]
+
+        def perp(v):  # rotation by +90 deg of (m, 2, ...) along axis 1
+            return np.stack([-v[:, 1], v[:, 0]], 1)
+
+        def along(v):  # derivative of A(alpha1) v along the directions, v (m, 2)
+            return perp(v)[:, :, None] * a1[:, None, :]
+        dAuE = along(pt.AuE) + pt.APhiE
+        dAuJ = along(pt.AuJ) + pt.APhiJ
+        dAsq = along(pt.Asq) + pt.AS
+        ab = b * np.stack([pt.ca, pt.sa], 1)[:, :, None] * a2[:, None, :]
+
+        def dC(v):  # (dC) v for a rate-like vector v (m, nz): (m, 4, n)
+            th, vq = v[:, 2, None, None], v[:, k:]
+            return np.concatenate([
+                perp(dAuE) * th + along(np.einsum("mij,mj->mi", pt.APhiE, vq)),
+                perp(dAuJ) * th + along(np.einsum("mij,mj->mi", pt.APhiJ, vq))
+                + ab * v[:, 3, None, None]], 1)
+        dzd = -_solve_kd(ps.kd, dC(zd))  # kinematic velocities (m, 4, n)
+        uE, uJ = (np.einsum("mij,mj->mi", A, qd) for A in (pt.APhiE, pt.APhiJ))
+        dgam = np.concatenate([
+            -th_d[:, None] ** 2 * dAuE - 2 * th_d[:, None] * uE[:, :, None] * a1[:, None],
+            -th_d[:, None] ** 2 * dAuJ - 2 * th_d[:, None] * uJ[:, :, None] * a1[:, None]
+            + b * zd[:, 3, None, None] ** 2 * np.stack([-pt.sa, pt.ca], 1)[:, :, None]
+            * a2[:, None, :]], 1)
+        dgam += np.concatenate([dgE[:, :, :k], dgL[:, :, :k]], 1) @ dzd
+        dzdd = -_solve_kd(ps.kd, dC(zdd) + dgam)
+        lam = np.einsum("mij,mj->mi", ps.W, np.einsum("mij,mj->mi", M[:, 2:4], zdd)
+                        - f[:, 2:4])
+        # rho = dM z'' + M dz'' - df - dC_L^T lambda, (m, nz, n)
+        rho = M[:, :, :k] @ dzdd - df[:, :, :k] @ dzd
+        ASy_qdd = np.einsum("mi,mi->m", pt.AS[:, 1], qdd)[:, None]
+        ASx_qd = np.einsum("mi,mi->m", pt.AS[:, 0], qd)[:, None]
+        rho[:, 0] += (dAsq[:, 1] * th_dd + ASy_qdd * a1
+                      + th_d**2 * dAsq[:, 0] + 2 * th_d * ASx_qd * a1)
+        rho[:, 1] += -mh * ca * a2 * zdd[:, 3, None] + mh * zd[:, 3, None] ** 2 * sa * a2
+        rho[:, 2] += (dAsq[:, 1] * s1_dd + 2 * pt.dJ * th_dd + qdd @ pm.G1
+                      + 2 * th_d * (qd @ pm.J2)
+                      - (-dAuJ[:, 1] * lam[:, 0, None] + dAuJ[:, 0] * lam[:, 1, None]))
+        rho[:, 3] += (-mh * ca * a2 * zdd[:, 1, None]
+                      - b * (pt.ca * lam[:, 0] + pt.sa * lam[:, 1])[:, None] * a2)
+        lam_perp = (-pt.APhiJ[:, 1] * lam[:, 0, None] + pt.APhiJ[:, 0] * lam[:, 1, None])
+        rho[:, k:] += (pt.AS[:, 1, :, None] * a1[:, None, :] * s1_dd[:, :, None]
+                       + pm.G1 * th_dd[:, :, None]
+                       - th_d[:, :, None] ** 2 * pm.J2 + pm.Kqq
+                       - lam_perp[:, :, None] * a1[:, None, :])
+        J[:, n:, :n] = -np.linalg.solve(ps.H, rho[:, k:] - ps.CLqT_W @ rho[:, 2:4])
         return J
 
     def linearise(self, t: float | np.ndarray, eps: float = 1e-7) -> np.ndarray:
@@ -260,7 +400,17 @@ class ZeroDynamics:
 
 def zero_dynamics(params: ManipulatorParameters, point, model: PlanarModel | None = None
                   ) -> ZeroDynamics:
-    """Linearised internal dynamics at rest with E held at ``point`` = (x, y) [m]."""
+    """Linearised internal dynamics at rest with E held at ``point`` = (x, y) [m].
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        The model.
+    point : (float, float)
+        End-effector position [m]; must lie in the workspace.
+    model : PlanarModel, optional
+        Inversion model; default the one built for ``params``.
+    """
     from .trajectories import line
 
     pm = PlanarModel.from_params(params) if model is None else model
@@ -275,30 +425,6 @@ def _manifold_rows(A: np.ndarray, keep: str) -> np.ndarray:
     sort = "rhp" if keep == "unstable" else "lhp"
     _, Z, k = sla.schur(A, output="real", sort=sort)
     return Z[:, k:].T
-
-
-class _NodeJacobian:
-    """``fun_jac`` for ``solve_bvp``: exact at the mesh nodes, averaged at the interval
-    midpoints.
-
-    ``solve_bvp`` asks for the Jacobian at the nodes and then at the midpoints of the
-    same mesh. Newton's method needs only an approximation there, and the mean of the
-    two node values is second-order accurate in the interval length; the collocation
-    residual itself is always evaluated exactly.
-    """
-
-    def __init__(self, dyn: InternalDynamics):
-        self.dyn = dyn
-        self._x: np.ndarray | None = None
-        self._J: np.ndarray | None = None
-
-    def __call__(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        xs = self._x
-        if xs is not None and x.size == xs.size - 1 and \
-                np.array_equal(x, xs[:-1] + 0.5 * np.diff(xs)):
-            return 0.5 * (self._J[..., :-1] + self._J[..., 1:])
-        self._x, self._J = x.copy(), self.dyn.jacobian(x, y)
-        return self._J
 
 
 @dataclass(frozen=True)
@@ -395,8 +521,8 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
         return np.real(V[:, stable] @ (np.exp(np.outer(lam[stable], tt - tt[0]))
                                        * c0[stable, None]))
 
-    def solve(tt):
-        y, it, delta = linear(tt), 0, np.inf
+    def solve(tt, y):
+        it, delta = 0, np.inf
         while delta > 1e-3 * tol:
             if it == max_iter:
                 raise InversionError(
@@ -414,7 +540,12 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
     previous, k = None, 1
     while True:
         tt = np.linspace(t[0], t[-1], k * (t.size - 1) + 1)
-        y, it, c = solve(tt)
+        y = linear(tt)
+        if previous is not None:
+            # start from the coarser grid's nonlinear correction (smooth on the grid
+            # scale), which leaves only the grid error to iterate away
+            y += np.stack([np.interp(tt, t, row) for row in previous - linear(t)])
+        y, it, c = solve(tt, y)
         y = y[:, ::k]
         if previous is not None:
             error = float(np.abs(y - previous).max())
@@ -428,20 +559,20 @@ def stable_tail(dyn: InternalDynamics, A: np.ndarray, t: np.ndarray, y0: np.ndar
                 V[:, ~stable], c[~stable, 0])
 
 
-def _solve_cascade(dyn: InternalDynamics, bc, bc_jac, mesh: np.ndarray, n2: int,
-                   tol: float, max_nodes: int):
-    """``solve_bvp`` to ``tol`` through a cascade of looser tolerances, returning the
-    solution and the total number of iterations.
+def _solve_cascade(dyn: InternalDynamics, Ra: np.ndarray, Rb: np.ndarray,
+                   mesh: np.ndarray, n2: int, tol: float, max_nodes: int):
+    """:func:`.collocation.solve_collocation` to ``tol`` through a cascade of looser
+    tolerances, returning the solution and the total number of iterations.
 
-    Started from a coarse mesh, ``solve_bvp`` spends most of its time in iterations
-    that add a handful of nodes to an almost final mesh. Each stage here shows where
-    nodes are needed; its intervals are split by the factor their residual predicts
-    for the next tolerance (the rms collocation residual scales with h^3), and the
-    next stage starts there from the previous solution.
+    Started from a coarse mesh, the collocation solver spends most of its time in
+    iterations that add a handful of nodes to an almost final mesh. Each stage here
+    shows where nodes are needed; its intervals are split by the factor their residual
+    predicts for the next tolerance (the rms collocation residual scales with h^3), and
+    the next stage starts there from the previous solution.
     """
-    def run(x, y, tol_):
-        return solve_bvp(dyn.rhs, bc, x, y, fun_jac=_NodeJacobian(dyn), bc_jac=bc_jac,
-                         tol=tol_, bc_tol=tol, max_nodes=max_nodes)
+    def run(x, y, tol_, guess=None):
+        return solve_collocation(dyn.rhs, dyn.node_jacobian, Ra, Rb, x, y, tol=tol_,
+                                 bc_tol=tol, max_nodes=max_nodes, jac_guess=guess)
 
     stages = tol * _CASCADE ** np.arange(_N_STAGES - 1, -1, -1)
     sol, iterations = run(mesh, np.zeros((n2, mesh.size)), stages[0]), 0
@@ -457,7 +588,9 @@ def _solve_cascade(dyn: InternalDynamics, bc, bc_jac, mesh: np.ndarray, n2: int,
         split = np.maximum(1, split).astype(int)
         x = np.concatenate([a + (b - a) * np.arange(k) / k for a, b, k in
                             zip(sol.x[:-1], sol.x[1:], split)] + [sol.x[-1:]])
-        sol = run(x, sol.sol(x), tol_)
+        # the Jacobian at the previous stage's solution, on its (coarser) mesh,
+        # interpolated for the first Newton matrix
+        sol = run(x, sol.sol(x), tol_, (sol.x, dyn.node_jacobian(sol.x, sol.y)))
     return sol, iterations + int(sol.niter)
 
 
@@ -488,6 +621,7 @@ class BVPReport:
     tail_error: float = 0.0
 
     def as_dict(self) -> dict:
+        """The report as a plain (JSON-ready) dict."""
         return dict(self.__dict__)
 
 
@@ -495,7 +629,7 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
                         dt: float = 1e-3, t_pre: float | None = None,
                         t_post: float | None = None, tol: float = 1e-8,
                         max_nodes: int = 200_000, model: PlanarModel | None = None,
-                        friction: bool = False, mesh_step: float = 2e-3,
+                        friction: bool = False, mesh_step: float = 4e-3,
                         t_bvp: float | None = None) -> Feedforward:
     """Elastic feedforward of a trajectory by stable inversion.
 
@@ -517,13 +651,16 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
         slowest unstable eigenvalue at the start and of the slowest stable eigenvalue at
         the end of the linearised internal dynamics.
     tol : float
-        Tolerance of ``scipy.integrate.solve_bvp``: bound on the rms relative
-        collocation residual of every mesh interval and on the boundary residual; the
-        tail is converged to the same bound on the state.
+        Tolerance of the collocation (:func:`.collocation.solve_collocation`, the
+        method and tolerance of ``scipy.integrate.solve_bvp``): bound on the rms
+        relative collocation residual of every mesh interval and on the boundary
+        residual; the tail is converged to the same bound on the state.
     max_nodes : int
         Mesh size limit of the solver.
     mesh_step : float
-        Initial collocation mesh spacing [s]; the solver refines where needed.
+        Initial collocation mesh spacing [s]; the solver refines where needed. It only
+        has to resolve the time law for the loosest stage of the cascade (tol * 1e4):
+        at 2 ms 90 % of the intervals of the 2 s trajectories were 100x below it.
     t_bvp : float, optional
         How far past the motion the BVP reaches [s] (at most ``t_post``, which turns
         the tail off). Default: ``N_TAU`` time constants of the slowest unstable
@@ -577,9 +714,6 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
     def bc(ya, yb):
         return np.concatenate([Ra @ ya, Rb @ yb])
 
-    def bc_jac(ya, yb):
-        return (np.vstack([Ra, np.zeros_like(Rb)]), np.vstack([np.zeros_like(Ra), Rb]))
-
     # the time law is only C3 at t0 and t1: nodes there keep the kinks out of the
     # collocation intervals
     mesh = np.unique(np.concatenate([
@@ -587,7 +721,7 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
         for a, b in ((ta, t0), (t0, t1), (t1, tc))]))
     clock = time.perf_counter()
     try:
-        sol, iterations = _solve_cascade(dyn, bc, bc_jac, mesh, n2, tol, max_nodes)
+        sol, iterations = _solve_cascade(dyn, Ra, Rb, mesh, n2, tol, max_nodes)
     except InversionError as err:
         raise InversionError(f"stable inversion of {traj.name!r} diverged: a Newton "
                              f"iterate left the workspace ({err}); initial mesh "

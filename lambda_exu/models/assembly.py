@@ -13,6 +13,14 @@ Planar model inside Exudyn's 3D code:
 - end-effector mass inside the FE mass matrix (E section); optional extra load the same
   way at its position.
 
+Joint markers: every mode of the reduced basis keeps each interface section (P1, J, E)
+rigid to round-off and P1 has no modal motion, so the section's centre node moves
+exactly as the section's mean: ``RevoluteJoint2D`` gets a single-node
+``MarkerSuperElementPosition`` there (``joint_markers="centre"``, the default), which
+costs no rotations, angular velocities or rotation Jacobians on every residual; the
+15-node ``MarkerSuperElementRigid`` of the whole section (``"section"``) is the
+reference formulation it is checked against (``tests/test_speed_equivalence.py``).
+
 Actuation ``"position"`` prescribes s(t) through the offsets of the mover constraints,
 updated once per step by a pre-step user function; ``"force"`` applies mover forces
 that a Python callback sets once per step (zero-order hold, the controller hook).
@@ -20,11 +28,12 @@ that a Python callback sets once per step (zero-order hold, the controller hook)
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
 
-import exudyn as exu
+from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import exudyn.itemInterface as eii
 import numpy as np
 from exudyn.FEM import ObjectFFRFreducedOrderInterface
@@ -32,9 +41,11 @@ from threadpoolctl import threadpool_limits
 
 from . import kinematics
 from .fe import rigid_link_inertia
-from .friction import stribeck_scalar
+from .friction import stribeck_scalar, symbolic_stribeck
 from .parameters import Friction, ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
+
+__all__ = ["Model", "build_model", "section_centre", "stiffness_damping", "symbolic_value"]
 
 MoverMotionFn = Callable[[float], "tuple[float, float]"]
 ForceCallback = Callable[["Model", float], "tuple[float, float]"]
@@ -92,15 +103,29 @@ class Model:
     """Global ODE2 indices of the drive coordinates (x of each mover)."""
     modal_indices: np.ndarray | None = None
     """Global ODE2 indices of the elastic coordinates (None for a rigid link)."""
+    mover_force_values: tuple = ()
+    """``exudyn.symbolic.Real`` values of the mover loads (force actuation), set by
+    :meth:`set_mover_forces`."""
+    user_functions: list = field(default_factory=list)
+    """Symbolic user functions of the model: their expression trees must live as long
+    as the model."""
 
     @property
     def n_modes(self) -> int:
         return 0 if self.reduced is None else self.reduced.n_modes
 
     def set_mover_forces(self, F1: float, F2: float) -> None:
-        """Set the mover forces along s1, s2 [N] (force actuation only)."""
-        self.mbs.SetLoadParameter(self.mover_loads[0], "load", -F1)
-        self.mbs.SetLoadParameter(self.mover_loads[1], "load", F2)
+        """Set the mover forces (force actuation only).
+
+        Parameters
+        ----------
+        F1, F2 : float
+            Forces along s1 and s2 [N].
+        """
+        # the loads read these symbolic values in C++: a quarter of the cost of
+        # SetLoadParameter, which the controller calls twice per sample
+        self.mover_force_values[0].SetValue(-F1)
+        self.mover_force_values[1].SetValue(F2)
 
     def mover_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Current (s, v) of both movers [m, m/s]."""
@@ -118,10 +143,79 @@ class Model:
         return float(q @ self.reduced.gauge_row)
 
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
-        """Gauge curvature [1/m] from modal coordinates (..., n_modes)."""
+        """Gauge curvature [1/m] from modal coordinates.
+
+        Parameters
+        ----------
+        q_modal : ndarray, shape (..., n_modes)
+            Elastic coordinates.
+        """
         if self.reduced is None:
             return np.zeros(np.shape(q_modal)[:-1])
         return np.asarray(q_modal) @ self.reduced.gauge_row
+
+
+#: ObjectFFRFreducedOrderInterface per reduced link (by id, with a weak reference that
+#: drops the entry with the link), load and frame node type: its reduced mass
+#: invariants over 4545 dofs are most of a model build (about 25 ms), and
+#: AddObjectFFRFreducedOrder only reads them
+_FFRF_INTERFACES: dict[int, tuple[weakref.ref, dict]] = {}
+
+
+def _ffrf_interface(red: ReducedLink, load_mass: float, load_position: float,
+                    node_kind: str) -> ObjectFFRFreducedOrderInterface:
+    entry = _FFRF_INTERFACES.get(id(red))
+    if entry is None or entry[0]() is not red:
+        key = id(red)
+        entry = (weakref.ref(red, lambda _, key=key: _FFRF_INTERFACES.pop(key, None)), {})
+        _FFRF_INTERFACES[key] = entry
+    cache = entry[1]
+    k = (load_mass, load_position, node_kind)
+    if k not in cache:
+        M_fe = red.mass_matrix
+        if load_mass > 0:
+            M_fe = red.mesh.with_point_masses([(load_position, load_mass)], base=M_fe)
+        cache[k] = ObjectFFRFreducedOrderInterface(red.fem_interface(M_fe),
+                                                   rigidBodyNodeType=node_kind)
+    return cache[k]
+
+
+def symbolic_value(mbs: exu.MainSystem, load) -> tuple:
+    """A ``LoadCoordinate`` user function that returns a value Python sets.
+
+    Returns
+    -------
+    value : exudyn.symbolic.Real
+        ``value.SetValue(x)`` sets the load [N].
+    user_function : exudyn.symbolic.UserFunction
+        For the load's ``loadUserFunction``; keep it alive as long as the model.
+    """
+    from exudyn.advancedUtilities import CreateSymbolicUserFunction
+
+    value = exu.symbolic.Real("load", 0.0)
+
+    def held(mbs, t, load):
+        return value
+    return value, CreateSymbolicUserFunction(mbs, held, "loadUserFunction", load)
+
+
+def section_centre(reduced: ReducedLink, name: str) -> int:
+    """Mesh node at the centroid of interface section ``name`` ("P1", "J", "E").
+
+    Raises
+    ------
+    ValueError
+        If no node of the section lies at its centroid (an even number of nodes across
+        the section).
+    """
+    nodes = reduced.interfaces[name]
+    X = reduced.mesh.nodes[nodes]
+    d = np.linalg.norm(X - X.mean(axis=0), axis=1)
+    k = int(np.argmin(d))
+    if d[k] > 1e-9:  # [m]; a node at the centroid differs from the mean by round-off only
+        raise ValueError(f"interface section {name!r} has no node at its centroid "
+                         f"(nearest {d[k]:.3g} m away): use joint_markers='section'")
+    return int(nodes[k])
 
 
 def _ground_coordinate_marker(mbs: exu.MainSystem) -> int:
@@ -150,8 +244,10 @@ def stiffness_damping(params: ManipulatorParameters, method: str = "gramian") ->
     from .linear import locked_frequencies  # linear analysis builds models itself
 
     pose = kinematics.inverse(params, params.long_link.damping_pose)
+    # on the reference markers: the centre-node ones move f1 by round-off (1e-16
+    # relative), and a calibrated parameter should not depend on a speed option
     f1 = locked_frequencies(params, float(pose.s1), float(pose.s2), damping=0.0,
-                            method=method, n=1)[0]
+                            method=method, n=1, joint_markers="section")[0]
     return 2.0 * params.long_link.damping_ratio / (2.0 * np.pi * f1)
 
 
@@ -170,7 +266,9 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 reduced: ReducedLink | None = None,
                 node_type: str = "planar",
                 damping: float | None = None,
-                sensors: bool = True) -> Model:
+                sensors: bool = True,
+                joint_markers: str = "centre",
+                friction_function: str = "symbolic") -> Model:
     """Build the Exudyn model of the manipulator.
 
     Parameters
@@ -207,13 +305,22 @@ def build_model(params: ManipulatorParameters | None = None, *,
     method : str
         Reduction method passed to :func:`reduce_link` (ignored with ``reduced``).
     reduced : ReducedLink, optional
-        Use this reduced body instead of :func:`reduce_link` ``(params, method)``.
+        Use this reduced body instead of :func:`reduce_link` ``(params, method)``;
+        needs ``damping``.
     node_type : {"planar", "3d"}
         Frame node of the flexible link (see module docstring).
     damping : float, optional
         Stiffness-proportional damping beta [s]; default from :func:`stiffness_damping`.
     sensors : bool
         Add the standard sensors.
+    joint_markers : {"centre", "section"}
+        Markers of the flexible link's joints and of E: the centre node of each
+        interface section (default) or the rigid 15-node section (the reference
+        formulation; same constraint, about 1.8x slower; module docstring).
+    friction_function : {"symbolic", "python"}
+        Rail friction as an ``exudyn.symbolic`` user function evaluated in C++ (default)
+        or as a Python callback (the reference; same function, a Python call per
+        evaluation).
 
     Notes
     -----
@@ -226,8 +333,30 @@ def build_model(params: ManipulatorParameters | None = None, *,
     params = ManipulatorParameters() if params is None else params
     if actuation not in ("position", "force"):
         raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
+    # arguments that do not apply are refused rather than ignored
+    for name, value, applies in (("motion", motion, "position"),
+                                 ("controller", controller, "force"),
+                                 ("forces", forces, "force"), ("lock", lock, "force")):
+        if value and actuation != applies:
+            raise ValueError(f"{name}= applies to actuation = {applies!r} only, not "
+                             f"{actuation!r}")
+    if not flexible and (reduced is not None or damping is not None
+                         or method != "gramian" or node_type != "planar"):
+        raise ValueError("reduced=, damping=, method= and node_type= apply to the "
+                         "flexible link only: flexible = False")
+    if reduced is not None and damping is None:
+        raise ValueError("reduced= needs damping= (the stiffness-proportional damping "
+                         "beta [s] of a reduced body that is not made from params)")
+    if reduced is not None and method != "gramian":
+        raise ValueError("method= applies to the reduction build_model makes, not to a "
+                         "given reduced= body")
     if node_type not in ("planar", "3d"):
         raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
+    if joint_markers not in ("centre", "section"):
+        raise ValueError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
+    if friction_function not in ("symbolic", "python"):
+        raise ValueError(f"friction_function = {friction_function!r}; allowed: "
+                         "'symbolic', 'python'")
     load_mass = params.extra_load.mass if load is True else float(load)
     if not load_mass >= 0.0:
         raise ValueError(f"load = {load!r} kg must be >= 0")
@@ -262,19 +391,14 @@ def build_model(params: ManipulatorParameters | None = None, *,
     if flexible:
         red = reduced if reduced is not None else reduce_link(params, method)
         if damping is None:
-            beta = stiffness_damping(params, method) if reduced is None else 0.0
+            beta = stiffness_damping(params, method)
         else:
             beta = float(damping)
         if not beta >= 0.0:
             raise ValueError(f"damping = {damping!r} s must be >= 0")
-        M_fe = red.mass_matrix
-        if load_mass > 0:
-            M_fe = red.mesh.with_point_masses([(params.extra_load.position, load_mass)],
-                                              base=M_fe)
-        fem = red.fem_interface(M_fe)
         node_kind = "NodeType.RotationRxyz" if node_type == "planar" \
             else "NodeType.RotationEulerParameters"
-        cms = ObjectFFRFreducedOrderInterface(fem, rigidBodyNodeType=node_kind)
+        cms = _ffrf_interface(red, load_mass, float(params.extra_load.position), node_kind)
         ffrf = cms.AddObjectFFRFreducedOrder(mbs, positionRef=P1, rotationMatrixRef=rot,
                                              stiffnessProportionalDamping=beta,
                                              name="longLink")
@@ -282,9 +406,14 @@ def build_model(params: ManipulatorParameters | None = None, *,
         modal_node = ffrf["nGenericODE2"]
         for name in INTERFACES:
             nodes = red.interfaces[name]
-            markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
-                bodyNumber=o_long, meshNodeNumbers=nodes,
-                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
+            if joint_markers == "centre":
+                markers[name] = mbs.AddMarker(eii.MarkerSuperElementPosition(
+                    bodyNumber=o_long, meshNodeNumbers=[section_centre(red, name)],
+                    weightingFactors=[1.0]))
+            else:
+                markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
+                    bodyNumber=o_long, meshNodeNumbers=nodes,
+                    weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
         half = params.end_effector.marker_spacing / 2
         for k, off in (("marker1", -half), ("marker2", half)):
             nodes = red.interfaces["E"]
@@ -295,8 +424,12 @@ def build_model(params: ManipulatorParameters | None = None, *,
             for c in (2, 3, 4):  # z, phi_x, phi_y of the Rxyz frame node
                 _fix_coordinate(mbs, m_ground, n_frame, c)
         else:
+            nodes = red.interfaces["P1"]
+            m_P1 = mbs.AddMarker(eii.MarkerSuperElementRigid(  # the joint needs rotations
+                bodyNumber=o_long, meshNodeNumbers=nodes,
+                weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
             m_g = mbs.AddMarker(eii.MarkerBodyRigid(bodyNumber=o_ground, localPosition=P1))
-            mbs.AddObject(eii.GenericJoint(markerNumbers=[m_g, markers["P1"]],
+            mbs.AddObject(eii.GenericJoint(markerNumbers=[m_g, m_P1],
                                            constrainedAxes=[0, 0, 1, 1, 1, 0],
                                            rotationMarker0=rot))
     else:
@@ -350,15 +483,20 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 return True
             mbs.SetPreStepUserFunction(pre_step)
     else:
-        loads = []
+        loads, values = [], []
         for k, (n, sign) in enumerate(zip(mover_nodes, (-1.0, 1.0))):
             m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
             loads.append(mbs.AddLoad(eii.LoadCoordinate(markerNumber=m, load=0.0)))
+            value, uf = symbolic_value(mbs, loads[-1])
+            mbs.SetLoadParameter(loads[-1], "loadUserFunction", uf)
+            values.append(value)
+            model.user_functions.append(uf)
             if forces is not None:
                 mbs.AddLoad(eii.LoadCoordinate(
                     markerNumber=m, loadUserFunction=lambda mbs_, t, load, k=k, sign=sign:
                     sign * forces(t)[k]))
         model.mover_loads = tuple(loads)
+        model.mover_force_values = tuple(values)
         for k in lock:
             if k not in (1, 2):
                 raise ValueError(f"lock = {lock!r}: movers are numbered 1 and 2")
@@ -366,25 +504,36 @@ def build_model(params: ManipulatorParameters | None = None, *,
                             offset=(-s0[0], s0[1])[k - 1])
         if controller is not None:
             start = exu.ConfigurationType.StartOfStep
+            get_time = mbs.systemData.GetTime
+            set1, set2 = (v.SetValue for v in values)
 
             def pre_step(mbs_, t):
                 # t is the end of the step; the state the controller samples (and its
                 # clock) is the one at the start: a zero-order hold over the step
-                F = controller(model, mbs_.systemData.GetTime(start))
+                F = controller(model, get_time(start))
                 if F is None:  # the controller asks to stop the simulation
                     return False
-                model.set_mover_forces(*F)
+                set1(-F[0])  # as set_mover_forces, without its lookups per sample
+                set2(F[1])
                 return True
             mbs.SetPreStepUserFunction(pre_step)
 
     if friction is not None:
+        connectors = []
         for n in mover_nodes:
             m = mbs.AddMarker(eii.MarkerNodeCoordinate(nodeNumber=n, coordinate=0))
             # the connector's force acts against its "spring force": return +F(v)
-            mbs.AddObject(eii.CoordinateSpringDamper(
+            connectors.append(mbs.AddObject(eii.CoordinateSpringDamper(
                 markerNumbers=[m_ground, m],
                 springForceUserFunction=lambda mbs_, t, i, d, v, k, c, o, f=friction:
-                stribeck_scalar(f, v)))
+                stribeck_scalar(f, v))))
+        if friction_function == "symbolic":
+            # the same function recorded as an expression tree: evaluated in C++,
+            # without a Python call per residual and Jacobian column
+            uf = symbolic_stribeck(mbs, friction, connectors[0])
+            model.user_functions.append(uf)
+            for c in connectors:
+                mbs.SetObjectParameter(c, "springForceUserFunction", uf)
 
     if sensors:
         _add_sensors(model)

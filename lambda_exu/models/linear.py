@@ -15,7 +15,11 @@ import exudyn as exu
 import numpy as np
 import scipy.linalg as sla
 
+from ..exceptions import KinematicsError
 from .parameters import ManipulatorParameters
+
+__all__ = ['LinearSystem', 'linearize_model', 'SINGULAR_FREQUENCY', 'linearize',
+           'locked_frequencies', 'feasible_sum_range', 'frequencies_over_stroke']
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,13 @@ class LinearSystem:
     N: np.ndarray
 
     def frequencies(self, n: int | None = None) -> np.ndarray:
-        """Undamped eigenfrequencies [Hz], ascending (rigid modes included as ~0)."""
+        """Undamped eigenfrequencies [Hz], ascending (rigid modes included as ~0).
+
+        Parameters
+        ----------
+        n : int, optional
+            How many, from the lowest; default all.
+        """
         w = sla.eigh(self.K, self.M, eigvals_only=True)
         f = np.sqrt(np.abs(w)) / (2 * np.pi)
         return f if n is None else f[:n]
@@ -62,8 +72,14 @@ class LinearSystem:
         return sla.eig(A, E, right=False)
 
     def zeros(self, outputs: str = "E") -> np.ndarray:
-        """Finite transmission zeros [1/s] from the mover forces to ``outputs``
-        (``"E"``: end-effector x, y), sorted by modulus."""
+        """Finite transmission zeros [1/s] from the mover forces to ``outputs``, sorted
+        by modulus.
+
+        Parameters
+        ----------
+        outputs : {"E"}
+            End-effector x, y (the only output implemented).
+        """
         if outputs != "E":
             raise ValueError(f"outputs = {outputs!r}; allowed: 'E'")
         n, m = self.M.shape[0], self.B.shape[1]
@@ -121,17 +137,31 @@ def linearize_model(model) -> LinearSystem:
     return LinearSystem(M, K, D, N.T @ Bq, JE @ N, Ck @ N, N)
 
 
+#: a locked-mover mode below this frequency marks a singular (stretched/folded) pose [Hz]
+SINGULAR_FREQUENCY = 1e-2
+
+
 def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
               movers: str = "locked", **build_kw) -> LinearSystem:
     """Linear model at the rest pose (s1, s2) [m].
 
     Parameters
     ----------
+    params : ManipulatorParameters
+        The model.
+    s1, s2 : float
+        Mover positions [m].
     movers : {"locked", "free"}
         Locked: drive coordinates constrained; free: mover forces are the inputs.
     **build_kw
         Passed to :func:`~lambda_exu.models.assembly.build_model` (``method``, ``load``,
         ``damping``, ``reduced``, ``flexible`` ...).
+
+    Raises
+    ------
+    KinematicsError
+        A pose outside the workspace, or a singular (stretched or folded) one, which
+        shows as a zero-frequency mode with the movers locked.
     """
     from .assembly import build_model
 
@@ -140,7 +170,19 @@ def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
     model = build_model(params, s0=(s1, s2),
                         actuation="position" if movers == "locked" else "force",
                         sensors=False, **build_kw)
-    return linearize_model(model)
+    lin = linearize_model(model)
+    if movers == "locked":
+        # with both movers locked the linkage is a rigid triangle: a mode of (almost)
+        # zero frequency only appears where the loop is stretched or folded, where the
+        # triangle degenerates and J moves freely to first order
+        f1 = lin.frequencies(1)[0]
+        if not f1 > SINGULAR_FREQUENCY:
+            raise KinematicsError(
+                f"pose s1 = {s1:g} m, s2 = {s2:g} m (s1 + s2 = {s1 + s2:g} m) is "
+                f"singular: a {f1:.3g} Hz mode with both movers locked means the loop is "
+                "stretched or folded there; allowed: s1 + s2 inside the range of "
+                "feasible_sum_range(params)")
+    return lin
 
 
 def locked_frequencies(params: ManipulatorParameters, s1: float, s2: float,
@@ -167,3 +209,26 @@ def frequencies_over_stroke(params: ManipulatorParameters, sums: np.ndarray,
     (movers placed symmetrically, s1 = s2; the shape depends on the sum only)."""
     return np.array([locked_frequencies(params, s / 2, s / 2, n=n, **build_kw)
                      for s in np.asarray(sums, dtype=float)])
+
+
+def free_frequencies_over_stroke(params: ManipulatorParameters, sums: np.ndarray,
+                                 n: int = 3, **build_kw) -> np.ndarray:
+    """Lowest ``n`` elastic frequencies [Hz] with both movers free, shape
+    (len(sums), n), over s1 + s2 [m] (s1 = s2; the shape depends on the sum only).
+
+    Free movers add the mechanism's two rigid-body modes (0 Hz, motion along the
+    rails); they are dropped.
+
+    Raises
+    ------
+    RuntimeError
+        If the two lowest frequencies are not rigid-body modes (below 0.01 Hz).
+    """
+    out = []
+    for s in np.asarray(sums, dtype=float):
+        f = linearize(params, s / 2, s / 2, movers="free", **build_kw).frequencies(n + 2)
+        if np.any(f[:2] > 0.01):
+            raise RuntimeError(f"free movers at s1 + s2 = {s:.4g} m: the two lowest "
+                               f"frequencies {f[:2]} Hz are not rigid-body modes")
+        out.append(f[2:])
+    return np.array(out)

@@ -11,27 +11,64 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import exudyn as exu
+from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import numpy as np
 
 from ..storage import load_npz, save_npz_atomic, versions
 from .assembly import Model
+
+__all__ = ["DEFAULT_STEP", "DEFAULT_SPECTRAL_RADIUS", "DEFAULT_NEWTON_TOLERANCE",
+           "DEFAULT_LINEAR_SOLVER", "LINEAR_SOLVERS", "SimulationResult",
+           "SolverStatistics", "collect", "integrate", "run_meta", "solver_settings"]
 
 #: default step size [s]; chosen from benchmarks/bench_model.py (README, performance)
 DEFAULT_STEP = 1e-3
 #: generalized-alpha spectral radius at infinity (light numerical damping of the
 #: discretisation-dependent high modes)
 DEFAULT_SPECTRAL_RADIUS = 0.8
+#: Newton's relative tolerance. 1e-4 would save 0.9 of 2.2 iterations per step (about
+#: 6 % of a closed-loop run) and moves E by 0.04 um without encoder quantisation, but
+#: with it any change beyond round-off flips encoder counts and moves E by 1-2 um
+#: (1.4 um on the line-0.5 reference with 1e-4, 2.2 um with 1e-6), more than the
+#: 1 um the reference solutions are kept to; 1e-8 keeps them to 1e-13 m
+#: (benchmarks/bench_step.py --ablation)
+DEFAULT_NEWTON_TOLERANCE = 1e-8
+#: linear solvers by name: on the ~30 unknowns of the closed loop Eigen's dense LU is
+#: 1.26x faster than its sparse one (the default before) and 1.08x faster than
+#: Exudyn's own dense LU (benchmarks/bench_step.py --ablation)
+LINEAR_SOLVERS = {"dense": "EigenDense", "exudyn-dense": "EXUdense", "sparse": "EigenSparse"}
+DEFAULT_LINEAR_SOLVER = "dense"
 
 
 def solver_settings(t_end: float, step: float = DEFAULT_STEP,
                     spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-                    t_start: float = 0.0) -> exu.SimulationSettings:
-    """Generalized-alpha settings used by all simulations of the toolkit."""
+                    t_start: float = 0.0, *,
+                    newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+                    linear_solver: str = DEFAULT_LINEAR_SOLVER) -> exu.SimulationSettings:
+    """Generalized-alpha settings used by all simulations of the toolkit.
+
+    Parameters
+    ----------
+    t_end, t_start : float
+        Time span [s].
+    step : float
+        Step size [s].
+    spectral_radius : float
+        Generalized-alpha spectral radius at infinity [-].
+    newton_tolerance : float
+        Newton's relative tolerance [-] (0 < tol < 1).
+    linear_solver : {"dense", "exudyn-dense", "sparse"}
+        Eigen's dense LU (default), Exudyn's dense LU or Eigen's sparse LU.
+    """
     if not step > 0:
         raise ValueError(f"step = {step!r} s must be > 0")
     if not t_end > t_start:
         raise ValueError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
+    if not 0.0 < newton_tolerance < 1.0:
+        raise ValueError(f"newton_tolerance = {newton_tolerance!r}; allowed: 0 < tol < 1")
+    if linear_solver not in LINEAR_SOLVERS:
+        raise ValueError(f"linear_solver = {linear_solver!r}; allowed: "
+                         + ", ".join(repr(k) for k in LINEAR_SOLVERS))
     ss = exu.SimulationSettings()
     ti = ss.timeIntegration
     ti.startTime = t_start
@@ -42,13 +79,52 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
     # the loop geometry changes along a motion: one Jacobian per step halves the
     # Newton iterations of a stale one (benchmarks/bench_model.py)
     ti.newton.modifiedNewtonJacUpdatePerStep = True
+    ti.newton.relativeTolerance = newton_tolerance
     ti.verboseMode = 0
     ss.solution.file.write = False
     ss.solution.sensors.writePeriod = step
     ss.show.computationTime = False
     ss.show.statistics = False
-    ss.linearSolver.solverType = exu.LinearSolverType.EigenSparse
+    ss.linearSolver.solverType = getattr(exu.LinearSolverType, LINEAR_SOLVERS[linear_solver])
     return ss
+
+
+@dataclass(frozen=True)
+class SolverStatistics:
+    """Work of one integration, from Exudyn's solver counters and timers.
+
+    Attributes
+    ----------
+    steps : int
+        Time steps taken (including halved ones).
+    newton_iterations : int
+        Newton iterations over all steps.
+    jacobians : int
+        Jacobian computations and factorisations.
+    total_time : float
+        Solver wall time [s] (Exudyn 1.13.6 fills only this one of its timers; the
+        Python share is measured by benchmarks/bench_step.py).
+    """
+
+    steps: int
+    newton_iterations: int
+    jacobians: int
+    total_time: float
+
+    @property
+    def iterations_per_step(self) -> float:
+        return self.newton_iterations / max(self.steps, 1)
+
+    @property
+    def jacobians_per_step(self) -> float:
+        return self.jacobians / max(self.steps, 1)
+
+    @classmethod
+    def of(cls, solver) -> "SolverStatistics":
+        """Read the statistics of an Exudyn ``MainSolverImplicitSecondOrder``."""
+        it = solver.it
+        return cls(int(it.currentStepIndex), int(it.newtonStepsCount),
+                   int(it.newtonJacobiCount), float(solver.timer.total))
 
 
 @dataclass
@@ -73,6 +149,9 @@ class SimulationResult:
         Gauge curvature [1/m].
     meta : dict
         Parameters and versions of the run.
+    solver : SolverStatistics or None
+        Steps, Newton iterations, Jacobians and times of the integration (None for a
+        result read from a file).
     """
 
     t: np.ndarray
@@ -87,16 +166,29 @@ class SimulationResult:
     q_modal: np.ndarray
     kappa: np.ndarray
     meta: dict = field(default_factory=dict)
+    solver: SolverStatistics | None = None
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write an ``.npz`` atomically (temporary file, then rename) with ``meta`` as
-        JSON inside."""
+        JSON inside.
+
+        Parameters
+        ----------
+        path : path
+            File to write.
+        """
         arrays = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
         return save_npz_atomic(path, arrays, self.meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SimulationResult":
-        """Inverse of :meth:`save`."""
+        """Inverse of :meth:`save`.
+
+        Parameters
+        ----------
+        path : path
+            File written by :meth:`save`.
+        """
         arrays, meta = load_npz(path)
         return cls(meta=meta, **arrays)
 
@@ -124,13 +216,15 @@ def run_meta(model: Model, **extra) -> dict:
 
 def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
               spectral_radius: float = DEFAULT_SPECTRAL_RADIUS,
-              t_start: float = 0.0) -> SimulationResult:
+              t_start: float = 0.0, *,
+              newton_tolerance: float = DEFAULT_NEWTON_TOLERANCE,
+              linear_solver: str = DEFAULT_LINEAR_SOLVER) -> SimulationResult:
     """Integrate ``model`` from its initial state and collect the sensor signals.
 
     This is the plain time integration of a built model (prescribed motion, forces or
     a controller callback given to :func:`~lambda_exu.models.assembly.build_model`);
     :func:`~lambda_exu.controllers.closed_loop.run_closed_loop` is the closed-loop run
-    of a Table 1 case.
+    of a Table 1 case. The result carries the solver's statistics (``result.solver``).
 
     Parameters
     ----------
@@ -144,13 +238,18 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
         Generalized-alpha spectral radius at infinity, in [0, 1].
     t_start : float
         Start time [s].
+    newton_tolerance : float
+        Newton's relative tolerance [-] (0 < tol < 1).
+    linear_solver : {"dense", "exudyn-dense", "sparse"}
+        Linear solver of the Newton iteration (:func:`solver_settings`).
 
     Raises
     ------
     RuntimeError
         If Exudyn's solver does not converge.
     """
-    ss = solver_settings(t_end, step, spectral_radius, t_start)
+    ss = solver_settings(t_end, step, spectral_radius, t_start,
+                         newton_tolerance=newton_tolerance, linear_solver=linear_solver)
     try:
         ok = model.mbs.SolveDynamic(ss)
     except exu.SolverError as err:
@@ -161,7 +260,9 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     if ok is False:
         raise RuntimeError(f"time integration did not converge (step {step} s, "
                            f"t_end {t_end} s) {reason}".strip())
-    return collect(model, meta=run_meta(model, step=step, t_end=t_end))
+    res = collect(model, meta=run_meta(model, step=step, t_end=t_end))
+    res.solver = SolverStatistics.of(model.mbs.sys["dynamicSolver"])
+    return res
 
 
 def collect(model: Model, meta: dict | None = None) -> SimulationResult:
