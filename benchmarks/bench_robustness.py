@@ -7,7 +7,9 @@ runs serial and on 2 local processes. The feedforwards are computed before the c
 starts (they are once per model, not part of a sample's cost); each plant rebuilds its
 reduced link, since stiffness, density and E mass change it.
 
-Run:  python benchmarks/bench_robustness.py [--samples 6]
+The clock includes the study's tables and plots (about 1 s, serial in both).
+
+Run:  python benchmarks/bench_robustness.py [--samples 16]
 """
 
 from __future__ import annotations
@@ -25,11 +27,11 @@ from lambda_exu.experiments.robustness import run_robustness, run_sample
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robustness_line.toml"
 
 
-def spec(out: Path, samples: int):
+def spec(out: Path, samples: int, seed: int):
     import tomllib
 
     data = tomllib.loads(EXAMPLE.read_text())
-    data["robustness"].update(out=str(out), samples=samples, oat=0.0)
+    data["robustness"].update(out=str(out), samples=samples, oat=0.0, seed=seed)
     data["grid"] = {"case": [1, 4]}
     data["base"]["curvature"] = "off"
     return data
@@ -44,15 +46,17 @@ def timed_sample(settings: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--samples", type=int, default=6)
+    ap.add_argument("--samples", type=int, default=16)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         # warm-up: feedforwards into the disk cache, imports, the nominal reduced link
-        run_robustness(spec(Path(tmp) / "warm", 1), backend="serial", progress=False)
+        run_robustness(spec(Path(tmp) / "warm", 1, 0), backend="serial", progress=False)
         times, cpu = {}, {}
-        for backend in ("serial", "processes"):
+        # other plants for each backend (seeds 1, 2): forked workers would otherwise
+        # inherit the serial run's reduced links of the very same plants
+        for seed, backend in enumerate(("serial", "processes"), start=1):
             t = time.perf_counter()
-            res = run_robustness(spec(Path(tmp) / backend, args.samples),
+            res = run_robustness(spec(Path(tmp) / backend, args.samples, seed),
                                  backend=backend, workers=2, progress=False,
                                  runner=timed_sample)
             times[backend] = time.perf_counter() - t

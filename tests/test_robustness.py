@@ -230,9 +230,7 @@ def _nominal_line2(tmp_path_factory):
 @pytest.mark.parametrize("name, size", [
     ("mover_mass", 0.1),
     ("rail_offset", 0.01),
-    pytest.param("force_constant", 0.05, marks=pytest.mark.xfail(
-        strict=True, reason="run_closed_loop turns the current into force with the "
-        "model's force constant (DriveController(params.drive)), not the plant's")),
+    ("force_constant", 0.05),
 ])
 def test_a_named_perturbation_reaches_the_plant(name, size, _nominal_line2):
     """The one-at-a-time plant of each kind of drive and geometry error gives another
