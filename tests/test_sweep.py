@@ -257,3 +257,25 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     summary = run_sweep(spec, progress=False)
     assert summary.skipped == finished and summary.done == 6 - finished
 
+
+
+def test_cases_of_one_parameter_set_stay_on_one_worker():
+    """The process backend's queue: a worker keeps to its physical parameter set (its
+    reduced link is cached there), a free worker takes a set nobody has, and one that
+    runs out helps with the largest remaining set."""
+    from lambda_exu.experiments.sweep import _GroupQueue
+
+    todo = [(f"k{m}{i}", {"seed": i, "params.end_effector.mass": m})
+            for m in (0.25, 0.3) for i in range(3)]
+    todo.append(("k0", {"seed": 9, "plant.end_effector.mass": 0.25}))
+    q = _GroupQueue(todo)
+    g1, first = q.take(None, set())
+    g2, second = q.take(None, {g1})
+    assert first[1]["params.end_effector.mass"] == 0.25
+    assert second[1]["params.end_effector.mass"] == 0.3 and g2 != g1
+    assert [q.take(g1, {g2})[1][0] for _ in range(2)] == ["k0.251", "k0.252"]
+    g3, third = q.take(g1, {g2})  # its set is done: the one nobody has (plant.*)
+    assert third[0] == "k0"
+    g4, stolen = q.take(g3, {g2})  # nothing free: help with the 0.3 kg set
+    assert g4 == g2 and stolen[0] == "k0.31"
+    assert q.take(g2, {g4})[1][0] == "k0.32" and not q
