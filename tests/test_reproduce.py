@@ -51,8 +51,7 @@ def test_claims_rechecked_under_model_error(paper):
     assert "5 % stiffer (Young's modulus 73.5 instead of 70 GPa)" in section
     n_claims = text.split("## Claims of sections 3.2 and 4.2")[1].split("\n## ")[0] \
         .count("\n- **")
-    rows = [ln for ln in section.splitlines() if ln.startswith("| ") and
-            ("agrees" in ln)]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| ") and "agree" in ln]
     assert len(rows) == n_claims >= 20
     with open(paper / "model_error_table1_fig4.csv") as fh:
         perturbed = {(r["trajectory"], r["case"]): float(r["ideal_e_max"])

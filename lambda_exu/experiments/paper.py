@@ -613,7 +613,6 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
                      f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
     lines += embed("fig3_line-0.5", "fig3_ellipse-2", "fig4_errors",
                    "fig5_replayed_movers", "fig6_mover_errors")
-    lines += ["", "## Claims of sections 3.2 and 4.2", ""]
     claim_lines = [f"- **{'agrees' if c.ok else 'does not agree'}**: {c.text} ({c.numbers})"
                    for c in claims(table1, fig5, fig6, fig11, params)]
     if lqr_match is not None:
