@@ -36,6 +36,7 @@ from .exceptions import (ControlError, FeedforwardMismatch, InversionError,
                          KinematicsError, LambdaExuError, MeasurementError, ParameterError,
                          SweepInterrupted, SweepSpecError, TrajectoryError)
 from .experiments.paper import reproduce
+from .experiments.robustness import RobustnessResult, parse_robustness, run_robustness
 from .experiments.sweep import run_sweep
 from .inversion.cache import cached_feedforward
 from .inversion.elastic import BVPReport, elastic_feedforward, zero_dynamics
@@ -64,7 +65,7 @@ __all__ = [
     "RunSettings", "run_closed_loop", "Run", "RunMetrics", "ControlCase", "CASES",
     "match_lqr_corrections", "LqrMatch",
     # studies
-    "run_sweep", "reproduce",
+    "run_sweep", "run_robustness", "parse_robustness", "RobustnessResult", "reproduce",
     # exceptions
     "LambdaExuError", "ParameterError", "KinematicsError", "TrajectoryError",
     "MeasurementError", "FeedforwardMismatch", "SweepSpecError", "InversionError",

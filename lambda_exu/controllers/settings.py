@@ -22,7 +22,8 @@ from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
 from .cases import CASES, ControlCase
 
-__all__ = ["RunSettings", "HIGH_PASS", "LQR_AGGRESSIVENESS", "PCC", "setting_fields"]
+__all__ = ["RunSettings", "HIGH_PASS", "LQR_AGGRESSIVENESS", "PCC", "check_setting",
+           "setting_fields"]
 
 #: P gain of the curvature controller, eq. (8) [m^2/s] (the paper's value)
 PCC = 1.0
@@ -199,6 +200,27 @@ class RunSettings:
         if self.x_max is not None:
             out["x_max"] = list(self.x_max)
         return out
+
+
+def check_setting(name: str, value: Any) -> None:
+    """Validate one setting on its own (type, choices, range), as a spec names it.
+
+    Parameters
+    ----------
+    name : str
+        A field of :class:`RunSettings`.
+    value : object
+        Its value (a list for ``x_max``).
+
+    Raises
+    ------
+    ParameterError
+        For an unknown name or a bad value.
+    """
+    fields = RunSettings.__dataclass_fields__
+    if name not in fields:
+        raise ParameterError(f"unknown setting {name!r}; allowed: {sorted(fields)}")
+    _validate(fields[name], tuple(value) if isinstance(value, list) else value)
 
 
 def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:

@@ -54,24 +54,16 @@ from typing import Any
 
 from tqdm import tqdm
 
-from ..controllers.curvature import HIGH_PASS, LQR_AGGRESSIVENESS
-from ..inversion.trajectories import TRAJECTORY_NAMES
+from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import SweepInterrupted, SweepSpecError
 from ..storage import versions, write_csv_atomic, write_text_atomic
 
-SETTINGS: dict[str, tuple[type, ...]] = {
-    "case": (int,), "trajectory": (str,), "load": (int, float), "curvature": (str,),
-    "Pcc": (int, float), "aggressiveness": (int, float), "high_pass": (int, float),
-    "measure": (str,),
-    "seed": (int,), "friction": (bool,),
-}
-CHOICES = {"case": (1, 2, 3, 4), "trajectory": TRAJECTORY_NAMES,
-           "curvature": ("off", "p", "lqr"), "measure": ("ideal", "camera")}
-DEFAULTS = {"case": 1, "trajectory": "line-0.5", "load": 0.0, "curvature": "off",
-            "Pcc": 1.0, "aggressiveness": LQR_AGGRESSIVENESS, "high_pass": HIGH_PASS,
-            "measure": "ideal", "seed": 0,
-            "friction": True}
+#: sweep keys besides the physical parameters: the fields of RunSettings, the one
+#: declaration of a run's settings (their types, choices, ranges and defaults)
+SETTINGS = tuple(f.name for f in setting_fields())
+CHOICES = {f.name: f.metadata["choices"] for f in setting_fields() if f.metadata["choices"]}
+DEFAULTS = RunSettings().to_dict()
 BACKENDS = ("serial", "processes", "dask")
 #: prefixes of physical-parameter keys: the model (and plant), or the plant alone
 PARAM_PREFIXES = ("params", "plant")
@@ -119,12 +111,19 @@ def _check_value(name: str, value: Any) -> None:
     if name not in SETTINGS:
         raise SweepSpecError(f"unknown parameter {name!r}; allowed: {sorted(SETTINGS)} "
                              "or 'params.<group>.<field>', 'plant.<group>.<field>'")
-    types = SETTINGS[name]
-    if isinstance(value, bool) and bool not in types or not isinstance(value, types):
-        raise SweepSpecError(f"{name} = {value!r} has the wrong type; expected "
-                             f"{' or '.join(t.__name__ for t in types)}")
-    if name in CHOICES and value not in CHOICES[name]:
-        raise SweepSpecError(f"{name} = {value!r}; allowed: {list(CHOICES[name])}")
+    try:
+        check_setting(name, value)
+    except ValueError as err:
+        raise SweepSpecError(str(err)) from None
+
+
+def _check_case(i: int, case: dict) -> None:
+    """A whole case's settings together (combinations that do not apply)."""
+    try:
+        RunSettings.from_dict({k: v for k, v in case.items()
+                               if k.split(".")[0] not in PARAM_PREFIXES})
+    except ValueError as err:
+        raise SweepSpecError(f"case {i} {case}: {err}") from None
 
 
 def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
@@ -227,6 +226,8 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         for k, v in entry.items():
             _check_value(k, v)
         cases.append({**base, **entry})
+    for i, case in enumerate(cases):
+        _check_case(i, case)
     return SweepSpec(tuple(cases), out, backend, workers, scheduler)
 
 
