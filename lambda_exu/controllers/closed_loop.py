@@ -29,6 +29,8 @@ from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from .curvature import HIGH_PASS, LQR_AGGRESSIVENESS, CurvatureController
+from .ee_feedback import EEFeedbackController, EEFeedbackDesign
+from ..estimation.filter import EstimateLog, EstimatorSettings
 from .scheduling import gain_schedule
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
@@ -73,6 +75,20 @@ def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> 
             "max": np.abs(ew).max(axis=0).tolist()}
 
 
+def estimation_metrics(est: EstimateLog, t: np.ndarray, E: np.ndarray,
+                       motion: tuple[float, float]) -> dict:
+    """Estimation error |E_est - E| during the motion (rms, max) [m] and the mean
+    normalised errors: NEES of E (2 degrees of freedom if consistent) and NIS of the
+    innovations (3) over the motion."""
+    m = (est.t >= motion[0]) & (est.t <= motion[1])
+    err = est.error(t, E)[m]
+    return {"estimate_e_rms": float(np.sqrt(np.mean(err**2))),
+            "estimate_e_max": float(err.max()),
+            "estimate_nees": float(est.nees(t, E)[m].mean()),
+            "estimate_nis": float(est.nis[m].mean()),
+            "estimate_mass_end": float(est.mass[-1])}
+
+
 @dataclass
 class Run:
     """Result of one closed-loop simulation.
@@ -107,6 +123,8 @@ class Run:
     meta: dict = field(default_factory=dict)
     s_cc: np.ndarray | None = None
     """Curvature-controller corrections of the mover references [m]."""
+    estimate: EstimateLog | None = None
+    """End-effector estimator outputs (``feedback`` "ee" or "observe")."""
 
     @property
     def t(self) -> np.ndarray:
@@ -141,9 +159,10 @@ class CascadePair:
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
-                 anti_windup: bool = True, curvature: CurvatureController | None = None
-                 ) -> None:
+                 anti_windup: bool = True, curvature: CurvatureController | None = None,
+                 ee: EEFeedbackController | None = None) -> None:
         self.curvature = curvature
+        self.ee = ee
         schedule = gain_schedule(params)
         self.mass_over_kF = schedule.nominal_mass / params.drive.force_constant
         self.case = case
@@ -189,6 +208,14 @@ class CascadePair:
         if self.curvature is not None:
             s_cc = self.curvature.update(j, model.current_curvature(), s_ref, s_sum)
             s_ref = (s_ref[0] + s_cc[0], s_ref[1] + s_cc[1])
+        if self.ee is not None:
+            # self.held: the forces of the step that ends now (the estimator's input)
+            s_c = self.ee.update(t, j, s, model.current_curvature(), s_ref, s_sum,
+                                 self.held)
+            if s_c is None:
+                self.failure = f"{self.ee.failure}; stopped"
+                return None
+            s_ref = (s_ref[0] + s_c[0], s_ref[1] + s_c[1])
         out = []
         for k in range(2):
             i_ff = self.i_ref[j][k]
@@ -196,6 +223,8 @@ class CascadePair:
                 # the drives follow the corrections as position actuators: give them the
                 # corrective acceleration as current feedforward too
                 i_ff += self.mass_over_kF[k] * self.curvature.a[k]
+            if self.ee is not None:
+                i_ff += self.mass_over_kF[k] * self.ee.a[k]
             if self.friction is not None:
                 # compensation from the desired velocity: smooth, and the well-tuned
                 # cascade keeps the mover close to it; the measured velocity would
@@ -243,7 +272,10 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
              substeps: int = 1, measure: str = "ideal", seed: int = 0,
              curvature: str = "off", Pcc: float = 1.0,
              aggressiveness: float = LQR_AGGRESSIVENESS, high_pass: float = HIGH_PASS,
-             x_max: tuple[float, float] | None = None) -> Run:
+             x_max: tuple[float, float] | None = None, feedback: str = "off",
+             ee_design: EEFeedbackDesign = EEFeedbackDesign(),
+             estimator: EstimatorSettings = EstimatorSettings(),
+             design_params: ManipulatorParameters | None = None) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
@@ -290,6 +322,14 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         End time [s]; default the trajectory's end.
     anti_windup : bool
         Conditional integration of the velocity PI while saturated.
+    feedback : {"off", "ee", "observe"}
+        End-effector feedback from the online estimate of E (encoders, gauge bridge
+        noise seeded with ``seed``, current commands), instead of curvature control;
+        "observe" runs the estimator only (``run.estimate``) under any controller.
+    ee_design, estimator : EEFeedbackDesign, EstimatorSettings
+        LQR scales and the estimator's noise model.
+    design_params : ManipulatorParameters, optional
+        Model of the estimator and the EE controller; default ``params``.
 
     Raises
     ------
@@ -318,7 +358,22 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
         bridge = StrainGaugeBridge(params.gauge, np.random.default_rng([seed, 1]), h)
         cc = CurvatureController(params, curvature, ff, bridge, h, Pcc, aggressiveness,
                                  high_pass, x_max)
-    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup, cc)
+    if feedback not in ("off", "ee", "observe"):
+        raise ValueError(f"feedback = {feedback!r}; allowed: 'off', 'ee', 'observe'")
+    if feedback == "ee" and curvature != "off":
+        raise ValueError("feedback = 'ee' replaces curvature control (its LQR damps the "
+                         "first mode itself): use curvature = 'off'")
+    if feedback != "off" and not flexible:
+        raise ValueError(f"feedback = {feedback!r} needs the flexible model (flexible=True)")
+    ee = None
+    if feedback != "off":
+        # the curvature controller's noise stream; a second bridge's when both run
+        ee_bridge = StrainGaugeBridge(params.gauge, np.random.default_rng(
+            [seed, 1 if cc is None else 2]), h)
+        ee = EEFeedbackController(params if design_params is None else design_params, ff,
+                                  h, ee_bridge, ee_design, estimator,
+                                  close_loop=feedback == "ee")
+    ctrl = CascadePair(params, case, ff, h, quantise, anti_windup, cc, ee)
     model = build_model(params, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=load, flexible=flexible,
                         friction=params.friction if friction else None)
@@ -369,9 +424,20 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
                "kappa_max": float(np.abs(kappa).max()),
                "clipped_corrections": [] if cc is None else list(cc.clipped),
                "max_correction": np.abs(s_cc).max(axis=0).tolist()}
+    estimate = None
+    if ee is not None:
+        estimate = ee.estimator.result()
+        metrics.update(estimation_metrics(estimate, t, res.E, traj.window))
+        if ee.log:
+            log = np.asarray(ee.log)
+            for k in range(2):
+                s_cc[:, k] += np.interp(t, log[:, 0], log[:, 1 + k])
+            metrics["max_correction"] = np.abs(s_cc).max(axis=0).tolist()
+            metrics["clipped_corrections"] = list(ee.clipped)
     meta = {"case": case.number, "trajectory": traj.name, "load": load,
             "measure": measure, "seed": seed, "curvature": curvature, "Pcc": Pcc,
             "aggressiveness": aggressiveness, "high_pass": high_pass,
+            "feedback": feedback,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
             "feedforward": ff.model, "step": h, "friction": friction,
@@ -379,4 +445,4 @@ def simulate(case: int | ControlCase, trajectory: str | Trajectory, load: float 
             "friction_compensation": case.friction_compensation,
             "gains": case.gains.__dict__, "params": params.to_dict(),
             "versions": versions()}
-    return Run(res, ff, E_d, e, s_ff, i, metrics, meta, s_cc)
+    return Run(res, ff, E_d, e, s_ff, i, metrics, meta, s_cc, estimate)

@@ -1,0 +1,64 @@
+"""Cost of the end-effector estimator and feedback (issue 14 target: the closed loop
+with estimator and EE feedback at most 1.5x the same run without them).
+
+Case 1 on line-0.5 with the 0.4 kg load over the whole 3 s run, one core, best of N in
+one process; the feedforward and the controller schedules are computed beforehand
+(cached per process) and not timed.
+
+Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
+from lambda_exu.controllers.ee_feedback import ee_schedule
+from lambda_exu.estimation.filter import EstimatorSettings
+from lambda_exu.models.parameters import ManipulatorParameters
+
+
+def best_of(fn, n):
+    best = float("inf")
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(n: int = 3) -> dict:
+    params = ManipulatorParameters()
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    t = time.perf_counter()
+    ee_schedule.__wrapped__(params)  # uncached: 5 loads x 41 poses of LQR
+    t_schedule = time.perf_counter() - t
+    ee_schedule(params)
+
+    def run(**kw):
+        return simulate(1, "line-0.5", load=0.4, params=params, feedforward=ff, **kw)
+
+    run(feedback="ee")  # warm the caches (reduced link, planar model)
+    out = {"schedule_s": t_schedule, "repetitions": n}
+    out["plain_s"] = best_of(run, n)
+    out["lqr_curvature_s"] = best_of(lambda: run(curvature="lqr"), n)
+    out["observe_s"] = best_of(lambda: run(feedback="observe"), n)
+    out["ee_s"] = best_of(lambda: run(feedback="ee"), n)
+    for k in (1, 10):
+        out[f"ee_relinearise_{k}_s"] = best_of(
+            lambda: run(feedback="ee", estimator=EstimatorSettings(relinearise=k)), n)
+    for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
+        out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
+    for key, val in out.items():
+        print(f"{key:28s} {val:.3f}")
+    path = Path("results") / "bench_ee_feedback.json"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3)

@@ -1,0 +1,335 @@
+"""End-effector feedback from the estimated E (one design with E and the first mode).
+
+Design model at each s1 + s2 of a schedule (movers placed symmetrically: the linkage's
+shape depends on the sum only), linearised at rest from the same planar equations as
+the inversion and the estimator (independent coordinates y = [s1, s2, q_e]):
+
+- the drives are position actuators: the mover deviations from the feedforward, ds,
+  obey ds'' = a (a: corrective accelerations, the input, double integrated into the
+  reference corrections s_c);
+- with the movers prescribed the elastic coordinates obey M_qq q'' + D q' + K q =
+  -M_qs s''; its first mode (mass-normalised shape v) is kept:
+  eta'' + d eta' + w^2 eta = b . a,   b = -v^T M_qs,   eta = v^T M_qq q;
+- the E deviation is dE = J_s ds + c_E eta (J_s, c_E: rows of dE/dy, c_E = J_q v);
+- integral action: xi' = dE, so that a static deflection of an unknown load is
+  removed at the end point.
+
+State (ds, ds', eta, eta', xi) (8), input a (2); LQR with Bryson's weights
+(:class:`EEFeedbackDesign`) on python-control's ``lqr``, gains over s1 + s2 and over
+the load mass (``LOAD_GRID``). Online, per controller sample: the estimator's movers,
+E and elastic coordinates minus the feedforward's give ds, dE and (eta, eta'); the
+gains are interpolated at s1 + s2 and at the estimated load; a = -K x is double
+integrated into the reference corrections (plus a as current feedforward through the
+drives' mass, as for the curvature controller). Feeding back the estimated mover
+deviations rather than the commanded corrections keeps the drives' lag inside the
+loop: with the commanded ones the loop ran into a 1-3 mm limit cycle at rest
+(line-0.5, 0.4 kg: tail 2.7 mm against 0.3 mm).
+
+Why not the true-E PI of the issue's quick check: the first mode is not collocated
+with the movers, so an E loop alone excites it (it diverged without curvature control),
+and an E-velocity term on top of it destabilised the loop; two stacked loops'
+integrators disagree at rest. Here the modal state is estimated and one LQR weighs E,
+the mode and the corrections together. Bandwidth: the mover-to-E path has a real zero
+near +186 1/s (non-minimum phase), which bounds the E loop's crossover well below
+about 90 rad/s; the weights keep it near the first mode (20-30 rad/s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import control
+import numpy as np
+from scipy.linalg import eigh
+
+from ..estimation.filter import EndEffectorEstimator, EstimatorSettings
+from ..estimation.model import ConstrainedDynamics
+from ..inversion.feedforward import Feedforward
+from ..models import kinematics
+from ..models.linear import feasible_sum_range
+from ..models.parameters import ManipulatorParameters
+
+__all__ = ["EEFeedbackDesign", "EEDesignModel", "EESchedule", "ee_design_model",
+           "design_system", "ee_schedule", "EEFeedbackController", "N_EE_SCHEDULE"]
+
+#: grid points over s1 + s2 (the gains vary smoothly: the first mode's frequency by
+#: about 30 % over the stroke)
+N_EE_SCHEDULE = 41
+#: load masses of the schedule [kg]: the estimator learns the load within about 0.2 s
+#: of motion, and a design on the unloaded model leaves the loaded first mode (3.3 Hz
+#: at 0.4 kg) with a pole at -1.7 1/s and 14 % damping; beyond the grid the gains hold
+LOAD_GRID = (0.0, 0.2, 0.4, 0.6, 0.8)
+#: distance from the stroke end below which a correction is clipped [m]
+STROKE_MARGIN = 1e-3
+
+
+@dataclass(frozen=True)
+class EEFeedbackDesign:
+    """Bryson scales of the LQR (largest acceptable values, SI units).
+
+    Attributes
+    ----------
+    E_error : float
+        E deviation [m].
+    integral_time : float
+        The integral of the E deviation is weighed at ``E_error * integral_time``
+        [s]: shorter removes a static deflection faster.
+    correction : float
+        Mover correction [m].
+    correction_rate : float
+        Mover correction rate [m/s].
+    modal_rate : float
+        First-mode rate in E units (|c_E| eta') [m/s].
+    acceleration : float
+        Corrective mover acceleration [m/s^2].
+    """
+
+    E_error: float = 1e-3
+    integral_time: float = 0.1
+    correction: float = 0.02
+    correction_rate: float = 0.1
+    modal_rate: float = 0.05
+    acceleration: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("E_error", "integral_time", "correction", "correction_rate",
+                     "modal_rate", "acceleration"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"EEFeedbackDesign.{name} = {v!r} must be finite and > 0")
+
+
+@dataclass(frozen=True)
+class EEDesignModel:
+    """First mode and E Jacobians over s1 + s2 (arrays run over ``sums``).
+
+    Attributes
+    ----------
+    sums : ndarray
+        s1 + s2 [m].
+    f_hz, d, k : ndarray
+        First-mode frequency [Hz], damping [1/s], stiffness [1/s^2].
+    b : ndarray, shape (n, 2)
+        Modal input per mover acceleration.
+    J_s : ndarray, shape (n, 2, 2)
+        dE/ds with the link undeformed (rigid kinematics through the loop) [-].
+    c_E : ndarray, shape (n, 2)
+        dE/d eta [m].
+    projection : ndarray, shape (n, n_modes)
+        eta = projection . q_e.
+    """
+
+    sums: np.ndarray
+    f_hz: np.ndarray
+    d: np.ndarray
+    k: np.ndarray
+    b: np.ndarray
+    J_s: np.ndarray
+    c_E: np.ndarray
+    projection: np.ndarray
+
+
+def ee_design_model(params: ManipulatorParameters, sums: np.ndarray, load: float = 0.0
+                    ) -> EEDesignModel:
+    """Linearised design model at rest at each s1 + s2 (module docstring), with an
+    optional point mass ``load`` [kg] at the load mounting point (robustness checks,
+    scheduling over an estimated load)."""
+    dyn = ConstrainedDynamics(params)
+    pm = dyn.pm
+    sums = np.atleast_1d(np.asarray(sums, dtype=float))
+    pose = kinematics.forward(params, sums / 2, sums / 2, check=False)
+    y = np.zeros((sums.size, dyn.layout.ny))
+    y[:, 0] = y[:, 1] = sums / 2
+    alpha = np.column_stack([pose.alpha1, pose.alpha2])
+    z = dyn.full_coordinates(y, alpha)
+    pt = pm.pose_terms(z)
+    T = dyn.tangent(pm.loop_jacobian(pt))
+    CL, _ = dyn._point_terms(z, np.zeros_like(z), dyn.xL, dyn.PhiL)
+    M = pt.M + load * np.swapaxes(CL, -1, -2) @ CL
+    Mr = np.swapaxes(T, -1, -2) @ M @ T
+    JE = dyn.end_effector_jacobian(z)
+    out = {k: [] for k in ("f", "d", "k", "b", "c", "p")}
+    for j in range(sums.size):
+        Mqq, Mqs = Mr[j][2:, 2:], Mr[j][2:, :2]
+        w2, V = eigh(pm.Kqq, Mqq)  # mass-normalised: V^T Mqq V = I
+        v = V[:, 0]
+        if pm.gauge @ v < 0:  # sign: positive curvature per eta
+            v = -v
+        out["f"].append(math.sqrt(w2[0]) / (2 * math.pi))
+        out["k"].append(w2[0])
+        out["d"].append(v @ pm.Dqq @ v)
+        out["b"].append(-v @ Mqs)
+        out["c"].append(JE[j][:, 2:] @ v)
+        out["p"].append(v @ Mqq)
+    a = {k: np.array(v) for k, v in out.items()}
+    return EEDesignModel(sums, a["f"], a["d"], a["k"], a["b"], JE[:, :, :2], a["c"], a["p"])
+
+
+def design_system(m: EEDesignModel, j: int) -> control.StateSpace:
+    """The design model at grid point ``j`` as a python-control system.
+
+    State (s_c1, s_c2, s_c1', s_c2', eta, eta', xi_x, xi_y), input the corrective mover
+    accelerations [m/s^2], output the E deviation (x, y) [m].
+    """
+    A = np.zeros((8, 8))
+    A[0:2, 2:4] = np.eye(2)
+    A[4, 5] = 1.0
+    A[5, 4], A[5, 5] = -m.k[j], -m.d[j]
+    A[6:8, 0:2] = m.J_s[j]
+    A[6:8, 4] = m.c_E[j]
+    B = np.zeros((8, 2))
+    B[2:4] = np.eye(2)
+    B[5] = m.b[j]
+    C = np.zeros((2, 8))
+    C[:, 0:2] = m.J_s[j]
+    C[:, 4] = m.c_E[j]
+    return control.ss(A, B, C, np.zeros((2, 2)))
+
+
+@dataclass(frozen=True)
+class EESchedule:
+    """Design models (one per load of ``loads``) and LQR gains K (n_load, n_sum, 2, 8)
+    over s1 + s2."""
+
+    models: tuple[EEDesignModel, ...]
+    loads: tuple[float, ...]
+    K: np.ndarray
+    design: EEFeedbackDesign
+
+    @property
+    def model(self) -> EEDesignModel:
+        """The unloaded design model."""
+        return self.models[0]
+
+
+def lqr_gain(m: EEDesignModel, j: int, design: EEFeedbackDesign) -> np.ndarray:
+    """LQR gain (2, 8) at grid point ``j`` with Bryson's weights of ``design``."""
+    sys = design_system(m, j)
+    cE = float(np.linalg.norm(m.c_E[j]))
+    Q = sys.C.T @ sys.C / design.E_error**2
+    Q[0:2, 0:2] += np.eye(2) / design.correction**2
+    Q[2:4, 2:4] += np.eye(2) / design.correction_rate**2
+    Q[5, 5] += cE**2 / design.modal_rate**2
+    Q[6:8, 6:8] += np.eye(2) / (design.E_error * design.integral_time) ** 2
+    R = np.eye(2) / design.acceleration**2
+    K, _, _ = control.lqr(sys, Q, R)
+    return np.asarray(K)
+
+
+@lru_cache(maxsize=8)
+def ee_schedule(params: ManipulatorParameters,
+                design: EEFeedbackDesign = EEFeedbackDesign()) -> EESchedule:
+    """LQR gains over the feasible s1 + s2 range of the design parameters and the
+    loads of ``LOAD_GRID`` (the controller interpolates at the estimated load)."""
+    lo, hi = feasible_sum_range(params)
+    sums = np.linspace(lo, hi, N_EE_SCHEDULE)
+    models = tuple(ee_design_model(params, sums, load) for load in LOAD_GRID)
+    K = np.array([[lqr_gain(m, j, design) for j in range(sums.size)] for m in models])
+    return EESchedule(models, LOAD_GRID, K, design)
+
+
+class EEFeedbackController:
+    """Estimator plus scheduled LQR: mover reference corrections each sample.
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        Design model of estimator and controller (nominal: not the plant's).
+    ff : Feedforward
+        The feedforward the corrections are added to (E_d, q_e and rates).
+    h : float
+        Controller sample time [s].
+    bridge : StrainGaugeBridge
+        Measurement chain of the gauge (calibrated here).
+    design : EEFeedbackDesign
+    estimator : EstimatorSettings
+    close_loop : bool
+        False runs the estimator only (corrections zero): estimation under another
+        controller.
+    initial_offset : ndarray, optional
+        Initial error of the estimator's elastic coordinates (convergence tests).
+    """
+
+    def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float, bridge,
+                 design: EEFeedbackDesign = EEFeedbackDesign(),
+                 estimator: EstimatorSettings = EstimatorSettings(),
+                 close_loop: bool = True, initial_offset: np.ndarray | None = None) -> None:
+        self.schedule = sch = ee_schedule(params, design)
+        m = sch.model
+        ds = np.diff(m.sums)
+        self._s0, self._inv_ds, self._last = float(m.sums[0]), 1.0 / float(ds[0]), \
+            m.sums.size - 2
+        self._K = sch.K.reshape(len(sch.loads), m.sums.size, 16)
+        self._proj = np.array([mm.projection for mm in sch.models])
+        self._dload, self._lastload = sch.loads[1] - sch.loads[0], len(sch.loads) - 2
+        self.bridge = bridge
+        bridge.calibrate()
+        self.estimator = EndEffectorEstimator(params, ff, h, estimator, initial_offset)
+        self.close_loop = close_loop
+        self.h = h
+        self.E_d = ff.E
+        n = self.estimator.n
+        self.q_ff = np.zeros((ff.t.size, n)) if ff.q_e is None else ff.q_e
+        self.q_ff_t = np.zeros((ff.t.size, n)) if ff.q_e_t is None else ff.q_e_t
+        self.s_ff, self.v_ff = ff.s, ff.v
+        self.x = np.zeros(8)  # feedback state (module docstring)
+        self.s_c = [0.0, 0.0]  # commanded corrections and their rates
+        self.v_c = [0.0, 0.0]
+        self.a = [0.0, 0.0]
+        self.stroke = params.rails.stroke - STROKE_MARGIN
+        self.clipped = [0, 0]
+        self.failure: str | None = None
+        self.log: list[tuple[float, float, float, float]] = []
+
+    def _scheduled(self, s_sum: float, load: float) -> tuple[np.ndarray, np.ndarray]:
+        """Gain and modal projection, bilinear in s1 + s2 and the load, held beyond
+        the grids."""
+        x = (s_sum - self._s0) * self._inv_ds
+        i = min(max(int(math.floor(x)), 0), self._last)
+        w = min(max(x - i, 0.0), 1.0)
+        y = load / self._dload
+        k = min(max(int(math.floor(y)), 0), self._lastload)
+        v = min(max(y - k, 0.0), 1.0)
+        out = []
+        for arr in (self._K, self._proj):
+            lo = arr[k, i] + w * (arr[k, i + 1] - arr[k, i])
+            hi = arr[k + 1, i] + w * (arr[k + 1, i + 1] - arr[k + 1, i])
+            out.append(lo + v * (hi - lo))
+        return out[0].reshape(2, 8), out[1]
+
+    def update(self, t: float, j: int, s: tuple[float, float], kappa: float,
+               s_ff: tuple[float, float], s_sum: float, force: tuple[float, float]
+               ) -> tuple[float, float] | None:
+        """Corrections (s_c1, s_c2) [m] for feedforward sample ``j``; None when the
+        estimator has diverged (``failure`` names the time and the signal)."""
+        est = self.estimator
+        if not est.update(t, s, self.bridge.measure(kappa), force):
+            self.failure = est.failure
+            return None
+        x = self.x
+        if self.close_loop:
+            K, p = self._scheduled(s_sum, est.x[est.layout.mass])
+            ny = est.layout.ny
+            x[0:2] = est.x[0:2] - self.s_ff[j]
+            x[2:4] = est.x[ny:ny + 2] - self.v_ff[j]
+            x[4] = p @ (est.q_e - self.q_ff[j])
+            x[5] = p @ (est.q_e_t - self.q_ff_t[j])
+            a = -K @ x
+            h = self.h
+            clipped = False
+            for i in range(2):
+                self.v_c[i] += h * a[i]
+                s_new = self.s_c[i] + h * self.v_c[i]
+                if abs(s_ff[i] + s_new) > self.stroke:
+                    s_new = math.copysign(self.stroke, s_ff[i] + s_new) - s_ff[i]
+                    self.v_c[i] = a[i] = 0.0
+                    self.clipped[i] += 1
+                    clipped = True
+                self.s_c[i] = s_new
+            if not clipped:  # conditional integration (anti-windup at the stroke)
+                x[6:8] += h * (est.E - self.E_d[j])
+            self.a = [float(a[0]), float(a[1])]
+        self.log.append((t, self.s_c[0], self.s_c[1]))
+        return self.s_c[0], self.s_c[1]

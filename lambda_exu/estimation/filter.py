@@ -1,0 +1,426 @@
+"""Extended Kalman filter of the end effector on the reduced flexible model.
+
+State x = [y, y', b, b', m, d] (:class:`~lambda_exu.estimation.model.StateLayout`): the
+independent coordinates y = [s1, s2, q_e] of the same planar model as the inversion and
+their rates, the gauge offset b and its rate b' (the bridge drifts linearly after
+zeroing; a random walk of b alone lags behind it and leaves the drift in the elastic
+coordinates, 0.05 mm of E after 3 s), the unknown load
+mass m at the load mounting point, and two mover force disturbances d (what the
+identified friction model misses). Measurements, as on the rig: the quantised mover
+encoders and the strain-gauge bridge's curvature (noise, drift, ADC); inputs: the
+mover forces the drives command (current commands through the known current loop)
+less the identified friction of the desired velocity.
+
+Prediction. The elastic coordinates reach 370 Hz, beyond what an explicit step of the
+1 ms controller sample resolves, so the prediction is a trapezoidal (Crank-Nicolson)
+step of the model linearised at the current estimate:
+
+    (I - A h/2)(x+ - x) = h [F(x0, u0) + A (x - x0) + B (u - u0)],
+
+A-stable, second order, and for the first mode (omega h = 0.03) exact to 1e-4 in
+phase per step; the 300-370 Hz coordinates keep their amplitude with a phase error
+(they hardly show in E). A matrix exponential gives the exact step of the
+linearised model but cost 14 ms per evaluation (the stiff coordinates need many
+squarings), ten times the rest of a refresh. The linearisation (A, B by forward
+differences of the nonlinear model over a batch of perturbed states, angles by Newton
+on the loop constraint) costs about as much as several controller samples of the whole
+closed loop, so it is refreshed every ``relinearise`` samples at the current estimate
+and the prediction between refreshes uses the first-order expansion around it (an EKF
+with the Jacobians held over a few milliseconds; the error of the expansion is second
+order in the state's change over that time). E is evaluated from the nonlinear
+kinematics at every sample (angles from their linear prediction and one chord-Newton
+step on the loop constraint).
+
+Update: the measurement is linear in x (s, and kappa = gauge . q_e + b), so the
+Kalman update is exact; the gain comes from a linear solve with the innovation
+covariance. A channel whose normalised innovation stays beyond ``divergence_bound``
+for ``divergence_time`` marks the filter as diverged (the closed loop stops).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..inversion.feedforward import Feedforward
+from ..models.friction import stribeck_scalar
+from ..models.parameters import ManipulatorParameters
+from .model import ConstrainedDynamics
+
+__all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
+
+#: the motion has begun once a feedforward acceleration passes this share of its peak
+LEARN_FRACTION = 0.01
+#: measurement channels, in the order of the innovation vector
+CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
+
+
+def _positive(name: str, v: float, allow_zero: bool = False) -> float:
+    v = float(v)
+    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
+    if not ok:
+        raise ValueError(f"EstimatorSettings.{name} = {v!r} must be finite and "
+                         f"{'>= 0' if allow_zero else '> 0'}")
+    return v
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Noise model and options of :class:`EndEffectorEstimator` (SI units).
+
+    Attributes
+    ----------
+    relinearise : int
+        Samples between refreshes of the linearisation (1 = every sample).
+    load_force_noise : float
+        White force at the load point covering model errors of the link (the load's
+        inertia before m is learnt, stiffness, damping) [N/sqrt(Hz)].
+    mover_force_noise : float
+        White force on the movers [N/sqrt(Hz)].
+    modal_noise : float
+        White acceleration on every elastic coordinate (unmodelled higher dynamics)
+        [1/(s^2 sqrt(Hz))].
+    disturbance_walk : float
+        Random walk of the mover disturbances d [N/sqrt(s)].
+    mass_walk : float
+        Random walk of the load mass [kg/sqrt(s)].
+    bias_walk : float
+        Random walk of the gauge offset's rate [1/(m s sqrt(s))] (a third of the
+        nominal drift rate per sqrt(s); the rate's prior is the nominal drift rate).
+    mass_prior : float
+        Prior standard deviation of the load mass (mean 0) [kg].
+    initial_E_std : float
+        Prior standard deviation of E from the elastic coordinates [m].
+    encoder_std : float, optional
+        Encoder measurement noise [m]; default the resolution / sqrt(12) doubled
+        (quantisation error is not white at rest).
+    divergence_bound : float
+        Normalised innovation beyond which a sample counts as outlying [-].
+    divergence_time : float
+        Outlying samples in a row for this long stop the run [s].
+    load_position : float, optional
+        Mounting point of the unknown load [m from P1]; default the rig's.
+    """
+
+    relinearise: int = 5
+    load_force_noise: float = 0.05
+    mover_force_noise: float = 0.3
+    modal_noise: float = 1e-4
+    disturbance_walk: float = 5.0
+    mass_walk: float = 0.02
+    bias_walk: float = 3e-5
+    mass_prior: float = 0.5
+    initial_E_std: float = 1e-4
+    encoder_std: float | None = None
+    divergence_bound: float = 6.0
+    divergence_time: float = 0.025
+    load_position: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.relinearise, int) and 1 <= self.relinearise <= 50):
+            raise ValueError(f"EstimatorSettings.relinearise = {self.relinearise!r}; "
+                             "allowed: an integer 1..50 samples")
+        for name in ("load_force_noise", "mover_force_noise", "modal_noise",
+                     "disturbance_walk", "mass_walk"):
+            _positive(name, getattr(self, name), allow_zero=True)
+        for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time"):
+            _positive(name, getattr(self, name))
+        _positive("bias_walk", self.bias_walk)
+        if self.encoder_std is not None:
+            _positive("encoder_std", self.encoder_std)
+
+
+@dataclass
+class EstimateLog:
+    """Estimator outputs at the controller samples.
+
+    Attributes
+    ----------
+    t : ndarray, shape (n,)
+        Sample times [s].
+    E, E_t : ndarray, shape (n, 2)
+        Estimated E [m] and E' [m/s].
+    P_E : ndarray, shape (n, 2, 2)
+        Covariance of E [m^2].
+    q_e : ndarray, shape (n, n_modes)
+        Estimated elastic coordinates.
+    mass, bias : ndarray, shape (n,)
+        Estimated load mass [kg] and gauge offset [1/m].
+    nis : ndarray, shape (n,)
+        Normalised innovation squared (chi-square with 3 degrees of freedom when the
+        filter is consistent).
+    """
+
+    t: np.ndarray
+    E: np.ndarray
+    E_t: np.ndarray
+    P_E: np.ndarray
+    q_e: np.ndarray
+    mass: np.ndarray
+    bias: np.ndarray
+    nis: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def nees(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
+        """Normalised estimation error squared of E against the true E sampled at
+        ``t`` (interpolated onto the log's samples); chi-square with 2 degrees of
+        freedom when consistent."""
+        Et = np.column_stack([np.interp(self.t, t, E_true[:, k]) for k in range(2)])
+        err = self.E - Et
+        return np.einsum("ni,ni->n", err, np.linalg.solve(self.P_E, err[..., None])[..., 0])
+
+    def error(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
+        """|E_est - E_true| at the log's samples [m]."""
+        Et = np.column_stack([np.interp(self.t, t, E_true[:, k]) for k in range(2)])
+        return np.linalg.norm(self.E - Et, axis=1)
+
+
+class EndEffectorEstimator:
+    """EKF of E from encoders and the strain-gauge bridge (module docstring).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        Design model (nominal parameters: the plant's differences are what the filter
+        must cope with).
+    ff : Feedforward
+        Elastic (or rigid) feedforward: the initial rest state and the desired
+        velocity for the friction model.
+    h : float
+        Sample time [s].
+    settings : EstimatorSettings
+    initial_offset : ndarray, optional
+        Added to the initial elastic coordinates (tests of convergence).
+    """
+
+    def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float,
+                 settings: EstimatorSettings = EstimatorSettings(),
+                 initial_offset: np.ndarray | None = None) -> None:
+        if not (math.isfinite(h) and h > 0):
+            raise ValueError(f"sample time h = {h!r} s must be finite and > 0")
+        self.settings = st = settings
+        self.dyn = dyn = ConstrainedDynamics(params, st.load_position)
+        lay = self.layout = dyn.layout
+        self.h = h
+        n, ny, nx = lay.n, lay.ny, lay.nx
+        self.n = n
+        x = np.zeros(nx)
+        x[0:2] = ff.s[0]
+        x[2:ny] = 0.0 if ff.q_e is None else ff.q_e[0]
+        if initial_offset is not None:
+            x[2:ny] += np.asarray(initial_offset, dtype=float)
+        self.x = x
+        self.alpha = np.array(ff.alpha[0], dtype=float)
+        # measurement: s1, s2 and kappa = gauge . q + b
+        H = np.zeros((3, nx))
+        H[0, 0] = H[1, 1] = 1.0
+        H[2, 2:ny] = dyn.pm.gauge
+        H[2, lay.bias] = 1.0
+        self.H = H
+        g = params.gauge
+        volts_per_kappa = g.amplifier_gain * g.gauge_factor * g.distance * g.excitation
+        enc = params.drive.encoder_resolution
+        enc_std = 2 * enc / math.sqrt(12) if st.encoder_std is None else st.encoder_std
+        kappa_var = (g.noise_rms**2 + g.adc_resolution**2 / 12) / volts_per_kappa**2
+        self.R = np.diag([enc_std**2, enc_std**2, kappa_var])
+        self.enc = enc
+        drift = abs(g.drift_rate) / volts_per_kappa
+        bias_walk = st.bias_walk
+        # prior: s known from the encoders at rest; E from q within initial_E_std
+        JE = dyn.end_effector_jacobian(dyn.full_coordinates(x[None, :ny],
+                                                            self.alpha[None]))[0]
+        P = np.zeros((nx, nx))
+        P[0, 0] = P[1, 1] = (10 * enc) ** 2
+        col = np.linalg.norm(JE[:, 2:], axis=0)
+        P[2:ny, 2:ny] = np.diag((st.initial_E_std / np.maximum(col, 1e-12)) ** 2)
+        P[ny:2 * ny, ny:2 * ny] = np.eye(ny) * 1e-12
+        # zeroing averages 200 samples; the drift rate is the bridge's nominal one
+        P[lay.bias, lay.bias] = kappa_var / 100
+        P[lay.bias_rate, lay.bias_rate] = drift**2 + 1e-12
+        P[lay.mass, lay.mass] = st.mass_prior**2
+        P[lay.dist, lay.dist] = np.eye(2) * 1.0
+        self.P = P
+        self.q_walk = np.zeros(nx)
+        self.q_walk[lay.bias_rate] = bias_walk**2
+        self.q_walk[lay.mass] = st.mass_walk**2
+        self.q_walk[lay.dist] = st.disturbance_walk**2
+        self.friction = params.friction
+        self.fric_scale = params.friction.identified_fraction
+        self.v_ref = ff.v.tolist()
+        self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
+            ff.t.size
+        # the load mass is learnt once the motion has begun: at rest it has no effect
+        # but soaks up the drives' friction and the gauge drift
+        moving = (np.abs(ff.a) > LEARN_FRACTION * np.abs(ff.a).max()).any(axis=1)
+        self.t_learn = float(ff.t[np.argmax(moving)]) if moving.any() else math.inf
+        self.k = 0
+        self.u_prev = np.zeros(2)
+        self.bound = st.divergence_bound
+        self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
+        self.outlying = [0, 0, 0]
+        self.failure: str | None = None
+        self.E = dyn.end_effector(dyn.full_coordinates(x[None, :ny], self.alpha[None]))[0]
+        self.E_t = np.zeros(2)
+        self.nis = 0.0
+        self.log: list[tuple] = []
+        self._linearise(np.zeros(2))
+
+    # -- model ------------------------------------------------------------------------
+    def _linearise(self, u0: np.ndarray) -> None:
+        """Jacobians of the nonlinear model at the current estimate, vectorised over
+        the forward-difference perturbations, and the exponential step matrices."""
+        lay, dyn, x0 = self.layout, self.dyn, self.x
+        ny, nx = lay.ny, lay.nx
+        npert = 2 * ny + 1  # y, y', m
+        X = np.repeat(x0[None], npert + 1, 0)
+        idx = np.r_[0:2 * ny, lay.mass]
+        eps = 1e-7 * np.maximum(1.0, np.abs(x0[idx]))
+        eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
+        X[1 + np.arange(npert), idx] += eps
+        u = u0[None] + X[:, lay.dist]
+        ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny],
+                                         np.repeat(self.alpha[None], npert + 1, 0), u,
+                                         X[:, lay.mass], with_input=True)
+        self.alpha = z[0, 2:4].copy()
+        self.y0 = x0[:ny].copy()
+        self.T_alpha = T[0, 2:4, :].copy()
+        self.C_alpha = dyn.loop_and_jacobian(z[0])[1]
+        A = np.zeros((nx, nx))
+        A[0:ny, ny:2 * ny] = np.eye(ny)
+        A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
+        # the load is learnt from the link's response only: the movers' own equations
+        # hold the rail friction, which the identified model misses by 10 % and more at
+        # rest (stiction), and through them the mass would be fitted to friction
+        A[ny:ny + 2, lay.mass] = 0.0
+        Bu = sens[0][:, 0:2]
+        A[ny:2 * ny, lay.dist] = Bu
+        A[lay.bias, lay.bias_rate] = 1.0
+        F0 = np.zeros(nx)
+        F0[0:ny] = x0[ny:2 * ny]
+        F0[ny:2 * ny] = ydd[0]
+        F0[lay.bias] = x0[lay.bias_rate]
+        Baug = np.zeros((nx, 2))
+        Baug[ny:2 * ny] = Bu
+        h = self.h
+        Gam = np.linalg.solve(np.eye(nx) - 0.5 * h * A, h * np.eye(nx))
+        self.Phi = np.eye(nx) + Gam @ A
+        self.GB = Gam @ Baug
+        self.c = Gam @ (F0 - A @ x0 - Baug @ u0)
+        # process noise: white forces through the model's input sensitivities
+        st = self.settings
+        BL = sens[0][:, 2:4]
+        Qc = np.diag(self.q_walk)
+        Qy = (st.mover_force_noise**2 * Bu @ Bu.T + st.load_force_noise**2 * BL @ BL.T)
+        Qy[2:, 2:] += np.eye(ny - 2) * st.modal_noise**2
+        Qc[ny:2 * ny, ny:2 * ny] += Qy
+        self.Qd = Gam @ Qc @ Gam.T / h
+        self.JE = dyn.end_effector_jacobian(z[:1], T[:1])[0]
+
+    def _end_effector(self) -> None:
+        """E from the nonlinear kinematics (angles by Newton from the last ones)."""
+        ny = self.layout.ny
+        y = self.x[:ny]
+        guess = self.alpha + self.T_alpha @ (y - self.y0)
+        self.E, _ = self.dyn.end_effector_chord(y, guess, self.C_alpha)
+        self.E_t = self.JE @ self.x[ny:2 * ny]
+
+    # -- online ------------------------------------------------------------------------
+    def update(self, t: float, s: tuple[float, float], kappa: float,
+               force: tuple[float, float]) -> bool:
+        """One controller sample.
+
+        Parameters
+        ----------
+        t : float
+            Sample time [s].
+        s : (float, float)
+            Mover positions [m] (quantised here with the encoder resolution).
+        kappa : float
+            Measured gauge curvature [1/m] (the calibrated bridge signal).
+        force : (float, float)
+            Mover forces held over the step that ended now [N] (commanded currents
+            through the current loop).
+
+        Returns
+        -------
+        bool
+            False once the filter has diverged (``failure`` says where and why).
+        """
+        j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
+        if self.k > 0:
+            jp = max(j - 1, 0)
+            u = np.array([force[0] - self.fric_scale * stribeck_scalar(self.friction,
+                                                                       self.v_ref[jp][0]),
+                          force[1] - self.fric_scale * stribeck_scalar(self.friction,
+                                                                       self.v_ref[jp][1])])
+            self.x = self.Phi @ self.x + self.GB @ u + self.c
+            P = self.Phi @ self.P @ self.Phi.T + self.Qd
+            self.u_prev = u
+        else:
+            P = self.P
+        q = self.enc
+        y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa])
+        H = self.H
+        nu = y - H @ self.x
+        HP = H @ P
+        S = HP @ H.T + self.R
+        K = np.linalg.solve(S, HP).T
+        if t < self.t_learn:
+            # Schmidt ("consider") update: the mass keeps its prior, the general
+            # (Joseph) covariance update stays exact for the suboptimal gain
+            K[self.layout.mass] = 0.0
+            KHP = K @ HP
+            P = P - KHP - KHP.T + K @ S @ K.T
+        else:
+            P = P - K @ HP
+        self.x = self.x + K @ nu
+        self.P = 0.5 * (P + P.T)
+        r = nu / np.sqrt(np.diag(S))
+        self.nis = float(nu @ np.linalg.solve(S, nu))
+        for c in range(3):
+            self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > self.bound else 0
+            if self.outlying[c] >= self.hold and self.failure is None:
+                self.failure = (f"estimator diverged at t = {t:.4g} s: {CHANNELS[c]} "
+                                f"innovation beyond {self.bound:g} standard deviations for "
+                                f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
+        self.k += 1
+        if self.k % self.settings.relinearise == 0:
+            self._linearise(self.u_prev)
+        self._end_effector()
+        ny = self.layout.ny
+        PE = self.JE @ self.P[:ny, :ny] @ self.JE.T
+        self.log.append((t, self.E[0], self.E[1], self.E_t[0], self.E_t[1], PE[0, 0],
+                         PE[0, 1], PE[1, 1], self.x[self.layout.mass],
+                         self.x[self.layout.bias], self.nis, *self.x[2:ny]))
+        return self.failure is None
+
+    def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
+               force: np.ndarray) -> EstimateLog:
+        """Run the filter offline over recorded samples (one per controller sample):
+        times [s], mover positions (n, 2) [m], measured curvature (n,) [1/m] and the
+        forces held over the step that ends at each sample (n, 2) [N]. Stops at a
+        divergence (``failure``)."""
+        for k in range(len(t)):
+            if not self.update(float(t[k]), (float(s[k, 0]), float(s[k, 1])),
+                               float(kappa[k]), (float(force[k, 0]), float(force[k, 1]))):
+                break
+        return self.result()
+
+    @property
+    def q_e(self) -> np.ndarray:
+        return self.x[2:self.layout.ny]
+
+    @property
+    def q_e_t(self) -> np.ndarray:
+        ny = self.layout.ny
+        return self.x[ny + 2:2 * ny]
+
+    def result(self) -> EstimateLog:
+        """The logged estimates as arrays."""
+        a = np.asarray(self.log, dtype=float).reshape(-1, 11 + self.n)
+        PE = np.stack([np.stack([a[:, 5], a[:, 6]], -1), np.stack([a[:, 6], a[:, 7]], -1)],
+                      -2)
+        return EstimateLog(a[:, 0], a[:, 1:3], a[:, 3:5], PE, a[:, 11:], a[:, 8], a[:, 9],
+                           a[:, 10], {"settings": self.settings.__dict__.copy()})

@@ -1,0 +1,243 @@
+"""The reduced flexible model of the inversion in independent coordinates.
+
+:class:`~lambda_exu.inversion.planar.PlanarModel` writes the equations in the dependent
+coordinates z = [s1, s2, alpha1, alpha2, q_e] with the loop closure at J. The estimator
+works on the independent coordinates y = [s1, s2, q_e] (coordinate partitioning): for
+given y the link angles follow from the loop constraint by Newton's method, the
+velocities from z' = T(z) y' with T the null-space basis
+
+    T = [I; -C_alpha^-1 C_y]   (C_alpha, C_y: the constraint Jacobian's columns),
+
+and the accelerations from the projected equations
+
+    (T^T M T) y'' = T^T (f + B (u + d) - M w),   C_alpha w_alpha = -gamma_L,
+
+so the constraint forces drop out. An extra point mass m (the load, unknown to the
+design model) at a fixed position of the long link adds m C_L^T C_L to M and
+-m C_L^T gamma_Lp to f (C_L, gamma_Lp: Jacobian and convective acceleration of that
+point). Every function runs over a leading batch axis (sigma points, finite-difference
+perturbations, time samples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..inversion.planar import N_RIGID, PlanarModel
+from ..models.parameters import ManipulatorParameters
+from ..models.reduction import reduce_link
+
+__all__ = ["ConstrainedDynamics", "StateLayout"]
+
+#: Newton iterations on the loop constraint from a nearby guess (quadratic
+#: convergence: from a micrometre guess two reach round-off)
+NEWTON_STEPS = 3
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Indices of the estimator's state vector x = [y, y', b, b', m, d1, d2].
+
+    y = [s1, s2, q_e (n)] independent coordinates [m, -], b the gauge offset [1/m] and
+    its drift rate b' [1/(m s)], m the unknown load mass [kg], d the unmodelled mover
+    forces (friction residual) [N].
+    """
+
+    n: int
+
+    @property
+    def ny(self) -> int:
+        return 2 + self.n
+
+    @property
+    def nx(self) -> int:
+        return 2 * self.ny + 5
+
+    @property
+    def bias(self) -> int:
+        return 2 * self.ny
+
+    @property
+    def bias_rate(self) -> int:
+        return 2 * self.ny + 1
+
+    @property
+    def mass(self) -> int:
+        return 2 * self.ny + 2
+
+    @property
+    def dist(self) -> slice:
+        return slice(2 * self.ny + 3, 2 * self.ny + 5)
+
+
+def _perp(v: np.ndarray) -> np.ndarray:
+    return np.stack([-v[..., 1], v[..., 0]], -1)
+
+
+class ConstrainedDynamics:
+    """Independent-coordinate dynamics of the planar model (see module docstring).
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        Design model (no load in its mass matrix).
+    load_position : float, optional
+        Distance from P1 of the unknown point mass [m]; default
+        ``params.extra_load.position`` (the rig's mounting point).
+    """
+
+    def __init__(self, params: ManipulatorParameters, load_position: float | None = None
+                 ) -> None:
+        self.params = params
+        self.pm = pm = PlanarModel.from_params(params)
+        self.layout = StateLayout(pm.n)
+        red = reduce_link(params)
+        x_l = params.extra_load.position if load_position is None else float(load_position)
+        if not 0.0 < x_l <= params.long_link.length:
+            raise ValueError(f"load_position = {load_position!r} m; allowed: "
+                             f"(0, {params.long_link.length:g}] m along the long link")
+        nodes = red.mesh.section_nodes(x_l)
+        self.xL = red.mesh.nodes[nodes, :2].mean(axis=0)
+        self.PhiL = np.stack([red.basis[3 * nodes + k].mean(axis=0) for k in range(2)])
+        n = pm.n
+        self.iy = np.r_[0, 1, N_RIGID:N_RIGID + n]  # z columns of y
+        self.c2 = params.rails.center2
+        self.b = params.short_link.length
+
+    # -- kinematics --------------------------------------------------------------------
+    def full_coordinates(self, y: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """z (..., nz) from y (..., 2 + n), the angles solved by Newton from ``alpha``."""
+        pm, b = self.pm, self.b
+        z = np.zeros(y.shape[:-1] + (pm.nz,))
+        z[..., 0:2] = y[..., 0:2]
+        z[..., N_RIGID:] = y[..., 2:]
+        z[..., 2:4] = alpha
+        for _ in range(NEWTON_STEPS):
+            r, Jac = self.loop_and_jacobian(z)
+            z[..., 2:4] -= np.linalg.solve(Jac, r[..., None])[..., 0]
+        return z
+
+    def loop_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Loop closure J_long - J_short (..., 2) [m] and its derivative with respect to
+        (alpha1, alpha2) (..., 2, 2) [m]."""
+        pm, b = self.pm, self.b
+        uJ = pm.xJ + z[..., N_RIGID:] @ pm.PhiJ.T
+        c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
+        ca, sa = np.cos(z[..., 3]), np.sin(z[..., 3])
+        AuJ = np.stack([c * uJ[..., 0] - s * uJ[..., 1], s * uJ[..., 0] + c * uJ[..., 1]],
+                       -1)
+        r = np.stack([pm.params.rails.center1 - z[..., 0] + AuJ[..., 0]
+                      - self.c2 - z[..., 1] - b * ca, AuJ[..., 1] - b * sa], -1)
+        return r, np.stack([_perp(AuJ), np.stack([b * sa, -b * ca], -1)], -1)
+
+    def _point_terms(self, z, zd, x, Phi):
+        """Jacobian (..., 2, nz) and convective acceleration (..., 2) of a long-link
+        point with local position x + Phi q."""
+        c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
+        u = x + z[..., N_RIGID:] @ Phi.T
+        Au = np.stack([c * u[..., 0] - s * u[..., 1], s * u[..., 0] + c * u[..., 1]], -1)
+        APhi = np.stack([c[..., None] * Phi[0] - s[..., None] * Phi[1],
+                         s[..., None] * Phi[0] + c[..., None] * Phi[1]], -2)
+        C = np.zeros(z.shape[:-1] + (2, self.pm.nz))
+        C[..., 0, 0] = -1.0
+        C[..., :, 2] = _perp(Au)
+        C[..., :, N_RIGID:] = APhi
+        th = zd[..., 2, None]
+        gamma = -th * th * Au + 2 * th * _perp(np.einsum("...ij,...j->...i", APhi,
+                                                          zd[..., N_RIGID:]))
+        return C, gamma
+
+    def tangent(self, C: np.ndarray) -> np.ndarray:
+        """Null-space basis T (..., nz, 2 + n) of the loop Jacobian C (..., 2, nz)."""
+        pm = self.pm
+        T = np.zeros(C.shape[:-2] + (pm.nz, self.layout.ny))
+        T[..., 0, 0] = T[..., 1, 1] = 1.0
+        T[..., N_RIGID:, 2:] = np.eye(pm.n)
+        T[..., 2:4, :] = -np.linalg.solve(C[..., :, 2:4], C[..., :, self.iy])
+        return T
+
+    def end_effector_jacobian(self, z: np.ndarray, T: np.ndarray | None = None
+                              ) -> np.ndarray:
+        """dE/dy (..., 2, 2 + n) along the constraint manifold (T: the null-space
+        basis at z, if known)."""
+        if T is None:
+            T = self.tangent(self.pm.loop_jacobian(self.pm.pose_terms(z)))
+        CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
+        return CE @ T
+
+    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """E (2,) [m] and the corrected angles for one state y near a known point:
+        one chord-Newton step on the loop constraint with the constraint Jacobian's
+        angle columns ``C_alpha`` (2, 2) of that point (its error is the square of the
+        guess's times the Jacobian's relative change)."""
+        pm = self.pm
+        z = np.zeros(pm.nz)
+        z[0:2], z[2:4], z[N_RIGID:] = y[0:2], alpha, y[2:]
+        a = alpha - np.linalg.solve(C_alpha, self.loop_and_jacobian(z)[0])
+        z[2:4] = a
+        return pm.end_effector(z), a
+
+    # -- dynamics ----------------------------------------------------------------------
+    def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
+                      u: np.ndarray, m: np.ndarray, with_input: bool = False):
+        """y'' for a batch of states.
+
+        Parameters
+        ----------
+        y, yd : ndarray, shape (..., 2 + n)
+            Independent coordinates and rates.
+        alpha : ndarray, shape (..., 2)
+            Guess of the link angles [rad] (Newton's start).
+        u : ndarray, shape (..., 2)
+            Mover forces along s1, s2 [N] (inputs plus disturbances).
+        m : ndarray, shape (...,)
+            Point mass at the load position [kg].
+        with_input : bool
+            Also return the input sensitivities (..., 2 + n, 4): d y'' / d u and
+            d y'' / d F_L of a force F_L (x, y) [N] at the load point.
+
+        Returns
+        -------
+        ydd : ndarray
+        z : ndarray
+            Full coordinates (angles solved).
+        extra : ndarray or None
+            The input sensitivities when ``with_input``.
+        T : ndarray
+            Null-space basis (..., nz, 2 + n) of the loop Jacobian.
+        """
+        pm = self.pm
+        z = self.full_coordinates(y, alpha)
+        pt = pm.pose_terms(z)
+        C = pm.loop_jacobian(pt)
+        T = self.tangent(C)
+        zd = np.einsum("...ij,...j->...i", T, yd)
+        _, gL = pm.convective(pt, zd)
+        f = pm.forces(pt, zd)
+        f[..., 0:2] += u
+        CL, gLp = self._point_terms(z, zd, self.xL, self.PhiL)
+        mm = m[..., None, None]
+        M = pt.M + mm * np.swapaxes(CL, -1, -2) @ CL
+        f = f - m[..., None] * np.einsum("...ji,...j->...i", CL, gLp)
+        w = np.zeros(z.shape)
+        w[..., 2:4] = -np.linalg.solve(C[..., :, 2:4], gL[..., None])[..., 0]
+        TT = np.swapaxes(T, -1, -2)
+        Mr = TT @ M @ T
+        rhs = np.einsum("...ij,...j->...i", TT, f - np.einsum("...ij,...j->...i", M, w))
+        if with_input:
+            rhs = np.concatenate([rhs[..., None], TT[..., :, 0:2],
+                                  TT @ np.swapaxes(CL, -1, -2)], -1)
+            sol = np.linalg.solve(Mr, rhs)
+            return sol[..., 0], z, sol[..., 1:], T
+        return np.linalg.solve(Mr, rhs[..., None])[..., 0], z, None, T
+
+    def end_effector(self, z: np.ndarray, zd: np.ndarray | None = None):
+        """E (..., 2) [m] and, with ``zd``, E' (..., 2) [m/s]."""
+        E = self.pm.end_effector(z)
+        if zd is None:
+            return E
+        CE, _ = self._point_terms(z, zd, self.pm.xE, self.pm.PhiE)
+        return E, np.einsum("...ij,...j->...i", CE, zd)

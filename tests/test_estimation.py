@@ -1,0 +1,163 @@
+"""End-effector estimator (EKF on the reduced flexible model): model, accuracy,
+consistency, convergence, divergence detection."""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from lambda_exu.controllers.closed_loop import ControlError, cached_feedforward, simulate
+from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
+                                   EstimatorSettings)
+from lambda_exu.models.parameters import ManipulatorParameters
+from lambda_exu.models.sensors import StrainGaugeBridge
+
+TRAJ = "line-0.5"
+MOTION = (1.0, 1.5)  # line-0.5: 1 s rest, 0.5 s motion
+
+
+@pytest.fixture(scope="module")
+def ff(params):
+    return cached_feedforward(params, TRAJ, "elastic", params.drive.sample_time)
+
+
+@pytest.fixture(scope="module")
+def loaded(params, ff):
+    """Case 1 with the unknown 0.4 kg load, estimator observing (no feedback)."""
+    return simulate(1, TRAJ, load=0.4, params=params, feedforward=ff, feedback="observe")
+
+
+@pytest.fixture(scope="module")
+def unloaded(params, ff):
+    return simulate(1, TRAJ, params=params, feedforward=ff, feedback="observe")
+
+
+def measured(params, run, seed=0):
+    """The run's gauge signal through a fresh bridge (noise, drift, ADC) and the forces
+    held over each step, for offline replays."""
+    bridge = StrainGaugeBridge(params.gauge, np.random.default_rng([seed, 1]),
+                               params.drive.sample_time)
+    bridge.calibrate()
+    kappa = np.array([bridge.measure(k) for k in run.result.kappa])
+    force = np.vstack([np.zeros(2), run.result.F[1:]])
+    return kappa, force
+
+
+def test_model_reproduces_the_inversion(params, ff):
+    """On the feedforward trajectory, with its forces, the independent-coordinate model
+    returns the inversion's mover accelerations and E (the inversion solves the same
+    equations in dependent coordinates with a BVP)."""
+    dyn = ConstrainedDynamics(params)
+    y = np.column_stack([ff.s, ff.q_e])
+    yd = np.column_stack([ff.v, ff.q_e_t])
+    ydd, z, _, _ = dyn.accelerations(y, yd, ff.alpha + 1e-3, ff.F, np.zeros(len(y)))
+    # Newton from a 1 mrad guess converges to round-off
+    assert np.abs(z[:, 2:4] - ff.alpha).max() < 1e-12
+    # 1e-9 of the peak 6 m/s^2: the BVP tolerance is 1e-8 on scaled states
+    assert np.abs(ydd[:, :2] - ff.a).max() < 1e-6 * np.abs(ff.a).max()
+    assert np.abs(dyn.end_effector(z) - ff.E).max() < 1e-12
+
+
+def test_load_model_matches_first_mode_table(params):
+    """A point mass at 0.98 m lowers the locked first mode to 3.87 / 3.31 / 2.93 Hz at
+    0.2 / 0.4 / 0.6 kg (the toolkit's FE linearisation with the load in the mass
+    matrix); the estimator's load state uses the same point-mass terms."""
+    from lambda_exu.controllers.ee_feedback import ee_design_model
+
+    f = [ee_design_model(params, np.array([0.06]), m).f_hz[0] for m in (0.2, 0.4, 0.6)]
+    # the table's 3 digits; the point mass ignores the section's own rotary inertia
+    np.testing.assert_allclose(f, [3.87, 3.31, 2.93], rtol=5e-3)
+
+
+def test_estimate_without_load(unloaded):
+    """rms |E_est - E| during the motion <= 0.1 mm (issue target)."""
+    m = unloaded.metrics
+    assert m["estimate_e_rms"] <= 1e-4
+    assert abs(m["estimate_mass_end"]) < 0.05  # no load to find: 50 g
+
+
+def test_estimate_with_unknown_load(loaded):
+    """<= 1 mm with the unknown 0.4 kg load (issue target), and the load mass is found
+    (within 10 %: the point-mass model of the load)."""
+    m = loaded.metrics
+    assert m["estimate_e_rms"] <= 1e-3
+    assert m["estimate_mass_end"] == pytest.approx(0.4, rel=0.1)
+    est = loaded.estimate
+    # learnt during the motion, within 0.3 s of its start
+    k = np.searchsorted(est.t, MOTION[0] + 0.3)
+    assert est.mass[k] == pytest.approx(0.4, rel=0.2)
+
+
+def test_covariance_is_consistent(loaded, unloaded):
+    """NEES of E: the share of samples over the motion and the following 0.5 s whose
+    NEES exceeds the chi-square(2) 99 % quantile stays below 5 % (a consistent filter
+    gives 1 %; the samples are correlated, so the mean is not a chi-square test), and
+    the covariance is not grossly pessimistic: mean NEES above 0.02 x its expected 2."""
+    q99 = chi2.ppf(0.99, 2)
+    for run in (loaded, unloaded):
+        est = run.estimate
+        w = (est.t >= MOTION[0]) & (est.t <= MOTION[1] + 0.5)
+        nees = est.nees(run.t, run.result.E)[w]
+        assert np.mean(nees > q99) < 0.05
+        assert nees.mean() > 0.04
+
+
+def test_converges_from_5mm(params, ff, loaded):
+    """Offline replay of the loaded run with the elastic coordinates off by a first-mode
+    shape that moves E by 5 mm (prior standard deviation 5 mm): within 0.1 mm before
+    the motion starts, and the run's accuracy afterwards."""
+    kappa, force = measured(params, loaded)
+    ref = EndEffectorEstimator(params, ff, params.drive.sample_time)
+    from lambda_exu.controllers.ee_feedback import ee_design_model
+
+    mode = ee_design_model(params, np.array([ff.s[0].sum()]))
+    v = np.linalg.solve(ref.dyn.pm.Mqq, mode.projection[0])  # mode shape ~ M^-1 p
+    dE = np.linalg.norm(ref.JE[:, 2:] @ v)
+    est = EndEffectorEstimator(params, ff, params.drive.sample_time,
+                               EstimatorSettings(initial_E_std=5e-3),
+                               initial_offset=5e-3 / dE * v)
+    assert np.linalg.norm(est.E - ff.E[0]) == pytest.approx(5e-3, rel=0.05)
+    log = est.replay(loaded.t, loaded.result.s, kappa, force)
+    err = log.error(loaded.t, loaded.result.E)
+    assert err[np.searchsorted(log.t, 0.9)] < 1e-4
+    w = (log.t >= MOTION[0]) & (log.t <= MOTION[1])
+    assert np.sqrt(np.mean(err[w] ** 2)) <= 1e-3
+
+
+def test_divergence_stops_the_replay(params, ff, loaded):
+    """A bridge whose calibration is off by a factor 3 (a broken gauge) makes the
+    gauge innovations stay beyond the bound: the filter reports the channel and the
+    time, during the motion."""
+    kappa, force = measured(params, loaded)
+    est = EndEffectorEstimator(params, ff, params.drive.sample_time)
+    est.replay(loaded.t, loaded.result.s, 3.0 * kappa, force)
+    assert est.failure is not None and "gauge curvature" in est.failure
+    t_fail = float(est.failure.split("t = ")[1].split(" s")[0])
+    assert MOTION[0] < t_fail < MOTION[1] + 0.5
+
+
+def test_divergence_stops_the_closed_loop(params, ff):
+    """In the loop: an estimator designed on a link 3x too stiff fails its innovation
+    test and the run stops with a ControlError naming the time and the signal."""
+    from dataclasses import replace
+
+    wrong = replace(params, long_link=replace(params.long_link,
+                                              youngs_modulus=3 * params.long_link.youngs_modulus))
+    with pytest.raises(ControlError, match=r"estimator diverged at t = [0-9.]+ s: "
+                                           r"(gauge curvature|encoder \d)"):
+        simulate(1, TRAJ, load=0.4, params=params, feedforward=ff, feedback="observe",
+                 design_params=wrong, t_end=1.8)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"relinearise": 0}, "relinearise"), ({"mass_prior": -1.0}, "mass_prior"),
+    ({"bias_walk": float("nan")}, "bias_walk")])
+def test_settings_are_validated(kw, match):
+    with pytest.raises(ValueError, match=match):
+        EstimatorSettings(**kw)
+
+
+def test_feedback_choice_is_validated():
+    with pytest.raises(ValueError, match="feedback = 'x'"):
+        simulate(1, TRAJ, feedback="x", t_end=0.01)
+    with pytest.raises(ValueError, match="replaces curvature control"):
+        simulate(1, TRAJ, feedback="ee", curvature="p", t_end=0.01)
