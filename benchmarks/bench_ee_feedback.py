@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from lambda_exu.controllers.closed_loop import cached_feedforward, simulate
+from lambda_exu.controllers.closed_loop import ControlError, cached_feedforward, simulate
 from lambda_exu.controllers.ee_feedback import ee_schedule
 from lambda_exu.estimation.filter import EstimatorSettings
 from lambda_exu.models.parameters import ManipulatorParameters
@@ -47,13 +47,16 @@ def main(n: int = 3) -> dict:
     out["lqr_curvature_s"] = best_of(lambda: run(curvature="lqr"), n)
     out["observe_s"] = best_of(lambda: run(feedback="observe"), n)
     out["ee_s"] = best_of(lambda: run(feedback="ee"), n)
-    for k in (1, 10):
-        out[f"ee_relinearise_{k}_s"] = best_of(
-            lambda: run(feedback="ee", estimator=EstimatorSettings(relinearise=k)), n)
+    for k in (2, 10):
+        try:
+            out[f"ee_relinearise_{k}_s"] = best_of(
+                lambda: run(feedback="ee", estimator=EstimatorSettings(relinearise=k)), n)
+        except ControlError as err:  # the trade-off's other end: the filter diverges
+            out[f"ee_relinearise_{k}"] = str(err)
     for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
         out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
     for key, val in out.items():
-        print(f"{key:28s} {val:.3f}")
+        print(f"{key:28s} {val:.3f}" if isinstance(val, float) else f"{key:28s} {val}")
     path = Path("results") / "bench_ee_feedback.json"
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=2))

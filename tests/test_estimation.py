@@ -88,17 +88,19 @@ def test_estimate_with_unknown_load(loaded):
 
 
 def test_covariance_is_consistent(loaded, unloaded):
-    """NEES of E: the share of samples over the motion and the following 0.5 s whose
-    NEES exceeds the chi-square(2) 99 % quantile stays below 5 % (a consistent filter
-    gives 1 %; the samples are correlated, so the mean is not a chi-square test), and
-    the covariance is not grossly pessimistic: mean NEES above 0.02 x its expected 2."""
+    """NEES of E over the motion and the following 0.5 s (the vibration after the stop):
+    the share of samples beyond the chi-square(2) 99 % quantile stays below 5 % (1 %
+    if consistent; overconfidence shows as heavy tails), and the mean NEES is within a
+    factor 2 of its expectation 2 (a factor 1.4 on the standard deviation; the errors
+    are correlated over tens of ms, so the window holds only some 20-50 independent
+    samples and a chi-square test on the mean of 1500 would be meaningless)."""
     q99 = chi2.ppf(0.99, 2)
     for run in (loaded, unloaded):
         est = run.estimate
         w = (est.t >= MOTION[0]) & (est.t <= MOTION[1] + 0.5)
         nees = est.nees(run.t, run.result.E)[w]
         assert np.mean(nees > q99) < 0.05
-        assert nees.mean() > 0.04
+        assert 1.0 <= nees.mean() <= 4.0
 
 
 def test_converges_from_5mm(params, ff, loaded):
@@ -136,14 +138,16 @@ def test_divergence_stops_the_replay(params, ff, loaded):
 
 
 def test_divergence_stops_the_closed_loop(params, ff):
-    """In the loop: an estimator designed on a link 3x too stiff fails its innovation
-    test and the run stops with a ControlError naming the time and the signal."""
+    """In the loop: an estimator whose model puts the gauge at 0.2 m instead of 0.5 m
+    (a mounting error; the reduced link changes with it, the gauge is one of the
+    reduction's outputs) sees gauge innovations beyond the bound once the link bends, and
+    the run stops with a ControlError naming the time and the signal. (The filter
+    is robust to a 3x too stiff link model: that run neither diverges nor trips.)"""
     from dataclasses import replace
 
-    wrong = replace(params, long_link=replace(params.long_link,
-                                              youngs_modulus=3 * params.long_link.youngs_modulus))
-    with pytest.raises(ControlError, match=r"estimator diverged at t = [0-9.]+ s: "
-                                           r"(gauge curvature|encoder \d)"):
+    wrong = replace(params, gauge=replace(params.gauge, position=0.2))
+    with pytest.raises(ControlError, match=r"estimator diverged at t = 1\.[0-4][0-9]* s: "
+                                           r"gauge curvature innovation beyond 6 standard"):
         simulate(1, TRAJ, load=0.4, params=params, feedforward=ff, feedback="observe",
                  design_params=wrong, t_end=1.8)
 

@@ -144,6 +144,11 @@ class Run:
                   "marker2": r.marker2}
         if self.s_cc is not None:
             arrays["s_cc"] = self.s_cc
+        if self.estimate is not None:
+            est = self.estimate
+            arrays.update({"estimate_t": est.t, "E_est": est.E, "E_est_t": est.E_t,
+                           "P_E": est.P_E, "q_e_est": est.q_e, "mass_est": est.mass,
+                           "bias_est": est.bias, "nis": est.nis})
         meta = dict(self.meta, metrics=self.metrics)
         save_npz_atomic(out / "run.npz", arrays, meta)
         write_text_atomic(out / "run.json", json.dumps(meta, indent=2))

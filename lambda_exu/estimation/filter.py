@@ -4,9 +4,12 @@ State x = [y, y', b, b', m, d] (:class:`~lambda_exu.estimation.model.StateLayout
 independent coordinates y = [s1, s2, q_e] of the same planar model as the inversion and
 their rates, the gauge offset b and its rate b' (the bridge drifts linearly after
 zeroing; a random walk of b alone lags behind it and leaves the drift in the elastic
-coordinates, 0.05 mm of E after 3 s), the unknown load
-mass m at the load mounting point, and two mover force disturbances d (what the
-identified friction model misses). Measurements, as on the rig: the quantised mover
+coordinates, 0.05 mm of E after 3 s), the unknown load mass m at the load mounting
+point, and two mover force disturbances d (what the identified friction model misses).
+The mass is learnt from the link's response only (its column in the movers' equations
+is dropped: through them it would be fitted to friction), and only once the motion has
+begun (before, a Schmidt update keeps its prior: at rest it has no effect but soaked up
+the drives' stiction and the gauge drift, -0.2 kg before the motion). Measurements, as on the rig: the quantised mover
 encoders and the strain-gauge bridge's curvature (noise, drift, ADC); inputs: the
 mover forces the drives command (current commands through the known current loop)
 less the identified friction of the desired velocity.
@@ -17,8 +20,8 @@ step of the model linearised at the current estimate:
 
     (I - A h/2)(x+ - x) = h [F(x0, u0) + A (x - x0) + B (u - u0)],
 
-A-stable, second order, and for the first mode (omega h = 0.03) exact to 1e-4 in
-phase per step; the 300-370 Hz coordinates keep their amplitude with a phase error
+A-stable, second order, and for the first mode (omega h = 0.03) in error by
+(omega h)^3 / 12 = 2e-6 rad of phase per step; the 300-370 Hz coordinates keep their amplitude with a phase error
 (they hardly show in E). A matrix exponential gives the exact step of the
 linearised model but cost 14 ms per evaluation (the stiff coordinates need many
 squarings), ten times the rest of a refresh. The linearisation (A, B by forward
@@ -271,6 +274,7 @@ class EndEffectorEstimator:
     def _linearise(self, u0: np.ndarray) -> None:
         """Jacobians of the nonlinear model at the current estimate, vectorised over
         the forward-difference perturbations, and the exponential step matrices."""
+        self.P = 0.5 * (self.P + self.P.T)
         lay, dyn, x0 = self.layout, self.dyn, self.x
         ny, nx = lay.ny, lay.nx
         npert = 2 * ny + 1  # y, y', m
@@ -366,7 +370,8 @@ class EndEffectorEstimator:
         nu = y - H @ self.x
         HP = H @ P
         S = HP @ H.T + self.R
-        K = np.linalg.solve(S, HP).T
+        sol = np.linalg.solve(S, np.concatenate([HP, nu[:, None]], 1))
+        K = sol[:, :-1].T
         if t < self.t_learn:
             # Schmidt ("consider") update: the mass keeps its prior, the general
             # (Joseph) covariance update stays exact for the suboptimal gain
@@ -376,15 +381,22 @@ class EndEffectorEstimator:
         else:
             P = P - K @ HP
         self.x = self.x + K @ nu
-        self.P = 0.5 * (P + P.T)
+        # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
+        # link than the model's pulled it below zero, and far below zero the loaded
+        # mass matrix loses definiteness and the prediction diverges)
+        if self.x[self.layout.mass] < 0.0:
+            self.x[self.layout.mass] = 0.0
+        self.P = P  # symmetric up to round-off; symmetrised at each refresh
         r = nu / np.sqrt(np.diag(S))
-        self.nis = float(nu @ np.linalg.solve(S, nu))
-        for c in range(3):
-            self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > self.bound else 0
-            if self.outlying[c] >= self.hold and self.failure is None:
-                self.failure = (f"estimator diverged at t = {t:.4g} s: {CHANNELS[c]} "
-                                f"innovation beyond {self.bound:g} standard deviations for "
-                                f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
+        self.nis = float(nu @ sol[:, -1])
+        if np.abs(r).max() > self.bound or any(self.outlying):
+            for c in range(3):
+                self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > self.bound else 0
+                if self.outlying[c] >= self.hold and self.failure is None:
+                    self.failure = (
+                        f"estimator diverged at t = {t:.4g} s: {CHANNELS[c]} innovation "
+                        f"beyond {self.bound:g} standard deviations for "
+                        f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
         self.k += 1
         if self.k % self.settings.relinearise == 0:
             self._linearise(self.u_prev)

@@ -21,6 +21,7 @@ perturbations, time samples).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +104,7 @@ class ConstrainedDynamics:
         self.PhiL = np.stack([red.basis[3 * nodes + k].mean(axis=0) for k in range(2)])
         n = pm.n
         self.iy = np.r_[0, 1, N_RIGID:N_RIGID + n]  # z columns of y
-        self.c2 = params.rails.center2
+        self.c1, self.c2 = params.rails.center1, params.rails.center2
         self.b = params.short_link.length
 
     # -- kinematics --------------------------------------------------------------------
@@ -131,6 +132,61 @@ class ConstrainedDynamics:
         r = np.stack([pm.params.rails.center1 - z[..., 0] + AuJ[..., 0]
                       - self.c2 - z[..., 1] - b * ca, AuJ[..., 1] - b * sa], -1)
         return r, np.stack([_perp(AuJ), np.stack([b * sa, -b * ca], -1)], -1)
+
+    def _point_terms(self, z, zd, x, Phi):
+        """Jacobian (..., 2, nz) and convective acceleration (..., 2) of a long-link
+        point with local position x + Phi q."""
+        c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
+        u = x + z[..., N_RIGID:] @ Phi.T
+        Au = np.stack([c * u[..., 0] - s * u[..., 1], s * u[..., 0] + c * u[..., 1]], -1)
+        APhi = np.stack([c[..., None] * Phi[0] - s[..., None] * Phi[1],
+                         s[..., None] * Phi[0] + c[..., None] * Phi[1]], -2)
+        C = np.zeros(z.shape[:-1] + (2, self.pm.nz))
+        C[..., 0, 0] = -1.0
+        C[..., :, 2] = _perp(Au)
+        C[..., :, N_RIGID:] = APhi
+        th = zd[..., 2, None]
+        gamma = -th * th * Au + 2 * th * _perp(np.einsum("...ij,...j->...i", APhi,
+                                                          zd[..., N_RIGID:]))
+        return C, gamma
+
+    def tangent(self, C: np.ndarray) -> np.ndarray:
+        """Null-space basis T (..., nz, 2 + n) of the loop Jacobian C (..., 2, nz)."""
+        pm = self.pm
+        T = np.zeros(C.shape[:-2] + (pm.nz, self.layout.ny))
+        T[..., 0, 0] = T[..., 1, 1] = 1.0
+        T[..., N_RIGID:, 2:] = np.eye(pm.n)
+        T[..., 2:4, :] = -np.linalg.solve(C[..., :, 2:4], C[..., :, self.iy])
+        return T
+
+    def end_effector_jacobian(self, z: np.ndarray, T: np.ndarray | None = None
+                              ) -> np.ndarray:
+        """dE/dy (..., 2, 2 + n) along the constraint manifold (T: the null-space
+        basis at z, if known)."""
+        if T is None:
+            T = self.tangent(self.pm.loop_jacobian(self.pm.pose_terms(z)))
+        CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
+        return CE @ T
+
+    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """E (2,) [m] and the corrected angles for one state y near a known point:
+        one chord-Newton step on the loop constraint with the constraint Jacobian's
+        angle columns ``C_alpha`` (2, 2) of that point (its error is the square of the
+        guess's times the Jacobian's relative change). Scalar arithmetic: it runs at
+        every controller sample."""
+        pm, b = self.pm, self.b
+        q = y[2:]
+        uJ = pm.xJ + pm.PhiJ @ q
+        a1, a2 = float(alpha[0]), float(alpha[1])
+        c, s = math.cos(a1), math.sin(a1)
+        x1 = self.c1 - float(y[0])
+        r = np.array([x1 + c * uJ[0] - s * uJ[1] - self.c2 - float(y[1]) - b * math.cos(a2),
+                      s * uJ[0] + c * uJ[1] - b * math.sin(a2)])
+        a = alpha - np.linalg.solve(C_alpha, r)
+        c, s = math.cos(a[0]), math.sin(a[0])
+        uE = pm.xE + pm.PhiE @ q
+        return np.array([x1 + c * uE[0] - s * uE[1], s * uE[0] + c * uE[1]]), a
 
     def _point_terms(self, z, zd, x, Phi):
         """Jacobian (..., 2, nz) and convective acceleration (..., 2) of a long-link

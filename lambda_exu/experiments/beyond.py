@@ -127,11 +127,17 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
                 traces[label] = (r.t, np.linalg.norm(r.result.E - r.E_desired, axis=1))
     stiff = stiffer_plant(params, stiffness_factor)
     ff = cached_feedforward(params, "line-0.5", "elastic", h)
+    plant = f"E x {stiffness_factor:g}"
     for label in ("off", "EE"):
-        runs = [simulate(1, "line-0.5", params=stiff, feedforward=ff, measure="camera",
-                         seed=seed, design_params=params, **CONTROLLERS[label])
-                for seed in seeds]
-        rows.append(_row("line-0.5", 0.0, label, runs, f"E x {stiffness_factor:g}"))
+        try:
+            runs = [simulate(1, "line-0.5", params=stiff, feedforward=ff, measure="camera",
+                             seed=seed, design_params=params, **CONTROLLERS[label])
+                    for seed in seeds]
+        except ControlError as err:
+            rows.append({"trajectory": "line-0.5", "load": 0.0, "controller": label,
+                         "plant": plant, "error": str(err)})
+            continue
+        rows.append(_row("line-0.5", 0.0, label, runs, plant))
     keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k)
                   if k in rows[0] else 99)
     with open(out / "beyond.csv", "w", newline="") as f:
