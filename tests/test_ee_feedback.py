@@ -89,9 +89,10 @@ def test_no_load_keeps_the_exact_feedforward(params, ff):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 14 target missed: with the 5 % stiffer "
-                   "link the EE loop (estimate within 0.025 mm rms) leaves e_max at "
-                   "0.82 mm against 0.77 mm without it; the mismatch's error oscillates "
-                   "at the first mode, where the loop has little gain")
+                   "link the EE loop (estimate within 0.03 mm rms) raises the ideal "
+                   "e_max to 0.87-1.28 mm (seeds 0-2) against 0.77 mm without it; the "
+                   "mismatch's error oscillates near the first mode, where the loop "
+                   "has little gain")
 def test_stiffer_plant(params, ff):
     """A 5 % stiffer link than the model (feedforward and EE design nominal): e_max
     below case 1 without feedback."""
