@@ -47,12 +47,15 @@ def main(n: int = 3) -> dict:
     out["lqr_curvature_s"] = best_of(lambda: run(curvature="lqr"), n)
     out["observe_s"] = best_of(lambda: run(feedback="observe"), n)
     out["ee_s"] = best_of(lambda: run(feedback="ee"), n)
-    for k in (2, 10):
+    variants = {"relinearise_2": EstimatorSettings(relinearise=2, relinearise_max=2),
+                "relinearise_10": EstimatorSettings(relinearise=10, relinearise_max=10),
+                "at_rest_10": EstimatorSettings(relinearise_max=10),
+                "at_rest_50": EstimatorSettings(relinearise_max=50)}
+    for name, settings in variants.items():
         try:
-            out[f"ee_relinearise_{k}_s"] = best_of(
-                lambda: run(feedback="ee", estimator=EstimatorSettings(relinearise=k)), n)
+            out[f"ee_{name}_s"] = best_of(lambda: run(feedback="ee", estimator=settings), n)
         except ControlError as err:  # the trade-off's other end: the filter diverges
-            out[f"ee_relinearise_{k}"] = str(err)
+            out[f"ee_{name}"] = str(err)
     for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
         out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
     for key, val in out.items():

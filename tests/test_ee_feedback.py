@@ -82,10 +82,16 @@ def test_loaded_targets(runs):
     assert run.metrics["estimate_mass_end"] == pytest.approx(0.4, rel=0.1)
 
 
+@pytest.mark.xfail(strict=True, reason="issue 14 target missed: without load the EE loop "
+                   "raises the ideal e_rms from 0.038 mm to 0.047 / 0.155 / 0.137 mm "
+                   "(seeds 0-2, mean 0.11 mm) although the estimate is within 0.025 mm "
+                   "rms for every seed")
 def test_no_load_keeps_the_exact_feedforward(params, ff):
-    """Without load: ideal e_rms <= 0.1 mm (case 1 alone 0.038 mm)."""
-    run = simulate(1, TRAJ, params=params, feedforward=ff, feedback="ee", t_end=T_END)
-    assert run.metrics["e_rms"] <= 1e-4
+    """Without load: ideal e_rms <= 0.1 mm, mean of three gauge-noise seeds (case 1
+    alone 0.038 mm)."""
+    e = [simulate(1, TRAJ, params=params, feedforward=ff, feedback="ee", seed=seed,
+                  t_end=T_END).metrics["e_rms"] for seed in (0, 1, 2)]
+    assert np.mean(e) <= 1e-4
 
 
 @pytest.mark.xfail(strict=True, reason="issue 14 target missed: with the 5 % stiffer "

@@ -28,9 +28,11 @@ squarings), ten times the rest of a refresh. The linearisation (A, B by forward
 differences of the nonlinear model over a batch of perturbed states, angles by Newton
 on the loop constraint) costs about as much as several controller samples of the whole
 closed loop, so it is refreshed every ``relinearise`` samples at the current estimate
-and the prediction between refreshes uses the first-order expansion around it (an EKF
-with the Jacobians held over a few milliseconds; the error of the expansion is second
-order in the state's change over that time). E is evaluated from the nonlinear
+while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since the last
+refresh), at least every ``relinearise_max`` samples otherwise, and the prediction
+between refreshes uses the first-order expansion around it (an EKF with the
+Jacobians held over a few milliseconds; the error of the expansion is second order in
+the state's change over that time). E is evaluated from the nonlinear
 kinematics at every sample (angles from their linear prediction and one chord-Newton
 step on the loop constraint).
 
@@ -56,6 +58,11 @@ __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS
 
 #: the motion has begun once a feedforward acceleration passes this share of its peak
 LEARN_FRACTION = 0.01
+#: mover travel [m] and velocity change [m/s] (sums over both movers) since the last
+#: refresh beyond which the linearisation is refreshed after ``relinearise`` samples:
+#: the pose terms change over millimetres, the convective ones with the velocities
+REFRESH_MOTION = 2e-4
+REFRESH_RATE = 1e-2
 #: measurement channels, in the order of the innovation vector
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
 
@@ -76,6 +83,13 @@ class EstimatorSettings:
     Attributes
     ----------
     relinearise : int
+        Samples between refreshes of the linearisation while the movers move.
+    relinearise_max : int
+        Samples between refreshes at most, at rest. Longer gaps are cheaper but the
+        stale Jacobians cost consistency in the vibration after the motion (line-0.5,
+        0.4 kg, replay over 1-3 s: mean NEES 2.5 at 5, 2.9 at 10, 9.3 at 20, 32 at 50;
+        the estimation error stays 0.026 mm rms); the default refreshes every
+        ``relinearise`` samples.
         Samples between refreshes of the linearisation (1 = every sample).
     load_force_noise : float
         White force at the load point covering model errors of the link (the load's
@@ -108,6 +122,7 @@ class EstimatorSettings:
     """
 
     relinearise: int = 5
+    relinearise_max: int = 5
     load_force_noise: float = 0.05
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
@@ -125,6 +140,11 @@ class EstimatorSettings:
         if not (isinstance(self.relinearise, int) and 1 <= self.relinearise <= 50):
             raise ValueError(f"EstimatorSettings.relinearise = {self.relinearise!r}; "
                              "allowed: an integer 1..50 samples")
+        if not (isinstance(self.relinearise_max, int)
+                and self.relinearise <= self.relinearise_max <= 1000):
+            raise ValueError(f"EstimatorSettings.relinearise_max = "
+                             f"{self.relinearise_max!r}; allowed: an integer "
+                             f"{self.relinearise}..1000 samples (>= relinearise)")
         for name in ("load_force_noise", "mover_force_noise", "modal_noise",
                      "disturbance_walk", "mass_walk"):
             _positive(name, getattr(self, name), allow_zero=True)
@@ -274,7 +294,6 @@ class EndEffectorEstimator:
     def _linearise(self, u0: np.ndarray) -> None:
         """Jacobians of the nonlinear model at the current estimate, vectorised over
         the forward-difference perturbations, and the exponential step matrices."""
-        self.P = 0.5 * (self.P + self.P.T)
         lay, dyn, x0 = self.layout, self.dyn, self.x
         ny, nx = lay.ny, lay.nx
         npert = 2 * ny + 1  # y, y', m
@@ -289,6 +308,8 @@ class EndEffectorEstimator:
                                          X[:, lay.mass], with_input=True)
         self.alpha = z[0, 2:4].copy()
         self.y0 = x0[:ny].copy()
+        self.yd0 = x0[ny:ny + 2].copy()
+        self.k_lin = self.k
         self.T_alpha = T[0, 2:4, :].copy()
         self.C_alpha = dyn.loop_and_jacobian(z[0])[1]
         A = np.zeros((nx, nx))
@@ -386,7 +407,7 @@ class EndEffectorEstimator:
         # mass matrix loses definiteness and the prediction diverges)
         if self.x[self.layout.mass] < 0.0:
             self.x[self.layout.mass] = 0.0
-        self.P = P  # symmetric up to round-off; symmetrised at each refresh
+        self.P = 0.5 * (P + P.T)
         r = nu / np.sqrt(np.diag(S))
         self.nis = float(nu @ sol[:, -1])
         if np.abs(r).max() > self.bound or any(self.outlying):
@@ -398,8 +419,14 @@ class EndEffectorEstimator:
                         f"beyond {self.bound:g} standard deviations for "
                         f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
         self.k += 1
-        if self.k % self.settings.relinearise == 0:
-            self._linearise(self.u_prev)
+        since = self.k - self.k_lin
+        if since >= self.settings.relinearise:
+            ny = self.layout.ny
+            moved = (abs(self.x[0] - self.y0[0]) + abs(self.x[1] - self.y0[1]) > REFRESH_MOTION
+                     or abs(self.x[ny] - self.yd0[0]) + abs(self.x[ny + 1] - self.yd0[1])
+                     > REFRESH_RATE)
+            if moved or since >= self.settings.relinearise_max:
+                self._linearise(self.u_prev)
         self._end_effector()
         ny = self.layout.ny
         PE = self.JE @ self.P[:ny, :ny] @ self.JE.T
