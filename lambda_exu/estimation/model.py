@@ -223,19 +223,6 @@ class ConstrainedDynamics:
         CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
         return CE @ T
 
-    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray]:
-        """E (2,) [m] and the corrected angles for one state y near a known point:
-        one chord-Newton step on the loop constraint with the constraint Jacobian's
-        angle columns ``C_alpha`` (2, 2) of that point (its error is the square of the
-        guess's times the Jacobian's relative change)."""
-        pm = self.pm
-        z = np.zeros(pm.nz)
-        z[0:2], z[2:4], z[N_RIGID:] = y[0:2], alpha, y[2:]
-        a = alpha - np.linalg.solve(C_alpha, self.loop_and_jacobian(z)[0])
-        z[2:4] = a
-        return pm.end_effector(z), a
-
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
                       u: np.ndarray, m: np.ndarray, with_input: bool = False):
