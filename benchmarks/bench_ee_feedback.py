@@ -2,7 +2,7 @@
 with estimator and EE feedback at most 1.5x the same run without them).
 
 Case 1 on line-0.5 with the 0.4 kg load over the whole 3 s run, one core, best of N in
-one process; the feedforward and the controller schedules are computed beforehand
+one process, the variants interleaved in each round; the feedforward and the controller schedules are computed beforehand
 (cached per process) and not timed.
 
 Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
@@ -21,12 +21,20 @@ from lambda_exu.estimation.filter import EstimatorSettings
 from lambda_exu.models.parameters import ManipulatorParameters
 
 
-def best_of(fn, n):
-    best = float("inf")
+def interleaved_best(fns: dict, n: int) -> dict:
+    """Best of ``n`` wall times per callable, the callables interleaved in each round
+    so that a drifting load of a shared machine hits them alike."""
+    best = {k: float("inf") for k in fns}
     for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
+        for key, fn in fns.items():
+            t = time.perf_counter()
+            try:
+                fn()
+            except ControlError as err:  # the trade-off's other end: the filter diverges
+                best[key] = str(err)
+                continue
+            if isinstance(best[key], float):
+                best[key] = min(best[key], time.perf_counter() - t)
     return best
 
 
@@ -43,19 +51,16 @@ def main(n: int = 3) -> dict:
 
     run(feedback="ee")  # warm the caches (reduced link, planar model)
     out = {"schedule_s": t_schedule, "repetitions": n}
-    out["plain_s"] = best_of(run, n)
-    out["lqr_curvature_s"] = best_of(lambda: run(curvature="lqr"), n)
-    out["observe_s"] = best_of(lambda: run(feedback="observe"), n)
-    out["ee_s"] = best_of(lambda: run(feedback="ee"), n)
     variants = {"relinearise_2": EstimatorSettings(relinearise=2, relinearise_max=2),
                 "relinearise_10": EstimatorSettings(relinearise=10, relinearise_max=10),
                 "at_rest_10": EstimatorSettings(relinearise_max=10),
                 "at_rest_50": EstimatorSettings(relinearise_max=50)}
+    fns = {"plain": run, "lqr_curvature": lambda: run(curvature="lqr"),
+           "observe": lambda: run(feedback="observe"), "ee": lambda: run(feedback="ee")}
     for name, settings in variants.items():
-        try:
-            out[f"ee_{name}_s"] = best_of(lambda: run(feedback="ee", estimator=settings), n)
-        except ControlError as err:  # the trade-off's other end: the filter diverges
-            out[f"ee_{name}"] = str(err)
+        fns[f"ee_{name}"] = lambda settings=settings: run(feedback="ee", estimator=settings)
+    for key, val in interleaved_best(fns, n).items():
+        out[f"{key}_s" if isinstance(val, float) else key] = val
     for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
         out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
     for key, val in out.items():
