@@ -8,7 +8,6 @@ from scipy.stats import chi2
 from lambda_exu.controllers.closed_loop import ControlError, cached_feedforward, simulate
 from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
                                    EstimatorSettings)
-from lambda_exu.models.parameters import ManipulatorParameters
 from lambda_exu.models.sensors import StrainGaugeBridge
 
 TRAJ = "line-0.5"

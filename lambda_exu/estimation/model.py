@@ -110,7 +110,7 @@ class ConstrainedDynamics:
     # -- kinematics --------------------------------------------------------------------
     def full_coordinates(self, y: np.ndarray, alpha: np.ndarray) -> np.ndarray:
         """z (..., nz) from y (..., 2 + n), the angles solved by Newton from ``alpha``."""
-        pm, b = self.pm, self.b
+        pm = self.pm
         z = np.zeros(y.shape[:-1] + (pm.nz,))
         z[..., 0:2] = y[..., 0:2]
         z[..., N_RIGID:] = y[..., 2:]
@@ -187,41 +187,6 @@ class ConstrainedDynamics:
         c, s = math.cos(a[0]), math.sin(a[0])
         uE = pm.xE + pm.PhiE @ q
         return np.array([x1 + c * uE[0] - s * uE[1], s * uE[0] + c * uE[1]]), a
-
-    def _point_terms(self, z, zd, x, Phi):
-        """Jacobian (..., 2, nz) and convective acceleration (..., 2) of a long-link
-        point with local position x + Phi q."""
-        c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
-        u = x + z[..., N_RIGID:] @ Phi.T
-        Au = np.stack([c * u[..., 0] - s * u[..., 1], s * u[..., 0] + c * u[..., 1]], -1)
-        APhi = np.stack([c[..., None] * Phi[0] - s[..., None] * Phi[1],
-                         s[..., None] * Phi[0] + c[..., None] * Phi[1]], -2)
-        C = np.zeros(z.shape[:-1] + (2, self.pm.nz))
-        C[..., 0, 0] = -1.0
-        C[..., :, 2] = _perp(Au)
-        C[..., :, N_RIGID:] = APhi
-        th = zd[..., 2, None]
-        gamma = -th * th * Au + 2 * th * _perp(np.einsum("...ij,...j->...i", APhi,
-                                                          zd[..., N_RIGID:]))
-        return C, gamma
-
-    def tangent(self, C: np.ndarray) -> np.ndarray:
-        """Null-space basis T (..., nz, 2 + n) of the loop Jacobian C (..., 2, nz)."""
-        pm = self.pm
-        T = np.zeros(C.shape[:-2] + (pm.nz, self.layout.ny))
-        T[..., 0, 0] = T[..., 1, 1] = 1.0
-        T[..., N_RIGID:, 2:] = np.eye(pm.n)
-        T[..., 2:4, :] = -np.linalg.solve(C[..., :, 2:4], C[..., :, self.iy])
-        return T
-
-    def end_effector_jacobian(self, z: np.ndarray, T: np.ndarray | None = None
-                              ) -> np.ndarray:
-        """dE/dy (..., 2, 2 + n) along the constraint manifold (T: the null-space
-        basis at z, if known)."""
-        if T is None:
-            T = self.tangent(self.pm.loop_jacobian(self.pm.pose_terms(z)))
-        CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
-        return CE @ T
 
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
