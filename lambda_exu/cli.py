@@ -353,7 +353,7 @@ def _cmd_reproduce(args) -> int:
 
     _writable_dir(args.out, "--out")
     out = reproduce(args.out, quick=args.quick, params=_params(args), workers=args.workers,
-                    model_error=not args.no_model_error)
+                    model_error=not args.no_model_error, beyond=not args.no_beyond)
     if args.json:
         _print_json(out)
     else:
@@ -538,6 +538,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "most 4); results do not depend on it")
     rp.add_argument("--no-model-error", action="store_true",
                     help="skip the section that re-checks the claims on a perturbed plant")
+    rp.add_argument("--no-beyond", action="store_true",
+                    help="skip the section comparing end-effector feedback with "
+                         "curvature control (about half the runs)")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
 

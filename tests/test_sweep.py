@@ -95,8 +95,10 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
 @pytest.mark.parametrize("spec, match", [
     ({"grid": {"lod": [0.1]}}, "unknown parameter 'lod'"),
     ({"grid": {"load": []}}, "grid entry 'load' must be a non-empty list"),
-    ({"grid": {"load": ["heavy"]}}, "load = 'heavy' has the wrong type"),
-    ({"grid": {"case": [5]}}, r"case = 5; allowed: \[1, 2, 3, 4\]"),
+    ({"grid": {"load": ["heavy"]}}, "load = 'heavy' must be a number, not str"),
+    ({"grid": {"case": [5]}}, "case = 5; allowed: 1, 2, 3, 4"),
+    ({"base": {"curvature": "off"}, "grid": {"Pcc": [2.0]}},
+     "Pcc = 2.0 applies to curvature control only"),
     ({"grid": {"params.rails.strok": [0.2]}}, "unknown parameter 'params.rails.strok'"),
     ({"base": {"case": 1}}, "neither a \\[grid\\] nor"),
     ({"sweep": {"backend": "mpi"}, "grid": {"load": [0.0]}}, "backend = 'mpi'"),
@@ -112,7 +114,8 @@ def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
 def test_case_key_is_stable_and_defaults_aware():
     assert case_key({"load": 0.0}) == case_key({})
     assert case_key({"load": 0.1}) != case_key({})
-    assert len(parse_spec("[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]").cases) == 4
+    spec = '[base]\ncurvature = "p"\n[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]'
+    assert len(parse_spec(spec).cases) == 4
 
 
 def test_example_spec_parses(tmp_path, monkeypatch):

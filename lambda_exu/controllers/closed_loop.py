@@ -36,7 +36,9 @@ from ..models.simulation import SimulationResult, integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
+from ..estimation.filter import EstimateLog, EstimatorSettings
 from .curvature import CurvatureController
+from .ee_feedback import EEFeedbackController, EEFeedbackDesign
 from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
@@ -73,8 +75,34 @@ def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> 
             "max": np.abs(ew).max(axis=0).tolist()}
 
 
-def _metric(unit: str, doc: str) -> Any:
-    return field(metadata={"unit": unit, "doc": doc})
+def estimation_metrics(est: EstimateLog, t: np.ndarray, E: np.ndarray,
+                       motion: tuple[float, float]) -> dict:
+    """Estimation error |E_est - E| during the motion (rms, max) [m] and the mean
+    normalised errors over the motion: NEES of E (2 if consistent) and NIS of the
+    innovations (3), and the load mass estimated at the end [kg].
+
+    Parameters
+    ----------
+    est : EstimateLog
+        The estimator's outputs.
+    t : ndarray
+        Time of the plant's signals [s].
+    E : ndarray, shape (n, 2)
+        The plant's true E [m].
+    motion : (float, float)
+        The motion window [s].
+    """
+    m = (est.t >= motion[0]) & (est.t <= motion[1])
+    err = est.error(t, E)[m]
+    return {"estimate_e_rms": float(np.sqrt(np.mean(err**2))),
+            "estimate_e_max": float(err.max()),
+            "estimate_nees": float(est.nees(t, E)[m].mean()),
+            "estimate_nis": float(est.nis[m].mean()),
+            "estimate_mass_end": float(est.mass[-1])}
+
+
+def _metric(unit: str, doc: str, default: Any = dataclasses.MISSING) -> Any:
+    return field(default=default, metadata={"unit": unit, "doc": doc})
 
 
 @dataclass(frozen=True)
@@ -110,6 +138,14 @@ class RunMetrics:
         Largest curvature-controller correction of each mover reference [m].
     clipped_corrections : (int, int)
         Samples at which a correction was clipped at the stroke [-].
+    estimate_e_rms, estimate_e_max : float or None
+        rms and largest |E_est - E| of the online estimator during the motion [m]
+        (None without an estimator, ``feedback`` "off").
+    estimate_nees, estimate_nis : float or None
+        Mean normalised estimation error of E (2 if the covariance is consistent) and
+        mean normalised innovation (3) over the motion [-].
+    estimate_mass_end : float or None
+        Load mass the estimator found by the end of the run [kg].
     off_grid_samples : int
         Controller samples taken off the sample grid t0 + k h, up to half a step late:
         after Exudyn halves a step where Newton fails on the steep rail friction its
@@ -134,6 +170,12 @@ class RunMetrics:
     max_correction: tuple[float, float] = _metric("m", "largest curvature correction")
     clipped_corrections: tuple[int, int] = _metric("-", "corrections clipped at the stroke")
     off_grid_samples: int = _metric("-", "controller samples off the sample grid")
+    estimate_e_rms: float | None = _metric("m", "rms |E_est - E| during the motion", None)
+    estimate_e_max: float | None = _metric("m", "largest |E_est - E| during the motion",
+                                           None)
+    estimate_nees: float | None = _metric("-", "mean NEES of E over the motion", None)
+    estimate_nis: float | None = _metric("-", "mean NIS over the motion", None)
+    estimate_mass_end: float | None = _metric("kg", "estimated load at the end", None)
 
     @staticmethod
     def units() -> dict[str, str]:
@@ -181,7 +223,10 @@ class Run:
     meta : dict
         Settings, model and plant parameters and their difference, gains, versions.
     s_cc : ndarray, shape (n, 2)
-        Curvature-controller corrections of the mover references [m] (zeros without).
+        Corrections of the mover references by curvature control or end-effector
+        feedback [m] (zeros without).
+    estimate : EstimateLog or None
+        Outputs of the online end-effector estimator (``feedback`` "ee" or "observe").
     """
 
     result: SimulationResult
@@ -194,6 +239,7 @@ class Run:
     settings: RunSettings
     meta: dict = field(default_factory=dict)
     s_cc: np.ndarray | None = None
+    estimate: EstimateLog | None = None
 
     @property
     def t(self) -> np.ndarray:
@@ -223,6 +269,11 @@ class Run:
                   "marker2": r.marker2}
         if self.s_cc is not None:
             arrays["s_cc"] = self.s_cc
+        if self.estimate is not None:
+            est = self.estimate
+            arrays.update({"estimate_t": est.t, "E_est": est.E, "E_est_t": est.E_t,
+                           "P_E": est.P_E, "q_e_est": est.q_e, "mass_est": est.mass,
+                           "bias_est": est.bias, "nis": est.nis})
         meta = dict(self.meta, metrics=self.metrics.to_dict())
         save_npz_atomic(out / "run.npz", arrays, meta)
         write_text_atomic(out / "run.json", json.dumps(meta, indent=2))
@@ -286,8 +337,10 @@ class CascadePair:
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
                  ff: Feedforward, h: float, quantise: bool = True,
                  anti_windup: bool = True, curvature: CurvatureController | None = None,
-                 motor: Drive | None = None) -> None:
+                 motor: Drive | None = None, ee: EEFeedbackController | None = None
+                 ) -> None:
         self.curvature = curvature
+        self.ee = ee
         schedule = gain_schedule(params)
         self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
@@ -356,6 +409,17 @@ class CascadePair:
             # the drives follow the corrections as position actuators: give them the
             # corrective acceleration as current feedforward too
             a = self.curvature.a
+            f1 += self.mass_over_kF[0] * a[0]
+            f2 += self.mass_over_kF[1] * a[1]
+        if self.ee is not None:
+            # self.held: the forces of the step that ends now (the estimator's input)
+            c = self.ee.update(t, j, (s1, s2), model.current_curvature(), (r1, r2),
+                               s_sum, self.held)
+            if c is None:
+                self.failure = f"{self.ee.failure}; stopped"
+                return None
+            r1, r2 = r1 + c[0], r2 + c[1]
+            a = self.ee.a
             f1 += self.mass_over_kF[0] * a[0]
             f2 += self.mass_over_kF[1] * a[1]
         if self.friction is not None:
@@ -459,7 +523,9 @@ def _fmt(value: Any) -> str:
 def run_closed_loop(settings: RunSettings | None = None, /, *,
                     params: ManipulatorParameters | None = None,
                     plant: ManipulatorParameters | None = None,
-                    feedforward: Feedforward | None = None, **overrides: Any) -> Run:
+                    feedforward: Feedforward | None = None,
+                    ee_design: EEFeedbackDesign | None = None,
+                    estimator: EstimatorSettings | None = None, **overrides: Any) -> Run:
     """Closed-loop run of a Table 1 case on a trajectory.
 
     Parameters
@@ -475,6 +541,12 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     feedforward : Feedforward, optional
         Precomputed feedforward; it must have been computed on ``params`` for the
         case's inversion model and the trajectory (checked). Default: from the cache.
+    ee_design : EEFeedbackDesign, optional
+        Bryson scales of the end-effector LQR (``feedback = "ee"`` only); default
+        ``EEFeedbackDesign()``.
+    estimator : EstimatorSettings, optional
+        Noise model and refresh rate of the end-effector estimator (``feedback`` "ee"
+        or "observe" only); default ``EstimatorSettings()``.
     **overrides
         Fields of :class:`RunSettings` that replace those of ``settings``, e.g.
         ``run_closed_loop(case=4, trajectory="line-2", load=0.4)``.
@@ -509,6 +581,11 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise TypeError(f"{name} must be ManipulatorParameters, not "
                             f"{type(value).__name__}")
     st = settings
+    if st.feedback == "off":
+        for name, value in (("ee_design", ee_design), ("estimator", estimator)):
+            if value is not None:
+                raise ParameterError(f"{name}= applies to end-effector feedback only: "
+                                     "feedback = 'off'")
     case = get_case(st.case)
     traj = get_trajectory(st.trajectory)
     h = params.drive.sample_time if st.step is None else float(st.step)
@@ -526,8 +603,17 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                                    assumed=params.gauge)
         cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
                                  st.aggressiveness, st.high_pass, st.x_max)
+    ee = None
+    if st.feedback != "off":
+        # the curvature controller's noise stream; a second bridge's when both run
+        ee_bridge = StrainGaugeBridge(plant.gauge, np.random.default_rng(
+            [st.seed, 1 if cc is None else 2]), h, assumed=params.gauge)
+        ee = EEFeedbackController(params, ff, h, ee_bridge,
+                                  EEFeedbackDesign() if ee_design is None else ee_design,
+                                  EstimatorSettings() if estimator is None else estimator,
+                                  close_loop=st.feedback == "ee")
     ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
-                       motor=plant.drive)
+                       motor=plant.drive, ee=ee)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=st.load,
                         flexible=st.flexible,
@@ -573,6 +659,16 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         log = np.asarray(cc.log)
         for k in range(2):
             s_cc[:, k] = np.interp(t, log_t[:len(log)], log[:, 2 + k])
+    estimate, extra = None, {}
+    clipped = (0, 0) if cc is None else tuple(int(c) for c in cc.clipped)
+    if ee is not None:
+        estimate = ee.estimator.result()
+        extra = estimation_metrics(estimate, t, res.E, traj.window)
+        if ee.log:
+            log = np.asarray(ee.log)
+            for k in range(2):
+                s_cc[:, k] += np.interp(t, log[:, 0], log[:, 1 + k])
+            clipped = tuple(int(a + b) for a, b in zip(clipped, ee.clipped))
     pair = lambda x: (float(x[0]), float(x[1]))  # noqa: E731
     metrics = RunMetrics(
         e_rms=float(em["rms"]), e_max=float(em["max"]), end_overshoot=float(overshoot),
@@ -583,8 +679,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         window=pair(window), curvature_settling_time=settling,
         curvature_settled=bool(settled), kappa_max=float(np.abs(kappa).max()),
         max_correction=pair(np.abs(s_cc).max(axis=0)),
-        clipped_corrections=(0, 0) if cc is None else tuple(int(c) for c in cc.clipped),
-        off_grid_samples=int(ctrl.off_grid_samples))
+        clipped_corrections=clipped, off_grid_samples=int(ctrl.off_grid_samples),
+        **extra)
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
@@ -594,4 +690,4 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             "gains": dataclasses.asdict(case.gains), "params": params.to_dict(),
             "plant": plant.to_dict(), "plant_difference": plant.difference(params),
             "versions": versions()}
-    return Run(res, ff, E_d, e, s_ff, i, metrics, st, meta, s_cc)
+    return Run(res, ff, E_d, e, s_ff, i, metrics, st, meta, s_cc, estimate)

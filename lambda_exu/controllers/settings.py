@@ -76,6 +76,10 @@ class RunSettings:
         Corner of the curvature corrections' drift high-pass [Hz].
     x_max : (float, float) or None
         LQR's Bryson scales (|q_m|, |q_m'|); None: the feedforward's first-mode maxima.
+    feedback : {"off", "ee", "observe"}
+        End-effector feedback from the online estimate of E (encoders, gauge bridge,
+        current commands), instead of curvature control; "observe" runs the estimator
+        only (``run.estimate``) under any controller.
     friction : bool
         Rail friction in the plant.
     quantise : bool
@@ -113,6 +117,9 @@ class RunSettings:
     x_max: tuple[float, float] | None = _setting(
         None, "LQR Bryson scales (|q_m|, |q_m'|); default the feedforward's maxima",
         cli=False)
+    feedback: str = _setting("off", "end-effector feedback from the online estimate of "
+                             "E (ee), or the estimator alone (observe)",
+                             choices=("off", "ee", "observe"))
     friction: bool = _setting(True, "rail friction in the plant")
     quantise: bool = _setting(True, "encoder quantisation")
     flexible: bool = _setting(True, "flexible plant (else rigid)")
@@ -130,6 +137,13 @@ class RunSettings:
         if self.curvature != "off" and not self.flexible:
             raise ParameterError(f"curvature = {self.curvature!r} needs the flexible "
                                  "plant (flexible = True)")
+        if self.feedback != "off" and not self.flexible:
+            raise ParameterError(f"feedback = {self.feedback!r} needs the flexible plant "
+                                 "(flexible = True)")
+        if self.feedback == "ee" and self.curvature != "off":
+            raise ParameterError("feedback = 'ee' replaces curvature control (its LQR "
+                                 f"damps the first mode itself): curvature = "
+                                 f"{self.curvature!r}; use curvature = 'off'")
         defaults = RunSettings.__dataclass_fields__
         if self.curvature != "lqr":
             for name in ("aggressiveness", "x_max"):

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from .. import plotting
@@ -30,6 +29,7 @@ from ..models.parameters import ManipulatorParameters
 from ..models.simulation import integrate
 from ..storage import versions, write_csv_atomic, write_text_atomic
 from ..inversion.cache import cached_feedforward
+from ._pool import Pool as _Pool
 from .scoring import DEFAULT_SEEDS
 
 __all__ = ["reproduce", "replay_movers", "write_figures", "write_report", "ReportSection",
@@ -109,46 +109,6 @@ def _curvature_job(params, plant, name: str, load: float, cc: str, aggressivenes
                            curvature=cc, measure="camera", seed=seed, **lqr)
 
 
-def _call(job):
-    fn, args = job
-    # one BLAS thread wherever a job runs: the thread count changes round-off, which
-    # stick-slip friction amplifies (results are the same serial and in parallel)
-    with threadpool_limits(limits=1):
-        return fn(*args)
-
-
-class _Pool:
-    """Jobs on forked worker processes (they inherit the warm caches), or in this
-    process with ``workers=1``; results in submission order."""
-
-    def __init__(self, workers: int) -> None:
-        self.executor = None
-        if workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-            self.executor = ProcessPoolExecutor(
-                workers, mp_context=multiprocessing.get_context(method))
-
-    def submit(self, jobs: list) -> list:
-        if self.executor is None:
-            return [_Done(_call(j)) for j in jobs]
-        return [self.executor.submit(_call, j) for j in jobs]
-
-    def close(self) -> None:
-        if self.executor is not None:
-            self.executor.shutdown(cancel_futures=True)
-
-
-@dataclass
-class _Done:
-    value: object
-
-    def result(self):
-        return self.value
-
-
 def _experiments(params, plant, seeds, pool: _Pool, match_aggressiveness, progress: bool,
                  label: str) -> dict:
     """Every run of the report on one plant: Table 1 cases with camera scores and
@@ -201,7 +161,8 @@ def _experiments(params, plant, seeds, pool: _Pool, match_aggressiveness, progre
 
 def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
               params: ManipulatorParameters | None = None, progress: bool = True,
-              workers: int | None = None, model_error: bool = True) -> dict:
+              workers: int | None = None, model_error: bool = True,
+              beyond: bool = True) -> dict:
     """Run all experiments and write figures (PNG), tables (CSV) and REPORT.md.
 
     Parameters
@@ -220,6 +181,10 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     model_error : bool
         Also re-check the claims on the perturbed plant of :func:`model_error_plant`
         (the report's "under model error" section).
+    beyond : bool
+        Also compare end-effector feedback with curvature control over loads and
+        trajectories (the report's "beyond the paper" section,
+        :func:`~lambda_exu.experiments.beyond.beyond_the_paper`).
 
     Returns
     -------
@@ -256,6 +221,11 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
         if model_error:
             perturbed = _experiments(params, model_error_plant(params), seeds, pool,
                                      match.aggressiveness, progress, " (model error)")
+        beyond_result = None
+        if beyond:
+            from .beyond import beyond_the_paper
+
+            beyond_result = beyond_the_paper(out, params, seeds=seeds, pool=pool)
     finally:
         pool.close()
     write_csv_atomic(out / "table1_fig4.csv", exact["table1"])
@@ -269,6 +239,10 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
             key = name.split("_")[0]
             write_csv_atomic(out / f"model_error_{name}.csv", perturbed[key])
         sections.append(model_error_section(exact, perturbed, params))
+    if beyond_result is not None:
+        from .beyond import beyond_section
+
+        sections.append(beyond_section(beyond_result))
     figures = write_figures(out, params, exact["runs"], exact["table1"], exact["fig5"],
                             exact["fig6"], exact["fig11"], exact["loaded"], len(seeds))
     report = write_report(out, exact["table1"], exact["fig5"], exact["fig6"],

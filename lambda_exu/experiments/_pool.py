@@ -1,0 +1,51 @@
+"""Jobs spread over forked worker processes for the reproduction experiments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from threadpoolctl import threadpool_limits
+
+__all__ = ["Pool"]
+
+
+def _call(job):
+    fn, args = job
+    # one BLAS thread wherever a job runs: the thread count changes round-off, which
+    # stick-slip friction amplifies (results are the same serial and in parallel)
+    with threadpool_limits(limits=1):
+        return fn(*args)
+
+
+class Pool:
+    """Jobs on forked worker processes (they inherit the warm caches), or in this
+    process with ``workers=1``; results in submission order."""
+
+    def __init__(self, workers: int) -> None:
+        self.executor = None
+        if workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+            self.executor = ProcessPoolExecutor(
+                workers, mp_context=multiprocessing.get_context(method))
+
+    def submit(self, jobs: list) -> list:
+        """Futures (``.result()``) of ``(function, args)`` jobs, in order."""
+        if self.executor is None:
+            return [_Done(_call(j)) for j in jobs]
+        return [self.executor.submit(_call, j) for j in jobs]
+
+    def close(self) -> None:
+        """Stop the workers; jobs not yet started are cancelled."""
+        if self.executor is not None:
+            self.executor.shutdown(cancel_futures=True)
+
+
+@dataclass
+class _Done:
+    value: object
+
+    def result(self):
+        return self.value
