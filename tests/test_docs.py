@@ -26,7 +26,9 @@ TEXT = {".py", ".md", ".toml", ".txt", ".cfg", ".json"}
 GENERATED = {"REPORT.md"}
 # paths outside the repository: the project's former design folder, parent folders,
 # the machine it was written on (character classes keep this file from matching itself)
-OUTSIDE = re.compile(r"shared[/]|\.\.[/\\]|/work[/]|/home[/]")
+OUTSIDE = re.compile(r"shared[/]|/work[/]|/home[/]")
+#: a relative path up the tree: allowed only while it stays inside the repository
+UP = re.compile(r"(?:\.\.[/\\])+[\w./\\-]*")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 REPO_PATH = re.compile(r"`((?:lambda_exu|tests|examples|docs|benchmarks)/[\w./-]+)`")
 MD_NAME = re.compile(r"[\w./-]+\.md\b")
@@ -48,7 +50,9 @@ def test_nothing_points_outside_the_repository():
     bad = []
     for path in _files():
         for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
-            if OUTSIDE.search(line):
+            up = [m for m in UP.findall(line)
+                  if not (path.parent / m).resolve().is_relative_to(ROOT)]
+            if OUTSIDE.search(line) or up:
                 bad.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
     assert not bad, "references outside the repository:\n" + "\n".join(bad)
 
