@@ -1,8 +1,14 @@
 """Every expected failure of the console script: the documented exit code, one line
-naming the value, no traceback, no partial file."""
+naming the value, no traceback, no partial file. The console script's ``main`` runs in
+this process (an exception it lets through fails the test, as a traceback would); one
+test runs the installed entry point as a subprocess."""
+import contextlib
+import io
 import json
+import os
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,9 +17,24 @@ import lambda_exu as lx
 from lambda_exu.inversion import cache
 
 
-def run_cli(*args, env=None, cwd=None):
+def run_cli(*args, cwd=None):
+    from lambda_exu.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(list(args))
+    finally:
+        os.chdir(here)
+    return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def run_console_script(*args):
     return subprocess.run([sys.executable, "-m", "lambda_exu", *args], capture_output=True,
-                          text=True, timeout=600, env=env, cwd=cwd)
+                          text=True, timeout=600)
 
 
 def one_line_error(r, code, *fragments):
@@ -58,7 +79,8 @@ def test_bad_params_file(files, tmp_path, name, fragments):
 
 
 def test_errors_as_json(files):
-    r = run_cli("--params", str(files["list"]), "modes", "--s1", "0", "--s2", "0", "--json")
+    r = run_console_script("--params", str(files["list"]), "modes", "--s1", "0", "--s2",
+                           "0", "--json")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     err = json.loads(r.stdout)
     assert err["exit_code"] == 2 and "not list" in err["error"]
