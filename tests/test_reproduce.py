@@ -62,3 +62,20 @@ def test_claims_rechecked_under_model_error(paper):
     # measured 0.766 mm against 0.087 mm; the closed-loop tolerance of test_model_error
     assert perturbed["line-0.5", "1"] == pytest.approx(0.766e-3, abs=30e-6)
     assert exact["line-0.5", "1"] == pytest.approx(0.087e-3, abs=5e-6)
+
+
+def test_beyond_the_paper_section(paper):
+    """The report compares end-effector feedback with curvature control over loads,
+    trajectories and the stiffer plant, with its figure embedded."""
+    text = (paper / "REPORT.md").read_text()
+    section = text.split("## Beyond the paper")[1].split("\n## ")[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| line") or
+            ln.startswith("| ellipse")]
+    # 5 loads on line-0.5 and 2 on each other path, 4 controllers, + 2 stiffer-plant rows
+    assert len(rows) == (5 + 2 + 2) * 4 + 2
+    assert "(beyond_error.png)" in section and (paper / "beyond_error.png").stat().st_size > 5000
+    with open(paper / "beyond.csv") as fh:
+        table = {(r["trajectory"], r["load"], r["controller"], r["plant"]): r
+                 for r in csv.DictReader(fh)}
+    ee, lqr = (table["line-0.5", "0.4", c, "nominal"] for c in ("EE", "LQR"))
+    assert float(ee["e_max"]) < float(lqr["e_max"])  # the section's headline

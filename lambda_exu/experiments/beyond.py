@@ -225,9 +225,11 @@ def beyond_section(result: dict) -> ReportSection:
                          f"{r['controller']} | failed: {r['error']} | | | |")
             continue
         est = "" if r["estimate_e_rms"] is None else f"{r['estimate_e_rms'] * mm:.3f}"
+        back = ("not by the run's end" if not np.isfinite(r["settling_1mm"])
+                else f"{r['settling_1mm']:.2f}")
         lines.append(f"| {r['trajectory']} | {r['load']:g} | {r['plant']} | "
                      f"{r['controller']} | {r['e_max'] * mm:.2f} | "
-                     f"{r['end_overshoot'] * mm:.2f} | {r['settling_1mm']:.2f} | {est} |")
+                     f"{r['end_overshoot'] * mm:.2f} | {back} | {est} |")
     return ReportSection("Beyond the paper: end-effector feedback", tuple(lines),
                          ((result["figure"], "E error over time on the loaded line-0.5: "
                            "no curvature control, curvature P and LQR, end-effector "
