@@ -158,3 +158,20 @@ def test_key_covers_the_code(monkeypatch):
     k = cache.cache_key(params, "line-2", "elastic", 1e-3)
     monkeypatch.setattr(cache, "_code_hash", lambda: "another version of the code")
     assert cache.cache_key(params, "line-2", "elastic", 1e-3) != k
+
+
+def test_unreachable_dask_scheduler(tmp_path, monkeypatch):
+    from lambda_exu.experiments import sweep
+
+    monkeypatch.setattr(sweep, "SCHEDULER_TIMEOUT", 1)  # a closed port: no need to wait
+    spec = tmp_path / "s.toml"
+    spec.write_text('[sweep]\nout = "out"\n[grid]\nload = [0.0]\n')
+    r = run_cli("sweep", str(spec), "--backend", "dask", "--scheduler",
+                "tcp://127.0.0.1:1", "--quiet")
+    one_line_error(r, 2, "dask scheduler 'tcp://127.0.0.1:1' is unreachable")
+    assert not (tmp_path / "out" / "results.csv").exists()
+
+
+def test_sweep_spec_that_does_not_exist(tmp_path):
+    r = run_cli("sweep", str(tmp_path / "nope.toml"))
+    one_line_error(r, 2, "sweep spec file", "nope.toml' does not exist")

@@ -65,6 +65,8 @@ SETTINGS = tuple(f.name for f in setting_fields())
 CHOICES = {f.name: f.metadata["choices"] for f in setting_fields() if f.metadata["choices"]}
 DEFAULTS = RunSettings().to_dict()
 BACKENDS = ("serial", "processes", "dask")
+#: how long a Dask scheduler address is tried before the sweep gives up [s]
+SCHEDULER_TIMEOUT = 10
 #: prefixes of physical-parameter keys: the model (and plant), or the plant alone
 PARAM_PREFIXES = ("params", "plant")
 
@@ -483,7 +485,7 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
     cluster = None
     if scheduler:
         try:
-            client = Client(scheduler, timeout=10)
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
         except (OSError, TimeoutError) as err:
             raise SweepSpecError(f"dask scheduler {scheduler!r} is unreachable: "
                                  f"{err}") from None
