@@ -179,3 +179,21 @@ def test_readme_example_runs_as_written(tmp_path, monkeypatch):
     pngs = list((tmp_path / "results").rglob("*.png"))
     assert pngs and all(p.stat().st_size > 1000 for p in pngs)
     assert np.isfinite(run.metrics.e_max)
+
+
+def test_feedforward_carries_its_bvp_report():
+    ff = lx.cached_feedforward(lx.ManipulatorParameters(), "line-2", "elastic")
+    report = ff.bvp
+    assert isinstance(report, lx.BVPReport) and report.success
+    assert report.max_residual <= 1e-8 and report.nodes > 100  # solved at tol 1e-8
+    assert lx.cached_feedforward(lx.ManipulatorParameters(), "line-2", "rigid").bvp is None
+
+
+def test_a_motion_must_span_the_grid():
+    """A motion shorter than 10 grid steps would fall between samples (zero forces and
+    a jump of the reference): refused, naming the duration and the allowed range."""
+    short = lx.line((-0.6, -0.5), (-0.75, -0.25), T=0.005, name="short")
+    with pytest.raises(lx.TrajectoryError, match=r"T = 0.005 s .* spans fewer than 10 "
+                                                 r"grid steps .* allowed: T >= 0.01 s"):
+        lx.rigid_feedforward(lx.ManipulatorParameters(), short)
+    assert lx.line((-0.6, -0.5), (-0.6, -0.49), T=0.01).time_grid(1e-3).size > 10
