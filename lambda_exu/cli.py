@@ -434,6 +434,20 @@ def _add_setting_options(parser: argparse.ArgumentParser) -> None:
                             choices=list(meta["choices"]) or None, help=help_)
 
 
+def _add_study_options(parser: argparse.ArgumentParser, spec_help: str) -> None:
+    """The options of the commands that run a study on the sweep driver."""
+    parser.add_argument("spec", help=spec_help)
+    parser.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
+    parser.add_argument("--workers", type=_positive_int, default=None)
+    parser.add_argument("--scheduler", default=None,
+                        help="Dask scheduler address (default: a LocalCluster)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="run recorded failures again (default: they count as "
+                             "finished)")
+    parser.add_argument("--json", action="store_true")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the console script."""
     p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
@@ -506,28 +520,12 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=_cmd_schedule)
 
     sw = sub.add_parser("sweep", help="run or resume a parameter sweep from a TOML spec")
-    sw.add_argument("spec", help="sweep spec (TOML file)")
-    sw.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
-    sw.add_argument("--workers", type=_positive_int, default=None)
-    sw.add_argument("--scheduler", default=None,
-                    help="Dask scheduler address (default: a LocalCluster)")
-    sw.add_argument("--quiet", action="store_true", help="no progress bar")
-    sw.add_argument("--retry-failed", action="store_true",
-                    help="run recorded failures again (default: they count as finished)")
-    sw.add_argument("--json", action="store_true")
+    _add_study_options(sw, "sweep spec (TOML file)")
     sw.set_defaults(func=_cmd_sweep)
 
     rb = sub.add_parser("robustness", help="Monte Carlo and one-at-a-time study of plants "
                         "that differ from the model, from a TOML spec")
-    rb.add_argument("spec", help="robustness spec (TOML; examples/robustness_line.toml)")
-    rb.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
-    rb.add_argument("--workers", type=int, default=None)
-    rb.add_argument("--scheduler", default=None,
-                    help="Dask scheduler address (default: a LocalCluster)")
-    rb.add_argument("--quiet", action="store_true", help="no progress bar")
-    rb.add_argument("--retry-failed", action="store_true",
-                    help="run recorded failures again (default: they count as finished)")
-    rb.add_argument("--json", action="store_true")
+    _add_study_options(rb, "robustness spec (TOML; examples/robustness_line.toml)")
     rb.set_defaults(func=_cmd_robustness)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")

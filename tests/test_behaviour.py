@@ -25,7 +25,7 @@ from lambda_exu.inversion.trajectories import REFERENCE_LINE, TRAJECTORY_NAMES, 
 from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.friction import stribeck, stribeck_scalar
-from lambda_exu.models.linear import linearize_model
+from lambda_exu.models.linear import mover_mass_matrix
 from lambda_exu.models.parameters import Camera, Drive
 from lambda_exu.models.sensors import calibrate_camera, camera_frames
 from lambda_exu.models.simulation import SimulationResult, integrate
@@ -268,24 +268,10 @@ def test_encoder_rounds_to_whole_micrometres(params):
 
 
 # -- gain scheduling ---------------------------------------------------------------
-def _mover_mass_matrix(model):
-    """Mass matrix of the assembled system in the mover coordinates (s1, s2) for
-    rigid-body motion of the mechanism (elastic coordinates held at zero) [kg]."""
-    lin = linearize_model(model)
-    i1, i2 = model.mover_indices
-    rows = [lin.N[i1], lin.N[i2]]
-    rhs = [[-1.0, 0.0], [0.0, 1.0]]  # drive coordinates x1 = -s1, x2 = s2
-    if model.modal_node is not None:
-        rows += list(lin.N[model.modal_indices])
-        rhs += [[0.0, 0.0]] * model.modal_indices.size
-    T = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
-    return T.T @ lin.M @ T
-
-
 def _rigid_mass(params, s_sum, **kw):
     model = build_model(params, s0=(s_sum / 2, s_sum / 2), actuation="force",
                         flexible=False, sensors=False, **kw)
-    return _mover_mass_matrix(model)
+    return mover_mass_matrix(model)
 
 
 def test_gain_schedule_divides_Pp_and_multiplies_Iv_by_the_mass_ratio(params):

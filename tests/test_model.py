@@ -9,7 +9,7 @@ from lambda_exu.experiments.demo import example_mover_motion
 from lambda_exu.models import kinematics
 from lambda_exu.models.assembly import build_model
 from lambda_exu.models.evaluation import SystemEvaluator
-from lambda_exu.models.linear import linearize, linearize_model
+from lambda_exu.models.linear import linearize, linearize_model, mover_mass_matrix
 from lambda_exu.models.simulation import SimulationResult, integrate
 
 REF = Path(__file__).parent / "reference"
@@ -123,29 +123,14 @@ def test_extra_load_lowers_first_frequency(params, pose_s):
     assert f1 < 0.9 * f0
 
 
-def _mover_mass_matrix(model):
-    """Mass matrix in the mover coordinates (s1, s2) for rigid-body motion of the whole
-    mechanism (elastic coordinates held at zero) [kg]: T^T M T on the constraint
-    nullspace, T mapping (s1', s2') to the minimal velocities."""
-    lin = linearize_model(model)
-    i1, i2 = model.mover_indices
-    rows = [lin.N[i1], lin.N[i2]]
-    rhs = [[-1.0, 0.0], [0.0, 1.0]]  # drive coordinates x1 = -s1, x2 = s2
-    if model.modal_node is not None:
-        rows += list(lin.N[model.modal_indices])
-        rhs += [[0.0, 0.0]] * model.modal_indices.size
-    T = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
-    return T.T @ lin.M @ T
-
-
 @pytest.mark.parametrize("pose, load", [(0, 0.0), (1, 0.0), (1, 0.4)])
 def test_rigid_model_has_same_mass_properties(params, pose_s, pose, load):
     # the 2 x 2 mass matrix the drives feel depends on the mass, centre of mass and
     # inertia of every body of the linkage; two poses give 6 equations for the three
     # properties of the long link with E mass (and load)
     kw = dict(s0=pose_s[pose], actuation="force", sensors=False, load=load)
-    Mf = _mover_mass_matrix(build_model(params, **kw))
-    Mr = _mover_mass_matrix(build_model(params, flexible=False, **kw))
+    Mf = mover_mass_matrix(build_model(params, **kw))
+    Mr = mover_mass_matrix(build_model(params, flexible=False, **kw))
     assert Mr[0, 0] > params.rails.mover_mass + 0.1  # the links really contribute
     # the same FE mass matrix in both: linear-algebra round-off
     np.testing.assert_allclose(Mr, Mf, rtol=1e-8, atol=1e-8 * np.abs(Mf).max())

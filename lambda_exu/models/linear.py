@@ -18,7 +18,7 @@ import scipy.linalg as sla
 from ..exceptions import KinematicsError
 from .parameters import ManipulatorParameters
 
-__all__ = ['LinearSystem', 'linearize_model', 'SINGULAR_FREQUENCY', 'linearize',
+__all__ = ['LinearSystem', 'linearize_model', 'mover_mass_matrix', 'SINGULAR_FREQUENCY', 'linearize',
            'locked_frequencies', 'feasible_sum_range', 'frequencies_over_stroke']
 
 
@@ -135,6 +135,28 @@ def linearize_model(model) -> LinearSystem:
     # stiffness from Exudyn is the Jacobian of the residual: symmetrise round-off
     M, K, D = (0.5 * (X + X.T) for X in (np.asarray(M), np.asarray(K), np.asarray(D)))
     return LinearSystem(M, K, D, N.T @ Bq, JE @ N, Ck @ N, N)
+
+
+def mover_mass_matrix(model) -> np.ndarray:
+    """Mass matrix of an assembled model in the mover coordinates (s1, s2) for
+    rigid-body motion of the mechanism (elastic coordinates held at zero) [kg]:
+    T^T M T on the constraint nullspace, T mapping (s1', s2') to the minimal velocities.
+
+    Parameters
+    ----------
+    model : Model
+        From :func:`~lambda_exu.models.assembly.build_model` (force actuation, so that
+        the movers are free).
+    """
+    lin = linearize_model(model)
+    i1, i2 = model.mover_indices
+    rows = [lin.N[i1], lin.N[i2]]
+    rhs = [[-1.0, 0.0], [0.0, 1.0]]  # drive coordinates x1 = -s1, x2 = s2
+    if model.modal_node is not None:
+        rows += list(lin.N[model.modal_indices])
+        rhs += [[0.0, 0.0]] * model.modal_indices.size
+    T = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
+    return T.T @ lin.M @ T
 
 
 #: a locked-mover mode below this frequency marks a singular (stretched/folded) pose [Hz]
