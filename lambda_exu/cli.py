@@ -49,24 +49,21 @@ class _Parser(argparse.ArgumentParser):
 
 
 # -- argument types and checks -----------------------------------------------------------
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
+def _int_at_least(low: int, why: str = ""):
+    """argparse type: an integer >= ``low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{value} must be >= {low}{why}")
+        return value
+    return parse
 
 
-def _at_least_two(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 2 (a plot needs two poses)")
-    return value
+_positive_int = _int_at_least(1)
+_at_least_two = _int_at_least(2, " (a plot needs two poses)")
 
 
 def _read_json(path: str, option: str) -> dict:
