@@ -28,12 +28,12 @@ def row(label, run):
     if away.any() and t[away][-1] >= T_END - 0.01:
         back = f"> {T_END - t1:.1f} s"
     m = run.metrics
-    settling = f"{m['curvature_settling_time']:.2f} s"
-    if not m["curvature_settled"]:
+    settling = f"{m.curvature_settling_time:.2f} s"
+    if not m.curvature_settled:
         settling = "> " + settling
-    print(f"| {label} | {m['e_max'] * 1e3:.1f} | {m['end_overshoot'] * 1e3:.1f} | "
+    print(f"| {label} | {m.e_max * 1e3:.1f} | {m.end_overshoot * 1e3:.1f} | "
           f"{settling} | {back} | "
-          f"{max(m['max_correction']) * 1e3:.1f} |")
+          f"{max(m.max_correction) * 1e3:.1f} |")
 
 
 print("| curvature control | e_max [mm] | end overshoot [mm] | curvature settling | "
@@ -44,8 +44,9 @@ for f in CORNERS:
     match = match_lqr_corrections(trajectory=TRAJECTORY, load=LOAD, high_pass=f,
                                   t_end=T_END)
     for cc in ("p", "lqr"):
-        run = run_closed_loop(case=1, trajectory=TRAJECTORY, load=LOAD, curvature=cc, high_pass=f,
-                       aggressiveness=match.aggressiveness, t_end=T_END)
+        lqr = {"aggressiveness": match.aggressiveness} if cc == "lqr" else {}
+        run = run_closed_loop(case=1, trajectory=TRAJECTORY, load=LOAD, curvature=cc,
+                              high_pass=f, t_end=T_END, **lqr)
         row(f"{cc.upper()}, {f:g} Hz" + (f" (aggr. {match.aggressiveness:.2f})"
                                           if cc == "lqr" else ""), run)
 print(f"\nideal E measurement; end overshoot: largest error in [t1, t1 + 0.5 s]; "
