@@ -102,3 +102,21 @@ def test_stiffer_plant_closed_loop(stiff_runs):
 def test_plant_must_be_parameters():
     with pytest.raises(TypeError, match="plant must be ManipulatorParameters, not dict"):
         lx.run_closed_loop(plant={"long_link": {}})
+
+
+def test_gauge_errors_the_calibration_does_and_does_not_remove(params):
+    """The bridge measures with the plant's gauge and converts with the model's: the
+    shunt calibration removes an amplifier gain error but not a gauge factor error
+    (the shunt's resistance change is turned into strain with the nominal factor)."""
+    from dataclasses import replace
+
+    from lambda_exu.models.sensors import StrainGaugeBridge
+
+    g = params.gauge
+    kappa = 0.05  # 1/m, noise-free chain
+    for real, ratio in ((replace(g, amplifier_gain=1.1 * g.amplifier_gain), 1.0),
+                        (replace(g, gauge_factor=1.05 * g.gauge_factor), 1.05)):
+        bridge = StrainGaugeBridge(real, assumed=g)
+        bridge.calibrate()
+        # the 16-bit ADC quantises the reading: 2e-4 relative at this curvature
+        assert bridge.measure(kappa) / kappa == pytest.approx(ratio, rel=3e-4)

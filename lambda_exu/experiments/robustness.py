@@ -80,7 +80,9 @@ PERTURBATIONS: dict[str, tuple[str, ...]] = {
     "viscous": ("friction.viscous",),
     "force_constant": ("drive.force_constant",),
     "gauge_position": ("gauge.position",),
-    "gauge_gain": ("gauge.amplifier_gain",),
+    # the gauge factor: the shunt calibration assumes the nominal one, so an error in it
+    # stays (an amplifier gain error is calibrated out)
+    "gauge_gain": ("gauge.gauge_factor",),
     "rail_offset": ("rails.center2",),
 }
 DISTRIBUTIONS = ("normal", "uniform", "lognormal")

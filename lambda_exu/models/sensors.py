@@ -86,7 +86,9 @@ class StrainGaugeBridge:
         calibration signal (means over ``n`` samples each); returns the gain."""
         g, a = self.g, self.assumed
         zero = np.mean([self.output(0.0) for _ in range(n)])
-        cal = np.mean([self.output(0.0, g.gauge_factor * g.calibration_strain
+        # the shunt's resistance change is what the nominal gauge factor turns into the
+        # calibration strain: an error of the real gauge factor is not calibrated out
+        cal = np.mean([self.output(0.0, a.gauge_factor * a.calibration_strain
                                    * g.excitation) for _ in range(n)])
         self.offset_estimate = float(zero)
         self.gain_estimate = float((cal - zero)
