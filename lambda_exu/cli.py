@@ -22,6 +22,8 @@ from .models.parameters import ManipulatorParameters
 
 __all__ = ["main", "build_parser", "EXIT_CODES"]
 
+#: the commands that simulate a plant apart from the model (``--plant``)
+PLANT_COMMANDS = ("simulate", "animate")
 #: exit codes of the console script
 EXIT_CODES = {"ok": 0, "failed cases": 1, "bad input": 2, "run failed": 3,
               "interrupted": 130}
@@ -227,6 +229,8 @@ def _run_settings(args):
 
     given = {f.name: getattr(args, f.name) for f in setting_fields(cli_only=True)
              if getattr(args, f.name) is not None}
+    if given.get("x_max") is not None:
+        given["x_max"] = tuple(given["x_max"])
     return RunSettings(**given)
 
 
@@ -243,10 +247,15 @@ def _cmd_simulate(args) -> int:
     if args.match_p:
         if settings.curvature != "lqr":
             raise ParameterError("--match-p tunes the LQR: use it with --curvature lqr")
+        if args.aggressiveness is not None:
+            raise ParameterError("--match-p finds the aggressiveness: leave out "
+                                 f"--aggressiveness {args.aggressiveness:g}")
         from .controllers.tuning import match_lqr_corrections
 
+        # the runs the match is made on are the ones simulated, but for what it sets
         tune = {k: v for k, v in dataclasses.asdict(settings).items()
-                if k in ("high_pass", "measure", "friction", "quantise", "step")}
+                if k not in ("case", "trajectory", "load", "Pcc", "curvature",
+                             "aggressiveness")}
         match = match_lqr_corrections(params, settings.trajectory, settings.load,
                                       settings.Pcc, plant=plant, **tune)
         settings = settings.replace(aggressiveness=match.aggressiveness)
@@ -381,8 +390,9 @@ def _cmd_animate(args) -> int:
         t0 = time.perf_counter()
         print(f"simulating case {args.case} on {args.trajectory}, load {args.load:g} kg "
               "...", flush=True)
+        params = _params(args)
         run = run_closed_loop(case=args.case, trajectory=args.trajectory, load=args.load,
-                              params=_params(args))
+                              params=params, plant=_plant(args, params))
         print(f"  done in {time.perf_counter() - t0:.1f} s")
         record = RunRecord.from_run(run)
         load = f"-load{args.load:g}" if args.load else ""
@@ -424,6 +434,10 @@ def _add_setting_options(parser: argparse.ArgumentParser) -> None:
         if isinstance(f.default, bool):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=None, help=help_)
+            continue
+        if f.name == "x_max":  # the one pair among the settings
+            parser.add_argument(flag, dest=f.name, type=float, nargs=2, default=None,
+                                metavar=("Q", "QDOT"), help=help_)
             continue
         kind = int if isinstance(f.default, int) else (str if isinstance(f.default, str)
                                                        else float)
@@ -582,6 +596,9 @@ def main(argv: list[str] | None = None) -> int:
     except _UsageError as err:
         return _fail(argparse.Namespace(json="--json" in argv), "usage", str(err), 2)
     try:
+        if args.plant and args.command not in PLANT_COMMANDS:
+            raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "
+                             f"{args.command!r} (sweeps and studies take plant.* keys)")
         return args.func(args)
     except KeyboardInterrupt:
         return _fail(args, "interrupted", "interrupted by the user", 130)

@@ -197,3 +197,18 @@ def test_a_motion_must_span_the_grid():
                                                  r"grid steps .* allowed: T >= 0.01 s"):
         lx.rigid_feedforward(lx.ManipulatorParameters(), short)
     assert lx.line((-0.6, -0.5), (-0.6, -0.49), T=0.01).time_grid(1e-3).size > 10
+
+
+def test_settings_round_trip_through_json():
+    import json
+
+    case = lx.ControlCase(9, False, False, lx.CASES[1].gains, "rigid")
+    s = lx.RunSettings(case=case, seed=np.int64(2), load=np.float64(0.2),
+                       curvature="lqr", x_max=(2e-3, 0.1))
+    assert lx.RunSettings.from_dict(json.loads(json.dumps(s.to_dict()))) == s
+    assert type(s.seed) is int and type(s.load) is float
+    with pytest.raises(lx.ParameterError, match="Pcc = 0 with curvature = 'lqr'"):
+        lx.RunSettings(curvature="lqr", Pcc=0.0)
+    with pytest.raises(lx.ParameterError, match="ee_design= applies to feedback = 'ee'"):
+        from lambda_exu.controllers.ee_feedback import EEFeedbackDesign
+        lx.run_closed_loop(feedback="observe", ee_design=EEFeedbackDesign())

@@ -581,14 +581,21 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise TypeError(f"{name} must be ManipulatorParameters, not "
                             f"{type(value).__name__}")
     st = settings
-    if st.feedback == "off":
-        for name, value in (("ee_design", ee_design), ("estimator", estimator)):
-            if value is not None:
-                raise ParameterError(f"{name}= applies to end-effector feedback only: "
-                                     "feedback = 'off'")
+    for name, value, applies in (("ee_design", ee_design, ("ee",)),
+                                 ("estimator", estimator, ("ee", "observe"))):
+        if value is not None and st.feedback not in applies:
+            raise ParameterError(f"{name}= applies to feedback = "
+                                 f"{' or '.join(repr(a) for a in applies)} only, not "
+                                 f"{st.feedback!r}")
     case = get_case(st.case)
     traj = get_trajectory(st.trajectory)
     h = params.drive.sample_time if st.step is None else float(st.step)
+    window = tracking_window(traj)
+    t_end = traj.t_end if st.t_end is None else st.t_end
+    if t_end < window[1]:
+        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
+                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
+                             f"allowed: t_end >= {window[1]:g} s")
     if feedforward is None:
         if isinstance(st.trajectory, str):
             feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
@@ -618,12 +625,6 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                         actuation="force", controller=ctrl, load=st.load,
                         flexible=st.flexible,
                         friction=plant.friction if st.friction else None)
-    t_end = traj.t_end if st.t_end is None else st.t_end
-    window = tracking_window(traj)
-    if t_end < window[1]:
-        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
-                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
-                             f"allowed: t_end >= {window[1]:g} s")
     try:
         res = integrate(model, t_end, h / st.substeps)
     except RuntimeError:

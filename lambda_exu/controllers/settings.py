@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
+from .cascade import CascadeGains
 from .cases import CASES, ControlCase
 
 __all__ = ["RunSettings", "HIGH_PASS", "LQR_AGGRESSIVENESS", "PCC", "check_setting",
@@ -115,8 +117,8 @@ class RunSettings:
                                 "drift high-pass", unit="Hz", low=0.0, high=50.0,
                                 low_open=True)
     x_max: tuple[float, float] | None = _setting(
-        None, "LQR Bryson scales (|q_m|, |q_m'|); default the feedforward's maxima",
-        cli=False)
+        None, "LQR Bryson scales |q_m|, |q_m'| (lqr only; default the feedforward's "
+        "first-mode maxima, needed with a rigid feedforward)")
     feedback: str = _setting("off", "end-effector feedback from the online estimate of "
                              "E (ee), or the estimator alone (observe)",
                              choices=("off", "ee", "observe"))
@@ -133,6 +135,12 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            # numpy scalars (a grid built with numpy) as plain numbers, for JSON
+            if isinstance(value, numbers.Integral) and type(value) not in (bool, int):
+                object.__setattr__(self, f.name, int(value))
+            elif isinstance(value, numbers.Real) and type(value) not in (bool, int, float):
+                object.__setattr__(self, f.name, float(value))
             _validate(f, getattr(self, f.name))
         if self.curvature != "off" and not self.flexible:
             raise ParameterError(f"curvature = {self.curvature!r} needs the flexible "
@@ -151,6 +159,9 @@ class RunSettings:
                     raise ParameterError(
                         f"{name} = {getattr(self, name)!r} applies to the LQR only: "
                         f"curvature = {self.curvature!r}; use curvature = 'lqr'")
+        if self.curvature == "lqr" and self.Pcc == 0:
+            raise ParameterError("Pcc = 0 with curvature = 'lqr': the LQR's input weight "
+                                 "is matched to the P gain, which must be > 0")
         if self.curvature == "off":
             for name in ("Pcc", "high_pass"):
                 if getattr(self, name) != defaults[name].default:
@@ -201,6 +212,10 @@ class RunSettings:
             raise ParameterError(f"unknown setting(s) {unknown}; allowed: "
                                  f"{sorted(cls.__dataclass_fields__)}")
         data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        if isinstance(data.get("case"), dict):  # a custom case, as to_dict writes it
+            case = dict(data["case"])
+            case["gains"] = CascadeGains(**case["gains"])
+            data["case"] = ControlCase(**case)
         return cls(**data)
 
     def to_dict(self) -> dict[str, Any]:
@@ -258,6 +273,8 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
             raise ParameterError(f"x_max = {value!r} must be two finite values > 0 "
                                  "(|q_m|, |q_m'|)")
         return
+    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, int)):
+        value = int(value)  # numpy integers (check_setting sees them unconverted)
     kind = type(f.default) if f.default is not None else float
     if kind is bool:
         if not isinstance(value, bool):
@@ -285,4 +302,4 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)

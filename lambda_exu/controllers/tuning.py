@@ -91,10 +91,14 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
     """
     params = ManipulatorParameters() if params is None else params
     load = params.extra_load.mass if load is None else load
+    # settings of the LQR alone (Bryson's scales) go to the LQR runs only
+    lqr_only = {k: sim.pop(k) for k in ("x_max",) if sim.get(k) is not None}
+    sim.pop("x_max", None)
     with tqdm(desc="LQR matched to P (runs)", disable=not progress) as bar:
 
         def largest(curvature: str, aggressiveness: float = 1.0):
-            extra = {"aggressiveness": aggressiveness} if curvature == "lqr" else {}
+            extra = ({"aggressiveness": aggressiveness, **lqr_only} if curvature == "lqr"
+                     else {})
             run = run_closed_loop(case=1, trajectory=trajectory, load=load, params=params,
                                   curvature=curvature, Pcc=Pcc, **extra, **sim)
             bar.update()

@@ -312,14 +312,15 @@ def run_case(settings: dict) -> dict:
     plant = _with_overrides(params, settings, "plant")
     st = RunSettings.from_dict({k: v for k, v in settings.items()
                                 if k.split(".")[0] not in PARAM_PREFIXES})
-    ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward)
+    ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward, st.step)
     if st.curvature == "lqr" and st.x_max is None and ff.kappa is None:
         # a rigid feedforward has no curvature to take Bryson's scales from: the LQR is
         # designed as with the elastic one (the same path, the same model)
         from ..controllers.curvature import design_mode, state_maxima
 
         st = st.replace(x_max=state_maxima(
-            design_mode(params), cached_feedforward(params, st.trajectory, "elastic")))
+            design_mode(params), cached_feedforward(params, st.trajectory, "elastic",
+                                                    st.step)))
     run = run_closed_loop(st, params=params, plant=plant, feedforward=ff)
     out = run.metrics.flat()
     return out

@@ -96,11 +96,14 @@ class RunRecord:
     def _label(meta: dict) -> str:
         if "case" not in meta:
             return ""
+        settings = meta.get("settings", {})
         parts = [f"case {meta['case']}", str(meta.get("trajectory", ""))]
-        if meta.get("load"):
-            parts.append(f"+{meta['load']:g} kg load")
-        if meta.get("curvature", "off") != "off":
-            parts.append(f"curvature {str(meta['curvature']).upper()}")
+        if settings.get("load"):
+            parts.append(f"+{settings['load']:g} kg load")
+        if settings.get("curvature", "off") != "off":
+            parts.append(f"curvature {str(settings['curvature']).upper()}")
+        if settings.get("feedback", "off") == "ee":
+            parts.append("end-effector feedback")
         return ", ".join(p for p in parts if p)
 
     @classmethod

@@ -97,8 +97,8 @@ def curvature_p_load():
     run = run_closed_loop(case=1, trajectory="line-0.5", load=0.4, curvature="p")
     k = slice(None, None, 10)
     np.savez(HERE / "curvature_p_load_line_0p5.npz", t=run.t[k], E=run.result.E[k],
-             kappa=run.result.kappa[k], Pcc=run.meta["Pcc"],
-             high_pass=run.meta["high_pass"])
+             kappa=run.result.kappa[k], Pcc=run.settings.Pcc,
+             high_pass=run.settings.high_pass)
 
 
 GENERATORS = {"curvature": curvature_p_load, "closed_loop": closed_loop_case1,
