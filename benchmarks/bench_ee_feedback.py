@@ -11,7 +11,6 @@ Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -66,11 +65,15 @@ def main(n: int = 3) -> dict:
         out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
     for key, val in out.items():
         print(f"{key:28s} {val:.3f}" if isinstance(val, float) else f"{key:28s} {val}")
-    path = Path("results") / "bench_ee_feedback.json"
+    path = Path(__file__).parent / "results" / "bench_ee_feedback.json"
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
     return out
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3)
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("repeat", type=int, nargs="?", default=3, help="best of this many")
+    main(parser.parse_args().repeat)
