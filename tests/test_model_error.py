@@ -1,6 +1,5 @@
 """Model error as an input: the feedforward and the controllers are designed on the model
 (``params``), Exudyn simulates the plant (``plant``)."""
-import numpy as np
 import pytest
 
 import lambda_exu as lx
