@@ -45,8 +45,8 @@ def test_backends_give_identical_results(tmp_path):
     assert results["serial"] == results["processes"] == results["dask"]
 
 
-def test_killed_sweep_resumes_and_detects_corrupt_files(tmp_path):
-    out = tmp_path / "kill"
+def _case4_spec(tmp_path, out, loads):
+    """A spec file of case 4 on line-2 over ``loads`` (rigid feedforward: no BVP)."""
     spec = tmp_path / "spec.toml"
     spec.write_text(textwrap.dedent(f"""
         [sweep]
@@ -55,8 +55,14 @@ def test_killed_sweep_resumes_and_detects_corrupt_files(tmp_path):
         case = 4
         trajectory = "line-2"
         [grid]
-        load = [0.0, 0.1, 0.2, 0.3]
+        load = {loads}
     """))
+    return spec
+
+
+def test_killed_sweep_resumes_and_detects_corrupt_files(tmp_path):
+    out = tmp_path / "kill"
+    spec = _case4_spec(tmp_path, out, [0.0, 0.1, 0.2, 0.3])
     env = dict(os.environ)
     proc = subprocess.Popen([sys.executable, "-m", "lambda_exu.cli", "sweep", str(spec),
                              "--backend", "serial", "--quiet"], env=env)
@@ -220,16 +226,7 @@ def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
 @pytest.mark.parametrize("backend", ["serial", "processes"])
 def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     out = tmp_path / "c"
-    spec = tmp_path / "spec.toml"
-    spec.write_text(textwrap.dedent(f"""
-        [sweep]
-        out = "{out}"
-        [base]
-        case = 4
-        trajectory = "line-2"
-        [grid]
-        load = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
-    """))
+    spec = _case4_spec(tmp_path, out, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
     proc = subprocess.Popen([sys.executable, "-m", "lambda_exu.cli", "sweep", str(spec),
                              "--backend", backend, "--workers", "2", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
