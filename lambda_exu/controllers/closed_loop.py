@@ -24,9 +24,7 @@ import numpy as np
 
 from ..exceptions import ControlError, FeedforwardMismatch, ParameterError
 from ..inversion.cache import cached_feedforward
-from ..inversion.elastic import elastic_feedforward
 from ..inversion.feedforward import Feedforward
-from ..inversion.rigid import rigid_feedforward
 from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
@@ -597,11 +595,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                              f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
                              f"allowed: t_end >= {window[1]:g} s")
     if feedforward is None:
-        if isinstance(st.trajectory, str):
-            feedforward = cached_feedforward(params, traj.name, case.feedforward, h)
-        else:
-            feedforward = (elastic_feedforward if case.feedforward == "elastic"
-                           else rigid_feedforward)(params, traj, dt=h)
+        feedforward = cached_feedforward(params, st.trajectory, case.feedforward, h)
     check_feedforward(feedforward, params, case, traj)
     ff = feedforward
     cc = None

@@ -25,6 +25,7 @@ from ..models.parameters import ManipulatorParameters
 from .elastic import elastic_feedforward
 from .feedforward import Feedforward
 from .rigid import rigid_feedforward
+from .trajectories import Trajectory
 
 __all__ = ["cached_feedforward", "cache_dir", "cache_key"]
 
@@ -63,8 +64,7 @@ def _computed(params: ManipulatorParameters, trajectory: str, model: str,
     ff = _load_verified(path, params, trajectory, model, dt)
     if ff is not None:
         return ff
-    invert = elastic_feedforward if model == "elastic" else rigid_feedforward
-    ff = invert(params, trajectory, dt=dt)
+    ff = _invert(params, trajectory, model, dt)
     ff.meta["cache_key"] = cache_key(params, trajectory, model, dt)
     try:
         ff.save(path)
@@ -75,7 +75,13 @@ def _computed(params: ManipulatorParameters, trajectory: str, model: str,
     return ff
 
 
-def cached_feedforward(params: ManipulatorParameters, trajectory: str,
+def _invert(params: ManipulatorParameters, trajectory: str | Trajectory, model: str,
+            dt: float) -> Feedforward:
+    invert = elastic_feedforward if model == "elastic" else rigid_feedforward
+    return invert(params, trajectory, dt=dt)
+
+
+def cached_feedforward(params: ManipulatorParameters, trajectory: str | Trajectory,
                        model: str = "elastic", dt: float | None = None) -> Feedforward:
     """Feedforward of a named trajectory: from memory, from the disk cache, or computed.
 
@@ -83,8 +89,10 @@ def cached_feedforward(params: ManipulatorParameters, trajectory: str,
     ----------
     params : ManipulatorParameters
         The model the feedforward is computed on.
-    trajectory : str
-        Name of a reference trajectory (``line-0.5``, ``line-2``, ``ellipse-2``).
+    trajectory : str or Trajectory
+        Name of a reference trajectory (``line-0.5``, ``line-2``, ``ellipse-2``); a
+        :class:`~lambda_exu.inversion.trajectories.Trajectory` of your own is computed
+        each time (the cache is keyed by name).
     model : {"elastic", "rigid"}
         Stable inversion of the flexible model, or the rigid inverse dynamics.
     dt : float, optional
@@ -98,6 +106,8 @@ def cached_feedforward(params: ManipulatorParameters, trajectory: str,
     if model not in _MODELS:
         raise ValueError(f"model = {model!r}; allowed: 'elastic', 'rigid'")
     dt = params.drive.sample_time if dt is None else float(dt)
+    if isinstance(trajectory, Trajectory):
+        return _invert(params, trajectory, model, dt)
     return _computed(params, trajectory, model, dt)
 
 
