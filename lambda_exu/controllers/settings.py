@@ -135,13 +135,9 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            # numpy scalars (a grid built with numpy) as plain numbers, for JSON
-            if isinstance(value, numbers.Integral) and type(value) not in (bool, int):
-                object.__setattr__(self, f.name, int(value))
-            elif isinstance(value, numbers.Real) and type(value) not in (bool, int, float):
-                object.__setattr__(self, f.name, float(value))
-            _validate(f, getattr(self, f.name))
+            value = _plain(getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+            _validate(f, value)
         if self.curvature != "off" and not self.flexible:
             raise ParameterError(f"curvature = {self.curvature!r} needs the flexible "
                                  "plant (flexible = True)")
@@ -249,7 +245,7 @@ def check_setting(name: str, value: Any) -> None:
     fields = RunSettings.__dataclass_fields__
     if name not in fields:
         raise ParameterError(f"unknown setting {name!r}; allowed: {sorted(fields)}")
-    _validate(fields[name], tuple(value) if isinstance(value, list) else value)
+    _validate(fields[name], _plain(tuple(value) if isinstance(value, list) else value))
 
 
 def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:
@@ -273,8 +269,6 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
             raise ParameterError(f"x_max = {value!r} must be two finite values > 0 "
                                  "(|q_m|, |q_m'|)")
         return
-    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, int)):
-        value = int(value)  # numpy integers (check_setting sees them unconverted)
     kind = type(f.default) if f.default is not None else float
     if kind is bool:
         if not isinstance(value, bool):
@@ -299,6 +293,15 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
         unit = f" {meta['unit']}" if meta["unit"] else ""
         raise ParameterError(f"{name} = {value!r}{unit} is outside the allowed range "
                              f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
+
+
+def _plain(value: Any) -> Any:
+    """Numpy scalars (a grid built with numpy) as plain Python numbers, for JSON."""
+    if isinstance(value, numbers.Integral) and type(value) not in (bool, int):
+        return int(value)
+    if isinstance(value, numbers.Real) and type(value) not in (bool, int, float):
+        return float(value)
+    return value
 
 
 def _is_number(value: Any) -> bool:

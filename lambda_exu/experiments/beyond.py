@@ -162,7 +162,9 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
                 for load in other_loads for label in CONTROLLERS]
     configs += [("line-0.5", 0.0, label, stiff, plant_name) for label in ("off", "EE")]
     for tr in {c[0] for c in configs}:
-        cached_feedforward(params, tr, "elastic")  # before the workers fork
+        # here first: workers forked later inherit it, a given pool's workers (forked
+        # already) read it from the disk cache instead of inverting once each
+        cached_feedforward(params, tr, "elastic")
     own = pool is None
     pool = Pool(workers) if own else pool
     try:
