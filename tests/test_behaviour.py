@@ -15,7 +15,7 @@ import scipy.linalg as sla
 
 from lambda_exu.controllers.cascade import CascadeGains, DriveController
 from lambda_exu.controllers.cases import ControlCase
-from lambda_exu.controllers.closed_loop import CascadePair, camera_error
+from lambda_exu.controllers.closed_loop import CascadePair, camera_error, run_closed_loop
 from lambda_exu.controllers.curvature import LQR_AGGRESSIVENESS, curvature_schedule
 from lambda_exu.controllers.scheduling import gain_schedule
 from lambda_exu.experiments.paper import write_report
@@ -357,3 +357,22 @@ def test_lqr_gains_use_bryson_weights_on_the_right_states(params):
     K_sw = (B.T @ sla.solve_continuous_are(A, B, swapped, np.array([[sch.R]])) /
             sch.R).ravel()
     assert np.abs(K_sw - sch.k_lqr[50]).max() > 0.1 * np.abs(sch.k_lqr[50]).max()
+
+
+def test_controller_samples_stay_on_the_grid_when_exudyn_shortens_steps(params):
+    """With the 0.4 kg load, line-0.5's stick-slip makes Exudyn shorten steps (more
+    steps than the grid has); no step crosses a sample time, so every sample is on the
+    grid (before, about half of this run's samples came half a step late)."""
+    run = run_closed_loop(case=1, trajectory="line-0.5", load=0.4, params=params,
+                          t_end=2.0)
+    grid_steps = round(2.0 / params.drive.sample_time)
+    assert run.result.solver.steps > grid_steps + 10
+    assert run.metrics.off_grid_samples == 0
+
+
+def test_sample_grid_is_validated(params):
+    with pytest.raises(ValueError, match="sample_grid= applies to a controller"):
+        build_model(params, actuation="force", sample_grid=(0.0, 1e-3))
+    with pytest.raises(ValueError, match="period"):
+        build_model(params, actuation="force", controller=lambda m, t: (0.0, 0.0),
+                    sample_grid=(0.0, 0.0))

@@ -618,7 +618,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),
                         actuation="force", controller=ctrl, load=st.load,
                         flexible=st.flexible,
-                        friction=plant.friction if st.friction else None)
+                        friction=plant.friction if st.friction else None,
+                        sample_grid=(ctrl.t_ff0, h))
     try:
         res = integrate(model, t_end, h / st.substeps)
     except RuntimeError:

@@ -28,6 +28,7 @@ that a Python callback sets once per step (zero-order hold, the controller hook)
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -268,7 +269,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
                 damping: float | None = None,
                 sensors: bool = True,
                 joint_markers: str = "centre",
-                friction_function: str = "symbolic") -> Model:
+                friction_function: str = "symbolic",
+                sample_grid: tuple[float, float] | None = None) -> Model:
     """Build the Exudyn model of the manipulator.
 
     Parameters
@@ -321,6 +323,11 @@ def build_model(params: ManipulatorParameters | None = None, *,
         Rail friction as an ``exudyn.symbolic`` user function evaluated in C++ (default)
         or as a Python callback (the reference; same function, a Python call per
         evaluation).
+    sample_grid : (float, float), optional
+        Origin and period [s] of the controller's samples: no integration step
+        crosses a sample time, so that the controller samples on its grid also after
+        Exudyn has shortened a step (a Newton failure on the steep rail friction
+        otherwise left the following steps, and samples, up to half a step late).
 
     Notes
     -----
@@ -354,6 +361,13 @@ def build_model(params: ManipulatorParameters | None = None, *,
         raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
     if joint_markers not in ("centre", "section"):
         raise ValueError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
+    if sample_grid is not None:
+        if controller is None:
+            raise ValueError("sample_grid= applies to a controller= only")
+        if not (len(sample_grid) == 2 and all(math.isfinite(v) for v in sample_grid)
+                and sample_grid[1] > 0):
+            raise ValueError(f"sample_grid = {sample_grid!r}; allowed: (origin [s], "
+                             "period [s] > 0), both finite")
     if friction_function not in ("symbolic", "python"):
         raise ValueError(f"friction_function = {friction_function!r}; allowed: "
                          "'symbolic', 'python'")
@@ -505,9 +519,36 @@ def build_model(params: ManipulatorParameters | None = None, *,
         if controller is not None:
             start = exu.ConfigurationType.StartOfStep
             get_time = mbs.systemData.GetTime
+            set_time = mbs.systemData.SetTime
             set1, set2 = (v.SetValue for v in values)
+            g0, gh = (0.0, 0.0) if sample_grid is None else sample_grid
+            # [solver's step data, size before the last clip, the clipped size]
+            clip = [None, 0.0, -1.0]
 
             def pre_step(mbs_, t):
+                if gh:
+                    # after Exudyn has shortened a step (a Newton failure on the rail
+                    # friction) its steps need not end on the sample grid any more; a
+                    # step that would cross a sample time ends there instead, and the
+                    # step after it has the size from before the clip again
+                    it = clip[0]
+                    if it is None:
+                        it = clip[0] = mbs_.sys["dynamicSolver"].it
+                    dt = it.currentStepSize
+                    t0 = t - dt
+                    if dt == clip[2]:  # not reduced since the clip: undo it
+                        dt = clip[1]
+                        t = t0 + dt
+                    g = g0 + (math.floor((t0 - g0) / gh + 1e-6) + 1) * gh
+                    if t > g + 1e-9 * gh:
+                        clip[1], clip[2] = dt, g - t0
+                        t = g
+                    else:
+                        clip[2] = -1.0
+                    if t != it.currentTime:
+                        it.currentTime = t
+                        it.currentStepSize = t - t0
+                        set_time(t)
                 # t is the end of the step; the state the controller samples (and its
                 # clock) is the one at the start: a zero-order hold over the step
                 F = controller(model, get_time(start))
