@@ -46,16 +46,36 @@ def test_design_model_first_mode_matches_curvature_design(params):
     np.testing.assert_allclose(np.abs(m.b), np.abs(mode.b_m[::10]), rtol=1e-7, atol=1e-12)
 
 
-def test_gains_stabilise_the_design_model_over_stroke_and_loads(params):
-    """Every scheduled gain gives a stable closed loop on its own design model, and on the
-    neighbouring load of the grid (the estimate lags the true load)."""
+def test_gains_stabilise_lighter_plants_over_stroke_and_loads(params):
+    """Every scheduled gain gives a stable closed loop on its own design model and on
+    every lighter one over the stroke, and not on every heavier one: hence the
+    schedule at the load's upper confidence bound."""
     sch = ee_schedule(params)
-    for a, m in enumerate(sch.models):
-        for j in range(m.sums.size):
-            for b in {max(a - 1, 0), a, min(a + 1, len(sch.models) - 1)}:
-                sys = design_system(sch.models[b], j)
-                poles = np.linalg.eigvals(sys.A - sys.B @ sch.K[a, j])
-                assert poles.real.max() < 0, (sch.loads[a], sch.loads[b], m.sums[j])
+    heavier_unstable = False
+    for a in range(len(sch.loads)):
+        for b, m in enumerate(sch.models):
+            for j in range(m.sums.size):
+                sys = design_system(m, j)
+                worst = np.linalg.eigvals(sys.A - sys.B @ sch.K[a, j]).real.max()
+                if b <= a:
+                    assert worst < 0, (sch.loads[a], sch.loads[b], m.sums[j])
+                heavier_unstable |= worst > 0
+    assert heavier_unstable
+
+
+def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
+    """With ``load_margin`` the gains sit that many standard deviations above the
+    estimated load: before the load is learnt (prior 0.5 kg std) the heaviest of the
+    grid; the default (0) schedules at the estimate itself."""
+    from lambda_exu.controllers.ee_feedback import EEFeedbackController
+    from lambda_exu.models.sensors import StrainGaugeBridge
+    h, bridge = params.drive.sample_time, StrainGaugeBridge(params.gauge)
+    ctrl = EEFeedbackController(params, ff, h, bridge, EEFeedbackDesign(load_margin=2.0))
+    assert ctrl.gain_load >= max(ee_schedule(params).loads)
+    est, im = ctrl.estimator, ctrl.estimator.layout.mass
+    est.x[im], est.P[im, im] = 0.3, 0.01**2
+    assert ctrl.gain_load == pytest.approx(0.3 + 2.0 * 0.01)
+    assert EEFeedbackController(params, ff, h, bridge).gain_load == 0.0
 
 
 def test_design_is_validated():
@@ -83,26 +103,35 @@ def test_loaded_targets(runs):
     assert run.metrics.estimate_mass_end == pytest.approx(0.4, rel=0.1)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14 target missed: without load the EE loop "
-                   "raises the ideal e_rms from 0.038 mm to 0.047 / 0.155 / 0.137 mm "
-                   "(seeds 0-2, mean 0.11 mm) although the estimate is within 0.025 mm "
-                   "rms for every seed")
-def test_no_load_keeps_the_exact_feedforward(params, ff):
-    """Without load: ideal e_rms <= 0.1 mm, mean of three gauge-noise seeds (case 1
-    alone 0.038 mm)."""
-    e = [run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff, feedback="ee", seed=seed,
-                  t_end=T_END).metrics.e_rms for seed in (0, 1, 2)]
-    assert np.mean(e) <= 1e-4
+@pytest.fixture(scope="module")
+def unloaded(params, ff):
+    """Unloaded EE runs on the exact feedforward, three gauge-noise seeds."""
+    return [run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                            feedback="ee", seed=seed, t_end=T_END) for seed in (0, 1, 2)]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14 target missed: with the 5 % stiffer "
-                   "link the EE loop (estimate within 0.03 mm rms) raises the ideal "
-                   "e_max to 0.87-1.28 mm (seeds 0-2) against 0.77 mm without it; the "
-                   "mismatch's error oscillates near the first mode, where the loop "
-                   "has little gain")
+def test_no_load_keeps_the_exact_feedforward(unloaded):
+    """Without load: ideal e_rms <= 0.1 mm, mean of three gauge-noise seeds (issue
+    target; case 1 alone 0.038 mm, measured 0.026 mm; 0.047 without the pull
+    towards the movers, 0.13 without the integrator's deadband)."""
+    assert np.mean([r.metrics.e_rms for r in unloaded]) <= 1e-4
+
+
+def test_corrections_stay_put_while_the_drives_stick(unloaded):
+    """Before the motion E rests on the exact feedforward and the drives stick: the
+    corrections stay within 80 um (twice the largest measured, 21-40 um; without the
+    pull towards the movers 0.1-0.96 mm, without the integrator's deadband
+    0.23-0.43 mm)."""
+    for run in unloaded:
+        before = run.t < run.ff.t[np.flatnonzero(np.abs(run.ff.v).max(axis=1) > 0)[0]]
+        assert np.abs(run.s_cc[before]).max() < 80e-6
+
+
 def test_stiffer_plant(params, ff):
     """A 5 % stiffer link than the model (feedforward and EE design nominal): e_max
-    below case 1 without feedback."""
+    below case 1 without feedback (ideal E: 0.59 against 0.77 mm; the camera's
+    synchronisation scatters its e_max by +-0.3 mm here, 12 seeds give 0.94 against
+    0.93 mm)."""
     stiff = stiffer_plant(params, 1.05)
     off = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
                           feedforward=ff, t_end=T_END)

@@ -25,6 +25,31 @@ deviations rather than the commanded corrections keeps the drives' lag inside th
 loop: with the commanded ones the loop ran into a 1-3 mm limit cycle at rest
 (line-0.5, 0.4 kg: tail 2.7 mm against 0.3 mm).
 
+At rest the drives do not follow small corrections (rail stiction: 15 N break the
+cascade's integrator free only after some 0.3 s at 0.1 mm), which the design model
+cannot know. Two safeguards, both zero where the drives follow and the error is
+resolved:
+
+- a critically damped pull of the commanded corrections towards the movers'
+  estimated deviations (``follow_frequency``): without it a correction the drives
+  ignore is double integrated without bound;
+- no integration of E deviations within ``integral_deadband`` standard deviations
+  of the estimate: the integrator would otherwise wind up on estimation noise
+  against the stuck drives.
+
+Before the motion of an unloaded run on an exact feedforward (line-0.5, three
+gauge-noise seeds) the corrections stay within 40 um with both and the ideal e_rms
+is 0.026 mm (case 1 alone 0.038 mm); without the pull the corrections reach
+0.1-0.96 mm (e_rms 0.047 mm), without the deadband 0.23-0.43 mm (0.13 mm), without
+both 1 mm (0.15 mm).
+
+The gains are scheduled at the estimated load (plus ``load_margin`` standard
+deviations, 0 by default). On the design models a gain designed for a heavier load
+stays stable on every lighter one over the stroke, but a gain for a lighter load can
+be unstable on a heavier one (unloaded gains on 0.2 kg: a pole at +34 1/s). Before
+the motion the drives stick and the loop cannot act; the load is learnt within
+0.1 s of the motion's start.
+
 Why not the true-E PI of the issue's quick check: the first mode is not collocated
 with the movers, so an E loop alone excites it (it diverged without curvature control),
 and an E-velocity term on top of it destabilised the loop; two stacked loops'
@@ -84,21 +109,44 @@ class EEFeedbackDesign:
         First-mode rate in E units (|c_E| eta') [m/s].
     acceleration : float
         Corrective mover acceleration [m/s^2].
+    follow_frequency : float
+        Natural frequency [rad/s] of the pull of the commanded corrections towards the
+        movers' estimated deviations (critically damped; 0 switches it off). It is
+        not part of the design model, where the drives follow exactly and the pull
+        is zero; it matters where they do not (module docstring).
+    integral_deadband : float
+        E deviations within this many standard deviations of the estimate of E are
+        not integrated [-] (0 integrates everything).
+    load_margin : float
+        The gains are scheduled at the estimated load plus this many of its standard
+        deviations [-]. On the design models gains for a heavier load stay stable on
+        a lighter plant, not the reverse (module docstring), but in closed loop the
+        heavier gains cost more than the lag of the estimate: with 2 the unloaded
+        ellipse-2 reached an ideal e_max of 1.5-1.9 mm (one seed of three diverged)
+        against 0.05 mm at 0, since an unloaded run never narrows the mass's
+        uncertainty, while line-0.5 with 0.4 kg gained 2 % (7.7 against 7.9 mm).
     """
 
-    E_error: float = 1e-3
+    E_error: float = 5e-4
     integral_time: float = 0.1
     correction: float = 0.02
     correction_rate: float = 0.1
-    modal_rate: float = 0.05
+    modal_rate: float = 0.1
     acceleration: float = 2.0
+    follow_frequency: float = 10.0
+    integral_deadband: float = 3.0
+    load_margin: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("E_error", "integral_time", "correction", "correction_rate",
-                     "modal_rate", "acceleration"):
+                     "modal_rate", "acceleration", "follow_frequency", "integral_deadband",
+                     "load_margin"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"EEFeedbackDesign.{name} = {v!r} must be finite and > 0")
+            zero_ok = name in ("follow_frequency", "integral_deadband", "load_margin")
+            if not (isinstance(v, (int, float)) and math.isfinite(v)
+                    and (v >= 0 if zero_ok else v > 0)):
+                raise ValueError(f"EEFeedbackDesign.{name} = {v!r} must be finite and "
+                                 f"{'>= 0' if zero_ok else '> 0'}")
 
 
 @dataclass(frozen=True)
@@ -275,13 +323,24 @@ class EEFeedbackController:
         self.q_ff_t = np.zeros((ff.t.size, n)) if ff.q_e_t is None else ff.q_e_t
         self.s_ff, self.v_ff = ff.s, ff.v
         self.x = np.zeros(8)  # feedback state (module docstring)
-        self.s_c = [0.0, 0.0]  # commanded corrections and their rates
-        self.v_c = [0.0, 0.0]
+        self.s_c = np.zeros(2)  # commanded corrections and their rates
+        self.v_c = np.zeros(2)
         self.a = [0.0, 0.0]
+        self._kf = design.follow_frequency**2
+        self._cf = 2.0 * design.follow_frequency
+        self._deadband = design.integral_deadband
+        self._margin = design.load_margin
         self.stroke = params.rails.stroke - STROKE_MARGIN
-        self.clipped = [0, 0]
+        self.clipped = np.zeros(2, dtype=int)
         self.failure: str | None = None
         self.log: list[tuple[float, float, float, float]] = []
+
+    @property
+    def gain_load(self) -> float:
+        """Load the gains are scheduled at [kg]: the estimate plus ``load_margin`` of
+        its standard deviations."""
+        est, im = self.estimator, self.estimator.layout.mass
+        return float(est.x[im] + self._margin * math.sqrt(est.P[im, im]))
 
     def _scheduled(self, s_sum: float, load: float) -> tuple[np.ndarray, np.ndarray]:
         """Gain and modal projection, bilinear in s1 + s2 and the load, held beyond
@@ -310,26 +369,30 @@ class EEFeedbackController:
             return None
         x = self.x
         if self.close_loop:
-            K, p = self._scheduled(s_sum, est.x[est.layout.mass])
+            K, p = self._scheduled(s_sum, self.gain_load)
             ny = est.layout.ny
             x[0:2] = est.x[0:2] - self.s_ff[j]
             x[2:4] = est.x[ny:ny + 2] - self.v_ff[j]
             x[4] = p @ (est.q_e - self.q_ff[j])
             x[5] = p @ (est.q_e_t - self.q_ff_t[j])
-            a = -K @ x
-            h = self.h
-            clipped = False
-            for i in range(2):
-                self.v_c[i] += h * a[i]
-                s_new = self.s_c[i] + h * self.v_c[i]
-                if abs(s_ff[i] + s_new) > self.stroke:
-                    s_new = math.copysign(self.stroke, s_ff[i] + s_new) - s_ff[i]
-                    self.v_c[i] = a[i] = 0.0
-                    self.clipped[i] += 1
-                    clipped = True
-                self.s_c[i] = s_new
-            if not clipped:  # conditional integration (anti-windup at the stroke)
-                x[6:8] += h * (est.E - self.E_d[j])
-            self.a = [float(a[0]), float(a[1])]
-        self.log.append((t, self.s_c[0], self.s_c[1]))
-        return self.s_c[0], self.s_c[1]
+            s_c, v_c = self.s_c, self.v_c
+            a = -K @ x - self._kf * (s_c - x[0:2]) - self._cf * (v_c - x[2:4])
+            v_c += self.h * a
+            s_new = s_c + self.h * v_c
+            s_ff = np.asarray(s_ff)
+            s_abs = s_ff + s_new
+            out = np.abs(s_abs) > self.stroke
+            if out.any():
+                s_new[out] = np.copysign(self.stroke, s_abs[out]) - s_ff[out]
+                v_c[out] = a[out] = 0.0
+                self.clipped += out
+            s_c[:] = s_new
+            eE = est.E - self.E_d[j]
+            n = math.hypot(eE[0], eE[1])
+            band = self._deadband * math.sqrt(max(est.P_E[0, 0] + est.P_E[1, 1], 0.0))
+            if n > band and not out.any():  # conditional integration (anti-windup)
+                x[6:8] += (self.h * (1.0 - band / n)) * eE
+            self.a = a.tolist()  # plain floats for the drives' hot path
+        c1, c2 = self.s_c.tolist()
+        self.log.append((t, c1, c2))
+        return c1, c2
