@@ -29,7 +29,8 @@ differences of the nonlinear model over a batch of perturbed states, angles by N
 on the loop constraint) costs about as much as several controller samples of the whole
 closed loop, so it is refreshed every ``relinearise`` samples at the current estimate
 while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since the last
-refresh), at least every ``relinearise_max`` samples otherwise, and the prediction
+refresh) or E moves (``REFRESH_MOTION``), at least every ``relinearise_max``
+samples otherwise, and the prediction
 between refreshes uses the first-order expansion around it (an EKF with the
 Jacobians held over a few milliseconds; the error of the expansion is second order in
 the state's change over that time). E is evaluated from the nonlinear
@@ -48,6 +49,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
 from ..inversion.feedforward import Feedforward
 from ..models.friction import stribeck_scalar
@@ -85,12 +87,12 @@ class EstimatorSettings:
     relinearise : int
         Samples between refreshes of the linearisation while the movers move.
     relinearise_max : int
-        Samples between refreshes at most, at rest. Longer gaps are cheaper but the
-        stale Jacobians cost consistency in the vibration after the motion (line-0.5,
-        0.4 kg, replay over 1-3 s: mean NEES 2.5 at 5, 2.9 at 10, 9.3 at 20, 32 at 50;
-        the estimation error stays 0.026 mm rms); the default refreshes every
-        ``relinearise`` samples.
-        Samples between refreshes of the linearisation (1 = every sample).
+        Samples between refreshes at most while neither the movers nor E move (by
+        ``REFRESH_MOTION``, ``REFRESH_RATE``). A vibration after the motion moves E
+        and refreshes every ``relinearise`` samples (without E in the trigger the
+        stale Jacobians of a vibrating 0.4 kg load raised the mean NEES to 51 at 50
+        samples); with it, line-0.5's mean NEES is 1.2-1.5 with and without the
+        load, observing and with EE feedback, at 50 as at 5.
     load_force_noise : float
         White force at the load point covering model errors of the link (the load's
         inertia before m is learnt, stiffness, damping) [N/sqrt(Hz)]. At 0.02 the
@@ -125,7 +127,7 @@ class EstimatorSettings:
     """
 
     relinearise: int = 5
-    relinearise_max: int = 5
+    relinearise_max: int = 50
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
@@ -310,11 +312,12 @@ class EndEffectorEstimator:
                                          np.repeat(self.alpha[None], npert + 1, 0), u,
                                          X[:, lay.mass], with_input=True)
         self.alpha = z[0, 2:4].copy()
+        self.E_lin = self.E.copy()
         self.y0 = x0[:ny].copy()
         self.yd0 = x0[ny:ny + 2].copy()
         self.k_lin = self.k
         self.T_alpha = T[0, 2:4, :].copy()
-        self.C_alpha = dyn.loop_and_jacobian(z[0])[1]
+        self.C_alpha_inv = np.linalg.inv(dyn.loop_and_jacobian(z[0])[1])
         A = np.zeros((nx, nx))
         A[0:ny, ny:2 * ny] = np.eye(ny)
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
@@ -355,7 +358,7 @@ class EndEffectorEstimator:
         ny = self.layout.ny
         y = self.x[:ny]
         guess = self.alpha + self.T_alpha @ (y - self.y0)
-        self.E, _ = self.dyn.end_effector_chord(y, guess, self.C_alpha)
+        self.E, _ = self.dyn.end_effector_chord(y, guess, self.C_alpha_inv)
         self.E_t = self.JE @ self.x[ny:2 * ny]
 
     # -- online ------------------------------------------------------------------------
@@ -405,7 +408,12 @@ class EndEffectorEstimator:
         nu = y - H @ self.x
         HP = H @ P
         S = HP @ H.T + self.R
-        sol = np.linalg.solve(S, np.concatenate([HP, nu[:, None]], 1))
+        # S is symmetric positive definite: Cholesky solve, LAPACK directly (the
+        # numpy wrapper's overhead was the larger part of this 3 x 22 solve)
+        _, sol, info = dposv(S, np.concatenate([HP, nu[:, None]], 1))
+        if info:
+            raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
+                                        f"at t = {t:.4g} s (LAPACK info {info})")
         K = sol[:, :-1].T
         if t < self.t_learn:
             # Schmidt ("consider") update: the mass keeps its prior, the general
@@ -439,7 +447,9 @@ class EndEffectorEstimator:
             ny = self.layout.ny
             moved = (abs(self.x[0] - self.y0[0]) + abs(self.x[1] - self.y0[1]) > REFRESH_MOTION
                      or abs(self.x[ny] - self.yd0[0]) + abs(self.x[ny + 1] - self.yd0[1])
-                     > REFRESH_RATE)
+                     > REFRESH_RATE
+                     or abs(self.E[0] - self.E_lin[0]) + abs(self.E[1] - self.E_lin[1])
+                     > REFRESH_MOTION)
             if moved or since >= self.settings.relinearise_max:
                 self._linearise(self.u_prev)
         self._end_effector()

@@ -168,13 +168,13 @@ class ConstrainedDynamics:
         CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
         return CE @ T
 
-    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha: np.ndarray
+    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha_inv: np.ndarray
                            ) -> tuple[np.ndarray, np.ndarray]:
         """E (2,) [m] and the corrected angles for one state y near a known point:
-        one chord-Newton step on the loop constraint with the constraint Jacobian's
-        angle columns ``C_alpha`` (2, 2) of that point (its error is the square of the
-        guess's times the Jacobian's relative change). Scalar arithmetic: it runs at
-        every controller sample."""
+        one chord-Newton step on the loop constraint with the inverse ``C_alpha_inv``
+        (2, 2) of the constraint Jacobian's angle columns at that point, factored once
+        per point (the step's error is the square of the guess's times the Jacobian's
+        relative change). Scalar arithmetic: it runs at every controller sample."""
         pm, b = self.pm, self.b
         q = y[2:]
         uJ = pm.xJ + pm.PhiJ @ q
@@ -183,7 +183,7 @@ class ConstrainedDynamics:
         x1 = self.c1 - float(y[0])
         r = np.array([x1 + c * uJ[0] - s * uJ[1] - self.c2 - float(y[1]) - b * math.cos(a2),
                       s * uJ[0] + c * uJ[1] - b * math.sin(a2)])
-        a = alpha - np.linalg.solve(C_alpha, r)
+        a = alpha - C_alpha_inv @ r
         c, s = math.cos(a[0]), math.sin(a[0])
         uE = pm.xE + pm.PhiE @ q
         return np.array([x1 + c * uE[0] - s * uE[1], s * uE[0] + c * uE[1]]), a
