@@ -128,10 +128,9 @@ def test_corrections_stay_put_while_the_drives_stick(unloaded):
 
 
 def test_stiffer_plant(params, ff):
-    """A 5 % stiffer link than the model (feedforward and EE design nominal): e_max
-    below case 1 without feedback (ideal E: 0.59 against 0.77 mm; the camera's
-    synchronisation scatters its e_max by +-0.3 mm here, 12 seeds give 0.94 against
-    0.93 mm)."""
+    """A 5 % stiffer link than the model (feedforward and EE design nominal): ideal
+    e_max below case 1 without feedback (0.53 against 0.77 mm; the issue's camera
+    score misses it, 12 seeds give 1.03 against 0.93 mm: README)."""
     stiff = stiffer_plant(params, 1.05)
     off = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
                           feedforward=ff, t_end=T_END)

@@ -145,11 +145,11 @@ class RunMetrics:
     estimate_mass_end : float or None
         Load mass the estimator found by the end of the run [kg].
     off_grid_samples : int
-        Controller samples taken off the sample grid t0 + k h, up to half a step late:
-        after Exudyn halves a step where Newton fails on the steep rail friction its
-        steps can stay shifted (:class:`CascadePair`). Zero on the unloaded reference
-        runs; with an unknown load it can reach half the samples, which adds up to
-        h / 2 of delay to the drive loops [-].
+        Controller samples taken off the sample grid t0 + k h. Exudyn halves a step
+        where Newton fails on the steep rail friction; the closed loop ends every step
+        that would cross a sample time on it (``sample_grid`` of
+        :func:`~lambda_exu.models.assembly.build_model`), so this is 0 unless a
+        controller is driven outside :func:`run_closed_loop` [-].
     """
 
     e_rms: float = _metric("m", "rms |E - E_d| over the window, as measured")
