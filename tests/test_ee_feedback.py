@@ -137,3 +137,14 @@ def test_stiffer_plant(params, ff):
     ee = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
                          feedforward=ff, feedback="ee", t_end=T_END)
     assert ee.metrics.e_max < off.metrics.e_max
+
+
+def test_e_stays_put_at_rest_after_the_motion(params, ff):
+    """Unloaded, 1-2 s after the motion: E within 0.08 mm of the end point on average
+    (measured 0.037 mm, case 1 alone 0.015). Without the drives' friction
+    compensation of the corrections, the loop and the rail stiction settle into a
+    limit cycle, 0.17 mm on average."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                          feedback="ee", t_end=3.5)
+    e = np.linalg.norm(run.result.E - run.E_desired, axis=1)
+    assert e[run.t >= 2.5].mean() < 0.08e-3

@@ -53,6 +53,10 @@ SETTLE_FRACTION = 0.1
 #: ... and stays there over the run's last SETTLE_HOLD [s] (longer than a period of the
 #: first mode, 0.35 s with the 0.4 kg load); otherwise the run ends unsettled
 SETTLE_HOLD = 0.5
+#: end-effector corrections faster than this get the drives' friction compensation
+#: too [m/s] (below, the compensation's +-13.5 N chattered on the estimate's noise:
+#: 45 % more Newton iterations than at 2 mm/s, for no better accuracy)
+CORRECTION_FRICTION_RATE = 2e-3
 
 
 def tracking_window(traj: Trajectory) -> tuple[float, float]:
@@ -424,8 +428,20 @@ class CascadePair:
             # compensation from the desired velocity: smooth, and the well-tuned
             # cascade keeps the mover close to it; the measured velocity would flip
             # the friction sign on encoder noise at rest
-            f1 += self.fc_scale * stribeck_scalar(self.friction, self._v1[j])
-            f2 += self.fc_scale * stribeck_scalar(self.friction, self._v2[j])
+            w1, w2 = self._v1[j], self._v2[j]
+            if self.ee is not None:
+                # the end-effector loop's corrections move the movers too, at rest
+                # as well: without compensation their stick-slip and the loop settle
+                # into a limit cycle (E 0.17 mm off on average 1-2.5 s after the
+                # motion, against 0.04 with it); slower corrections are left out, as
+                # their rate changes sign on the estimate's noise
+                c1, c2 = self.ee.v_c.tolist()
+                if abs(c1) > CORRECTION_FRICTION_RATE:
+                    w1 += c1
+                if abs(c2) > CORRECTION_FRICTION_RATE:
+                    w2 += c2
+            f1 += self.fc_scale * stribeck_scalar(self.friction, w1)
+            f2 += self.fc_scale * stribeck_scalar(self.friction, w2)
         Pp1, Iv1, Pp2, Iv2 = self._both(s_sum)
         d1, d2 = self.drive
         self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
