@@ -1,6 +1,8 @@
 """End-effector feedback on the estimated E: design model, closed-loop design, and the
 issue's targets in closed loop (ideal E; the camera adds its own ~0.4 mm)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -112,25 +114,24 @@ def unloaded(params, ff):
 
 def test_no_load_keeps_the_exact_feedforward(unloaded):
     """Without load: ideal e_rms <= 0.1 mm, mean of three gauge-noise seeds (issue
-    target; case 1 alone 0.038 mm, measured 0.026 mm; 0.047 without the pull
-    towards the movers, 0.13 without the integrator's deadband)."""
+    target; case 1 alone 0.038 mm, measured 0.042 mm; 0.11-0.15 mm when nothing held
+    the corrections at rest)."""
     assert np.mean([r.metrics.e_rms for r in unloaded]) <= 1e-4
 
 
 def test_corrections_stay_put_while_the_drives_stick(unloaded):
     """Before the motion E rests on the exact feedforward and the drives stick: the
-    corrections stay within 80 um (twice the largest measured, 21-40 um; without the
-    pull towards the movers 0.1-0.96 mm, without the integrator's deadband
-    0.23-0.43 mm)."""
+    corrections stay within 50 um (measured 16-18 um; without the pull towards the
+    movers 70-121 um, without the integrator's deadband 103-142 um)."""
     for run in unloaded:
         before = run.t < run.ff.t[np.flatnonzero(np.abs(run.ff.v).max(axis=1) > 0)[0]]
-        assert np.abs(run.s_cc[before]).max() < 80e-6
+        assert np.abs(run.s_cc[before]).max() < 50e-6
 
 
 def test_stiffer_plant(params, ff):
     """A 5 % stiffer link than the model (feedforward and EE design nominal): ideal
-    e_max below case 1 without feedback (0.53 against 0.77 mm; the issue's camera
-    score misses it, 12 seeds give 1.03 against 0.93 mm: README)."""
+    e_max below case 1 without feedback (0.68 against 0.77 mm; the issue's camera
+    score misses it, 1.00 against 0.87 mm over three seeds: README)."""
     stiff = stiffer_plant(params, 1.05)
     off = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
                           feedforward=ff, t_end=T_END)
@@ -140,11 +141,24 @@ def test_stiffer_plant(params, ff):
 
 
 def test_e_stays_put_at_rest_after_the_motion(params, ff):
-    """Unloaded, 1-2 s after the motion: E within 0.08 mm of the end point on average
-    (measured 0.037 mm, case 1 alone 0.015). Without the drives' friction
+    """Unloaded, 1-2 s after the motion: E within 0.1 mm of the end point on average
+    (measured 0.066 mm, case 1 alone 0.015). Without the drives' friction
     compensation of the corrections, the loop and the rail stiction settle into a
-    limit cycle, 0.17 mm on average."""
+    growing limit cycle, 0.18 mm on average 1-1.5 s after the motion, 0.36 mm later."""
     run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           feedback="ee", t_end=3.5)
     e = np.linalg.norm(run.result.E - run.E_desired, axis=1)
-    assert e[run.t >= 2.5].mean() < 0.08e-3
+    assert e[run.t >= 2.5].mean() < 0.1e-3
+
+
+def test_robust_to_the_link_damping(params, ff):
+    """The link three times as damped as the model with the 0.4 kg load: the loop
+    stays stable and beats no curvature control (e_max 11.0 against 32.4 mm). The
+    default design was chosen for this: with E_error 0.5 mm, 40 % faster at 0.4 kg,
+    the loop went unstable at twice the damping."""
+    ll = params.long_link
+    damped = replace(params, long_link=replace(ll, damping_ratio=3 * ll.damping_ratio))
+    runs = [run_closed_loop(case=1, trajectory=TRAJ, load=0.4, params=params,
+                            plant=damped, feedforward=ff, t_end=T_END, **kw)
+            for kw in ({}, {"feedback": "ee"})]
+    assert runs[1].metrics.e_max < 0.5 * runs[0].metrics.e_max

@@ -38,15 +38,15 @@ resolved:
   against the stuck drives.
 
 Before the motion of an unloaded run on an exact feedforward (line-0.5, three
-gauge-noise seeds) the corrections stay within 40 um with both and the ideal e_rms
-is 0.026 mm (case 1 alone 0.038 mm); without the pull the corrections reach
-0.1-0.96 mm (e_rms 0.047 mm), without the deadband 0.23-0.43 mm (0.13 mm), without
-both 1 mm (0.15 mm).
+gauge-noise seeds) the corrections stay within 18 um with both; without the pull
+they reach 70-121 um, without the deadband 103-142 um (with a faster design than
+the default, without both: 1 mm, and the unloaded ideal e_rms rose to 0.11-0.15 mm
+from 0.038 mm).
 
 The gains are scheduled at the estimated load (plus ``load_margin`` standard
 deviations, 0 by default). On the design models a gain designed for a heavier load
 stays stable on every lighter one over the stroke, but a gain for a lighter load can
-be unstable on a heavier one (unloaded gains on 0.2 kg: a pole at +34 1/s). Before
+be unstable on a heavier one (unloaded gains on 0.2 kg: a pole at +18 1/s). Before
 the motion the drives stick and the loop cannot act; the load is learnt within
 0.1 s of the motion's start.
 
@@ -124,14 +124,27 @@ class EEFeedbackDesign:
         heavier gains cost more than the lag of the estimate: with 2 the unloaded
         ellipse-2 reached an ideal e_max of 1.5-1.9 mm (one seed of three diverged)
         against 0.05 mm at 0, since an unloaded run never narrows the mass's
-        uncertainty, while line-0.5 with 0.4 kg gained 2 % (7.7 against 7.9 mm).
+        uncertainty, while line-0.5 with 0.4 kg gained 2 % (7.7 against 7.9 mm;
+        measured with ``E_error`` 0.5 mm, ``modal_rate`` 0.1 m/s).
+
+    Notes
+    -----
+    The defaults were chosen over the loads 0-0.6 kg, a 5 % stiffer or softer link,
+    a link 0.5-3 times as damped as the model, a 20 % heavier E, 30 % more rail
+    friction and a 3 % gauge-factor error on line-0.5, and over ellipse-2 and line-2
+    with and without 0.4 kg (ideal E). The stability under the damping error set
+    ``E_error``: at 0.5 mm (e_max at 0.4 kg 8.0 instead of 10.9 mm) the loop went
+    unstable at twice the model's damping, at 0.7-0.8 mm at three times; 1 mm holds
+    over 0.5-3 times. ``modal_rate`` 0.15 m/s lowers the end overshoot at 0.1 kg
+    to that of no feedback (1.40 mm, ideal E; 0.05 m/s: 2.0 mm); at 0.2 m/s the loop
+    failed at three times the damping with 0.4 kg.
     """
 
-    E_error: float = 5e-4
+    E_error: float = 1e-3
     integral_time: float = 0.1
     correction: float = 0.02
     correction_rate: float = 0.1
-    modal_rate: float = 0.1
+    modal_rate: float = 0.15
     acceleration: float = 2.0
     follow_frequency: float = 10.0
     integral_deadband: float = 3.0
