@@ -63,6 +63,11 @@ def main(n: int = 3) -> dict:
         out[f"{key}_s" if isinstance(val, float) else key] = val
     for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
         out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
+    # Exudyn's own share of the difference: the EE loop's corrections at rest make it
+    # halve steps on the rail friction (its timer holds the Python pre-step too)
+    for key, kw in (("plain", {}), ("ee", {"feedback": "ee"})):
+        res = run(**kw).result.solver
+        out[f"{key}_steps"], out[f"{key}_newton_iterations"] = res.steps, res.newton_iterations
     for key, val in out.items():
         print(f"{key:28s} {val:.3f}" if isinstance(val, float) else f"{key:28s} {val}")
     path = Path(__file__).parent / "results" / "bench_ee_feedback.json"
