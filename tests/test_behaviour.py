@@ -362,11 +362,17 @@ def test_lqr_gains_use_bryson_weights_on_the_right_states(params):
 def test_controller_samples_stay_on_the_grid_when_exudyn_shortens_steps(params):
     """With the 0.4 kg load, line-0.5's stick-slip makes Exudyn shorten steps (more
     steps than the grid has); no step crosses a sample time, so every sample is on the
-    grid (before, about half of this run's samples came half a step late)."""
+    grid (before, about half of this run's samples came half a step late). Also with
+    an end off the grid (it used to leave slivers of steps and fail) and with
+    substeps."""
+    h = params.drive.sample_time
     run = run_closed_loop(case=1, trajectory="line-0.5", load=0.4, params=params,
-                          t_end=2.0)
-    grid_steps = round(2.0 / params.drive.sample_time)
-    assert run.result.solver.steps > grid_steps + 10
+                          t_end=2.0005)
+    assert run.result.solver.steps > round(2.0 / h) + 10
+    assert run.metrics.off_grid_samples == 0
+    assert run.t[-1] == pytest.approx(2.001)  # the end rounded up onto the grid
+    run = run_closed_loop(case=1, trajectory="line-0.5", load=0.4, params=params,
+                          t_end=2.0, substeps=3)
     assert run.metrics.off_grid_samples == 0
 
 

@@ -125,6 +125,32 @@ def test_converges_from_5mm(params, ff, loaded):
     assert np.sqrt(np.mean(err[w] ** 2)) <= 1e-3
 
 
+def test_irregular_samples_are_predicted_over_their_interval(params, ff, loaded):
+    """Replay of the loaded run with every other sample of the motion missing (2 ms
+    intervals, the forces averaged over them): as accurate as with all samples
+    (0.024 mm rms measured; predicting over 1 ms instead diverged at 1.39 s)."""
+    kappa, force = measured(params, loaded)
+    t = loaded.t
+    keep = ~((t > MOTION[0]) & (t < MOTION[1]) & (np.arange(t.size) % 2 == 1))
+    idx = np.flatnonzero(keep)
+    held = np.array([force[idx[k - 1] + 1:idx[k] + 1].mean(axis=0) if k else force[0]
+                     for k in range(idx.size)])
+    est = EndEffectorEstimator(params, ff, params.drive.sample_time)
+    log = est.replay(t[idx], loaded.result.s[idx], kappa[idx], held)
+    assert est.failure is None
+    err = log.error(t, loaded.result.E)[(log.t >= MOTION[0]) & (log.t <= MOTION[1])]
+    assert np.sqrt(np.mean(err**2)) < 0.05e-3  # twice the run's 0.025 mm
+
+
+def test_samples_must_come_in_order(params, ff, loaded):
+    kappa, force = measured(params, loaded)
+    est = EndEffectorEstimator(params, ff, params.drive.sample_time)
+    s = loaded.result.s
+    est.update(0.0, tuple(s[0]), kappa[0], tuple(force[0]))
+    with pytest.raises(ValueError, match="not after the previous sample"):
+        est.update(0.0, tuple(s[1]), kappa[1], tuple(force[1]))
+
+
 def test_divergence_stops_the_replay(params, ff, loaded):
     """A bridge whose calibration is off by a factor 3 (a broken gauge) makes the
     gauge innovations stay beyond the bound: the filter reports the channel and the

@@ -326,14 +326,13 @@ class CascadePair:
     Attributes
     ----------
     off_grid_samples : int
-        Samples taken off the controller's grid t0 + k h: after Exudyn halves a step
-        where Newton fails on the steep rail friction, its steps can stay shifted by
-        half a step, so the sample comes late and the velocity differences span the
-        wrong interval. Measured with one Jacobian per step (the default), case 1:
-        none on line-2 and on ellipse-2 without load, 32 of 3000 on line-0.5, and
-        half or more of the samples with the 0.4 kg load (1491 of 3000 on line-0.5,
-        3080 of 4500 on ellipse-2); with a Jacobian kept across steps 3055 of 4500
-        on ellipse-2 without load, which is what moved E by tenths of a millimetre.
+        Samples taken off the controller's grid t0 + k h. After Exudyn halves a step
+        where Newton fails on the steep rail friction its steps can stay shifted by
+        half a step, the sample comes late and the velocity differences span the
+        wrong interval: half or more of the samples with the 0.4 kg load (1491 of
+        3000 on line-0.5, 3080 of 4500 on ellipse-2) before :func:`run_closed_loop`
+        kept the steps on the grid (``sample_grid`` of
+        :func:`~lambda_exu.models.assembly.build_model`); there it is 0.
     """
 
     def __init__(self, params: ManipulatorParameters, case: ControlCase,
@@ -432,9 +431,9 @@ class CascadePair:
             if self.ee is not None:
                 # the end-effector loop's corrections move the movers too, at rest
                 # as well: without compensation their stick-slip and the loop settle
-                # into a limit cycle (E 0.17 mm off on average 1-2.5 s after the
-                # motion, against 0.04 with it); slower corrections are left out, as
-                # their rate changes sign on the estimate's noise
+                # into a growing limit cycle (E 0.18 mm off on average 1-1.5 s after
+                # an unloaded motion, against 0.07 with it); slower corrections are
+                # left out, as their rate changes sign on the estimate's noise
                 c1, c2 = self.ee.v_c.tolist()
                 if abs(c1) > CORRECTION_FRICTION_RATE:
                     w1 += c1
@@ -636,6 +635,10 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                         flexible=st.flexible,
                         friction=plant.friction if st.friction else None,
                         sample_grid=(ctrl.t_ff0, h))
+    # the end onto the sample grid: the integration steps are then h / substeps (from
+    # an end off the grid Exudyn makes every step a little shorter than h, and the
+    # steps that end just short of a sample leave slivers of steps behind)
+    t_end = math.ceil(t_end / h - 1e-9) * h
     try:
         res = integrate(model, t_end, h / st.substeps)
     except RuntimeError:

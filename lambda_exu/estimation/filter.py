@@ -298,7 +298,7 @@ class EndEffectorEstimator:
     # -- model ------------------------------------------------------------------------
     def _linearise(self, u0: np.ndarray) -> None:
         """Jacobians of the nonlinear model at the current estimate, vectorised over
-        the forward-difference perturbations, and the exponential step matrices."""
+        the forward-difference perturbations, and the trapezoidal step matrices."""
         lay, dyn, x0 = self.layout, self.dyn, self.x
         ny, nx = lay.ny, lay.nx
         npert = 2 * ny + 1  # y, y', m
@@ -390,6 +390,9 @@ class EndEffectorEstimator:
             u = np.array([force[0] - self.fric_scale * stribeck_scalar(self.friction, v[0]),
                           force[1] - self.fric_scale * stribeck_scalar(self.friction, v[1])])
             dt = t - self.t_prev
+            if not dt > 0.0:
+                raise ValueError(f"sample time t = {t!r} s is not after the previous "
+                                 f"sample's {self.t_prev!r} s; allowed: increasing times")
             if abs(dt - self.h) > 1e-6 * self.h:
                 # an interval other than h (a replay of irregular samples): a
                 # prediction over h would misplace a mover at 0.3 m/s by 0.15 mm

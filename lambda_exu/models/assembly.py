@@ -522,8 +522,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
             set_time = mbs.systemData.SetTime
             set1, set2 = (v.SetValue for v in values)
             g0, gh = (0.0, 0.0) if sample_grid is None else sample_grid
-            # [solver's step data, size before the last clip, the clipped size]
-            clip = [None, 0.0, -1.0]
+            # [running solver, its step data, size before the last clip, clipped size]
+            clip = [None, None, 0.0, -1.0]
 
             def pre_step(mbs_, t):
                 if gh:
@@ -531,20 +531,23 @@ def build_model(params: ManipulatorParameters | None = None, *,
                     # friction) its steps need not end on the sample grid any more; a
                     # step that would cross a sample time ends there instead, and the
                     # step after it has the size from before the clip again
-                    it = clip[0]
-                    if it is None:
-                        it = clip[0] = mbs_.sys["dynamicSolver"].it
+                    solver = mbs_.sys["dynamicSolver"]
+                    if solver is not clip[0]:  # a new integration of this model
+                        clip[:] = [solver, solver.it, 0.0, -1.0]
+                    it = clip[1]
                     dt = it.currentStepSize
                     t0 = t - dt
-                    if dt == clip[2]:  # not reduced since the clip: undo it
-                        dt = clip[1]
-                        t = t0 + dt
+                    if dt == clip[3]:  # not reduced since the clip: undo it
+                        dt = clip[2]
+                        t = min(t0 + dt, it.endTime)
                     g = g0 + (math.floor((t0 - g0) / gh + 1e-6) + 1) * gh
                     if t > g + 1e-9 * gh:
-                        clip[1], clip[2] = dt, g - t0
+                        clip[2], clip[3] = dt, g - t0
                         t = g
                     else:
-                        clip[2] = -1.0
+                        clip[3] = -1.0
+                        if 0.0 < g - t < 1e-3 * gh and g <= it.endTime:
+                            t = g  # no sliver of a step left before the sample
                     if t != it.currentTime:
                         it.currentTime = t
                         it.currentStepSize = t - t0
