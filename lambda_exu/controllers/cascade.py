@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..models.parameters import Drive
+from ..models.parameters import Drive, check_range
 
 __all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TAU"]
 
@@ -51,9 +51,7 @@ class CascadeGains:
 
     def __post_init__(self) -> None:
         for name in ("Pp", "Pv", "Iv"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"CascadeGains.{name} = {v!r} must be finite and >= 0")
+            check_range("CascadeGains", name, getattr(self, name), low_open=False)
 
 
 class CurrentLoop:

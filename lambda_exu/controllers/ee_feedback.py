@@ -74,7 +74,7 @@ from ..estimation.model import ConstrainedDynamics
 from ..inversion.feedforward import Feedforward
 from ..models import kinematics
 from ..models.linear import feasible_sum_range
-from ..models.parameters import ManipulatorParameters
+from ..models.parameters import ManipulatorParameters, check_range
 
 __all__ = ["EEFeedbackDesign", "EEDesignModel", "EESchedule", "ee_design_model",
            "design_system", "ee_schedule", "EEFeedbackController", "N_EE_SCHEDULE"]
@@ -152,14 +152,10 @@ class EEFeedbackDesign:
 
     def __post_init__(self) -> None:
         for name in ("E_error", "integral_time", "correction", "correction_rate",
-                     "modal_rate", "acceleration", "follow_frequency", "integral_deadband",
-                     "load_margin"):
-            v = getattr(self, name)
-            zero_ok = name in ("follow_frequency", "integral_deadband", "load_margin")
-            if not (isinstance(v, (int, float)) and math.isfinite(v)
-                    and (v >= 0 if zero_ok else v > 0)):
-                raise ValueError(f"EEFeedbackDesign.{name} = {v!r} must be finite and "
-                                 f"{'>= 0' if zero_ok else '> 0'}")
+                     "modal_rate", "acceleration"):
+            check_range("EEFeedbackDesign", name, getattr(self, name))
+        for name in ("follow_frequency", "integral_deadband", "load_margin"):
+            check_range("EEFeedbackDesign", name, getattr(self, name), low_open=False)
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,7 @@ from scipy.linalg.lapack import dposv
 
 from ..inversion.feedforward import Feedforward
 from ..models.friction import stribeck_scalar
-from ..models.parameters import ManipulatorParameters
+from ..models.parameters import ManipulatorParameters, check_range
 from .model import ConstrainedDynamics
 
 __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
@@ -67,15 +67,6 @@ REFRESH_MOTION = 2e-4
 REFRESH_RATE = 1e-2
 #: measurement channels, in the order of the innovation vector
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
-
-
-def _positive(name: str, v: float, allow_zero: bool = False) -> float:
-    v = float(v)
-    ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-    if not ok:
-        raise ValueError(f"EstimatorSettings.{name} = {v!r} must be finite and "
-                         f"{'>= 0' if allow_zero else '> 0'}")
-    return v
 
 
 @dataclass(frozen=True)
@@ -150,14 +141,15 @@ class EstimatorSettings:
             raise ValueError(f"EstimatorSettings.relinearise_max = "
                              f"{self.relinearise_max!r}; allowed: an integer "
                              f"{self.relinearise}..1000 samples (>= relinearise)")
+        o = "EstimatorSettings"
         for name in ("load_force_noise", "mover_force_noise", "modal_noise",
                      "disturbance_walk", "mass_walk"):
-            _positive(name, getattr(self, name), allow_zero=True)
-        for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time"):
-            _positive(name, getattr(self, name))
-        _positive("bias_walk", self.bias_walk)
+            check_range(o, name, getattr(self, name), low_open=False)
+        for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time",
+                     "bias_walk"):
+            check_range(o, name, getattr(self, name))
         if self.encoder_std is not None:
-            _positive("encoder_std", self.encoder_std)
+            check_range(o, "encoder_std", self.encoder_std)
 
 
 @dataclass

@@ -22,11 +22,11 @@ __all__ = ['LongLink', 'ShortLink', 'Rails', 'EndEffector', 'ExtraLoad', 'Strain
            'Camera', 'Drive', 'Friction', 'Reduction', 'ManipulatorParameters']
 
 
-def _check(owner: str, name: str, value: float, low: float = 0.0,
-           high: float = math.inf, low_open: bool = True,
-           high_open: bool = True) -> None:
+def check_range(owner: str, name: str, value: float, low: float = 0.0,
+                high: float = math.inf, low_open: bool = True,
+                high_open: bool = True) -> None:
     """Raise :class:`ParameterError` naming ``owner.name`` when ``value`` is not a number
-    or outside the range."""
+    or outside the range (the validation of every parameter and settings set)."""
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         raise ParameterError(f"{owner}.{name} = {value!r} must be a number, not "
                              f"{type(value).__name__}")
@@ -90,10 +90,10 @@ class LongLink:
     def __post_init__(self) -> None:
         o = "LongLink"
         for n in ("length", "youngs_modulus", "density", "thickness", "height"):
-            _check(o, n, getattr(self, n))
-        _check(o, "joint_position", self.joint_position, 0.0, self.length)
-        _check(o, "poissons_ratio", self.poissons_ratio, 0.0, 0.5, low_open=False)
-        _check(o, "damping_ratio", self.damping_ratio, 0.0, 1.0, low_open=False)
+            check_range(o, n, getattr(self, n))
+        check_range(o, "joint_position", self.joint_position, 0.0, self.length)
+        check_range(o, "poissons_ratio", self.poissons_ratio, 0.0, 0.5, low_open=False)
+        check_range(o, "damping_ratio", self.damping_ratio, 0.0, 1.0, low_open=False)
         _check_int(o, "n_length", self.n_length, 2)
         _check_int(o, "n_thickness", self.n_thickness, 1)
         _check_int(o, "n_height", self.n_height, 2)
@@ -133,8 +133,8 @@ class ShortLink:
     mass: float = 0.25
 
     def __post_init__(self) -> None:
-        _check("ShortLink", "length", self.length)
-        _check("ShortLink", "mass", self.mass)
+        check_range("ShortLink", "length", self.length)
+        check_range("ShortLink", "mass", self.mass)
 
     @property
     def inertia(self) -> float:
@@ -164,8 +164,8 @@ class Rails:
     mover_mass: float = 3.0
 
     def __post_init__(self) -> None:
-        _check("Rails", "stroke", self.stroke)
-        _check("Rails", "mover_mass", self.mover_mass)
+        check_range("Rails", "stroke", self.stroke)
+        check_range("Rails", "mover_mass", self.mover_mass)
         if not self.center1 > self.center2:
             raise ParameterError(f"Rails.center1 = {self.center1} must be greater than "
                              f"Rails.center2 = {self.center2} (drive 1 right of drive 2)")
@@ -187,8 +187,8 @@ class EndEffector:
     marker_spacing: float = 0.040
 
     def __post_init__(self) -> None:
-        _check("EndEffector", "mass", self.mass, low_open=False)
-        _check("EndEffector", "marker_spacing", self.marker_spacing)
+        check_range("EndEffector", "mass", self.mass, low_open=False)
+        check_range("EndEffector", "marker_spacing", self.marker_spacing)
 
 
 @dataclass(frozen=True)
@@ -208,8 +208,8 @@ class ExtraLoad:
     position: float = 0.98
 
     def __post_init__(self) -> None:
-        _check("ExtraLoad", "mass", self.mass, low_open=False)
-        _check("ExtraLoad", "position", self.position)
+        check_range("ExtraLoad", "mass", self.mass, low_open=False)
+        check_range("ExtraLoad", "position", self.position)
 
 
 @dataclass(frozen=True)
@@ -251,10 +251,10 @@ class StrainGauge:
     def __post_init__(self) -> None:
         for n in ("position", "distance", "gauge_factor", "excitation", "amplifier_gain",
                   "adc_resolution"):
-            _check("StrainGauge", n, getattr(self, n))
-        _check("StrainGauge", "noise_rms", self.noise_rms, low_open=False)
-        _check("StrainGauge", "drift_rate", self.drift_rate, -math.inf, math.inf)
-        _check("StrainGauge", "calibration_strain", self.calibration_strain)
+            check_range("StrainGauge", n, getattr(self, n))
+        check_range("StrainGauge", "noise_rms", self.noise_rms, low_open=False)
+        check_range("StrainGauge", "drift_rate", self.drift_rate, -math.inf, math.inf)
+        check_range("StrainGauge", "calibration_strain", self.calibration_strain)
 
 
 @dataclass(frozen=True)
@@ -285,12 +285,12 @@ class Camera:
 
     def __post_init__(self) -> None:
         for n in ("fps_line", "fps_ellipse", "pixel_size"):
-            _check("Camera", n, getattr(self, n))
-        _check("Camera", "exposure", self.exposure, 0.0, 1.0 / max(self.fps_line,
+            check_range("Camera", n, getattr(self, n))
+        check_range("Camera", "exposure", self.exposure, 0.0, 1.0 / max(self.fps_line,
                                                                     self.fps_ellipse),
                low_open=False)
-        _check("Camera", "centroid_noise", self.centroid_noise, low_open=False)
-        _check("Camera", "rotation", self.rotation, -math.pi, math.pi)
+        check_range("Camera", "centroid_noise", self.centroid_noise, low_open=False)
+        check_range("Camera", "rotation", self.rotation, -math.pi, math.pi)
 
 
 @dataclass(frozen=True)
@@ -319,10 +319,10 @@ class Drive:
 
     def __post_init__(self) -> None:
         for n in ("force_constant", "current_limit", "sample_time"):
-            _check("Drive", n, getattr(self, n))
-        _check("Drive", "current_time_constant", self.current_time_constant,
+            check_range("Drive", n, getattr(self, n))
+        check_range("Drive", "current_time_constant", self.current_time_constant,
                low_open=False)
-        _check("Drive", "encoder_resolution", self.encoder_resolution, low_open=False)
+        check_range("Drive", "encoder_resolution", self.encoder_resolution, low_open=False)
 
 
 @dataclass(frozen=True)
@@ -354,12 +354,12 @@ class Friction:
 
     def __post_init__(self) -> None:
         o = "Friction"
-        _check(o, "coulomb", self.coulomb, low_open=False)
-        _check(o, "static", self.static, self.coulomb, low_open=False)
-        _check(o, "stribeck_velocity", self.stribeck_velocity)
-        _check(o, "viscous", self.viscous, low_open=False)
-        _check(o, "regularisation", self.regularisation)
-        _check(o, "identified_fraction", self.identified_fraction, 0.0, 2.0)
+        check_range(o, "coulomb", self.coulomb, low_open=False)
+        check_range(o, "static", self.static, self.coulomb, low_open=False)
+        check_range(o, "stribeck_velocity", self.stribeck_velocity)
+        check_range(o, "viscous", self.viscous, low_open=False)
+        check_range(o, "regularisation", self.regularisation)
+        check_range(o, "identified_fraction", self.identified_fraction, 0.0, 2.0)
 
 
 @dataclass(frozen=True)
@@ -386,7 +386,7 @@ class Reduction:
     def __post_init__(self) -> None:
         _check_int("Reduction", "n_elastic", self.n_elastic, 1)
         _check_int("Reduction", "n_fixed_interface", self.n_fixed_interface, 0)
-        _check("Reduction", "f_max", self.f_max)
+        check_range("Reduction", "f_max", self.f_max)
         _check_int("Reduction", "n_quadrature", self.n_quadrature, 10)
 
 
@@ -420,10 +420,10 @@ class ManipulatorParameters:
             raise ParameterError(
                 f"ShortLink.length = {sl.length} cannot close the loop: mover distances "
                 f"[{d_lo:g}, {d_hi:g}] m lie outside the closable range ({lo:g}, {hi:g}) m")
-        _check("StrainGauge", "position", self.gauge.position, 0.0, ll.length)
-        _check("ExtraLoad", "position", self.extra_load.position, 0.0, ll.length,
+        check_range("StrainGauge", "position", self.gauge.position, 0.0, ll.length)
+        check_range("ExtraLoad", "position", self.extra_load.position, 0.0, ll.length,
                high_open=False)
-        _check("StrainGauge", "distance", self.gauge.distance, 0.0, ll.thickness / 2,
+        check_range("StrainGauge", "distance", self.gauge.distance, 0.0, ll.thickness / 2,
                high_open=False)
 
     # -- serialisation -------------------------------------------------------------
