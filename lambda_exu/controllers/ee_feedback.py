@@ -335,10 +335,9 @@ class EEFeedbackController:
         self.s_c = np.zeros(2)  # commanded corrections and their rates
         self.v_c = np.zeros(2)
         self.a = [0.0, 0.0]
+        self.design = design
         self._kf = design.follow_frequency**2
         self._cf = 2.0 * design.follow_frequency
-        self._deadband = design.integral_deadband
-        self._margin = design.load_margin
         self.stroke = params.rails.stroke - STROKE_MARGIN
         self.clipped = np.zeros(2, dtype=int)
         self.failure: str | None = None
@@ -349,7 +348,7 @@ class EEFeedbackController:
         """Load the gains are scheduled at [kg]: the estimate plus ``load_margin`` of
         its standard deviations."""
         est, im = self.estimator, self.estimator.layout.mass
-        return float(est.x[im] + self._margin * math.sqrt(est.P[im, im]))
+        return float(est.x[im] + self.design.load_margin * math.sqrt(est.P[im, im]))
 
     def _scheduled(self, s_sum: float, load: float) -> tuple[np.ndarray, np.ndarray]:
         """Gain and modal projection, bilinear in s1 + s2 and the load, held beyond
@@ -391,15 +390,17 @@ class EEFeedbackController:
             s_ff = np.asarray(s_ff)
             s_abs = s_ff + s_new
             out = np.abs(s_abs) > self.stroke
-            if out.any():
+            clipped = out.any()
+            if clipped:
                 s_new[out] = np.copysign(self.stroke, s_abs[out]) - s_ff[out]
                 v_c[out] = a[out] = 0.0
                 self.clipped += out
             s_c[:] = s_new
             eE = est.E - self.E_d[j]
             n = math.hypot(eE[0], eE[1])
-            band = self._deadband * math.sqrt(max(est.P_E[0, 0] + est.P_E[1, 1], 0.0))
-            if n > band and not out.any():  # conditional integration (anti-windup)
+            band = self.design.integral_deadband * math.sqrt(
+                max(est.P_E[0, 0] + est.P_E[1, 1], 0.0))
+            if n > band and not clipped:  # conditional integration (anti-windup)
                 x[6:8] += (self.h * (1.0 - band / n)) * eE
             self.a = a.tolist()  # plain floats for the drives' hot path
         c1, c2 = self.s_c.tolist()
