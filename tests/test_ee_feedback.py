@@ -68,7 +68,9 @@ def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
     from lambda_exu.controllers.ee_feedback import EEFeedbackController
     from lambda_exu.models.sensors import StrainGaugeBridge
     h, bridge = params.drive.sample_time, StrainGaugeBridge(params.gauge)
-    ctrl = EEFeedbackController(params, ff, h, bridge, EEFeedbackDesign(load_margin=2.0))
+    # engaged from the first sample: the update below is one at rest
+    ctrl = EEFeedbackController(params, ff, h, bridge,
+                                EEFeedbackDesign(load_margin=2.0, engage_at_motion=False))
     assert ctrl.gain_load >= max(ee_schedule(params).loads)
     est, im = ctrl.estimator, ctrl.estimator.layout.mass
     est.x[im], est.P[im, im] = 0.3, 0.01**2
@@ -122,12 +124,29 @@ def test_no_load_keeps_the_exact_feedforward(unloaded):
     assert np.mean([r.metrics.e_rms for r in unloaded]) <= 1e-4
 
 
-def test_corrections_stay_put_while_the_drives_stick(unloaded):
-    """Before the motion E rests on the exact feedforward and the drives stick: the
-    corrections stay within 50 um (measured 16-18 um; without the pull towards the
-    movers 70-121 um, without the integrator's deadband 103-142 um)."""
+def _motion_start(run) -> float:
+    return float(run.ff.t[np.flatnonzero(np.abs(run.ff.a).max(axis=1) > 0)[0]])
+
+
+def test_loop_engages_with_the_motion(unloaded):
+    """By default the corrections start with the motion: zero at rest before it (where
+    they only made the drives stick and slip), nonzero once it has begun."""
     for run in unloaded:
-        before = run.t < run.ff.t[np.flatnonzero(np.abs(run.ff.v).max(axis=1) > 0)[0]]
+        before = run.t < _motion_start(run)
+        assert np.all(run.s_cc[before] == 0.0)
+        assert np.abs(run.s_cc[~before]).max() > 1e-4  # measured ~1 mm
+
+
+def test_corrections_stay_put_while_the_drives_stick(params, ff):
+    """Engaged from the start, before the motion E rests on the exact feedforward and
+    the drives stick: the corrections stay within 50 um (measured 16-18 um; without
+    the pull towards the movers 70-121 um, without the integrator's deadband
+    103-142 um)."""
+    design = EEFeedbackDesign(engage_at_motion=False)
+    for seed in (0, 1, 2):
+        run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                              feedback="ee", ee_design=design, seed=seed, t_end=T_END)
+        before = run.t < _motion_start(run)
         assert np.abs(run.s_cc[before]).max() < 50e-6
 
 

@@ -69,6 +69,7 @@ import control
 import numpy as np
 from scipy.linalg import eigh
 
+from ..exceptions import ParameterError
 from ..estimation.filter import EndEffectorEstimator, EstimatorSettings
 from ..estimation.model import ConstrainedDynamics
 from ..inversion.feedforward import Feedforward
@@ -126,6 +127,15 @@ class EEFeedbackDesign:
         against 0.05 mm at 0, since an unloaded run never narrows the mass's
         uncertainty, while line-0.5 with 0.4 kg gained 2 % (7.7 against 7.9 mm;
         measured with ``E_error`` 0.5 mm, ``modal_rate`` 0.1 m/s).
+    engage_at_motion : bool
+        The corrections start with the motion (the feedforward's first acceleration,
+        when the estimator begins to learn the load); before it the drives hold the
+        start as without the loop. At rest before the motion there is nothing to
+        correct that the encoders do not hold already, and the estimate's noise only
+        made the drives stick and slip: 3 Newton iterations per step instead of 1, a
+        third of the extra integration cost of the loop on line-0.5 with 0.4 kg, at
+        the same e_max (10.95 mm) and unloaded ideal e_max (0.12 against 0.13 mm).
+        False engages the loop from the first sample.
 
     Notes
     -----
@@ -149,8 +159,12 @@ class EEFeedbackDesign:
     follow_frequency: float = 10.0
     integral_deadband: float = 3.0
     load_margin: float = 0.0
+    engage_at_motion: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.engage_at_motion, bool):
+            raise ParameterError(f"EEFeedbackDesign.engage_at_motion = "
+                             f"{self.engage_at_motion!r}; allowed: True or False")
         for name in ("E_error", "integral_time", "correction", "correction_rate",
                      "modal_rate", "acceleration"):
             check_range("EEFeedbackDesign", name, getattr(self, name))
@@ -318,26 +332,35 @@ class EEFeedbackController:
         ds = np.diff(m.sums)
         self._s0, self._inv_ds, self._last = float(m.sums[0]), 1.0 / float(ds[0]), \
             m.sums.size - 2
-        self._K = sch.K.reshape(len(sch.loads), m.sums.size, 16)
-        self._proj = np.array([mm.projection for mm in sch.models])
+        # gains and modal projections side by side: one interpolation per sample; the
+        # pull towards the movers (a = -K x - kf (s_c - s) - cf (v_c - v)) is folded
+        # into the gains' position and rate columns (exact: the interpolation is
+        # linear)
+        kf, cf = design.follow_frequency**2, 2.0 * design.follow_frequency
+        self._kf, self._cf = kf, cf
+        pull = np.zeros((2, 8))
+        pull[[0, 1], [0, 1]], pull[[0, 1], [2, 3]] = kf, cf
+        self._table = np.concatenate(
+            [(sch.K - pull).reshape(len(sch.loads), m.sums.size, 16),
+             np.array([mm.projection for mm in sch.models])], axis=-1)
         self._dload, self._lastload = sch.loads[1] - sch.loads[0], len(sch.loads) - 2
         self.bridge = bridge
         bridge.calibrate()
         self.estimator = EndEffectorEstimator(params, ff, h, estimator, initial_offset)
         self.close_loop = close_loop
+        self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf
         self.h = h
         self.E_d = ff.E
         n = self.estimator.n
-        self.q_ff = np.zeros((ff.t.size, n)) if ff.q_e is None else ff.q_e
-        self.q_ff_t = np.zeros((ff.t.size, n)) if ff.q_e_t is None else ff.q_e_t
-        self.s_ff, self.v_ff = ff.s, ff.v
+        q_ff = np.zeros((ff.t.size, n)) if ff.q_e is None else ff.q_e
+        q_ff_t = np.zeros((ff.t.size, n)) if ff.q_e_t is None else ff.q_e_t
+        # the feedforward in the estimator's layout [y, y'] = [s, q_e, s', q_e']
+        self.y_ff = np.concatenate([ff.s, q_ff, ff.v, q_ff_t], axis=1)
         self.x = np.zeros(8)  # feedback state (module docstring)
         self.s_c = np.zeros(2)  # commanded corrections and their rates
         self.v_c = np.zeros(2)
         self.a = [0.0, 0.0]
         self.design = design
-        self._kf = design.follow_frequency**2
-        self._cf = 2.0 * design.follow_frequency
         self.stroke = params.rails.stroke - STROKE_MARGIN
         self.clipped = np.zeros(2, dtype=int)
         self.failure: str | None = None
@@ -359,12 +382,9 @@ class EEFeedbackController:
         y = load / self._dload
         k = min(max(int(math.floor(y)), 0), self._lastload)
         v = min(max(y - k, 0.0), 1.0)
-        out = []
-        for arr in (self._K, self._proj):
-            lo = arr[k, i] + w * (arr[k, i + 1] - arr[k, i])
-            hi = arr[k + 1, i] + w * (arr[k + 1, i + 1] - arr[k + 1, i])
-            out.append(lo + v * (hi - lo))
-        return out[0].reshape(2, 8), out[1]
+        weights = np.array([(1.0 - v) * (1.0 - w), (1.0 - v) * w, v * (1.0 - w), v * w])
+        row = weights @ self._table[k:k + 2, i:i + 2].reshape(4, -1)
+        return row[:16].reshape(2, 8), row[16:]
 
     def update(self, t: float, j: int, s: tuple[float, float], kappa: float,
                s_ff: tuple[float, float], s_sum: float, force: tuple[float, float]
@@ -376,22 +396,24 @@ class EEFeedbackController:
             self.failure = est.failure
             return None
         x = self.x
-        if self.close_loop:
+        if self.close_loop and t >= self._t_engage:
             K, p = self._scheduled(s_sum, self.gain_load)
-            ny = est.layout.ny
-            x[0:2] = est.x[0:2] - self.s_ff[j]
-            x[2:4] = est.x[ny:ny + 2] - self.v_ff[j]
-            x[4] = p @ (est.q_e - self.q_ff[j])
-            x[5] = p @ (est.q_e_t - self.q_ff_t[j])
+            ny = est._ny
+            d = est.x[:2 * ny] - self.y_ff[j]
+            x[0:2] = d[0:2]
+            x[2:4] = d[ny:ny + 2]
+            x[4] = p @ d[2:ny]
+            x[5] = p @ d[ny + 2:]
             s_c, v_c = self.s_c, self.v_c
-            a = -K @ x - self._kf * (s_c - x[0:2]) - self._cf * (v_c - x[2:4])
+            a = -(K @ x) - self._kf * s_c - self._cf * v_c
             v_c += self.h * a
             s_new = s_c + self.h * v_c
-            s_ff = np.asarray(s_ff)
-            s_abs = s_ff + s_new
-            out = np.abs(s_abs) > self.stroke
-            clipped = out.any()
+            n1, n2 = s_new.tolist()
+            clipped = (abs(s_ff[0] + n1) > self.stroke or abs(s_ff[1] + n2) > self.stroke)
             if clipped:
+                s_ff = np.asarray(s_ff)
+                s_abs = s_ff + s_new
+                out = np.abs(s_abs) > self.stroke
                 s_new[out] = np.copysign(self.stroke, s_abs[out]) - s_ff[out]
                 v_c[out] = a[out] = 0.0
                 self.clipped += out

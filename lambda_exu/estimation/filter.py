@@ -52,9 +52,9 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from ..inversion.feedforward import Feedforward
-from ..models.friction import stribeck_scalar
+from ..models.friction import stribeck
 from ..models.parameters import ManipulatorParameters, check_range
-from .model import ConstrainedDynamics
+from .model import NEWTON_STEPS, ConstrainedDynamics
 
 __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
 
@@ -65,6 +65,9 @@ LEARN_FRACTION = 0.01
 #: the pose terms change over millimetres, the convective ones with the velocities
 REFRESH_MOTION = 2e-4
 REFRESH_RATE = 1e-2
+#: loop residual [m] beyond which the linearisation's one Newton step from the
+#: predicted angles is followed by a full solve
+LOOP_TOLERANCE = 1e-9
 #: measurement channels, in the order of the innovation vector
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
 
@@ -266,9 +269,10 @@ class EndEffectorEstimator:
         self.q_walk[lay.bias_rate] = bias_walk**2
         self.q_walk[lay.mass] = st.mass_walk**2
         self.q_walk[lay.dist] = st.disturbance_walk**2
-        self.friction = params.friction
-        self.fric_scale = params.friction.identified_fraction
-        self.v_ref = ff.v.tolist()
+        # the identified friction of the desired velocity, per feedforward sample: the
+        # filter's input is the commanded force less it
+        self.u_friction = stribeck(params.friction, ff.v,
+                                   params.friction.identified_fraction)
         self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
             ff.t.size
         # the load mass is learnt once the motion has begun: at rest it has no effect
@@ -276,6 +280,7 @@ class EndEffectorEstimator:
         moving = (np.abs(ff.a) > LEARN_FRACTION * np.abs(ff.a).max()).any(axis=1)
         self.t_learn = float(ff.t[np.argmax(moving)]) if moving.any() else math.inf
         self.k = 0
+        self._ny, self._im = ny, lay.mass  # the layout's properties, once
         self.u_prev = np.zeros(2)
         self.bound = st.divergence_bound
         self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
@@ -285,6 +290,7 @@ class EndEffectorEstimator:
         self.E_t = np.zeros(2)
         self.nis = 0.0
         self.log: list[tuple] = []
+        self._rhs = np.empty((3, nx + 1))  # [H P, innovation] of the update's solve
         self._linearise(np.zeros(2))
 
     # -- model ------------------------------------------------------------------------
@@ -300,16 +306,28 @@ class EndEffectorEstimator:
         eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
         X[1 + np.arange(npert), idx] += eps
         u = u0[None] + X[:, lay.dist]
-        ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny],
-                                         np.repeat(self.alpha[None], npert + 1, 0), u,
-                                         X[:, lay.mass], with_input=True)
+        chord = getattr(self, "_chord", None)
+        if chord is None:
+            alpha, steps = np.repeat(self.alpha[None], npert + 1, 0), NEWTON_STEPS
+        else:
+            # the angles' linear prediction from the last refresh is within about
+            # |y - y0|^2 / L^2 (5e-6 rad for the 1.5 mm of five samples at 0.3 m/s), so
+            # one Newton step leaves 1e-11 (checked below: the base state's residual)
+            G, g = chord[0][4:6], chord[1][4:6]
+            alpha, steps = X[:, :ny] @ G.T + g, 1
+        ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], alpha, u,
+                                            X[:, lay.mass], with_input=True,
+                                            newton_steps=steps)
+        self._chord = chord = dyn.chord_data(z[0], T[0])
+        if chord[3] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
+            ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], z[:, 2:4], u,
+                                                X[:, lay.mass], with_input=True)
+            self._chord = dyn.chord_data(z[0], T[0])
         self.alpha = z[0, 2:4].copy()
         self.E_lin = self.E.copy()
         self.y0 = x0[:ny].copy()
         self.yd0 = x0[ny:ny + 2].copy()
         self.k_lin = self.k
-        self.T_alpha = T[0, 2:4, :].copy()
-        self.C_alpha_inv = np.linalg.inv(dyn.loop_and_jacobian(z[0])[1])
         A = np.zeros((nx, nx))
         A[0:ny, ny:2 * ny] = np.eye(ny)
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
@@ -347,11 +365,14 @@ class EndEffectorEstimator:
 
     def _end_effector(self) -> None:
         """E from the nonlinear kinematics (angles by Newton from the last ones)."""
-        ny = self.layout.ny
-        y = self.x[:ny]
-        guess = self.alpha + self.T_alpha @ (y - self.y0)
-        self.E, _ = self.dyn.end_effector_chord(y, guess, self.C_alpha_inv)
+        ny = self._ny
+        self.E = self.dyn.end_effector_chord(self.x[:ny], self._chord)
         self.E_t = self.JE @ self.x[ny:2 * ny]
+
+    def _JE_P(self, P: np.ndarray) -> np.ndarray:
+        """Covariance of E, JE P_yy JE^T [m^2]."""
+        ny = self._ny
+        return self.JE @ P[:ny, :ny] @ self.JE.T
 
     # -- online ------------------------------------------------------------------------
     def update(self, t: float, s: tuple[float, float], kappa: float,
@@ -377,10 +398,7 @@ class EndEffectorEstimator:
         """
         j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
         if self.k > 0:
-            jp = max(j - 1, 0)
-            v = self.v_ref[jp]
-            u = np.array([force[0] - self.fric_scale * stribeck_scalar(self.friction, v[0]),
-                          force[1] - self.fric_scale * stribeck_scalar(self.friction, v[1])])
+            u = np.subtract(force, self.u_friction[max(j - 1, 0)])
             dt = t - self.t_prev
             if not dt > 0.0:
                 raise ValueError(f"sample time t = {t!r} s is not after the previous "
@@ -403,9 +421,12 @@ class EndEffectorEstimator:
         nu = y - H @ self.x
         HP = H @ P
         S = HP @ H.T + self.R
+        rhs = self._rhs
+        rhs[:, :-1] = HP
+        rhs[:, -1] = nu
         # S is symmetric positive definite: Cholesky solve, LAPACK directly (the
         # numpy wrapper's overhead was the larger part of this 3 x 22 solve)
-        _, sol, info = dposv(S, np.concatenate([HP, nu[:, None]], 1))
+        _, sol, info = dposv(S, rhs)
         if info:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
                                         f"at t = {t:.4g} s (LAPACK info {info})")
@@ -413,46 +434,49 @@ class EndEffectorEstimator:
         if t < self.t_learn:
             # Schmidt ("consider") update: the mass keeps its prior, the general
             # (Joseph) covariance update stays exact for the suboptimal gain
-            K[self.layout.mass] = 0.0
+            K[self._im] = 0.0
             KHP = K @ HP
             P = P - KHP - KHP.T + K @ S @ K.T
         else:
             P = P - K @ HP
-        self.x = self.x + K @ nu
+        x = self.x = self.x + K @ nu
         # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
         # link than the model's pulled it below zero, and far below zero the loaded
         # mass matrix loses definiteness and the prediction diverges)
-        if self.x[self.layout.mass] < 0.0:
-            self.x[self.layout.mass] = 0.0
+        im = self._im
+        if x[im] < 0.0:
+            x[im] = 0.0
+        # the symmetric part: the asymmetric round-off of the update grows sevenfold
+        # per sample through the stiff coordinates' transition
         self.P = 0.5 * (P + P.T)
-        r = nu / np.sqrt(np.diag(S))
         self.nis = float(nu @ sol[:, -1])
-        if np.abs(r).max() > self.bound or any(self.outlying):
+        # normalised innovations in plain floats: three numpy calls fewer per sample
+        n1, n2, n3 = nu.tolist()
+        r = (n1 / math.sqrt(S[0, 0]), n2 / math.sqrt(S[1, 1]), n3 / math.sqrt(S[2, 2]))
+        bound = self.bound
+        if abs(r[0]) > bound or abs(r[1]) > bound or abs(r[2]) > bound or any(self.outlying):
             for c in range(3):
-                self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > self.bound else 0
+                self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > bound else 0
                 if self.outlying[c] >= self.hold and self.failure is None:
                     self.failure = (
                         f"estimator diverged at t = {t:.4g} s: {CHANNELS[c]} innovation "
-                        f"beyond {self.bound:g} standard deviations for "
+                        f"beyond {bound:g} standard deviations for "
                         f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
         self.k += 1
         self.t_prev = t
         since = self.k - self.k_lin
         if since >= self.settings.relinearise:
-            ny = self.layout.ny
-            moved = (abs(self.x[0] - self.y0[0]) + abs(self.x[1] - self.y0[1]) > REFRESH_MOTION
-                     or abs(self.x[ny] - self.yd0[0]) + abs(self.x[ny + 1] - self.yd0[1])
-                     > REFRESH_RATE
-                     or abs(self.E[0] - self.E_lin[0]) + abs(self.E[1] - self.E_lin[1])
-                     > REFRESH_MOTION)
+            ny = self._ny
+            x0, x1, v0, v1 = x[0], x[1], x[ny], x[ny + 1]
+            y0, E, E_lin = self.y0, self.E, self.E_lin
+            moved = (abs(x0 - y0[0]) + abs(x1 - y0[1]) > REFRESH_MOTION
+                     or abs(v0 - self.yd0[0]) + abs(v1 - self.yd0[1]) > REFRESH_RATE
+                     or abs(E[0] - E_lin[0]) + abs(E[1] - E_lin[1]) > REFRESH_MOTION)
             if moved or since >= self.settings.relinearise_max:
                 self._linearise(self.u_prev)
         self._end_effector()
-        ny = self.layout.ny
-        self.P_E = PE = self.JE @ self.P[:ny, :ny] @ self.JE.T
-        self.log.append((t, self.E[0], self.E[1], self.E_t[0], self.E_t[1], PE[0, 0],
-                         PE[0, 1], PE[1, 1], self.x[self.layout.mass],
-                         self.x[self.layout.bias], self.nis, *self.x[2:ny]))
+        self.P_E = PE = self._JE_P(self.P)
+        self.log.append((t, self.E, self.E_t, PE, self.x, self.nis))
         return self.failure is None
 
     def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
@@ -478,8 +502,12 @@ class EndEffectorEstimator:
 
     def result(self) -> EstimateLog:
         """The logged estimates as arrays."""
-        a = np.asarray(self.log, dtype=float).reshape(-1, 11 + self.n)
-        PE = np.stack([np.stack([a[:, 5], a[:, 6]], -1), np.stack([a[:, 6], a[:, 7]], -1)],
-                      -2)
-        return EstimateLog(a[:, 0], a[:, 1:3], a[:, 3:5], PE, a[:, 11:], a[:, 8], a[:, 9],
-                           a[:, 10], {"settings": self.settings.__dict__.copy()})
+        lay, n = self.layout, self.n
+        if not self.log:
+            z = np.zeros(0)
+            return EstimateLog(z, z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 2, 2),
+                               z.reshape(0, n), z, z, z,
+                               {"settings": self.settings.__dict__.copy()})
+        t, E, E_t, PE, x, nis = (np.array(c) for c in zip(*self.log))
+        return EstimateLog(t, E, E_t, PE, x[:, 2:lay.ny], x[:, lay.mass], x[:, lay.bias],
+                           nis, {"settings": self.settings.__dict__.copy()})

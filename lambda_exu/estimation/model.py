@@ -108,14 +108,16 @@ class ConstrainedDynamics:
         self.b = params.short_link.length
 
     # -- kinematics --------------------------------------------------------------------
-    def full_coordinates(self, y: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-        """z (..., nz) from y (..., 2 + n), the angles solved by Newton from ``alpha``."""
+    def full_coordinates(self, y: np.ndarray, alpha: np.ndarray,
+                         steps: int = NEWTON_STEPS) -> np.ndarray:
+        """z (..., nz) from y (..., 2 + n), the angles solved by ``steps`` Newton
+        iterations from ``alpha``."""
         pm = self.pm
         z = np.zeros(y.shape[:-1] + (pm.nz,))
         z[..., 0:2] = y[..., 0:2]
         z[..., N_RIGID:] = y[..., 2:]
         z[..., 2:4] = alpha
-        for _ in range(NEWTON_STEPS):
+        for _ in range(steps):
             r, Jac = self.loop_and_jacobian(z)
             z[..., 2:4] -= np.linalg.solve(Jac, r[..., None])[..., 0]
         return z
@@ -168,29 +170,48 @@ class ConstrainedDynamics:
         CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
         return CE @ T
 
-    def end_effector_chord(self, y: np.ndarray, alpha: np.ndarray, C_alpha_inv: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray]:
-        """E (2,) [m] and the corrected angles for one state y near a known point:
-        one chord-Newton step on the loop constraint with the inverse ``C_alpha_inv``
-        (2, 2) of the constraint Jacobian's angle columns at that point, factored once
-        per point (the step's error is the square of the guess's times the Jacobian's
-        relative change). Scalar arithmetic: it runs at every controller sample."""
-        pm, b = self.pm, self.b
-        q = y[2:]
-        uJ = pm.xJ + pm.PhiJ @ q
-        a1, a2 = float(alpha[0]), float(alpha[1])
+    def chord_data(self, z: np.ndarray, T: np.ndarray) -> tuple:
+        """What :meth:`end_effector_chord` needs about a known point z (nz,) with
+        null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
+        G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
+        prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
+        Jacobian's angle columns at z as four floats (factored once per point), and
+        the loop residual at z [m]."""
+        pm = self.pm
+        ny = self.layout.ny
+        T_alpha = T[2:4, :]
+        y0 = z[self.iy]
+        G = np.zeros((8, ny))
+        G[0:2, 2:] = pm.PhiJ
+        G[2:4, 2:] = pm.PhiE
+        G[4:6] = T_alpha
+        G[6, 0] = G[7, 1] = 1.0
+        g = np.concatenate([pm.xJ, pm.xE, z[2:4] - T_alpha @ y0, np.zeros(2)])
+        r, C_alpha = self.loop_and_jacobian(z)
+        Ci = np.linalg.inv(C_alpha)
+        return G, g, tuple(Ci.ravel().tolist()), float(np.abs(r).max())
+
+    def end_effector_chord(self, y: np.ndarray, chord: tuple) -> np.ndarray:
+        """E (2,) [m] for one state y near the point of ``chord``
+        (:meth:`chord_data`): the angles' linear prediction and one chord-Newton step
+        on the loop constraint (the step's error is the square of the prediction's
+        times the Jacobian's relative change). Scalar arithmetic after one
+        matrix-vector product: it runs at every controller sample."""
+        G, g, (i00, i01, _, _), _ = chord
+        uJ0, uJ1, uE0, uE1, a1, a2, s1, s2 = (G @ y + g).tolist()
+        b = self.b
         c, s = math.cos(a1), math.sin(a1)
-        x1 = self.c1 - float(y[0])
-        r = np.array([x1 + c * uJ[0] - s * uJ[1] - self.c2 - float(y[1]) - b * math.cos(a2),
-                      s * uJ[0] + c * uJ[1] - b * math.sin(a2)])
-        a = alpha - C_alpha_inv @ r
-        c, s = math.cos(a[0]), math.sin(a[0])
-        uE = pm.xE + pm.PhiE @ q
-        return np.array([x1 + c * uE[0] - s * uE[1], s * uE[0] + c * uE[1]]), a
+        x1 = self.c1 - s1
+        r0 = x1 + c * uJ0 - s * uJ1 - self.c2 - s2 - b * math.cos(a2)
+        r1 = s * uJ0 + c * uJ1 - b * math.sin(a2)
+        a1 -= i00 * r0 + i01 * r1
+        c, s = math.cos(a1), math.sin(a1)
+        return np.array([x1 + c * uE0 - s * uE1, s * uE0 + c * uE1])
 
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
-                      u: np.ndarray, m: np.ndarray, with_input: bool = False):
+                      u: np.ndarray, m: np.ndarray, with_input: bool = False,
+                      newton_steps: int = NEWTON_STEPS):
         """y'' for a batch of states.
 
         Parameters
@@ -199,6 +220,8 @@ class ConstrainedDynamics:
             Independent coordinates and rates.
         alpha : ndarray, shape (..., 2)
             Guess of the link angles [rad] (Newton's start).
+        newton_steps : int
+            Newton iterations on the loop constraint (fewer from a closer guess).
         u : ndarray, shape (..., 2)
             Mover forces along s1, s2 [N] (inputs plus disturbances).
         m : ndarray, shape (...,)
@@ -218,7 +241,7 @@ class ConstrainedDynamics:
             Null-space basis (..., nz, 2 + n) of the loop Jacobian.
         """
         pm = self.pm
-        z = self.full_coordinates(y, alpha)
+        z = self.full_coordinates(y, alpha, newton_steps)
         pt = pm.pose_terms(z)
         C = pm.loop_jacobian(pt)
         T = self.tangent(C)
