@@ -142,6 +142,23 @@ def test_irregular_samples_are_predicted_over_their_interval(params, ff, loaded)
     assert np.sqrt(np.mean(err**2)) < 0.05e-3  # twice the run's 0.025 mm
 
 
+def test_linearisation_solves_the_loop_after_a_jump(params, ff):
+    """The linearisation starts Newton from the angles predicted at the last refresh
+    and takes one step; after a jump of the estimate (20 mm of s1, where one step
+    leaves 1.4e-7 m) it solves the loop fully, to round-off."""
+    from lambda_exu.estimation.filter import LOOP_TOLERANCE
+    est = EndEffectorEstimator(params, ff, params.drive.sample_time)
+    est.x[0] += 0.02
+    est._linearise(np.zeros(2))
+    residual = est._chord[3]
+    assert residual < LOOP_TOLERANCE
+    # and the E of the chord step agrees with a full Newton solve at the new state
+    dyn, ny = est.dyn, est.layout.ny
+    z = dyn.full_coordinates(est.x[None, :ny], est.alpha[None], 8)
+    np.testing.assert_allclose(est.dyn.end_effector_chord(est.x[:ny], est._chord),
+                               dyn.end_effector(z)[0], rtol=0, atol=1e-12)  # round-off
+
+
 def test_samples_must_come_in_order(params, ff, loaded):
     kappa, force = measured(params, loaded)
     est = EndEffectorEstimator(params, ff, params.drive.sample_time)
