@@ -16,7 +16,7 @@ from pathlib import Path
 
 from lambda_exu.controllers.closed_loop import ControlError, run_closed_loop
 from lambda_exu.inversion.cache import cached_feedforward
-from lambda_exu.controllers.ee_feedback import ee_schedule
+from lambda_exu.controllers.ee_feedback import EEFeedbackDesign, ee_schedule
 from lambda_exu.estimation.filter import EstimatorSettings
 from lambda_exu.models.parameters import ManipulatorParameters
 
@@ -52,13 +52,18 @@ def main(n: int = 3) -> dict:
     run(feedback="ee")  # warm the caches (reduced link, planar model)
     out = {"schedule_s": t_schedule, "repetitions": n}
     variants = {"relinearise_2": EstimatorSettings(relinearise=2, relinearise_max=2),
-                "relinearise_10": EstimatorSettings(relinearise=10, relinearise_max=10),
+                "relinearise_5": EstimatorSettings(relinearise=5),
                 "at_rest_10": EstimatorSettings(relinearise_max=10),
-                "at_rest_50": EstimatorSettings(relinearise_max=50)}
+                "engaged_at_rest": None}
     fns = {"plain": run, "lqr_curvature": lambda: run(curvature="lqr"),
            "observe": lambda: run(feedback="observe"), "ee": lambda: run(feedback="ee")}
     for name, settings in variants.items():
-        fns[f"ee_{name}"] = lambda settings=settings: run(feedback="ee", estimator=settings)
+        if settings is None:  # the loop engaged before the motion too
+            fns[f"ee_{name}"] = lambda: run(
+                feedback="ee", ee_design=EEFeedbackDesign(engage_at_motion=False))
+        else:
+            fns[f"ee_{name}"] = lambda settings=settings: run(feedback="ee",
+                                                              estimator=settings)
     for key, val in interleaved_best(fns, n).items():
         out[f"{key}_s" if isinstance(val, float) else key] = val
     for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:

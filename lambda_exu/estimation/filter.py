@@ -66,8 +66,11 @@ LEARN_FRACTION = 0.01
 REFRESH_MOTION = 2e-4
 REFRESH_RATE = 1e-2
 #: loop residual [m] beyond which the linearisation's one Newton step from the
-#: predicted angles is followed by a full solve
-LOOP_TOLERANCE = 1e-9
+#: predicted angles is followed by a full solve: a hundredth of the encoder
+#: resolution, the Jacobians at a point that far off the loop are off by 1e-8
+#: relative (ten samples at 0.3 m/s leave about 1e-9 after the step; 1e-9 sent a
+#: quarter of the refreshes to the full solve)
+LOOP_TOLERANCE = 1e-8
 #: measurement channels, in the order of the innovation vector
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
 
@@ -79,7 +82,11 @@ class EstimatorSettings:
     Attributes
     ----------
     relinearise : int
-        Samples between refreshes of the linearisation while the movers move.
+        Samples between refreshes of the linearisation while the movers move. 10
+        estimates as well as 5 at half the refreshes: E within 0.002 mm rms and the
+        mean NEES within 1.2-1.9 at both, on line-0.5 with 0-0.6 kg, a twice as
+        damped and a 5 % stiffer link, line-2 and ellipse-2 with and without
+        0.4 kg (EE feedback, seed 0).
     relinearise_max : int
         Samples between refreshes at most while neither the movers nor E move (by
         ``REFRESH_MOTION``, ``REFRESH_RATE``). A vibration after the motion moves E
@@ -120,7 +127,7 @@ class EstimatorSettings:
         Mounting point of the unknown load [m from P1]; default the rig's.
     """
 
-    relinearise: int = 5
+    relinearise: int = 10
     relinearise_max: int = 50
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
