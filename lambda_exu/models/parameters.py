@@ -19,7 +19,11 @@ from typing import Any
 from ..exceptions import ParameterError
 
 __all__ = ['LongLink', 'ShortLink', 'Rails', 'EndEffector', 'ExtraLoad', 'StrainGauge',
-           'Camera', 'Drive', 'Friction', 'Reduction', 'ManipulatorParameters']
+           'Accelerometer', 'Camera', 'Drive', 'Friction', 'Reduction',
+           'ManipulatorParameters', 'STANDARD_GRAVITY']
+
+#: standard acceleration of gravity [m/s^2] (the "g" of sensor data sheets)
+STANDARD_GRAVITY = 9.80665
 
 
 def check_range(owner: str, name: str, value: float, low: float = 0.0,
@@ -255,6 +259,53 @@ class StrainGauge:
         check_range("StrainGauge", "noise_rms", self.noise_rms, low_open=False)
         check_range("StrainGauge", "drift_rate", self.drift_rate, -math.inf, math.inf)
         check_range("StrainGauge", "calibration_strain", self.calibration_strain)
+
+
+@dataclass(frozen=True)
+class Accelerometer:
+    """Two-axis MEMS accelerometer at the end-effector E (optional sensor).
+
+    The axes are fixed to the E cross-section of the long link: x along the link axis
+    (from P1 towards E), y perpendicular to it, counter-clockwise in the plane. The
+    sensor measures the acceleration of E in these axes, ``R(phi_E)^T a_E`` with
+    ``phi_E`` the section's angle (``Model.end_effector_angle``). Gravity acts normal
+    to the plane and has no component on these axes.
+
+    Not a group of :class:`ManipulatorParameters`: pass it to
+    :class:`~lambda_exu.models.sensors.AccelerometerSensor` directly.
+
+    Attributes
+    ----------
+    noise_density : float
+        White output noise, one-sided amplitude spectral density [m/s^2/sqrt(Hz)];
+        the default (1e-3, about 100 ug/sqrt(Hz)) is a typical MEMS value.
+    bias_std : float
+        Standard deviation of the bias per axis after power-up [m/s^2].
+    bias_walk : float
+        Bias random walk: the bias drifts by ``bias_walk * sqrt(T)`` (standard
+        deviation per axis) in a time T [m/s^2/sqrt(s)].
+    bandwidth : float
+        Corner frequency of the first-order low-pass of the sensor output [Hz].
+    adc_resolution : float
+        Quantisation step of the output [m/s^2]; 0 means no quantisation. The default
+        is a 16-bit converter over a 16 g span (+-8 g).
+    """
+
+    noise_density: float = 1e-3
+    bias_std: float = 0.02
+    bias_walk: float = 1e-3
+    bandwidth: float = 500.0
+    adc_resolution: float = 16 * STANDARD_GRAVITY / 2**16
+
+    def __post_init__(self) -> None:
+        for n in ("noise_density", "bias_std", "bias_walk", "adc_resolution"):
+            check_range("Accelerometer", n, getattr(self, n), low_open=False)
+        check_range("Accelerometer", "bandwidth", self.bandwidth)
+
+    @property
+    def time_constant(self) -> float:
+        """Time constant of the output low-pass, 1 / (2 pi bandwidth) [s]."""
+        return 1.0 / (2.0 * math.pi * self.bandwidth)
 
 
 @dataclass(frozen=True)
