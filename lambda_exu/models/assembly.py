@@ -46,10 +46,15 @@ from .friction import stribeck_scalar, symbolic_stribeck
 from .parameters import Friction, ManipulatorParameters
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
-__all__ = ["Model", "build_model", "section_centre", "stiffness_damping", "symbolic_value"]
+__all__ = ["Model", "build_model", "section_centre", "section_rotation_row",
+           "stiffness_damping", "symbolic_value"]
 
 MoverMotionFn = Callable[[float], "tuple[float, float]"]
 ForceCallback = Callable[["Model", float], "tuple[float, float]"]
+
+_ACCELERATION = exu.OutputVariableType.Acceleration
+_ROTATION = exu.OutputVariableType.Rotation
+_COORDINATES = exu.OutputVariableType.Coordinates
 
 
 @dataclass
@@ -110,6 +115,14 @@ class Model:
     user_functions: list = field(default_factory=list)
     """Symbolic user functions of the model: their expression trees must live as long
     as the model."""
+    end_effector_nodes: np.ndarray | None = None
+    """Mesh nodes of the long link whose mean is the ``"E"`` marker (the E section's
+    centre node, or the whole section with ``joint_markers="section"``); None for a
+    rigid link."""
+    end_effector_rotation_row: np.ndarray | None = None
+    """Linearised rotation of the E section against the link's frame per elastic
+    coordinate [rad per coordinate] (:func:`section_rotation_row`); None for a rigid
+    link."""
 
     @property
     def n_modes(self) -> int:
@@ -135,6 +148,67 @@ class Model:
         qt = sd.GetODE2Coordinates_t()
         i1, i2 = self.mover_indices
         return (np.array([-q[i1], q[i2]]), np.array([-qt[i1], qt[i2]]))
+
+    def end_effector_acceleration(self, local: bool = False) -> np.ndarray:
+        """Acceleration of E in the current state [m/s^2], shape (2,).
+
+        Exudyn's own output of the long link (``ObjectFFRFreducedOrder``: frame
+        acceleration, Euler, centripetal and Coriolis terms and the modal acceleration
+        of the mesh node; a rigid link: ``RigidBody2D`` at E), from the ODE2
+        coordinates and their first and second time derivatives; the mean over the
+        nodes of the ``"E"`` marker, so it is the second time derivative of what the
+        ``"E"`` sensor records. Costs about 3 us (one mesh node; the 15 nodes of
+        ``joint_markers="section"`` about 40 us).
+
+        Inside a pre-step user function (the ``controller`` of :func:`build_model`)
+        the current state is the start of the step: this is then the acceleration at
+        the end of the previous step, under the mover forces held over that step.
+
+        In a fast motion (16 m/s^2) it agrees with the second difference of the E
+        sensor's positions to 4e-4 m/s^2 (0.25 ms steps, ``tests/test_accelerometer.py``);
+        with ``node_type="3d"`` the solver's accelerations of the Euler-parameter frame
+        are off by up to 1e-2 m/s^2.
+
+        Parameters
+        ----------
+        local : bool
+            False: inertial axes. True: axes of the E section, x along the link axis
+            and y perpendicular to it (rotated by :meth:`end_effector_angle`), the axes
+            of an accelerometer fixed to the link at E.
+        """
+        get = self.mbs.GetObjectOutputSuperElement
+        if self.end_effector_nodes is None:
+            a = np.asarray(self.mbs.GetObjectOutputBody(
+                self.long_link, _ACCELERATION,
+                localPosition=[self.params.long_link.length, 0.0, 0.0]))[:2]
+        elif self.end_effector_nodes.size == 1:
+            a = np.asarray(get(self.long_link, _ACCELERATION,
+                               int(self.end_effector_nodes[0])))[:2]
+        else:
+            a = np.mean([get(self.long_link, _ACCELERATION, int(k))
+                         for k in self.end_effector_nodes], axis=0)[:2]
+        if not local:
+            return a
+        phi = self.end_effector_angle()
+        c, s = math.cos(phi), math.sin(phi)
+        return np.array([c * a[0] + s * a[1], -s * a[0] + c * a[1]])
+
+    def end_effector_angle(self) -> float:
+        """Angle of the E section's link axis against the inertial x axis in the
+        current state [rad].
+
+        The frame's angle alpha1 (P1 -> E of the undeformed link) plus the elastic
+        rotation of the section, ``atan(q @ end_effector_rotation_row)`` (tens of mrad
+        in fast motions; zero for a rigid link): the angle by which the linear modal
+        displacement field turns the section's material lines (the arctangent, not
+        the linearised rotation itself, keeps the angle consistent with the mesh
+        nodes' positions beyond first order).
+        """
+        angle = float(self.mbs.GetNodeOutput(self.frame_node, _ROTATION)[2])
+        if self.end_effector_rotation_row is not None:
+            q = self.mbs.GetNodeOutput(self.modal_node, _COORDINATES)
+            angle += math.atan(float(np.dot(q, self.end_effector_rotation_row)))
+        return angle
 
     def current_curvature(self) -> float:
         """Gauge curvature of the current state [1/m] (0 for a rigid link)."""
@@ -217,6 +291,24 @@ def section_centre(reduced: ReducedLink, name: str) -> int:
         raise ValueError(f"interface section {name!r} has no node at its centroid "
                          f"(nearest {d[k]:.3g} m away): use joint_markers='section'")
     return int(nodes[k])
+
+
+def section_rotation_row(reduced: ReducedLink, name: str) -> np.ndarray:
+    """Linearised in-plane rotation of interface section ``name`` against the link's
+    frame per elastic coordinate [rad per coordinate], shape (n_modes,).
+
+    The least-squares rotation of the section's nodes, theta = sum_i (d_i x u_i)_z /
+    sum_i |d_i|^2 with d_i the in-plane position of node i from the section's centroid
+    and u_i its modal displacement: exact for a section that the modes keep rigid (the
+    interface sections, module docstring), whose displacements are
+    u_i = u_0 + theta z x d_i. Such a field turns the section's material lines by
+    atan(theta).
+    """
+    nodes = reduced.interfaces[name]
+    d = reduced.mesh.nodes[nodes, :2]
+    d = d - d.mean(axis=0)
+    ux, uy = reduced.basis[3 * nodes], reduced.basis[3 * nodes + 1]
+    return (d[:, 0] @ uy - d[:, 1] @ ux) / np.sum(d**2)
 
 
 def _ground_coordinate_marker(mbs: exu.MainSystem) -> int:
@@ -401,6 +493,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
     red = None
     modal_node = None
     markers = {}
+    e_nodes = e_row = None
     beta = 0.0
     if flexible:
         red = reduced if reduced is not None else reduce_link(params, method)
@@ -421,13 +514,17 @@ def build_model(params: ManipulatorParameters | None = None, *,
         for name in INTERFACES:
             nodes = red.interfaces[name]
             if joint_markers == "centre":
+                nodes = np.array([section_centre(red, name)])
                 markers[name] = mbs.AddMarker(eii.MarkerSuperElementPosition(
-                    bodyNumber=o_long, meshNodeNumbers=[section_centre(red, name)],
+                    bodyNumber=o_long, meshNodeNumbers=[int(nodes[0])],
                     weightingFactors=[1.0]))
             else:
                 markers[name] = mbs.AddMarker(eii.MarkerSuperElementRigid(
                     bodyNumber=o_long, meshNodeNumbers=nodes,
                     weightingFactors=np.full(nodes.size, 1.0 / nodes.size)))
+            if name == "E":
+                e_nodes = nodes
+        e_row = section_rotation_row(red, "E")
         half = params.end_effector.marker_spacing / 2
         for k, off in (("marker1", -half), ("marker2", half)):
             nodes = red.interfaces["E"]
@@ -477,7 +574,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
 
     model = Model(SC, mbs, params, red, actuation, tuple(mover_nodes), n_frame, o_long,
                   n_short, o_short, modal_node=modal_node, markers=markers,
-                  stiffness_damping=beta, load_mass=load_mass, initial_s=tuple(s0))
+                  stiffness_damping=beta, load_mass=load_mass, initial_s=tuple(s0),
+                  end_effector_nodes=e_nodes, end_effector_rotation_row=e_row)
 
     # actuation
     if actuation == "position":
