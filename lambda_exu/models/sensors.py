@@ -1,8 +1,11 @@
-"""Measurement emulation: strain-gauge bridge (curvature) and camera tracking (E).
+"""Measurement emulation: strain-gauge bridge (curvature), camera tracking (E) and an
+optional accelerometer at E.
 
-Both follow sections 2.1 and 2.2 of the paper and the values of ``params.gauge`` and
-``params.camera``. Noise comes from a ``numpy.random.Generator`` passed in by the
-caller: the same seed gives bit-identical measurements.
+The bridge and the camera follow sections 2.1 and 2.2 of the paper and the values of
+``params.gauge`` and ``params.camera``; the accelerometer (not in the paper) those of an
+:class:`~lambda_exu.models.parameters.Accelerometer`. Noise comes from a
+``numpy.random.Generator`` passed in by the caller: the same seed gives bit-identical
+measurements.
 """
 
 from __future__ import annotations
@@ -13,11 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .parameters import Camera, StrainGauge
+from .parameters import Accelerometer, Camera, StrainGauge
 from ..exceptions import MeasurementError
 
-__all__ = ['StrainGaugeBridge', 'CameraMeasurement', 'motion_onset', 'camera_frames',
-           'CameraCalibration', 'calibrate_camera', 'camera_measurement']
+__all__ = ['StrainGaugeBridge', 'AccelerometerSensor', 'CameraMeasurement',
+           'motion_onset', 'camera_frames', 'CameraCalibration', 'calibrate_camera',
+           'camera_measurement']
 
 
 
@@ -109,6 +113,133 @@ class StrainGaugeBridge:
         """Curvature samples as measured, for a whole signal [1/m] (offline use)."""
         kappa = _finite("kappa", kappa)
         return np.array([self.measure(k) for k in kappa])
+
+
+# -- accelerometer ---------------------------------------------------------------------
+class AccelerometerSensor:
+    """Two-axis accelerometer at E: low-pass, bias, noise and ADC, one sample per call.
+
+    Signal chain per sample k, both axes alike and independent (h the sample time,
+    tau = ``acc.time_constant``)::
+
+        y_k     = d y_(k-1) + (1 - d) a_k,    d = exp(-h / tau),  y_(-1) = 0
+        z_k     = Q(y_k + b_k + n_k),         n_k ~ N(0, noise_std^2)
+        b_(k+1) = b_k + w_k,                  w_k ~ N(0, bias_walk_std^2)
+        b_0 ~ N(0, bias_prior_std^2)
+
+    - Axes: ``a_k`` is the true acceleration in the sensor's axes, x along the long
+      link at E and y perpendicular to it
+      (:meth:`~lambda_exu.models.assembly.Model.end_effector_acceleration` with
+      ``local=True``; the axes turn by ``Model.end_effector_angle``).
+    - Low-pass: the first-order lag 1 / (tau s + 1) discretised exactly for an input
+      held over the sample interval that ends at sample k (the plant's acceleration
+      at a sample is the one under the force held over the preceding step), so that
+      its step response at the samples is the continuous 1 - exp(-t / tau). It
+      starts at rest (y = 0).
+    - Noise: white, of one-sided amplitude density ``acc.noise_density`` over the
+      band up to the Nyquist frequency 1 / (2 h), added to the sampled output:
+      ``noise_std = noise_density * sqrt(1 / (2 h))`` per sample and axis,
+      uncorrelated between samples (a measurement noise covariance noise_std^2 I).
+    - Bias: drawn at construction (power-up) from the prior, then a random walk of
+      ``bias_walk_std = acc.bias_walk * sqrt(h)`` per sample.
+    - ADC: rounding to multiples of ``acc.adc_resolution`` (none for 0).
+
+    Parameters
+    ----------
+    acc : Accelerometer
+        The sensor's data.
+    rng : numpy.random.Generator, optional
+        Noise source; None gives the noise-free chain (no noise, zero bias, no walk;
+        low-pass and ADC as with noise).
+    h : float
+        Sample time [s].
+
+    Raises
+    ------
+    MeasurementError
+        For a sample time that is not a positive finite number.
+    """
+
+    def __init__(self, acc: Accelerometer, rng: np.random.Generator | None = None,
+                 h: float = 1e-3) -> None:
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+            raise MeasurementError(f"AccelerometerSensor.h = {h!r} s must be a finite "
+                                   "number > 0")
+        self.acc = acc
+        self.rng = rng
+        self.h = float(h)
+        #: filter coefficient exp(-h / tau) of the low-pass [-]
+        self.decay = math.exp(-self.h / acc.time_constant)
+        #: white output noise per sample and axis [m/s^2]
+        self.noise_std = acc.noise_density * math.sqrt(1.0 / (2.0 * self.h))
+        #: bias random-walk increment per sample and axis [m/s^2]
+        self.bias_walk_std = acc.bias_walk * math.sqrt(self.h)
+        #: standard deviation of the bias at the first sample, per axis [m/s^2]
+        self.bias_prior_std = acc.bias_std
+        #: current bias [m/s^2], shape (2,)
+        self.bias = np.zeros(2) if rng is None else \
+            acc.bias_std * rng.standard_normal(2)
+        #: low-pass output (before bias, noise and ADC) [m/s^2], shape (2,)
+        self.state = np.zeros(2)
+
+    @property
+    def time_constant(self) -> float:
+        """Time constant tau of the low-pass [s]."""
+        return self.acc.time_constant
+
+    def measure(self, a_true: np.ndarray) -> np.ndarray:
+        """One sample [m/s^2], shape (2,).
+
+        Parameters
+        ----------
+        a_true : array_like, shape (2,)
+            True acceleration of E in the sensor's axes at this sample [m/s^2].
+
+        Raises
+        ------
+        MeasurementError
+            For an input that is not two finite numbers.
+        """
+        # plain floats: a fraction of the cost of (2,) array arithmetic per sample
+        try:
+            ax, ay = (float(v) for v in a_true)
+        except (TypeError, ValueError):
+            ax = ay = math.nan
+        if not (math.isfinite(ax) and math.isfinite(ay)):
+            raise MeasurementError(f"accelerometer input {a_true!r} must be two finite "
+                                   "numbers [m/s^2]")
+        d, y, b = self.decay, self.state, self.bias
+        y[0] = d * y[0] + (1.0 - d) * ax
+        y[1] = d * y[1] + (1.0 - d) * ay
+        zx, zy = y[0] + b[0], y[1] + b[1]
+        if self.rng is not None:
+            n = self.rng.standard_normal(4)
+            zx += self.noise_std * n[0]
+            zy += self.noise_std * n[1]
+            b[0] += self.bias_walk_std * n[2]
+            b[1] += self.bias_walk_std * n[3]
+        q = self.acc.adc_resolution
+        if q > 0:
+            zx, zy = round(zx / q) * q, round(zy / q) * q
+        return np.array([zx, zy])
+
+    def measure_signal(self, a_true: np.ndarray) -> np.ndarray:
+        """Samples as measured, for a whole signal [m/s^2] (offline use).
+
+        Parameters
+        ----------
+        a_true : ndarray, shape (n, 2)
+            True acceleration in the sensor's axes, one row per sample [m/s^2].
+
+        Raises
+        ------
+        MeasurementError
+            For an empty or non-finite signal or one of another shape.
+        """
+        a = _finite("acceleration", a_true)
+        if a.ndim != 2 or a.shape[1] != 2:
+            raise MeasurementError(f"acceleration has shape {a.shape}; expected (n, 2)")
+        return np.array([self.measure(row) for row in a])
 
 
 # -- camera ----------------------------------------------------------------------------
