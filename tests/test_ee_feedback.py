@@ -124,6 +124,16 @@ def test_no_load_keeps_the_exact_feedforward(unloaded):
     assert np.mean([r.metrics.e_rms for r in unloaded]) <= 1e-4
 
 
+def test_no_load_e_max_stays_that_of_the_feedforward(params, ff, unloaded):
+    """Without load the loop leaves the exact feedforward's e_max as it is: mean of
+    three seeds within 15 % of case 1 alone (measured 0.088 against 0.087 mm; 0.13
+    while the estimator took the drives' friction compensation of the corrections'
+    rate at rest for a force on the movers)."""
+    off = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                          t_end=T_END)
+    assert np.mean([r.metrics.e_max for r in unloaded]) < 1.15 * off.metrics.e_max
+
+
 def _motion_start(run) -> float:
     return float(run.ff.t[np.flatnonzero(np.abs(run.ff.a).max(axis=1) > 0)[0]])
 

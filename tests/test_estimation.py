@@ -49,12 +49,47 @@ def test_model_reproduces_the_inversion(params, ff):
     dyn = ConstrainedDynamics(params)
     y = np.column_stack([ff.s, ff.q_e])
     yd = np.column_stack([ff.v, ff.q_e_t])
-    ydd, z, _, _ = dyn.accelerations(y, yd, ff.alpha + 1e-3, ff.F, np.zeros(len(y)))
+    ydd, z, _, _, _ = dyn.accelerations(y, yd, ff.alpha + 1e-3, ff.F, np.zeros(len(y)))
     # Newton from a 1 mrad guess converges to round-off
     assert np.abs(z[:, 2:4] - ff.alpha).max() < 1e-12
     # 1e-9 of the peak 6 m/s^2: the BVP tolerance is 1e-8 on scaled states
     assert np.abs(ydd[:, :2] - ff.a).max() < 1e-6 * np.abs(ff.a).max()
     assert np.abs(dyn.end_effector(z) - ff.E).max() < 1e-12
+
+
+def test_accelerometer_reading_is_the_second_derivative_of_E(params, ff):
+    """The model's accelerometer reading on the feedforward trajectory, with its
+    forces, is the inversion's E'' (a cubic spline through its 1 ms samples, twice
+    differentiated) in the axes of the E section."""
+    from scipy.interpolate import CubicSpline
+    dyn = ConstrainedDynamics(params)
+    y = np.column_stack([ff.s, ff.q_e])
+    yd = np.column_stack([ff.v, ff.q_e_t])
+    _, z, _, _, reading = dyn.accelerations(y, yd, ff.alpha, ff.F, np.zeros(len(y)),
+                                            with_sensor=True)
+    aE = CubicSpline(ff.t, ff.E).derivative(2)(ff.t)
+    phi = dyn.sensor_angle(z)
+    c, s = np.cos(phi), np.sin(phi)
+    ref = np.stack([c * aE[:, 0] + s * aE[:, 1], -s * aE[:, 0] + c * aE[:, 1]], -1)
+    # the spline's O(h^2) error over 1 ms samples: 3.6e-4 of a 8.8 m/s^2 peak measured
+    assert np.abs(reading - ref)[5:-5].max() < 1e-4 * np.abs(ref).max()
+
+
+def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
+    """An accelerometer at E (the switch, default data sheet) on the unloaded run:
+    the estimate's rms error during the motion falls below half of the encoders' and
+    gauge's alone (measured 0.0070 against 0.024 mm), consistently (mean NEES 0.8)."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                          feedback="observe", accelerometer=True)
+    assert run.estimate.meta["channels"] == 5
+    assert run.metrics.estimate_e_rms < 0.5 * unloaded.metrics.estimate_e_rms
+    assert run.metrics.estimate_nees < 2.0  # chi-square mean of 2 dof when consistent
+
+
+def test_accelerometer_needs_the_estimator():
+    from lambda_exu.exceptions import ParameterError
+    with pytest.raises(ParameterError, match="accelerometer = True feeds the estimator"):
+        run_closed_loop(case=1, trajectory=TRAJ, accelerometer=True)
 
 
 def test_load_model_matches_first_mode_table(params):

@@ -28,8 +28,9 @@ from ..inversion.feedforward import Feedforward
 from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
 from ..models.assembly import build_model
 from ..models.friction import stribeck_scalar
-from ..models.parameters import Drive, ManipulatorParameters
-from ..models.sensors import StrainGaugeBridge, calibrate_camera, camera_measurement
+from ..models.parameters import Accelerometer, Drive, ManipulatorParameters
+from ..models.sensors import (AccelerometerSensor, StrainGaugeBridge, calibrate_camera,
+                              camera_measurement)
 from ..models.simulation import SimulationResult, integrate
 from ..storage import save_npz_atomic, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
@@ -380,6 +381,7 @@ class CascadePair:
         self.last_sample = -1
         self.off_grid_samples = 0
         self.held = (0.0, 0.0)
+        self.held_w: tuple[float, float] | None = None
 
     @property
     def log_i(self) -> list[tuple[float, float]]:
@@ -414,8 +416,11 @@ class CascadePair:
             f2 += self.mass_over_kF[1] * a[1]
         if self.ee is not None:
             # self.held: the forces of the step that ends now (the estimator's input)
+            sensor = self.ee.accelerometer
+            accel = None if sensor is None else \
+                sensor.measure(model.end_effector_acceleration(local=True))
             c = self.ee.update(t, j, (s1, s2), model.current_curvature(), (r1, r2),
-                               s_sum, self.held)
+                               s_sum, self.held, accel, self.held_w)
             if c is None:
                 self.failure = f"{self.ee.failure}; stopped"
                 return None
@@ -441,6 +446,8 @@ class CascadePair:
                     w2 += c2
             f1 += self.fc_scale * stribeck_scalar(self.friction, w1)
             f2 += self.fc_scale * stribeck_scalar(self.friction, w2)
+            if self.ee is not None:
+                self.held_w = (w1, w2)  # the estimator's input of the next sample
         Pp1, Iv1, Pp2, Iv2 = self._both(s_sum)
         d1, d2 = self.drive
         self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
@@ -624,10 +631,16 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         # the curvature controller's noise stream; a second bridge's when both run
         ee_bridge = StrainGaugeBridge(plant.gauge, np.random.default_rng(
             [st.seed, 1 if cc is None else 2]), h, assumed=params.gauge)
+        accelerometer = None
+        if st.accelerometer:
+            # its own noise stream: the bridges' stay as they are without it
+            accelerometer = AccelerometerSensor(Accelerometer(), np.random.default_rng(
+                [st.seed, 3]), h)
         ee = EEFeedbackController(params, ff, h, ee_bridge,
                                   EEFeedbackDesign() if ee_design is None else ee_design,
                                   EstimatorSettings() if estimator is None else estimator,
-                                  close_loop=st.feedback == "ee")
+                                  close_loop=st.feedback == "ee",
+                                  accelerometer=accelerometer)
     ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
                        motor=plant.drive, ee=ee)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),

@@ -76,6 +76,7 @@ from ..inversion.feedforward import Feedforward
 from ..models import kinematics
 from ..models.linear import feasible_sum_range
 from ..models.parameters import ManipulatorParameters, check_range
+from ..models.sensors import AccelerometerSensor
 
 __all__ = ["EEFeedbackDesign", "EEDesignModel", "EESchedule", "ee_design_model",
            "design_system", "ee_schedule", "EEFeedbackController", "N_EE_SCHEDULE"]
@@ -321,12 +322,16 @@ class EEFeedbackController:
         controller.
     initial_offset : ndarray, optional
         Initial error of the estimator's elastic coordinates (convergence tests).
+    accelerometer : AccelerometerSensor, optional
+        An accelerometer at E (the plant's sensor chain): the estimator takes its
+        readings and assumes its data sheet.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float, bridge,
                  design: EEFeedbackDesign = EEFeedbackDesign(),
                  estimator: EstimatorSettings = EstimatorSettings(),
-                 close_loop: bool = True, initial_offset: np.ndarray | None = None) -> None:
+                 close_loop: bool = True, initial_offset: np.ndarray | None = None,
+                 accelerometer: AccelerometerSensor | None = None) -> None:
         self.schedule = sch = ee_schedule(params, design)
         m = sch.model
         ds = np.diff(m.sums)
@@ -346,7 +351,10 @@ class EEFeedbackController:
         self._dload, self._lastload = sch.loads[1] - sch.loads[0], len(sch.loads) - 2
         self.bridge = bridge
         bridge.calibrate()
-        self.estimator = EndEffectorEstimator(params, ff, h, estimator, initial_offset)
+        self.accelerometer = accelerometer
+        self.estimator = EndEffectorEstimator(
+            params, ff, h, estimator, initial_offset,
+            None if accelerometer is None else accelerometer.acc)
         self.close_loop = close_loop
         self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf
         self.h = h
@@ -387,12 +395,18 @@ class EEFeedbackController:
         return row[:16].reshape(2, 8), row[16:]
 
     def update(self, t: float, j: int, s: tuple[float, float], kappa: float,
-               s_ff: tuple[float, float], s_sum: float, force: tuple[float, float]
+               s_ff: tuple[float, float], s_sum: float, force: tuple[float, float],
+               accel: tuple[float, float] | None = None,
+               friction_velocity: tuple[float, float] | None = None
                ) -> tuple[float, float] | None:
         """Corrections (s_c1, s_c2) [m] for feedforward sample ``j``; None when the
-        estimator has diverged (``failure`` names the time and the signal)."""
+        estimator has diverged (``failure`` names the time and the signal).
+        ``accel``: the accelerometer's reading [m/s^2] (with an accelerometer);
+        ``friction_velocity``: where the drives compensated the friction over the
+        step that ended (:meth:`EndEffectorEstimator.update`)."""
         est = self.estimator
-        if not est.update(t, s, self.bridge.measure(kappa), force):
+        if not est.update(t, s, self.bridge.measure(kappa), force, accel,
+                          friction_velocity):
             self.failure = est.failure
             return None
         x = self.x

@@ -82,6 +82,9 @@ class RunSettings:
         End-effector feedback from the online estimate of E (encoders, gauge bridge,
         current commands), instead of curvature control; "observe" runs the estimator
         only (``run.estimate``) under any controller.
+    accelerometer : bool
+        An accelerometer at E (:class:`~lambda_exu.models.parameters.Accelerometer`
+        defaults) feeds the estimator too (``feedback`` "ee" or "observe").
     friction : bool
         Rail friction in the plant.
     quantise : bool
@@ -122,6 +125,8 @@ class RunSettings:
     feedback: str = _setting("off", "end-effector feedback from the online estimate of "
                              "E (ee), or the estimator alone (observe)",
                              choices=("off", "ee", "observe"))
+    accelerometer: bool = _setting(False, "an accelerometer at E feeds the estimator "
+                                   "too (feedback ee or observe)")
     friction: bool = _setting(True, "rail friction in the plant")
     quantise: bool = _setting(True, "encoder quantisation")
     flexible: bool = _setting(True, "flexible plant (else rigid)")
@@ -144,6 +149,9 @@ class RunSettings:
         if self.feedback != "off" and not self.flexible:
             raise ParameterError(f"feedback = {self.feedback!r} needs the flexible plant "
                                  "(flexible = True)")
+        if self.accelerometer and self.feedback == "off":
+            raise ParameterError("accelerometer = True feeds the estimator: it needs "
+                                 "feedback = 'ee' or 'observe', not 'off'")
         if self.feedback == "ee" and self.curvature != "off":
             raise ParameterError("feedback = 'ee' replaces curvature control (its LQR "
                                  f"damps the first mode itself): curvature = "

@@ -52,9 +52,9 @@ import numpy as np
 from scipy.linalg.lapack import dposv
 
 from ..inversion.feedforward import Feedforward
-from ..models.friction import stribeck
-from ..models.parameters import ManipulatorParameters, check_range
-from .model import NEWTON_STEPS, ConstrainedDynamics
+from ..models.friction import stribeck, stribeck_scalar
+from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
+from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout
 
 __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
 
@@ -72,7 +72,8 @@ REFRESH_RATE = 1e-2
 #: quarter of the refreshes to the full solve)
 LOOP_TOLERANCE = 1e-8
 #: measurement channels, in the order of the innovation vector
-CHANNELS = ("encoder 1", "encoder 2", "gauge curvature")
+CHANNELS = ("encoder 1", "encoder 2", "gauge curvature", "accelerometer x",
+            "accelerometer y")
 
 
 @dataclass(frozen=True)
@@ -180,7 +181,7 @@ class EstimateLog:
         Estimated load mass [kg] and gauge offset [1/m].
     nis : ndarray, shape (n,)
         Normalised innovation squared (chi-square with 3 degrees of freedom when the
-        filter is consistent).
+        filter is consistent, 5 with the accelerometer).
     """
 
     t: np.ndarray
@@ -227,12 +228,14 @@ class EndEffectorEstimator:
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float,
                  settings: EstimatorSettings = EstimatorSettings(),
-                 initial_offset: np.ndarray | None = None) -> None:
+                 initial_offset: np.ndarray | None = None,
+                 accelerometer: Accelerometer | None = None) -> None:
         if not (math.isfinite(h) and h > 0):
             raise ValueError(f"sample time h = {h!r} s must be finite and > 0")
         self.settings = st = settings
         self.dyn = dyn = ConstrainedDynamics(params, st.load_position)
-        lay = self.layout = dyn.layout
+        self.accelerometer = accelerometer
+        lay = self.layout = StateLayout(dyn.layout.n, accelerometer is not None)
         self.h = h
         n, ny, nx = lay.n, lay.ny, lay.nx
         self.n = n
@@ -254,7 +257,17 @@ class EndEffectorEstimator:
         enc = params.drive.encoder_resolution
         enc_std = 2 * enc / math.sqrt(12) if st.encoder_std is None else st.encoder_std
         kappa_var = (g.noise_rms**2 + g.adc_resolution**2 / 12) / volts_per_kappa**2
-        self.R = np.diag([enc_std**2, enc_std**2, kappa_var])
+        R = [enc_std**2, enc_std**2, kappa_var]
+        if accelerometer is not None:
+            # the sensor's white noise over the Nyquist band and its ADC per axis; its
+            # low-pass (a 0.3 ms lag at 500 Hz) is left out of the model: it moves a
+            # reading by 4 % of one sample's change, 2e-3 m/s^2 in the motion against
+            # a noise of 2e-2
+            acc_var = (accelerometer.noise_density**2 / (2 * h)
+                       + accelerometer.adc_resolution**2 / 12)
+            R += [acc_var, acc_var]
+        self.R = np.diag(R)
+        self.channels = CHANNELS[:len(R)]
         self.enc = enc
         drift = abs(g.drift_rate) / volts_per_kappa
         bias_walk = st.bias_walk
@@ -271,15 +284,19 @@ class EndEffectorEstimator:
         P[lay.bias_rate, lay.bias_rate] = drift**2 + 1e-12
         P[lay.mass, lay.mass] = st.mass_prior**2
         P[lay.dist, lay.dist] = np.eye(2) * 1.0
+        if accelerometer is not None:
+            P[lay.acc_bias, lay.acc_bias] = np.eye(2) * accelerometer.bias_std**2
         self.P = P
         self.q_walk = np.zeros(nx)
         self.q_walk[lay.bias_rate] = bias_walk**2
         self.q_walk[lay.mass] = st.mass_walk**2
         self.q_walk[lay.dist] = st.disturbance_walk**2
+        if accelerometer is not None:
+            self.q_walk[lay.acc_bias] = accelerometer.bias_walk**2
         # the identified friction of the desired velocity, per feedforward sample: the
         # filter's input is the commanded force less it
-        self.u_friction = stribeck(params.friction, ff.v,
-                                   params.friction.identified_fraction)
+        self.friction, self.fric_scale = params.friction, params.friction.identified_fraction
+        self.u_friction = stribeck(params.friction, ff.v, self.fric_scale)
         self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
             ff.t.size
         # the load mass is learnt once the motion has begun: at rest it has no effect
@@ -291,13 +308,13 @@ class EndEffectorEstimator:
         self.u_prev = np.zeros(2)
         self.bound = st.divergence_bound
         self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
-        self.outlying = [0, 0, 0]
+        self.outlying = [0] * len(R)
         self.failure: str | None = None
         self.E = dyn.end_effector(dyn.full_coordinates(x[None, :ny], self.alpha[None]))[0]
         self.E_t = np.zeros(2)
         self.nis = 0.0
         self.log: list[tuple] = []
-        self._rhs = np.empty((3, nx + 1))  # [H P, innovation] of the update's solve
+        self._rhs = np.empty((len(R), nx + 1))  # [H P, innovation] of the update's solve
         self._linearise(np.zeros(2))
 
     # -- model ------------------------------------------------------------------------
@@ -322,13 +339,15 @@ class EndEffectorEstimator:
             # one Newton step leaves 1e-11 (checked below: the base state's residual)
             G, g = chord[0][4:6], chord[1][4:6]
             alpha, steps = X[:, :ny] @ G.T + g, 1
-        ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], alpha, u,
-                                            X[:, lay.mass], with_input=True,
-                                            newton_steps=steps)
+        acc = self.accelerometer is not None
+        ydd, z, sens, T, am = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], alpha, u,
+                                                X[:, lay.mass], with_input=True,
+                                                newton_steps=steps, with_sensor=acc)
         self._chord = chord = dyn.chord_data(z[0], T[0])
         if chord[3] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
-            ydd, z, sens, T = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], z[:, 2:4], u,
-                                                X[:, lay.mass], with_input=True)
+            ydd, z, sens, T, am = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], z[:, 2:4],
+                                                    u, X[:, lay.mass], with_input=True,
+                                                    with_sensor=acc)
             self._chord = dyn.chord_data(z[0], T[0])
         self.alpha = z[0, 2:4].copy()
         self.E_lin = self.E.copy()
@@ -361,6 +380,26 @@ class EndEffectorEstimator:
         self._expansion = (A, Baug, F0 - A @ x0 - Baug @ u0, Qc)
         self.Phi, self.GB, self.c, self.Qd = self._transition(self.h)
         self.JE = dyn.end_effector_jacobian(z[:1], T[:1])[0]
+        if acc:
+            # the accelerometer's reading, first order about x0, u0 as the prediction:
+            # forward differences over the same batch, the inputs through the
+            # reading's input sensitivity R^T J_E dy''/du
+            Ha = np.zeros((2, nx))
+            Ha[:, idx] = ((am[1:] - am[0]) / eps[:, None]).T
+            phi = float(dyn.sensor_angle(z[0]))
+            c, s = math.cos(phi), math.sin(phi)
+            D = np.array([[c, s], [-s, c]]) @ self.JE @ Bu
+            Ha[:, lay.dist] = D
+            # the mass through the link's response only, as in the prediction (through
+            # the movers' accelerations it would be fitted to the rail friction: 0.23
+            # kg learnt on an unloaded run)
+            Rt = np.array([[c, s], [-s, c]])
+            Ha[:, lay.mass] = Rt @ self.JE @ A[ny:2 * ny, lay.mass]
+            Ha[:, lay.acc_bias] = np.eye(2)
+            self.Hm = np.vstack([self.H, Ha])
+            self.acc_D = D
+            # the bias enters whole, not as a change from x0
+            self.acc_c = am[0] - Ha @ x0 + x0[lay.acc_bias] - D @ u0
 
     def _transition(self, dt: float) -> tuple[np.ndarray, ...]:
         """Trapezoidal step over ``dt`` of the current linearisation: state
@@ -383,7 +422,8 @@ class EndEffectorEstimator:
 
     # -- online ------------------------------------------------------------------------
     def update(self, t: float, s: tuple[float, float], kappa: float,
-               force: tuple[float, float]) -> bool:
+               force: tuple[float, float], accel: tuple[float, float] | None = None,
+               friction_velocity: tuple[float, float] | None = None) -> bool:
         """One controller sample.
 
         Parameters
@@ -397,6 +437,15 @@ class EndEffectorEstimator:
         force : (float, float)
             Mover forces held over the step that ended now [N] (commanded currents
             through the current loop).
+        accel : (float, float), optional
+            Accelerometer reading in the axes of the E section [m/s^2]; required
+            with an ``accelerometer``, ignored without.
+        friction_velocity : (float, float), optional
+            Velocities [m/s] at which the drives compensated the friction over the
+            step that ended now; default the desired velocity. The identified
+            friction there is subtracted from ``force``: a compensation of the
+            corrections' rate at rest (13.5 N while the rail sticks) is otherwise
+            a force on the model's movers that the accelerometer does not see.
 
         Returns
         -------
@@ -405,7 +454,12 @@ class EndEffectorEstimator:
         """
         j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
         if self.k > 0:
-            u = np.subtract(force, self.u_friction[max(j - 1, 0)])
+            if friction_velocity is None:
+                u = np.subtract(force, self.u_friction[max(j - 1, 0)])
+            else:
+                f, w = self.friction, friction_velocity
+                u = np.array([force[0] - stribeck_scalar(f, w[0], self.fric_scale),
+                              force[1] - stribeck_scalar(f, w[1], self.fric_scale)])
             dt = t - self.t_prev
             if not dt > 0.0:
                 raise ValueError(f"sample time t = {t!r} s is not after the previous "
@@ -423,8 +477,18 @@ class EndEffectorEstimator:
         else:
             P = self.P
         q = self.enc
-        y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa])
-        H = self.H
+        if self.accelerometer is None:
+            y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa])
+            H = self.H
+        else:
+            if accel is None:
+                raise ValueError(f"no accelerometer reading at t = {t!r} s; the "
+                                 "estimator was built with an accelerometer")
+            # the reading less its affine part: the rest is H x
+            a1, a2 = (self.acc_c + self.acc_D @ self.u_prev).tolist()
+            y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa,
+                          accel[0] - a1, accel[1] - a2])
+            H = self.Hm
         nu = y - H @ self.x
         HP = H @ P
         S = HP @ H.T + self.R
@@ -457,16 +521,15 @@ class EndEffectorEstimator:
         # per sample through the stiff coordinates' transition
         self.P = 0.5 * (P + P.T)
         self.nis = float(nu @ sol[:, -1])
-        # normalised innovations in plain floats: three numpy calls fewer per sample
-        n1, n2, n3 = nu.tolist()
-        r = (n1 / math.sqrt(S[0, 0]), n2 / math.sqrt(S[1, 1]), n3 / math.sqrt(S[2, 2]))
+        # normalised innovations in plain floats: fewer numpy calls per sample
+        r = [a / math.sqrt(b) for a, b in zip(nu.tolist(), S.diagonal().tolist())]
         bound = self.bound
-        if abs(r[0]) > bound or abs(r[1]) > bound or abs(r[2]) > bound or any(self.outlying):
-            for c in range(3):
+        if max(map(abs, r)) > bound or any(self.outlying):
+            for c in range(len(r)):
                 self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > bound else 0
                 if self.outlying[c] >= self.hold and self.failure is None:
                     self.failure = (
-                        f"estimator diverged at t = {t:.4g} s: {CHANNELS[c]} innovation "
+                        f"estimator diverged at t = {t:.4g} s: {self.channels[c]} innovation "
                         f"beyond {bound:g} standard deviations for "
                         f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
         self.k += 1
@@ -487,14 +550,17 @@ class EndEffectorEstimator:
         return self.failure is None
 
     def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
-               force: np.ndarray) -> EstimateLog:
+               force: np.ndarray, accel: np.ndarray | None = None) -> EstimateLog:
         """Run the filter offline over recorded samples (one per controller sample):
-        times [s], mover positions (n, 2) [m], measured curvature (n,) [1/m] and the
-        forces held over the step that ends at each sample (n, 2) [N]. Stops at a
-        divergence (``failure``)."""
+        times [s], mover positions (n, 2) [m], measured curvature (n,) [1/m], the
+        forces held over the step that ends at each sample (n, 2) [N] and, with an
+        accelerometer, its readings (n, 2) [m/s^2]. Stops at a divergence
+        (``failure``)."""
         for k in range(len(t)):
+            a = None if accel is None else (float(accel[k, 0]), float(accel[k, 1]))
             if not self.update(float(t[k]), (float(s[k, 0]), float(s[k, 1])),
-                               float(kappa[k]), (float(force[k, 0]), float(force[k, 1]))):
+                               float(kappa[k]), (float(force[k, 0]), float(force[k, 1])),
+                               a):
                 break
         return self.result()
 
@@ -510,11 +576,11 @@ class EndEffectorEstimator:
     def result(self) -> EstimateLog:
         """The logged estimates as arrays."""
         lay, n = self.layout, self.n
+        meta = {"settings": self.settings.__dict__.copy(), "channels": len(self.channels)}
         if not self.log:
             z = np.zeros(0)
             return EstimateLog(z, z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 2, 2),
-                               z.reshape(0, n), z, z, z,
-                               {"settings": self.settings.__dict__.copy()})
+                               z.reshape(0, n), z, z, z, meta)
         t, E, E_t, PE, x, nis = (np.array(c) for c in zip(*self.log))
         return EstimateLog(t, E, E_t, PE, x[:, 2:lay.ny], x[:, lay.mass], x[:, lay.bias],
-                           nis, {"settings": self.settings.__dict__.copy()})
+                           nis, meta)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..inversion.planar import N_RIGID, PlanarModel
+from ..models.assembly import section_rotation_row
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import reduce_link
 
@@ -39,14 +40,16 @@ NEWTON_STEPS = 3
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Indices of the estimator's state vector x = [y, y', b, b', m, d1, d2].
+    """Indices of the estimator's state vector x = [y, y', b, b', m, d1, d2(, ba)].
 
     y = [s1, s2, q_e (n)] independent coordinates [m, -], b the gauge offset [1/m] and
     its drift rate b' [1/(m s)], m the unknown load mass [kg], d the unmodelled mover
-    forces (friction residual) [N].
+    forces (friction residual) [N]; with ``accelerometer`` the two axes' bias of an
+    accelerometer at E [m/s^2].
     """
 
     n: int
+    accelerometer: bool = False
 
     @property
     def ny(self) -> int:
@@ -54,7 +57,7 @@ class StateLayout:
 
     @property
     def nx(self) -> int:
-        return 2 * self.ny + 5
+        return 2 * self.ny + (7 if self.accelerometer else 5)
 
     @property
     def bias(self) -> int:
@@ -71,6 +74,13 @@ class StateLayout:
     @property
     def dist(self) -> slice:
         return slice(2 * self.ny + 3, 2 * self.ny + 5)
+
+    @property
+    def acc_bias(self) -> slice:
+        """Bias of the accelerometer's two axes [m/s^2] (with ``accelerometer``)."""
+        if not self.accelerometer:
+            raise AttributeError("the layout has no accelerometer bias")
+        return slice(2 * self.ny + 5, 2 * self.ny + 7)
 
 
 def _perp(v: np.ndarray) -> np.ndarray:
@@ -104,6 +114,9 @@ class ConstrainedDynamics:
         self.PhiL = np.stack([red.basis[3 * nodes + k].mean(axis=0) for k in range(2)])
         n = pm.n
         self.iy = np.r_[0, 1, N_RIGID:N_RIGID + n]  # z columns of y
+        #: elastic rotation of the E section per elastic coordinate (the axes of an
+        #: accelerometer fixed there turn by alpha1 + atan(rho_E . q))
+        self.rhoE = section_rotation_row(red, "E")
         self.c1, self.c2 = params.rails.center1, params.rails.center2
         self.b = params.short_link.length
 
@@ -211,7 +224,7 @@ class ConstrainedDynamics:
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
                       u: np.ndarray, m: np.ndarray, with_input: bool = False,
-                      newton_steps: int = NEWTON_STEPS):
+                      newton_steps: int = NEWTON_STEPS, with_sensor: bool = False):
         """y'' for a batch of states.
 
         Parameters
@@ -222,6 +235,10 @@ class ConstrainedDynamics:
             Guess of the link angles [rad] (Newton's start).
         newton_steps : int
             Newton iterations on the loop constraint (fewer from a closer guess).
+        with_sensor : bool
+            Also return what an accelerometer fixed at E measures (..., 2) [m/s^2]:
+            E'' = C_E z'' + gamma_E in the axes of the E section
+            (:meth:`sensor_angle`).
         u : ndarray, shape (..., 2)
             Mover forces along s1, s2 [N] (inputs plus disturbances).
         m : ndarray, shape (...,)
@@ -239,6 +256,8 @@ class ConstrainedDynamics:
             The input sensitivities when ``with_input``.
         T : ndarray
             Null-space basis (..., nz, 2 + n) of the loop Jacobian.
+        sensor : ndarray or None
+            The accelerometer's reading when ``with_sensor``.
         """
         pm = self.pm
         z = self.full_coordinates(y, alpha, newton_steps)
@@ -246,7 +265,7 @@ class ConstrainedDynamics:
         C = pm.loop_jacobian(pt)
         T = self.tangent(C)
         zd = np.einsum("...ij,...j->...i", T, yd)
-        _, gL = pm.convective(pt, zd)
+        gE, gL = pm.convective(pt, zd)
         f = pm.forces(pt, zd)
         f[..., 0:2] += u
         CL, gLp = self._point_terms(z, zd, self.xL, self.PhiL)
@@ -262,8 +281,25 @@ class ConstrainedDynamics:
             rhs = np.concatenate([rhs[..., None], TT[..., :, 0:2],
                                   TT @ np.swapaxes(CL, -1, -2)], -1)
             sol = np.linalg.solve(Mr, rhs)
-            return sol[..., 0], z, sol[..., 1:], T
-        return np.linalg.solve(Mr, rhs[..., None])[..., 0], z, None, T
+            ydd, sens = sol[..., 0], sol[..., 1:]
+        else:
+            ydd, sens = np.linalg.solve(Mr, rhs[..., None])[..., 0], None
+        sensor = None
+        if with_sensor:
+            zdd = np.einsum("...ij,...j->...i", T, ydd) + w
+            aE = np.einsum("...ij,...j->...i", pm._point_jacobian(pt.AuE, pt.APhiE),
+                           zdd) + gE
+            phi = self.sensor_angle(z)
+            c, s = np.cos(phi), np.sin(phi)
+            sensor = np.stack([c * aE[..., 0] + s * aE[..., 1],
+                               -s * aE[..., 0] + c * aE[..., 1]], -1)
+        return ydd, z, sens, T, sensor
+
+    def sensor_angle(self, z: np.ndarray) -> np.ndarray:
+        """Angle of the E section's link axis (the axes of an accelerometer fixed at
+        E) against the inertial x axis (...,) [rad]: alpha1 + atan(rho_E . q), as
+        :meth:`~lambda_exu.models.assembly.Model.end_effector_angle` of the plant."""
+        return z[..., 2] + np.arctan(z[..., N_RIGID:] @ self.rhoE)
 
     def end_effector(self, z: np.ndarray, zd: np.ndarray | None = None):
         """E (..., 2) [m] and, with ``zd``, E' (..., 2) [m/s]."""
