@@ -165,7 +165,7 @@ class EEFeedbackDesign:
     def __post_init__(self) -> None:
         if not isinstance(self.engage_at_motion, bool):
             raise ParameterError(f"EEFeedbackDesign.engage_at_motion = "
-                             f"{self.engage_at_motion!r}; allowed: True or False")
+                                 f"{self.engage_at_motion!r}; allowed: True or False")
         for name in ("E_error", "integral_time", "correction", "correction_rate",
                      "modal_rate", "acceleration"):
             check_range("EEFeedbackDesign", name, getattr(self, name))

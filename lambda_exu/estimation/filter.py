@@ -263,8 +263,7 @@ class EndEffectorEstimator:
             # low-pass (a 0.3 ms lag at 500 Hz) is left out of the model: it moves a
             # reading by 4 % of one sample's change, 2e-3 m/s^2 in the motion against
             # a noise of 2e-2
-            acc_var = (accelerometer.noise_density**2 / (2 * h)
-                       + accelerometer.adc_resolution**2 / 12)
+            acc_var = accelerometer.noise_std(h)**2 + accelerometer.adc_resolution**2 / 12
             R += [acc_var, acc_var]
         self.R = np.diag(R)
         self.channels = CHANNELS[:len(R)]
@@ -315,6 +314,7 @@ class EndEffectorEstimator:
         self.nis = 0.0
         self.log: list[tuple] = []
         self._rhs = np.empty((len(R), nx + 1))  # [H P, innovation] of the update's solve
+        self._chord = None  # the loop's chord data at the last refresh
         self._linearise(np.zeros(2))
 
     # -- model ------------------------------------------------------------------------
@@ -330,7 +330,7 @@ class EndEffectorEstimator:
         eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
         X[1 + np.arange(npert), idx] += eps
         u = u0[None] + X[:, lay.dist]
-        chord = getattr(self, "_chord", None)
+        chord = self._chord
         if chord is None:
             alpha, steps = np.repeat(self.alpha[None], npert + 1, 0), NEWTON_STEPS
         else:
@@ -388,13 +388,13 @@ class EndEffectorEstimator:
             Ha[:, idx] = ((am[1:] - am[0]) / eps[:, None]).T
             phi = float(dyn.sensor_angle(z[0]))
             c, s = math.cos(phi), math.sin(phi)
-            D = np.array([[c, s], [-s, c]]) @ self.JE @ Bu
+            RJ = np.array([[c, s], [-s, c]]) @ self.JE  # E'' per y'' in sensor axes
+            D = RJ @ Bu
             Ha[:, lay.dist] = D
             # the mass through the link's response only, as in the prediction (through
             # the movers' accelerations it would be fitted to the rail friction: 0.23
             # kg learnt on an unloaded run)
-            Rt = np.array([[c, s], [-s, c]])
-            Ha[:, lay.mass] = Rt @ self.JE @ A[ny:2 * ny, lay.mass]
+            Ha[:, lay.mass] = RJ @ A[ny:2 * ny, lay.mass]
             Ha[:, lay.acc_bias] = np.eye(2)
             self.Hm = np.vstack([self.H, Ha])
             self.acc_D = D

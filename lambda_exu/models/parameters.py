@@ -307,6 +307,12 @@ class Accelerometer:
         """Time constant of the output low-pass, 1 / (2 pi bandwidth) [s]."""
         return 1.0 / (2.0 * math.pi * self.bandwidth)
 
+    def noise_std(self, h: float) -> float:
+        """White output noise per sample and axis at the sample time ``h`` [s]: the
+        density over the band up to the Nyquist frequency, noise_density
+        sqrt(1 / (2 h)) [m/s^2]."""
+        return self.noise_density * math.sqrt(1.0 / (2.0 * h))
+
 
 @dataclass(frozen=True)
 class Camera:

@@ -171,7 +171,7 @@ class AccelerometerSensor:
         #: filter coefficient exp(-h / tau) of the low-pass [-]
         self.decay = math.exp(-self.h / acc.time_constant)
         #: white output noise per sample and axis [m/s^2]
-        self.noise_std = acc.noise_density * math.sqrt(1.0 / (2.0 * self.h))
+        self.noise_std = acc.noise_std(self.h)
         #: bias random-walk increment per sample and axis [m/s^2]
         self.bias_walk_std = acc.bias_walk * math.sqrt(self.h)
         #: standard deviation of the bias at the first sample, per axis [m/s^2]
