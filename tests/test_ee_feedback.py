@@ -78,8 +78,8 @@ def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
     assert EEFeedbackController(params, ff, h, bridge).gain_load == 0.0
     # and the update schedules its gains there
     loads = []
-    scheduled = ctrl._scheduled
-    ctrl._scheduled = lambda s_sum, load: loads.append(load) or scheduled(s_sum, load)
+    grid = ctrl._grid
+    ctrl._grid = lambda s_sum, load: loads.append(load) or grid(s_sum, load)
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
     ctrl.update(0.0, 0, s0, 0.0, s0, sum(s0), (0.0, 0.0))
     assert loads == [pytest.approx(ctrl.gain_load)]

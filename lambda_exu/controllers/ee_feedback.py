@@ -69,6 +69,7 @@ import control
 import numpy as np
 from scipy.linalg import eigh
 
+from .._jit import kernel
 from ..exceptions import ParameterError
 from ..estimation.filter import EndEffectorEstimator, EstimatorSettings
 from ..estimation.model import ConstrainedDynamics
@@ -137,7 +138,6 @@ class EEFeedbackDesign:
         third of the extra integration cost of the loop on line-0.5 with 0.4 kg, at
         the same e_max (10.95 mm) and unloaded ideal e_max (0.12 against 0.13 mm).
         False engages the loop from the first sample.
-
     Notes
     -----
     The defaults were chosen over the loads 0-0.6 kg, a 5 % stiffer or softer link,
@@ -381,18 +381,15 @@ class EEFeedbackController:
         est, im = self.estimator, self.estimator.layout.mass
         return float(est.x[im] + self.design.load_margin * math.sqrt(est.P[im, im]))
 
-    def _scheduled(self, s_sum: float, load: float) -> tuple[np.ndarray, np.ndarray]:
-        """Gain and modal projection, bilinear in s1 + s2 and the load, held beyond
-        the grids."""
+    def _grid(self, s_sum: float, load: float) -> tuple[int, int, float, float]:
+        """Cell (load index k, sum index i) of the gain table and the weights (v, w)
+        along load and s1 + s2 of the bilinear interpolation, held beyond the
+        grids."""
         x = (s_sum - self._s0) * self._inv_ds
         i = min(max(int(math.floor(x)), 0), self._last)
-        w = min(max(x - i, 0.0), 1.0)
         y = load / self._dload
         k = min(max(int(math.floor(y)), 0), self._lastload)
-        v = min(max(y - k, 0.0), 1.0)
-        weights = np.array([(1.0 - v) * (1.0 - w), (1.0 - v) * w, v * (1.0 - w), v * w])
-        row = weights @ self._table[k:k + 2, i:i + 2].reshape(4, -1)
-        return row[:16].reshape(2, 8), row[16:]
+        return k, i, min(max(y - k, 0.0), 1.0), min(max(x - i, 0.0), 1.0)
 
     def update(self, t: float, j: int, s: tuple[float, float], kappa: float,
                s_ff: tuple[float, float], s_sum: float, force: tuple[float, float],
@@ -411,15 +408,9 @@ class EEFeedbackController:
             return None
         x = self.x
         if self.close_loop and t >= self._t_engage:
-            K, p = self._scheduled(s_sum, self.gain_load)
-            ny = est._ny
-            d = est.x[:2 * ny] - self.y_ff[j]
-            x[0:2] = d[0:2]
-            x[2:4] = d[ny:ny + 2]
-            x[4] = p @ d[2:ny]
-            x[5] = p @ d[ny + 2:]
             s_c, v_c = self.s_c, self.v_c
-            a = -(K @ x) - self._kf * s_c - self._cf * v_c
+            a = _lqr_acceleration(self._table, *self._grid(s_sum, self.gain_load),
+                                  est.x, self.y_ff[j], x, s_c, v_c, self._kf, self._cf)
             v_c += self.h * a
             s_new = s_c + self.h * v_c
             n1, n2 = s_new.tolist()
@@ -442,3 +433,24 @@ class EEFeedbackController:
         c1, c2 = self.s_c.tolist()
         self.log.append((t, c1, c2))
         return c1, c2
+
+
+@kernel
+def _lqr_acceleration(table, k, i, v, w, y_est, y_ff, x, s_c, v_c, kf, cf):
+    """Corrective accelerations a = -K x - kf s_c - cf v_c [m/s^2] (compiled with the
+    ``fast`` extra). Gains K and modal projection p are interpolated in the table's
+    cell (k, i) with the weights (v, w) (:meth:`EEFeedbackController._grid`); the
+    feedback state's first six entries x[0:6] = (ds, ds', eta, eta') are filled here
+    from the deviation y_est - y_ff of the estimated [y, y'] from the feedforward."""
+    row = ((1.0 - v) * (1.0 - w) * table[k, i] + (1.0 - v) * w * table[k, i + 1]
+           + v * (1.0 - w) * table[k + 1, i] + v * w * table[k + 1, i + 1])
+    ny = y_ff.size // 2
+    d = y_est[:2 * ny] - y_ff
+    p = row[16:]
+    x[0] = d[0]
+    x[1] = d[1]
+    x[2] = d[ny]
+    x[3] = d[ny + 1]
+    x[4] = p @ d[2:ny]
+    x[5] = p @ d[ny + 2:]
+    return -(row[:16].reshape((2, 8)) @ x) - kf * s_c - cf * v_c

@@ -49,12 +49,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dposv
 
+from .._jit import kernel, spd_solve
 from ..inversion.feedforward import Feedforward
 from ..models.friction import stribeck, stribeck_scalar
 from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
-from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout
+from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout, chord_end_effector
 
 __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
 
@@ -313,7 +313,6 @@ class EndEffectorEstimator:
         self.E_t = np.zeros(2)
         self.nis = 0.0
         self.log: list[tuple] = []
-        self._rhs = np.empty((len(R), nx + 1))  # [H P, innovation] of the update's solve
         self._chord = None  # the loop's chord data at the last refresh
         self._linearise(np.zeros(2))
 
@@ -410,15 +409,11 @@ class EndEffectorEstimator:
         return np.eye(nx) + Gam @ A, Gam @ Baug, Gam @ f, Gam @ Qc @ Gam.T / dt
 
     def _end_effector(self) -> None:
-        """E from the nonlinear kinematics (angles by Newton from the last ones)."""
-        ny = self._ny
-        self.E = self.dyn.end_effector_chord(self.x[:ny], self._chord)
-        self.E_t = self.JE @ self.x[ny:2 * ny]
-
-    def _JE_P(self, P: np.ndarray) -> np.ndarray:
-        """Covariance of E, JE P_yy JE^T [m^2]."""
-        ny = self._ny
-        return self.JE @ P[:ny, :ny] @ self.JE.T
+        """E (nonlinear kinematics: the angles' prediction and a chord-Newton step),
+        E' and the covariance of E at the current estimate."""
+        G, g, ci, _ = self._chord
+        self.E, self.E_t, self.P_E = _end_effector_outputs(
+            self.x, self.P, self.JE, G, g, ci, self.dyn.geometry)
 
     # -- online ------------------------------------------------------------------------
     def update(self, t: float, s: tuple[float, float], kappa: float,
@@ -453,7 +448,9 @@ class EndEffectorEstimator:
             False once the filter has diverged (``failure`` says where and why).
         """
         j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
-        if self.k > 0:
+        predict = self.k > 0
+        Phi, GB, c, Qd = self.Phi, self.GB, self.c, self.Qd
+        if predict:
             if friction_velocity is None:
                 u = np.subtract(force, self.u_friction[max(j - 1, 0)])
             else:
@@ -469,13 +466,7 @@ class EndEffectorEstimator:
                 # prediction over h would misplace a mover at 0.3 m/s by 0.15 mm
                 # for half a step, 250 encoder standard deviations
                 Phi, GB, c, Qd = self._transition(dt)
-            else:
-                Phi, GB, c, Qd = self.Phi, self.GB, self.c, self.Qd
-            self.x = Phi @ self.x + GB @ u + c
-            P = Phi @ self.P @ Phi.T + Qd
             self.u_prev = u
-        else:
-            P = self.P
         q = self.enc
         if self.accelerometer is None:
             y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa])
@@ -489,42 +480,17 @@ class EndEffectorEstimator:
             y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa,
                           accel[0] - a1, accel[1] - a2])
             H = self.Hm
-        nu = y - H @ self.x
-        HP = H @ P
-        S = HP @ H.T + self.R
-        rhs = self._rhs
-        rhs[:, :-1] = HP
-        rhs[:, -1] = nu
-        # S is symmetric positive definite: Cholesky solve, LAPACK directly (the
-        # numpy wrapper's overhead was the larger part of this 3 x 22 solve)
-        _, sol, info = dposv(S, rhs)
-        if info:
+        try:
+            # before the motion a Schmidt ("consider") update: the mass keeps its prior
+            self.x, self.P, r, self.nis, r_max = _kalman_sample(
+                self.x, self.P, Phi, GB, c, Qd, self.u_prev, predict, y, H, self.R,
+                t < self.t_learn, self._im)
+        except np.linalg.LinAlgError:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
-                                        f"at t = {t:.4g} s (LAPACK info {info})")
-        K = sol[:, :-1].T
-        if t < self.t_learn:
-            # Schmidt ("consider") update: the mass keeps its prior, the general
-            # (Joseph) covariance update stays exact for the suboptimal gain
-            K[self._im] = 0.0
-            KHP = K @ HP
-            P = P - KHP - KHP.T + K @ S @ K.T
-        else:
-            P = P - K @ HP
-        x = self.x = self.x + K @ nu
-        # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
-        # link than the model's pulled it below zero, and far below zero the loaded
-        # mass matrix loses definiteness and the prediction diverges)
-        im = self._im
-        if x[im] < 0.0:
-            x[im] = 0.0
-        # the symmetric part: the asymmetric round-off of the update grows sevenfold
-        # per sample through the stiff coordinates' transition
-        self.P = 0.5 * (P + P.T)
-        self.nis = float(nu @ sol[:, -1])
-        # normalised innovations in plain floats: fewer numpy calls per sample
-        r = [a / math.sqrt(b) for a, b in zip(nu.tolist(), S.diagonal().tolist())]
+                                        f"at t = {t:.4g} s") from None
         bound = self.bound
-        if max(map(abs, r)) > bound or any(self.outlying):
+        if r_max > bound or any(self.outlying):
+            r = r.tolist()
             for c in range(len(r)):
                 self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > bound else 0
                 if self.outlying[c] >= self.hold and self.failure is None:
@@ -536,7 +502,7 @@ class EndEffectorEstimator:
         self.t_prev = t
         since = self.k - self.k_lin
         if since >= self.settings.relinearise:
-            ny = self._ny
+            ny, x = self._ny, self.x
             x0, x1, v0, v1 = x[0], x[1], x[ny], x[ny + 1]
             y0, E, E_lin = self.y0, self.E, self.E_lin
             moved = (abs(x0 - y0[0]) + abs(x1 - y0[1]) > REFRESH_MOTION
@@ -545,8 +511,7 @@ class EndEffectorEstimator:
             if moved or since >= self.settings.relinearise_max:
                 self._linearise(self.u_prev)
         self._end_effector()
-        self.P_E = PE = self._JE_P(self.P)
-        self.log.append((t, self.E, self.E_t, PE, self.x, self.nis))
+        self.log.append((t, self.E, self.E_t, self.P_E, self.x, self.nis))
         return self.failure is None
 
     def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
@@ -584,3 +549,59 @@ class EndEffectorEstimator:
         t, E, E_t, PE, x, nis = (np.array(c) for c in zip(*self.log))
         return EstimateLog(t, E, E_t, PE, x[:, 2:lay.ny], x[:, lay.mass], x[:, lay.bias],
                            nis, meta)
+
+
+@kernel
+def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
+    """One filter sample (compiled with the ``fast`` extra): the prediction (when
+    ``predict``) x+ = Phi x + GB u + c, P+ = Phi P Phi^T + Qd, and the exact update
+    with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
+    x[im] keeps its prior (a Schmidt update; the Joseph form stays exact for that
+    suboptimal gain). Returns the new x and P (new arrays), the normalised
+    innovations, the NIS and the largest |normalised innovation|; raises LinAlgError
+    when the innovation covariance is not positive definite."""
+    if predict:
+        x = Phi @ x + GB @ u + c
+        P = Phi @ P @ Phi.T + Qd
+    HP = H @ P
+    S = HP @ H.T + R
+    nu = y - H @ x
+    m, nx = HP.shape
+    rhs = np.empty((m, nx + 1))
+    rhs[:, :nx] = HP
+    rhs[:, nx] = nu
+    sol = spd_solve(S, rhs)
+    K = np.ascontiguousarray(sol[:, :nx].T)
+    if consider:
+        K[im, :] = 0.0
+        KHP = K @ HP
+        P = P - KHP - KHP.T + K @ S @ K.T
+    else:
+        P = P - K @ HP
+    x = x + K @ nu
+    # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
+    # link than the model's pulled it below zero, and far below zero the loaded
+    # mass matrix loses definiteness and the prediction diverges)
+    if x[im] < 0.0:
+        x[im] = 0.0
+    # the symmetric part: the asymmetric round-off of the update grows sevenfold per
+    # sample through the stiff coordinates' transition
+    P = 0.5 * (P + P.T)
+    r = np.empty(m)  # element by element: numpy's reductions cost more than m = 3
+    nis = r_max = 0.0
+    for i in range(m):
+        r[i] = nu[i] / math.sqrt(S[i, i])
+        nis += nu[i] * sol[i, nx]
+        r_max = max(r_max, abs(r[i]))
+    return x, P, r, nis, r_max
+
+
+@kernel
+def _end_effector_outputs(x, P, JE, G, g, ci, geometry):
+    """E [m] from the chord step (:func:`chord_end_effector`), E' = J_E y' [m/s] and
+    the covariance of E, J_E P_yy J_E^T [m^2], for the state x and covariance P."""
+    ny = JE.shape[1]
+    E = chord_end_effector(G, g, ci, geometry, x[:ny])
+    E_t = JE @ x[ny:2 * ny]
+    P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
+    return E, E_t, P_E

@@ -26,12 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._jit import kernel
 from ..inversion.planar import N_RIGID, PlanarModel
 from ..models.assembly import section_rotation_row
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import reduce_link
 
-__all__ = ["ConstrainedDynamics", "StateLayout"]
+__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector"]
 
 #: Newton iterations on the loop constraint from a nearby guess (quadratic
 #: convergence: from a micrometre guess two reach round-off)
@@ -117,8 +118,9 @@ class ConstrainedDynamics:
         #: elastic rotation of the E section per elastic coordinate (the axes of an
         #: accelerometer fixed there turn by alpha1 + atan(rho_E . q))
         self.rhoE = section_rotation_row(red, "E")
-        self.c1, self.c2 = params.rails.center1, params.rails.center2
-        self.b = params.short_link.length
+        #: rail centres c1, c2 [m] and short link length b [m] (the loop's constants)
+        self.geometry = np.array([params.rails.center1, params.rails.center2,
+                                  params.short_link.length])
 
     # -- kinematics --------------------------------------------------------------------
     def full_coordinates(self, y: np.ndarray, alpha: np.ndarray,
@@ -138,14 +140,14 @@ class ConstrainedDynamics:
     def loop_and_jacobian(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Loop closure J_long - J_short (..., 2) [m] and its derivative with respect to
         (alpha1, alpha2) (..., 2, 2) [m]."""
-        pm, b = self.pm, self.b
+        pm = self.pm
+        c1, c2, b = self.geometry
         uJ = pm.xJ + z[..., N_RIGID:] @ pm.PhiJ.T
         c, s = np.cos(z[..., 2]), np.sin(z[..., 2])
         ca, sa = np.cos(z[..., 3]), np.sin(z[..., 3])
         AuJ = np.stack([c * uJ[..., 0] - s * uJ[..., 1], s * uJ[..., 0] + c * uJ[..., 1]],
                        -1)
-        r = np.stack([pm.params.rails.center1 - z[..., 0] + AuJ[..., 0]
-                      - self.c2 - z[..., 1] - b * ca, AuJ[..., 1] - b * sa], -1)
+        r = np.stack([c1 - z[..., 0] + AuJ[..., 0] - c2 - z[..., 1] - b * ca, AuJ[..., 1] - b * sa], -1)
         return r, np.stack([_perp(AuJ), np.stack([b * sa, -b * ca], -1)], -1)
 
     def _point_terms(self, z, zd, x, Phi):
@@ -188,8 +190,8 @@ class ConstrainedDynamics:
         null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
         G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
         prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
-        Jacobian's angle columns at z as four floats (factored once per point), and
-        the loop residual at z [m]."""
+        Jacobian's angle columns at z (its first row: the step of alpha1), and the
+        loop residual at z [m]."""
         pm = self.pm
         ny = self.layout.ny
         T_alpha = T[2:4, :]
@@ -202,24 +204,13 @@ class ConstrainedDynamics:
         g = np.concatenate([pm.xJ, pm.xE, z[2:4] - T_alpha @ y0, np.zeros(2)])
         r, C_alpha = self.loop_and_jacobian(z)
         Ci = np.linalg.inv(C_alpha)
-        return G, g, tuple(Ci.ravel().tolist()), float(np.abs(r).max())
+        return G, g, Ci[0].copy(), float(np.abs(r).max())
 
     def end_effector_chord(self, y: np.ndarray, chord: tuple) -> np.ndarray:
         """E (2,) [m] for one state y near the point of ``chord``
-        (:meth:`chord_data`): the angles' linear prediction and one chord-Newton step
-        on the loop constraint (the step's error is the square of the prediction's
-        times the Jacobian's relative change). Scalar arithmetic after one
-        matrix-vector product: it runs at every controller sample."""
-        G, g, (i00, i01, _, _), _ = chord
-        uJ0, uJ1, uE0, uE1, a1, a2, s1, s2 = (G @ y + g).tolist()
-        b = self.b
-        c, s = math.cos(a1), math.sin(a1)
-        x1 = self.c1 - s1
-        r0 = x1 + c * uJ0 - s * uJ1 - self.c2 - s2 - b * math.cos(a2)
-        r1 = s * uJ0 + c * uJ1 - b * math.sin(a2)
-        a1 -= i00 * r0 + i01 * r1
-        c, s = math.cos(a1), math.sin(a1)
-        return np.array([x1 + c * uE0 - s * uE1, s * uE0 + c * uE1])
+        (:meth:`chord_data`; :func:`chord_end_effector`)."""
+        G, g, ci, _ = chord
+        return chord_end_effector(G, g, ci, self.geometry, y)
 
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
@@ -308,3 +299,28 @@ class ConstrainedDynamics:
             return E
         CE, _ = self._point_terms(z, zd, self.pm.xE, self.pm.PhiE)
         return E, np.einsum("...ij,...j->...i", CE, zd)
+
+
+@kernel
+def chord_end_effector(G: np.ndarray, g: np.ndarray, ci: np.ndarray,
+                       geometry: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """E (2,) [m] for one state y (2 + n,) near a known point of the loop: the angles'
+    linear prediction G y + g (:meth:`ConstrainedDynamics.chord_data`) and one
+    chord-Newton step of alpha1 on the loop constraint with the first row ``ci`` of
+    the inverse angle Jacobian there (the step's error is the square of the
+    prediction's times the Jacobian's relative change); ``geometry`` = [c1, c2, b]
+    [m]. Scalar arithmetic after one matrix-vector product: it runs at every
+    controller sample (compiled with the ``fast`` extra)."""
+    v = G @ y + g
+    uJ0, uJ1, uE0, uE1, a1, a2, s1, s2 = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+    b = geometry[2]
+    c, s = math.cos(a1), math.sin(a1)
+    x1 = geometry[0] - s1
+    r0 = x1 + c * uJ0 - s * uJ1 - geometry[1] - s2 - b * math.cos(a2)
+    r1 = s * uJ0 + c * uJ1 - b * math.sin(a2)
+    a1 -= ci[0] * r0 + ci[1] * r1
+    c, s = math.cos(a1), math.sin(a1)
+    E = np.empty(2)
+    E[0] = x1 + c * uE0 - s * uE1
+    E[1] = s * uE0 + c * uE1
+    return E

@@ -1,0 +1,147 @@
+"""The per-sample kernels of estimator and EE controller: compiled (numba, the ``fast``
+extra) and Python give the same numbers, and the Python source is what the closed loop
+runs without numba."""
+
+import numpy as np
+import pytest
+
+from lambda_exu import _jit
+from lambda_exu.controllers import ee_feedback
+from lambda_exu.estimation import filter as ekf
+from lambda_exu.estimation import model
+from lambda_exu.inversion.cache import cached_feedforward
+from lambda_exu.models.sensors import StrainGaugeBridge
+
+# round-off of the same operations in another order (BLAS blocking, LAPACK's
+# Cholesky against numpy's LU); the covariances are 1e-12..1e-2 in size
+RTOL, ATOL = 1e-9, 1e-18
+
+
+@pytest.fixture(scope="module")
+def estimator(params):
+    """An estimator after the first 50 samples of a recorded rest: realistic x, P,
+    transition and chord."""
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    h = params.drive.sample_time
+    est = ekf.EndEffectorEstimator(params, ff, h)
+    s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
+    for k in range(50):
+        est.update(k * h, s0, 1e-4, (0.0, 0.0))
+    return est
+
+
+def python(fn):
+    """The Python source of a kernel (itself without numba)."""
+    return getattr(fn, "py_func", fn)
+
+
+def sample_args(est, consider):
+    y = np.array([est.x[0] + 2e-6, est.x[1] - 1e-6, 2e-4])
+    return (est.x, est.P, est.Phi, est.GB, est.c, est.Qd, np.array([1.5, -0.5]), True, y,
+            est.H, est.R, consider, est.layout.mass)
+
+
+def assert_same(a, b):
+    for u, v in zip(a, b):
+        np.testing.assert_allclose(u, v, rtol=RTOL, atol=ATOL)
+
+
+@pytest.mark.parametrize("consider", [True, False])
+def test_kalman_sample_compiled_equals_python(estimator, consider):
+    args = sample_args(estimator, consider)
+    out = ekf._kalman_sample(*args)
+    assert_same(out, python(ekf._kalman_sample)(*args))
+    x, P, r, nis, r_max = out
+    np.testing.assert_allclose(P, P.T, rtol=0, atol=0)  # symmetrised exactly
+    assert r_max == pytest.approx(np.abs(r).max()) and nis > 0
+    # the textbook Kalman filter, written out with an explicit inverse
+    x0, P0, Phi, GB, c, Qd, u, _, y, H, R, _, im = args
+    xp, Pp = Phi @ x0 + GB @ u + c, Phi @ P0 @ Phi.T + Qd
+    S = H @ Pp @ H.T + R
+    K = Pp @ H.T @ np.linalg.inv(S)
+    if consider:  # Schmidt: no gain on the mass, Joseph form
+        K[im] = 0.0
+    IKH = np.eye(x0.size) - K @ H
+    P_ref = IKH @ Pp @ IKH.T + K @ R @ K.T
+    nu = y - H @ xp
+    np.testing.assert_allclose(x, xp + K @ nu, rtol=1e-9, atol=1e-15)
+    # relative to sqrt(P_ii P_jj): the entries span 1e-15..1 (stiff coordinates and
+    # the mass); the two forms differ by round-off, 4e-15 here
+    scale = np.sqrt(np.outer(np.diag(P_ref), np.diag(P_ref)))
+    assert (np.abs(P - P_ref) <= 1e-10 * scale).all()
+    assert nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)
+    np.testing.assert_allclose(r, nu / np.sqrt(np.diag(S)), rtol=1e-12)
+    if consider:  # the mass stays where the prediction put it
+        assert x[im] == xp[im]
+
+
+def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):
+    args = list(sample_args(estimator, False))
+    args[10] = -np.eye(3)  # R negative definite: S = H P H^T + R is not positive
+    for fn in {ekf._kalman_sample, python(ekf._kalman_sample)}:
+        with pytest.raises(np.linalg.LinAlgError):
+            fn(*args)
+
+
+def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
+    est = estimator
+    G, g, ci, _ = est._chord
+    args = (est.x, est.P, est.JE, G, g, ci, est.dyn.geometry)
+    out = ekf._end_effector_outputs(*args)
+    assert_same(out, python(ekf._end_effector_outputs)(*args))
+    assert_same(out[:1], (python(model.chord_end_effector)(G, g, ci, est.dyn.geometry,
+                                                           est.x[:est.layout.ny]),))
+    # the chord step's E is the nonlinear kinematics' one
+    ny = est.layout.ny
+    z = est.dyn.full_coordinates(est.x[None, :ny], est.alpha[None], 8)
+    np.testing.assert_allclose(out[0], est.dyn.end_effector(z)[0], rtol=0, atol=1e-12)
+
+
+def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params, estimator):
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    ctrl = ee_feedback.EEFeedbackController(params, ff, params.drive.sample_time,
+                                            StrainGaugeBridge(params.gauge))
+    k, i, v, w = ctrl._grid(0.03, 0.3)
+    assert (k, v) == (1, pytest.approx(0.5))  # 0.3 kg: halfway between 0.2 and 0.4
+    y_ff = ctrl.y_ff[100]
+    rng = np.random.default_rng(3)
+    y_est = np.concatenate([y_ff, np.zeros(5)]) + 1e-4 * rng.normal(size=21)
+    s_c, v_c = np.array([1e-4, -2e-4]), np.array([1e-3, 0.0])
+    a, x = [], []
+    for fn in (ee_feedback._lqr_acceleration, python(ee_feedback._lqr_acceleration)):
+        xf = np.zeros(8)
+        xf[6:] = [1e-5, -2e-5]
+        a.append(fn(ctrl._table, k, i, v, w, y_est, y_ff, xf, s_c, v_c, 2.0, 3.0))
+        x.append(xf)
+    assert_same(a + x, a[::-1] + x[::-1])
+    # against the gains of the schedule themselves, interpolated by hand
+    sch = ctrl.schedule
+    K = ((1 - v) * ((1 - w) * sch.K[k, i] + w * sch.K[k, i + 1])
+         + v * ((1 - w) * sch.K[k + 1, i] + w * sch.K[k + 1, i + 1]))
+    kf, cf = ctrl._kf, ctrl._cf
+    pull = np.zeros((2, 8))
+    pull[[0, 1], [0, 1]], pull[[0, 1], [2, 3]] = kf, cf
+    expected = -(K - pull) @ x[0] - 2.0 * s_c - 3.0 * v_c
+    np.testing.assert_allclose(a[0], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_spd_solve_both_ways():
+    rng = np.random.default_rng(0)
+    B = rng.normal(size=(3, 3))
+    S, rhs = B @ B.T + np.eye(3), rng.normal(size=(3, 22))
+    np.testing.assert_allclose(_jit._spd_solve_lapack(S, rhs), np.linalg.solve(S, rhs),
+                               rtol=1e-12)
+    np.testing.assert_allclose(_jit.spd_solve(S, rhs), np.linalg.solve(S, rhs),
+                               rtol=1e-12)
+    for fn in (_jit._spd_solve_lapack, _jit.spd_solve):
+        with pytest.raises(np.linalg.LinAlgError):
+            fn(-S, rhs)
+
+
+def test_kernels_are_compiled_when_numba_is_installed():
+    """The test extra installs numba: the suite runs what users of ``fast`` run."""
+    pytest.importorskip("numba")
+    assert _jit.COMPILED or _jit.numba.config.DISABLE_JIT
+    if _jit.COMPILED:
+        assert hasattr(ekf._kalman_sample, "py_func")
+        assert hasattr(ee_feedback._lqr_acceleration, "py_func")
