@@ -144,7 +144,8 @@ def test_loop_engages_with_the_motion(unloaded):
     for run in unloaded:
         before = run.t < _motion_start(run)
         assert np.all(run.s_cc[before] == 0.0)
-        assert np.abs(run.s_cc[~before]).max() > 1e-4  # measured ~1 mm
+        # ten encoder counts: measured 60 um unloaded on the exact feedforward
+        assert np.abs(run.s_cc[~before]).max() > 1e-5
 
 
 def test_corrections_stay_put_while_the_drives_stick(params, ff):
@@ -172,15 +173,38 @@ def test_stiffer_plant(params, ff):
     assert ee.metrics.e_max < off.metrics.e_max
 
 
-def test_e_stays_put_at_rest_after_the_motion(params, ff):
-    """Unloaded, 1-2 s after the motion: E within 0.1 mm of the end point on average
-    (measured 0.066 mm, case 1 alone 0.015). Without the drives' friction
-    compensation of the corrections, the loop and the rail stiction settle into a
-    growing limit cycle, 0.18 mm on average 1-1.5 s after the motion, 0.36 mm later."""
-    run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
-                          feedback="ee", t_end=3.5)
-    e = np.linalg.norm(run.result.E - run.E_desired, axis=1)
-    assert e[run.t >= 2.5].mean() < 0.1e-3
+def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
+    """Unloaded, after the motion: with the in-position hold the corrections stop and
+    E stays within 0.03 mm of the end point on average 1-2 s after the motion
+    (measured 0.021 mm; case 1 alone 0.021). Without it the loop and the rail
+    stiction settle into an 8 Hz limit cycle: corrections over 0.2 mm peak to peak
+    and E 0.045 mm off on average (measured 0.044)."""
+    runs = {band: run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                                  feedback="ee", t_end=3.5,
+                                  ee_design=EEFeedbackDesign(hold_band=band))
+            for band in (EEFeedbackDesign().hold_band, 0.0)}
+    after = {b: r.t >= 2.5 for b, r in runs.items()}
+    e = {b: np.linalg.norm(r.result.E - r.E_desired, axis=1)[after[b]].mean()
+         for b, r in runs.items()}
+    ptp = {b: np.ptp(r.s_cc[after[b]], axis=0).max() for b, r in runs.items()}
+    held, free = runs
+    assert ptp[held] == 0.0 and e[held] < 0.03e-3
+    assert ptp[free] > 0.2e-3 and e[free] > 0.035e-3
+
+
+def test_in_position_hold_releases(params, ff):
+    """A held loop resumes when E leaves twice the band (here: the estimator at the
+    start pose against the end point) or when the motion resumes, and holds no
+    second time in the same rest."""
+    from lambda_exu.controllers.ee_feedback import EEFeedbackController
+    from lambda_exu.models.sensors import StrainGaugeBridge
+    h, s0 = params.drive.sample_time, (float(ff.s[0, 0]), float(ff.s[0, 1]))
+    for j, rest in ((ff.t.size - 1, True), (0, False)):
+        ctrl = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge))
+        assert bool(ctrl._at_rest[j]) is rest  # before the motion is no rest after it
+        ctrl.holding = True
+        ctrl.update(0.0, j, s0, 0.0, s0, sum(s0), (0.0, 0.0))
+        assert not ctrl.holding and ctrl._hold_spent is rest
 
 
 def test_robust_to_the_link_damping(params, ff):

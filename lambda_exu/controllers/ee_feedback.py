@@ -91,6 +91,9 @@ N_EE_SCHEDULE = 41
 LOAD_GRID = (0.0, 0.2, 0.4, 0.6, 0.8)
 #: distance from the stroke end below which a correction is clipped [m]
 STROKE_MARGIN = 1e-3
+#: feedforward mover speed below which the movers count as at rest [m/s] (the
+#: drives' friction compensation leaves corrections slower than this out as well)
+REST_SPEED = 2e-3
 
 
 @dataclass(frozen=True)
@@ -138,6 +141,25 @@ class EEFeedbackDesign:
         third of the extra integration cost of the loop on line-0.5 with 0.4 kg, at
         the same e_max (10.95 mm) and unloaded ideal e_max (0.12 against 0.13 mm).
         False engages the loop from the first sample.
+    hold_band : float
+        In-position band [m]. At rest after a motion (the feedforward's movers
+        slower than ``REST_SPEED``), once the E estimate is within this distance of
+        the desired E and its rate within the band times the slowest first mode (2
+        pi f_1: a vibration of more than about the band's amplitude is left to the
+        loop), the corrections are held: the drives keep their references, as
+        without the loop. E leaving twice the band releases the hold for the rest
+        of that rest (a plant that still vibrates or drifts: the loop stays on), as
+        does the motion resuming. Below about twice the estimate's standard
+        deviation (25-40 um at rest) the estimate cannot resolve the error, and the
+        drives follow a correction only by breaking the rail's stiction: without the
+        hold, line-0.5 without load settles after the motion into an 8 Hz limit
+        cycle of 0.1 mm corrections, E 0.045 mm off on average (case 1 alone 0.021
+        mm) and e_max 0.094 mm, set there; with 50 um E is 0.021 mm off and e_max
+        0.049 mm (ideal E), and Exudyn's Newton iterations fall from 17.5k to 10.8k
+        (case 1 alone 10.7k). The price is an E that may rest anywhere within twice
+        the band: unloaded ellipse-2 ends 0.067 mm off instead of 0.043, the 5 %
+        stiffer link 0.26 mm instead of 0.17 after one release. 0 never holds.
+
     Notes
     -----
     The defaults were chosen over the loads 0-0.6 kg, a 5 % stiffer or softer link,
@@ -161,6 +183,7 @@ class EEFeedbackDesign:
     integral_deadband: float = 3.0
     load_margin: float = 0.0
     engage_at_motion: bool = True
+    hold_band: float = 5e-5
 
     def __post_init__(self) -> None:
         if not isinstance(self.engage_at_motion, bool):
@@ -169,7 +192,7 @@ class EEFeedbackDesign:
         for name in ("E_error", "integral_time", "correction", "correction_rate",
                      "modal_rate", "acceleration"):
             check_range("EEFeedbackDesign", name, getattr(self, name))
-        for name in ("follow_frequency", "integral_deadband", "load_margin"):
+        for name in ("follow_frequency", "integral_deadband", "load_margin", "hold_band"):
             check_range("EEFeedbackDesign", name, getattr(self, name), low_open=False)
 
 
@@ -357,6 +380,16 @@ class EEFeedbackController:
             None if accelerometer is None else accelerometer.acc)
         self.close_loop = close_loop
         self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf
+        # in position (EEFeedbackDesign.hold_band): E within the band, and its rate
+        # within the band times the slowest first mode (a vibration of more than
+        # the band's amplitude is still damped), once the feedforward's movers rest for good
+        self._hold_band = design.hold_band
+        self._hold_rate = design.hold_band * 2 * math.pi * float(m.f_hz.min())
+        # (after the movers have moved: in the slow start of a motion the loop acts)
+        moving = (np.abs(ff.v) >= REST_SPEED).any(axis=1)
+        self._at_rest = ~moving & (np.cumsum(moving) > 0)
+        self.holding = False
+        self._hold_spent = False  # released once in this rest: the loop stays on
         self.h = h
         self.E_d = ff.E
         n = self.estimator.n
@@ -407,7 +440,14 @@ class EEFeedbackController:
             self.failure = est.failure
             return None
         x = self.x
-        if self.close_loop and t >= self._t_engage:
+        if self.holding:  # released beyond twice the band or when the motion resumes
+            eE = est.E - self.E_d[j]
+            self.holding = (self._at_rest[j]
+                            and math.hypot(eE[0], eE[1]) <= 2.0 * self._hold_band)
+            self._hold_spent = not self.holding and bool(self._at_rest[j])
+        elif not self._at_rest[j]:
+            self._hold_spent = False
+        if self.close_loop and t >= self._t_engage and not self.holding:
             s_c, v_c = self.s_c, self.v_c
             a = _lqr_acceleration(self._table, *self._grid(s_sum, self.gain_load),
                                   est.x, self.y_ff[j], x, s_c, v_c, self._kf, self._cf)
@@ -430,6 +470,11 @@ class EEFeedbackController:
             if n > band and not clipped:  # conditional integration (anti-windup)
                 x[6:8] += (self.h * (1.0 - band / n)) * eE
             self.a = a.tolist()  # plain floats for the drives' hot path
+            if (n < self._hold_band and self._at_rest[j] and not self._hold_spent
+                    and math.hypot(est.E_t[0], est.E_t[1]) < self._hold_rate):
+                self.holding = True  # the corrections stay where they are
+                v_c[:] = 0.0
+                self.a = [0.0, 0.0]
         c1, c2 = self.s_c.tolist()
         self.log.append((t, c1, c2))
         return c1, c2
