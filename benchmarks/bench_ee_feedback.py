@@ -1,9 +1,21 @@
 """Cost of the end-effector estimator and feedback (issue 14 target: the closed loop
 with estimator and EE feedback at most 1.5x the same run without them).
 
-Case 1 on line-0.5 with the 0.4 kg load over the whole 3 s run, one core, best of N in
-one process, the variants interleaved in each round; the feedforward and the controller schedules are computed beforehand
-(cached per process) and not timed.
+Case 1 on line-0.5 over the whole 3 s run, with the 0.4 kg load and without, one
+core, best of N in one process, the variants interleaved in each round; the
+feedforward and the controller schedules are computed beforehand (cached per
+process) and not timed. Per load:
+
+- ``plain``: case 1 alone; ``lqr_curvature``: with curvature LQR;
+- ``observe``: the estimator running, corrections zero (the filter's own cost);
+- ``ee``: estimator and EE feedback; ``ee_relinearise_5``: refreshed twice as often;
+- the split of each run's time into the controllers' Python (the pre-step user
+  function, timed from inside) and Exudyn's integration, with its Newton
+  iterations: the EE loop's extra integration effort is its corrections' stick-slip
+  after the motion.
+
+The per-sample kernels run compiled when numba is installed (``fast`` extra);
+``python_*`` repeats the EE rows in a subprocess with ``NUMBA_DISABLE_JIT=1``.
 
 Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
 """
@@ -11,14 +23,44 @@ Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-from lambda_exu.controllers.closed_loop import ControlError, run_closed_loop
-from lambda_exu.inversion.cache import cached_feedforward
-from lambda_exu.controllers.ee_feedback import EEFeedbackDesign, ee_schedule
+from lambda_exu import _jit
+from lambda_exu.controllers import closed_loop
+from lambda_exu.controllers.ee_feedback import ee_schedule
 from lambda_exu.estimation.filter import EstimatorSettings
+from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.models.parameters import ManipulatorParameters
+
+LOADS = (0.4, 0.0)
+
+
+class _PreStepTimer:
+    """Wall time spent in the closed loop's pre-step user function."""
+
+    def __init__(self) -> None:
+        self.total = 0.0
+        self._call = closed_loop.CascadePair.__call__
+
+    def __enter__(self) -> "_PreStepTimer":
+        timer, call = self, self._call
+
+        def timed(ctrl, model, t):
+            t0 = time.perf_counter()
+            try:
+                return call(ctrl, model, t)
+            finally:
+                timer.total += time.perf_counter() - t0
+
+        closed_loop.CascadePair.__call__ = timed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        closed_loop.CascadePair.__call__ = self._call
 
 
 def interleaved_best(fns: dict, n: int) -> dict:
@@ -28,53 +70,60 @@ def interleaved_best(fns: dict, n: int) -> dict:
     for _ in range(n):
         for key, fn in fns.items():
             t = time.perf_counter()
-            try:
-                fn()
-            except ControlError as err:  # the trade-off's other end: the filter diverges
-                best[key] = str(err)
-                continue
-            if isinstance(best[key], float):
-                best[key] = min(best[key], time.perf_counter() - t)
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t)
     return best
 
 
-def main(n: int = 3) -> dict:
+def measure(n: int, variants: bool = True) -> dict:
     params = ManipulatorParameters()
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    out: dict = {"repetitions": n, "compiled": _jit.COMPILED}
     t = time.perf_counter()
     ee_schedule.__wrapped__(params)  # uncached: 5 loads x 41 poses of LQR
-    t_schedule = time.perf_counter() - t
+    out["schedule_s"] = time.perf_counter() - t
     ee_schedule(params)
+    for load in LOADS:
+        def run(load=load, **kw):
+            return closed_loop.run_closed_loop(case=1, trajectory="line-0.5", load=load,
+                                               params=params, feedforward=ff, **kw)
 
-    def run(**kw):
-        return run_closed_loop(case=1, trajectory="line-0.5", load=0.4, params=params, feedforward=ff, **kw)
+        run(feedback="ee")  # warm the caches (reduced link, planar model, kernels)
+        fns = {"plain": run, "ee": lambda run=run: run(feedback="ee")}
+        if variants:
+            fns["lqr_curvature"] = lambda run=run: run(curvature="lqr")
+            fns["observe"] = lambda run=run: run(feedback="observe")
+            fns["ee_relinearise_5"] = lambda run=run: run(
+                feedback="ee", estimator=EstimatorSettings(relinearise=5))
+        tag = f"{load:g}kg"
+        for key, val in interleaved_best(fns, n).items():
+            out[f"{tag}_{key}_s"] = val
+        for key in fns:
+            out[f"{tag}_{key}_ratio"] = out[f"{tag}_{key}_s"] / out[f"{tag}_plain_s"]
+        for key, kw in (("plain", {}), ("ee", {"feedback": "ee"})):
+            with _PreStepTimer() as timer:
+                t = time.perf_counter()
+                res = run(**kw).result.solver
+                wall = time.perf_counter() - t
+            out[f"{tag}_{key}_controller_python_s"] = timer.total
+            out[f"{tag}_{key}_exudyn_s"] = res.total_time - timer.total
+            out[f"{tag}_{key}_wall_s"] = wall
+            out[f"{tag}_{key}_steps"] = res.steps
+            out[f"{tag}_{key}_newton_iterations"] = res.newton_iterations
+    return out
 
-    run(feedback="ee")  # warm the caches (reduced link, planar model)
-    out = {"schedule_s": t_schedule, "repetitions": n}
-    variants = {"relinearise_2": EstimatorSettings(relinearise=2, relinearise_max=2),
-                "relinearise_5": EstimatorSettings(relinearise=5),
-                "at_rest_10": EstimatorSettings(relinearise_max=10),
-                "engaged_at_rest": None}
-    fns = {"plain": run, "lqr_curvature": lambda: run(curvature="lqr"),
-           "observe": lambda: run(feedback="observe"), "ee": lambda: run(feedback="ee")}
-    for name, settings in variants.items():
-        if settings is None:  # the loop engaged before the motion too
-            fns[f"ee_{name}"] = lambda: run(
-                feedback="ee", ee_design=EEFeedbackDesign(engage_at_motion=False))
-        else:
-            fns[f"ee_{name}"] = lambda settings=settings: run(feedback="ee",
-                                                              estimator=settings)
-    for key, val in interleaved_best(fns, n).items():
-        out[f"{key}_s" if isinstance(val, float) else key] = val
-    for key in [k for k in out if k.endswith("_s") and k not in ("plain_s", "schedule_s")]:
-        out[key.replace("_s", "_ratio")] = out[key] / out["plain_s"]
-    # Exudyn's own share of the difference: the EE loop's corrections at rest make it
-    # halve steps on the rail friction (its timer holds the Python pre-step too)
-    for key, kw in (("plain", {}), ("ee", {"feedback": "ee"})):
-        res = run(**kw).result.solver
-        out[f"{key}_steps"], out[f"{key}_newton_iterations"] = res.steps, res.newton_iterations
+
+def main(n: int = 3) -> dict:
+    out = measure(n)
+    if _jit.COMPILED:
+        env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+        proc = subprocess.run([sys.executable, __file__, str(n), "--python"], env=env,
+                              capture_output=True, text=True, check=True)
+        python = json.loads(proc.stdout.splitlines()[-1])
+        out.update({f"python_{k}": v for k, v in python.items()
+                    if "_ee_" in k or k.endswith("plain_s")})
     for key, val in out.items():
-        print(f"{key:28s} {val:.3f}" if isinstance(val, float) else f"{key:28s} {val}")
+        print(f"{key:36s} {val:.3f}" if isinstance(val, float) else f"{key:36s} {val}")
     path = Path(__file__).parent / "results" / "bench_ee_feedback.json"
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=2))
@@ -86,4 +135,10 @@ if __name__ == "__main__":
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("repeat", type=int, nargs="?", default=3, help="best of this many")
-    main(parser.parse_args().repeat)
+    parser.add_argument("--python", action="store_true",
+                        help="only the plain and EE runs, one JSON line (the subprocess)")
+    args = parser.parse_args()
+    if args.python:
+        print(json.dumps(measure(args.repeat, variants=False)))
+    else:
+        main(args.repeat)

@@ -176,9 +176,9 @@ def test_stiffer_plant(params, ff):
 def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
     """Unloaded, after the motion: with the in-position hold the corrections stop and
     E stays within 0.03 mm of the end point on average 1-2 s after the motion
-    (measured 0.021 mm; case 1 alone 0.021). Without it the loop and the rail
-    stiction settle into an 8 Hz limit cycle: corrections over 0.2 mm peak to peak
-    and E 0.045 mm off on average (measured 0.044)."""
+    (measured 0.018 mm; case 1 alone 0.016). Without it the loop and the rail
+    stiction settle into an 8 Hz limit cycle: corrections 0.27 mm peak to peak and
+    E 0.045 mm off on average."""
     runs = {band: run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                                   feedback="ee", t_end=3.5,
                                   ee_design=EEFeedbackDesign(hold_band=band))

@@ -153,10 +153,10 @@ class EEFeedbackDesign:
         deviation (25-40 um at rest) the estimate cannot resolve the error, and the
         drives follow a correction only by breaking the rail's stiction: without the
         hold, line-0.5 without load settles after the motion into an 8 Hz limit
-        cycle of 0.1 mm corrections, E 0.045 mm off on average (case 1 alone 0.021
-        mm) and e_max 0.094 mm, set there; with 50 um E is 0.021 mm off and e_max
-        0.049 mm (ideal E), and Exudyn's Newton iterations fall from 17.5k to 10.8k
-        (case 1 alone 10.7k). The price is an E that may rest anywhere within twice
+        cycle of 0.1 mm corrections, E 0.045 mm off on average 1-2 s after the
+        motion (case 1 alone 0.016 mm) and e_max 0.094 mm, set there; with 50 um E
+        is 0.018 mm off and e_max 0.049 mm (ideal E), and Exudyn's Newton
+        iterations fall from 17.5k to 10.8k (case 1 alone 10.7k). The price is an E that may rest anywhere within twice
         the band: unloaded ellipse-2 ends 0.067 mm off instead of 0.043, the 5 %
         stiffer link 0.26 mm instead of 0.17 after one release. 0 never holds.
 
