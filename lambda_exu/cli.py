@@ -275,9 +275,19 @@ def _cmd_simulate(args) -> int:
         _print_json(out)
     else:
         s = settings
-        print(f"case {s.case}, {run.meta['trajectory']}, load {s.load:g} kg: e_rms "
+        on = [f"curvature {s.curvature}"] if s.curvature != "off" else []
+        if s.feedback != "off":
+            on.append(f"feedback {s.feedback}" + (" with accelerometer"
+                                                  if s.accelerometer else ""))
+        on.append(f"{s.measure} measure")
+        print(f"case {s.case}, {run.meta['trajectory']}, load {s.load:g} kg "
+              f"({', '.join(on)}): e_rms "
               f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
               f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
+        if m.get("estimate_e_rms") is not None:
+            print(f"  estimate of E: rms error {m['estimate_e_rms'] * 1e3:.4f} mm, mean "
+                  f"NEES {m['estimate_nees']:.2f}, load learnt "
+                  f"{m['estimate_mass_end']:.3f} kg")
     return 0
 
 

@@ -90,7 +90,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
         Print each step and its wall time on stdout.
     """
     from ..controllers.closed_loop import run_closed_loop
-    from ..inversion.cache import cached_feedforward
+    from ..inversion.cache import cache_path, cached_feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
     def step(what, fn):
@@ -109,7 +109,9 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     for case, model in ((1, "elastic"), (4, "rigid")):
         how = "stable inversion of the flexible model" if model == "elastic" \
             else "algebraic rigid inversion"
-        ff = step(f"{model} feedforward of {name} ({how}; cached on disk)",
+        source = ("read from the disk cache" if cache_path(params, name, model).exists()
+                  else f"{how}, then cached on disk")
+        ff = step(f"{model} feedforward of {name} ({source})",
                   lambda: cached_feedforward(params, name, model))
         runs[case] = step(f"case {case}: closed loop with drive control, {model} "
                           "feedforward", lambda: run_closed_loop(

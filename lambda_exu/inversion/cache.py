@@ -27,7 +27,7 @@ from .feedforward import Feedforward
 from .rigid import rigid_feedforward
 from .trajectories import Trajectory
 
-__all__ = ["cached_feedforward", "cache_dir", "cache_key"]
+__all__ = ["cached_feedforward", "cache_dir", "cache_key", "cache_path"]
 
 _MODELS = ("elastic", "rigid")
 
@@ -57,10 +57,18 @@ def cache_key(params: ManipulatorParameters, trajectory: str, model: str,
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
+def cache_path(params: ManipulatorParameters, trajectory: str, model: str = "elastic",
+               dt: float | None = None) -> Path:
+    """The disk cache's file of a named trajectory's feedforward (it exists once
+    :func:`cached_feedforward` has computed it with this code version)."""
+    dt = params.drive.sample_time if dt is None else float(dt)
+    return cache_dir() / f"ff-{trajectory}-{model}-{cache_key(params, trajectory, model, dt)}.npz"
+
+
 @lru_cache(maxsize=32)
 def _computed(params: ManipulatorParameters, trajectory: str, model: str,
               dt: float) -> Feedforward:
-    path = cache_dir() / f"ff-{trajectory}-{model}-{cache_key(params, trajectory, model, dt)}.npz"
+    path = cache_path(params, trajectory, model, dt)
     ff = _load_verified(path, params, trajectory, model, dt)
     if ff is not None:
         return ff
