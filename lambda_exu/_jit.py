@@ -12,15 +12,12 @@ from __future__ import annotations
 
 from typing import Callable
 
-import numpy as np
-from scipy.linalg.lapack import dposv
-
 try:
     import numba
 except ImportError:  # the optional extra is not installed
     numba = None
 
-__all__ = ["kernel", "spd_solve", "COMPILED"]
+__all__ = ["kernel", "COMPILED"]
 
 #: whether :func:`kernel` compiles (numba installed and not disabled)
 COMPILED = numba is not None and not numba.config.DISABLE_JIT
@@ -28,25 +25,12 @@ COMPILED = numba is not None and not numba.config.DISABLE_JIT
 
 def kernel(fn: Callable) -> Callable:
     """``fn`` compiled in nopython mode and cached on disk when numba is available,
-    else ``fn`` itself: its body must be numpy that numba also compiles."""
+    else ``fn`` itself: its body must be numpy that numba also compiles.
+
+    A kernel may call other kernels of its own module only: numba's disk cache is
+    invalidated when the kernel's source file changes, not when a kernel it inlined
+    from another file does."""
     if not COMPILED:
         return fn
     return numba.njit(cache=True, nogil=True)(fn)
 
-
-def _spd_solve_lapack(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    _, sol, info = dposv(S, rhs)
-    if info:
-        raise np.linalg.LinAlgError(f"matrix not positive definite (LAPACK info {info})")
-    return sol
-
-
-def _spd_solve_numpy(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    np.linalg.cholesky(S)  # raises LinAlgError unless S is positive definite
-    return np.linalg.solve(S, rhs)
-
-
-#: X with S X = rhs for a symmetric positive definite S (LinAlgError otherwise):
-#: compiled, numpy's Cholesky check and solve; in Python, LAPACK's dposv directly
-#: (numpy's wrappers cost 12 us on a 3 x 3 system, five times the solve)
-spd_solve = kernel(_spd_solve_numpy) if COMPILED else _spd_solve_lapack

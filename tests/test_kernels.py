@@ -87,8 +87,8 @@ def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
     est = estimator
     G, g, ci, _ = est._chord
     args = (est.x, est.P, est.JE, G, g, ci, est.dyn.geometry)
-    out = ekf._end_effector_outputs(*args)
-    assert_same(out, python(ekf._end_effector_outputs)(*args))
+    out = model.end_effector_outputs(*args)
+    assert_same(out, python(model.end_effector_outputs)(*args))
     assert_same(out[:1], (python(model.chord_end_effector)(G, g, ci, est.dyn.geometry,
                                                            est.x[:est.layout.ny]),))
     # the chord step's E is the nonlinear kinematics' one
@@ -129,11 +129,11 @@ def test_spd_solve_both_ways():
     rng = np.random.default_rng(0)
     B = rng.normal(size=(3, 3))
     S, rhs = B @ B.T + np.eye(3), rng.normal(size=(3, 22))
-    np.testing.assert_allclose(_jit._spd_solve_lapack(S, rhs), np.linalg.solve(S, rhs),
+    np.testing.assert_allclose(ekf._spd_solve_lapack(S, rhs), np.linalg.solve(S, rhs),
                                rtol=1e-12)
-    np.testing.assert_allclose(_jit.spd_solve(S, rhs), np.linalg.solve(S, rhs),
+    np.testing.assert_allclose(ekf._spd_solve(S, rhs), np.linalg.solve(S, rhs),
                                rtol=1e-12)
-    for fn in (_jit._spd_solve_lapack, _jit.spd_solve):
+    for fn in (ekf._spd_solve_lapack, ekf._spd_solve):
         with pytest.raises(np.linalg.LinAlgError):
             fn(-S, rhs)
 
@@ -145,3 +145,19 @@ def test_kernels_are_compiled_when_numba_is_installed():
     if _jit.COMPILED:
         assert hasattr(ekf._kalman_sample, "py_func")
         assert hasattr(ee_feedback._lqr_acceleration, "py_func")
+
+
+def test_kernels_inline_only_kernels_of_their_own_module():
+    """numba's disk cache notices a change of a kernel's own file only: a kernel that
+    inlined one from another file would keep running the old code after an edit."""
+    pytest.importorskip("numba")
+    if not _jit.COMPILED:
+        pytest.skip("numba disabled")
+    for mod in (ekf, model, ee_feedback):
+        kernels = {k: v for k, v in vars(mod).items() if hasattr(v, "py_func")}
+        assert kernels, mod.__name__
+        for name, k in kernels.items():
+            for ref in k.py_func.__code__.co_names:
+                other = vars(mod).get(ref)
+                if hasattr(other, "py_func"):
+                    assert other.py_func.__module__ == mod.__name__, (name, ref)

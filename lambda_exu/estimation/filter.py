@@ -49,12 +49,13 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dposv
 
-from .._jit import kernel, spd_solve
+from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
 from ..models.friction import stribeck, stribeck_scalar
 from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
-from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout, chord_end_effector
+from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout, end_effector_outputs
 
 __all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
 
@@ -412,7 +413,7 @@ class EndEffectorEstimator:
         """E (nonlinear kinematics: the angles' prediction and a chord-Newton step),
         E' and the covariance of E at the current estimate."""
         G, g, ci, _ = self._chord
-        self.E, self.E_t, self.P_E = _end_effector_outputs(
+        self.E, self.E_t, self.P_E = end_effector_outputs(
             self.x, self.P, self.JE, G, g, ci, self.dyn.geometry)
 
     # -- online ------------------------------------------------------------------------
@@ -551,6 +552,24 @@ class EndEffectorEstimator:
                            nis, meta)
 
 
+
+def _spd_solve_lapack(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    _, sol, info = dposv(S, rhs)
+    if info:
+        raise np.linalg.LinAlgError(f"matrix not positive definite (LAPACK info {info})")
+    return sol
+
+
+def _spd_solve_numpy(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    np.linalg.cholesky(S)  # raises LinAlgError unless S is positive definite
+    return np.linalg.solve(S, rhs)
+
+
+#: X with S X = rhs for a symmetric positive definite S (LinAlgError otherwise):
+#: compiled, numpy's Cholesky check and solve; in Python, LAPACK's dposv directly
+#: (numpy's wrappers cost 12 us on a 3 x 3 system, five times the solve)
+_spd_solve = kernel(_spd_solve_numpy) if COMPILED else _spd_solve_lapack
+
 @kernel
 def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     """One filter sample (compiled with the ``fast`` extra): the prediction (when
@@ -570,7 +589,7 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     rhs = np.empty((m, nx + 1))
     rhs[:, :nx] = HP
     rhs[:, nx] = nu
-    sol = spd_solve(S, rhs)
+    sol = _spd_solve(S, rhs)
     K = np.ascontiguousarray(sol[:, :nx].T)
     if consider:
         K[im, :] = 0.0
@@ -595,13 +614,3 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
         r_max = max(r_max, abs(r[i]))
     return x, P, r, nis, r_max
 
-
-@kernel
-def _end_effector_outputs(x, P, JE, G, g, ci, geometry):
-    """E [m] from the chord step (:func:`chord_end_effector`), E' = J_E y' [m/s] and
-    the covariance of E, J_E P_yy J_E^T [m^2], for the state x and covariance P."""
-    ny = JE.shape[1]
-    E = chord_end_effector(G, g, ci, geometry, x[:ny])
-    E_t = JE @ x[ny:2 * ny]
-    P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
-    return E, E_t, P_E

@@ -32,7 +32,7 @@ from ..models.assembly import section_rotation_row
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import reduce_link
 
-__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector"]
+__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector", "end_effector_outputs"]
 
 #: Newton iterations on the loop constraint from a nearby guess (quadratic
 #: convergence: from a micrometre guess two reach round-off)
@@ -324,3 +324,15 @@ def chord_end_effector(G: np.ndarray, g: np.ndarray, ci: np.ndarray,
     E[0] = x1 + c * uE0 - s * uE1
     E[1] = s * uE0 + c * uE1
     return E
+
+
+@kernel
+def end_effector_outputs(x, P, JE, G, g, ci, geometry):
+    """E [m] from the chord step (:func:`chord_end_effector`), E' = J_E y' [m/s] and
+    the covariance of E, J_E P_yy J_E^T [m^2], for an estimator's state x = [y, y',
+    ...] and covariance P (compiled with the ``fast`` extra)."""
+    ny = JE.shape[1]
+    E = chord_end_effector(G, g, ci, geometry, x[:ny])
+    E_t = JE @ x[ny:2 * ny]
+    P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
+    return E, E_t, P_E
