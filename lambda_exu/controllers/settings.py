@@ -174,6 +174,14 @@ class RunSettings:
                         "only: curvature = 'off'; use curvature = 'p' or 'lqr'")
 
     # -- construction ---------------------------------------------------------------
+    @classmethod
+    def _unknown(cls, names) -> str | None:
+        """The message for the names that are not settings, None if all are."""
+        unknown = sorted(set(names) - set(cls.__dataclass_fields__))
+        if not unknown:
+            return None
+        return f"unknown setting(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}"
+
     def replace(self, **changes: Any) -> "RunSettings":
         """Validated copy with some fields changed.
 
@@ -189,10 +197,9 @@ class RunSettings:
         ParameterError
             For a value outside its range or choices.
         """
-        unknown = sorted(set(changes) - set(self.__dataclass_fields__))
-        if unknown:
-            raise TypeError(f"unknown setting(s) {unknown}; allowed: "
-                            f"{sorted(self.__dataclass_fields__)}")
+        unknown = self._unknown(changes)
+        if unknown:  # as Python's own for an unexpected keyword
+            raise TypeError(unknown)
         if not changes:
             return self
         return dataclasses.replace(self, **changes)
@@ -211,10 +218,9 @@ class RunSettings:
         ParameterError
             For an unknown name or a bad value.
         """
-        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        unknown = cls._unknown(data)
         if unknown:
-            raise ParameterError(f"unknown setting(s) {unknown}; allowed: "
-                                 f"{sorted(cls.__dataclass_fields__)}")
+            raise ParameterError(unknown)
         data = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         if isinstance(data.get("case"), dict):  # a custom case, as to_dict writes it
             case = dict(data["case"])
