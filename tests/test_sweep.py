@@ -1,4 +1,5 @@
-"""Sweep driver (issues 8, 16): backends agree, resume after a kill, a killed worker,
+"""Sweep driver (issues 8, 16): backends agree, resume after a kill, a killed worker
+(processes and Dask),
 Ctrl-C, failed cases on rerun, missing and relative spec paths, invalid specs."""
 import csv
 import json
@@ -209,6 +210,32 @@ def test_killed_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
             assert (out / "cases" / name).read_text() == text
 
 
+def test_killed_dask_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
+    """On a LocalCluster the nanny restarts a killed worker and Dask retries the task
+    ``allowed-failures`` times (3 by default: 19 s of restarts here) before giving up
+    on it; the case is then recorded as failed with the worker's death, every other
+    case is done, and a retry completes it. Dask gives up at once here, with one
+    task per worker, so that no other case was on the dying worker (with two, Dask
+    failed a case that happened to be there too)."""
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("dask.distributed")
+    out = tmp_path / "kd"
+    monkeypatch.setenv("LX_TEST_KILL_SEED", "3")
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                          "distributed.scheduler.worker-saturation": 1.0}):
+        s = run_sweep(_toy_spec(out), backend="dask", workers=2, progress=False,
+                      runner=_toy_runner)
+    assert (s.done, s.failed, s.skipped) == (7, 1, 0)
+    rows = _rows(out)
+    assert rows[3]["status"] == "failed" and "WorkerDied: KilledWorker" in rows[3]["error"]
+    assert all(r["status"] == "done" and float(r["twice"]) == 2.0 * k
+               for k, r in rows.items() if k != 3)
+    monkeypatch.delenv("LX_TEST_KILL_SEED")  # the retry (serial: no second cluster)
+    s = run_sweep(_toy_spec(out), progress=False, runner=_toy_runner, retry_failed=True,
+                  backend="serial")
+    assert (s.done, s.failed, s.skipped) == (1, 0, 7)
+
+
 def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
     out = tmp_path / "f"
     monkeypatch.setenv("LX_TEST_FAIL_SEED", "1")
@@ -223,7 +250,7 @@ def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
     assert (s.done, s.failed, s.skipped) == (0, 1, 2)
 
 
-@pytest.mark.parametrize("backend", ["serial", "processes"])
+@pytest.mark.parametrize("backend", ["serial", "processes", "dask"])
 def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     out = tmp_path / "c"
     spec = _case4_spec(tmp_path, out, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])

@@ -39,6 +39,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import logging
 import os
 import signal
 import sys
@@ -491,8 +492,11 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
             raise SweepSpecError(f"dask scheduler {scheduler!r} is unreachable: "
                                  f"{err}") from None
     else:
+        # the sweep records a worker's death and an interrupt itself (one line on
+        # the command line): Dask's own warnings and tracebacks about them stay quiet
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
+                               processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
         client = Client(cluster)
     try:
         futs = client.map(_execute, [s for _, s in todo], [runner] * len(todo),
