@@ -1,6 +1,6 @@
 """Sweep driver (issues 8, 16): backends agree, resume after a kill, a killed worker
-(processes and Dask),
-Ctrl-C, failed cases on rerun, missing and relative spec paths, invalid specs."""
+and Ctrl-C (processes and Dask), failed cases on rerun, missing and relative spec
+paths, invalid specs."""
 import csv
 import json
 import os
