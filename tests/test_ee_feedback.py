@@ -119,16 +119,17 @@ def unloaded(params, ff):
 
 def test_no_load_keeps_the_exact_feedforward(unloaded):
     """Without load: ideal e_rms <= 0.1 mm, mean of three gauge-noise seeds (issue
-    target; case 1 alone 0.038 mm, measured 0.042 mm; 0.11-0.15 mm when nothing held
+    target; case 1 alone 0.038 mm, measured 0.024 mm; 0.11-0.15 mm when nothing held
     the corrections at rest)."""
     assert np.mean([r.metrics.e_rms for r in unloaded]) <= 1e-4
 
 
 def test_no_load_e_max_stays_that_of_the_feedforward(params, ff, unloaded):
-    """Without load the loop leaves the exact feedforward's e_max as it is: mean of
-    three seeds within 15 % of case 1 alone (measured 0.088 against 0.087 mm; 0.13
-    while the estimator took the drives' friction compensation of the corrections'
-    rate at rest for a force on the movers)."""
+    """Without load the loop does not spoil the exact feedforward's e_max: mean of
+    three seeds below 1.15 times case 1 alone (measured 0.058 against 0.087 mm; 0.094
+    before the in-position hold ended the limit cycle after the motion, 0.13 while
+    the estimator took the drives' friction compensation of the corrections' rate at
+    rest for a force on the movers)."""
     off = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           t_end=T_END)
     assert np.mean([r.metrics.e_max for r in unloaded]) < 1.15 * off.metrics.e_max
@@ -174,37 +175,69 @@ def test_stiffer_plant(params, ff):
 
 
 def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
-    """Unloaded, after the motion: with the in-position hold the corrections stop and
-    E stays within 0.03 mm of the end point on average 1-2 s after the motion
-    (measured 0.018 mm; case 1 alone 0.016). Without it the loop and the rail
-    stiction settle into an 8 Hz limit cycle: corrections 0.27 mm peak to peak and
-    E 0.045 mm off on average."""
-    runs = {band: run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
-                                  feedback="ee", t_end=3.5,
-                                  ee_design=EEFeedbackDesign(hold_band=band))
+    """Unloaded, three gauge-noise seeds, from 0.5 s after the motion: without the
+    in-position hold the loop and the rail stiction settle into an 8 Hz limit cycle
+    (corrections 0.25-0.27 mm peak to peak, E 0.045 mm off on average, e_max 0.094
+    mm; case 1 alone 0.022 and 0.087 mm). With it the corrections stop (in one seed
+    of three the hold is released 1.2 s after the motion, when the movers' creep has
+    moved E 0.07 mm, and the cycle returns): E 0.023 mm off on average, e_max 0.058
+    mm. The bounds sit halfway between the measured values."""
+    runs = {band: [run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                                   feedback="ee", seed=seed, t_end=3.0,
+                                   ee_design=EEFeedbackDesign(hold_band=band))
+                   for seed in (0, 1, 2)]
             for band in (EEFeedbackDesign().hold_band, 0.0)}
-    after = {b: r.t >= 2.5 for b, r in runs.items()}
-    e = {b: np.linalg.norm(r.result.E - r.E_desired, axis=1)[after[b]].mean()
-         for b, r in runs.items()}
-    ptp = {b: np.ptp(r.s_cc[after[b]], axis=0).max() for b, r in runs.items()}
     held, free = runs
-    assert ptp[held] == 0.0 and e[held] < 0.03e-3
-    assert ptp[free] > 0.2e-3 and e[free] > 0.035e-3
+
+    def after(r):
+        return r.t >= 2.0
+
+    e = {b: np.mean([np.linalg.norm(r.result.E - r.E_desired, axis=1)[after(r)].mean()
+                     for r in rs]) for b, rs in runs.items()}
+    e_max = {b: np.mean([r.metrics.e_max for r in rs]) for b, rs in runs.items()}
+    still = {b: sum(np.ptp(r.s_cc[after(r)], axis=0).max() == 0.0 for r in rs)
+             for b, rs in runs.items()}
+    assert still[free] == 0 and e[free] > 0.04e-3
+    assert still[held] >= 2 and e[held] < 0.035e-3 and e_max[held] < 0.075e-3
 
 
 def test_in_position_hold_releases(params, ff):
-    """A held loop resumes when E leaves twice the band (here: the estimator at the
-    start pose against the end point) or when the motion resumes, and holds no
-    second time in the same rest."""
+    """A held loop resumes when E is out of position (here: the estimator at the
+    start pose against the end point) or when a motion begins, and holds no second
+    time in the same rest."""
     from lambda_exu.controllers.ee_feedback import EEFeedbackController
     from lambda_exu.models.sensors import StrainGaugeBridge
     h, s0 = params.drive.sample_time, (float(ff.s[0, 0]), float(ff.s[0, 1]))
-    for j, rest in ((ff.t.size - 1, True), (0, False)):
+    end = ff.t.size - 1
+    for j, rest in ((end, True), (0, False)):
         ctrl = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge))
         assert bool(ctrl._at_rest[j]) is rest  # before the motion is no rest after it
         ctrl.holding = True
         ctrl.update(0.0, j, s0, 0.0, s0, sum(s0), (0.0, 0.0))
         assert not ctrl.holding and ctrl._hold_spent is rest
+    # spent: with E in position and still, the loop stays on in this rest
+    ctrl = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge),
+                                EEFeedbackDesign(engage_at_motion=False))
+    ctrl.update(0.0, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
+    ctrl.holding, ctrl._hold_spent = False, True
+    ctrl.E_d = np.tile(ctrl.estimator.E, (ff.t.size, 1))  # E exactly in position
+    ctrl.update(h, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
+    assert not ctrl.holding
+    ctrl._hold_spent = False  # and without the release before, it holds
+    ctrl.update(2 * h, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
+    assert ctrl.holding
+
+
+def test_rest_after_motion_keeps_a_settling_tail_in_the_rest():
+    """The rest begins below REST_SPEED after a motion and ends only above
+    MOTION_SPEED: the post-actuation tail crossing REST_SPEED stays in it."""
+    from lambda_exu.controllers.ee_feedback import MOTION_SPEED, REST_SPEED, rest_after_motion
+    v = np.zeros((9, 2))
+    v[:, 0] = [0.5 * REST_SPEED, 2 * MOTION_SPEED, 0.5 * REST_SPEED, 1.5 * REST_SPEED,
+               0.5 * REST_SPEED, 2 * MOTION_SPEED, 0.0, 0.0, 0.0]
+    v[3, 1] = -1.2 * REST_SPEED  # either mover
+    np.testing.assert_array_equal(rest_after_motion(v),
+                                  [False, False, True, True, True, False, True, True, True])
 
 
 def test_robust_to_the_link_damping(params, ff):

@@ -37,7 +37,7 @@ from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from ..estimation.filter import EstimateLog, EstimatorSettings
 from .curvature import CurvatureController
-from .ee_feedback import EEFeedbackController, EEFeedbackDesign
+from .ee_feedback import REST_SPEED, EEFeedbackController, EEFeedbackDesign
 from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
@@ -56,8 +56,9 @@ SETTLE_FRACTION = 0.1
 SETTLE_HOLD = 0.5
 #: end-effector corrections faster than this get the drives' friction compensation
 #: too [m/s] (below, the compensation's +-13.5 N chattered on the estimate's noise:
-#: 45 % more Newton iterations than at 2 mm/s, for no better accuracy)
-CORRECTION_FRICTION_RATE = 2e-3
+#: 45 % more Newton iterations than at 2 mm/s, for no better accuracy); the same
+#: speed below which the EE loop counts the movers as at rest
+CORRECTION_FRICTION_RATE = REST_SPEED
 
 
 def tracking_window(traj: Trajectory) -> tuple[float, float]:

@@ -41,7 +41,9 @@ Before the motion of an unloaded run on an exact feedforward (line-0.5, three
 gauge-noise seeds) the corrections stay within 18 um with both; without the pull
 they reach 70-121 um, without the deadband 103-142 um (with a faster design than
 the default, without both: 1 mm, and the unloaded ideal e_rms rose to 0.11-0.15 mm
-from 0.038 mm).
+from 0.038 mm). After a motion both are not enough: the loop and the stiction
+settle into a limit cycle, which an in-position hold of the corrections ends
+(``EEFeedbackDesign.hold_band``).
 
 The gains are scheduled at the estimated load (plus ``load_margin`` standard
 deviations, 0 by default). On the design models a gain designed for a heavier load
@@ -91,9 +93,13 @@ N_EE_SCHEDULE = 41
 LOAD_GRID = (0.0, 0.2, 0.4, 0.6, 0.8)
 #: distance from the stroke end below which a correction is clipped [m]
 STROKE_MARGIN = 1e-3
-#: feedforward mover speed below which the movers count as at rest [m/s] (the
-#: drives' friction compensation leaves corrections slower than this out as well)
+#: feedforward mover speed [m/s] below which the movers come to rest after a motion
+#: (the speed below which the drives' friction compensation leaves corrections out)
 REST_SPEED = 2e-3
+#: feedforward mover speed [m/s] above which a motion resumes: the stable
+#: inversion's post-actuation crosses REST_SPEED for 80 ms after line-0.5 (up to 2.5
+#: mm/s), which is a settling of the same rest, not a new motion
+MOTION_SPEED = 1e-2
 
 
 @dataclass(frozen=True)
@@ -142,23 +148,28 @@ class EEFeedbackDesign:
         the same e_max (10.95 mm) and unloaded ideal e_max (0.12 against 0.13 mm).
         False engages the loop from the first sample.
     hold_band : float
-        In-position band [m]. At rest after a motion (the feedforward's movers
-        slower than ``REST_SPEED``), once the E estimate is within this distance of
-        the desired E and its rate within the band times the slowest first mode (2
-        pi f_1: a vibration of more than about the band's amplitude is left to the
-        loop), the corrections are held: the drives keep their references, as
-        without the loop. E leaving twice the band releases the hold for the rest
-        of that rest (a plant that still vibrates or drifts: the loop stays on), as
-        does the motion resuming. Below about twice the estimate's standard
-        deviation (25-40 um at rest) the estimate cannot resolve the error, and the
-        drives follow a correction only by breaking the rail's stiction: without the
-        hold, line-0.5 without load settles after the motion into an 8 Hz limit
-        cycle of 0.1 mm corrections, E 0.045 mm off on average 1-2 s after the
-        motion (case 1 alone 0.016 mm) and e_max 0.094 mm, set there; with 50 um E
-        is 0.018 mm off and e_max 0.049 mm (ideal E), and Exudyn's Newton
-        iterations fall from 17.5k to 10.8k (case 1 alone 10.7k). The price is an E that may rest anywhere within twice
-        the band: unloaded ellipse-2 ends 0.067 mm off instead of 0.043, the 5 %
-        stiffer link 0.26 mm instead of 0.17 after one release. 0 never holds.
+        In-position band [m]. While the movers rest after a motion
+        (:func:`rest_after_motion`), once the E estimate is within this distance of
+        the desired E and its rate within the band times the first mode's angular
+        frequency at the estimated load (a vibration of more than about the band's
+        amplitude is left to the loop), the corrections are held: the drives keep
+        their references, as without the loop. E out of position by more than twice
+        the band and three standard deviations of the estimate (which wanders by
+        that much at rest) releases the hold for the rest of that rest (the plant
+        still vibrates or drifts: the loop stays on; holding again made a 5 %
+        stiffer link toggle, 0.41 mm off at the end), as does a new motion. Below
+        about twice the estimate's standard deviation (25-40 um at rest) the
+        estimate cannot resolve the error, and the drives follow a correction only
+        by breaking the rail's stiction: without the hold, line-0.5 without load
+        settles after the motion into an 8 Hz limit cycle of 0.25 mm peak-to-peak
+        corrections, E 0.045 mm off on average from 0.5 s after the motion (case 1
+        alone 0.022 mm) and e_max 0.094 mm, set there (ideal E, three seeds). With
+        50 um: 0.023 mm and 0.058 mm, Newton iterations 11k instead of 17.5k (case 1
+        alone 10.7k); in one seed of three the movers' creep moves E 0.07 mm while
+        held, the hold is released 1.2 s after the motion and the cycle returns.
+        The price: E may rest anywhere within the release bound, unloaded ellipse-2
+        ends 0.067 mm off instead of 0.043, the stiffer link 0.26 mm instead of 0.17
+        after one release (seed 0). 0 never holds.
 
     Notes
     -----
@@ -325,6 +336,29 @@ def ee_schedule(params: ManipulatorParameters,
     return EESchedule(models, LOAD_GRID, K, design)
 
 
+def rest_after_motion(v: np.ndarray) -> np.ndarray:
+    """Per feedforward sample, whether the movers rest after a motion: from the first
+    sample slower than ``REST_SPEED`` after one faster than ``MOTION_SPEED`` until
+    the next one faster than ``MOTION_SPEED`` (the hysteresis keeps a settling tail
+    inside the rest; the slow start of a motion is not a rest).
+
+    Parameters
+    ----------
+    v : ndarray, shape (n, 2)
+        Feedforward mover velocities [m/s].
+    """
+    speed = np.abs(v).max(axis=1)
+    rest = np.zeros(speed.size, dtype=bool)
+    state = moved = False
+    for k, sp in enumerate(speed.tolist()):
+        if sp >= MOTION_SPEED:
+            state, moved = False, True
+        elif moved and sp < REST_SPEED:
+            state = True
+        rest[k] = state
+    return rest
+
+
 class EEFeedbackController:
     """Estimator plus scheduled LQR: mover reference corrections each sample.
 
@@ -364,7 +398,7 @@ class EEFeedbackController:
         # pull towards the movers (a = -K x - kf (s_c - s) - cf (v_c - v)) is folded
         # into the gains' position and rate columns (exact: the interpolation is
         # linear)
-        kf, cf = design.follow_frequency**2, 2.0 * design.follow_frequency
+        kf, cf = float(design.follow_frequency)**2, 2.0 * float(design.follow_frequency)
         self._kf, self._cf = kf, cf
         pull = np.zeros((2, 8))
         pull[[0, 1], [0, 1]], pull[[0, 1], [2, 3]] = kf, cf
@@ -381,13 +415,13 @@ class EEFeedbackController:
         self.close_loop = close_loop
         self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf
         # in position (EEFeedbackDesign.hold_band): E within the band, and its rate
-        # within the band times the slowest first mode (a vibration of more than
-        # the band's amplitude is still damped), once the feedforward's movers rest for good
+        # within the band times the first mode's angular frequency at the estimated
+        # load (the slowest over the stroke: a vibration of more than about the
+        # band's amplitude is left to the loop), while the movers rest after a motion
         self._hold_band = design.hold_band
-        self._hold_rate = design.hold_band * 2 * math.pi * float(m.f_hz.min())
-        # (after the movers have moved: in the slow start of a motion the loop acts)
-        moving = (np.abs(ff.v) >= REST_SPEED).any(axis=1)
-        self._at_rest = ~moving & (np.cumsum(moving) > 0)
+        self._hold_omega = (np.array(sch.loads),
+                            2 * np.pi * np.array([mm.f_hz.min() for mm in sch.models]))
+        self._at_rest = rest_after_motion(ff.v)
         self.holding = False
         self._hold_spent = False  # released once in this rest: the loop stays on
         self.h = h
@@ -440,10 +474,13 @@ class EEFeedbackController:
             self.failure = est.failure
             return None
         x = self.x
-        if self.holding:  # released beyond twice the band or when the motion resumes
-            eE = est.E - self.E_d[j]
-            self.holding = (self._at_rest[j]
-                            and math.hypot(eE[0], eE[1]) <= 2.0 * self._hold_band)
+        if self.holding:  # released when the motion resumes, or when E is out of
+            # position beyond twice the band and beyond 3 sigma of the estimate
+            # (which wanders by that much at rest: the gauge's drift against the
+            # curvature)
+            eE, PE = est.E - self.E_d[j], est.P_E
+            out = max(2.0 * self._hold_band, 3.0 * math.sqrt(max(PE[0, 0] + PE[1, 1], 0.0)))
+            self.holding = self._at_rest[j] and math.hypot(eE[0], eE[1]) <= out
             self._hold_spent = not self.holding and bool(self._at_rest[j])
         elif not self._at_rest[j]:
             self._hold_spent = False
@@ -471,7 +508,8 @@ class EEFeedbackController:
                 x[6:8] += (self.h * (1.0 - band / n)) * eE
             self.a = a.tolist()  # plain floats for the drives' hot path
             if (n < self._hold_band and self._at_rest[j] and not self._hold_spent
-                    and math.hypot(est.E_t[0], est.E_t[1]) < self._hold_rate):
+                    and math.hypot(est.E_t[0], est.E_t[1]) < self._hold_band * float(
+                        np.interp(self.gain_load, *self._hold_omega))):
                 self.holding = True  # the corrections stay where they are
                 v_c[:] = 0.0
                 self.a = [0.0, 0.0]
