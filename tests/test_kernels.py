@@ -12,21 +12,24 @@ from lambda_exu.estimation import model
 from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.models.sensors import StrainGaugeBridge
 
-# round-off of the same operations in another order (BLAS blocking, LAPACK's
-# Cholesky against numpy's LU); the covariances are 1e-12..1e-2 in size
+# compiled against Python: the same operations in another order (BLAS blocking,
+# numpy's Cholesky check and LU solve against LAPACK's Cholesky solve) differ by
+# round-off, 1e-13 relative measured; the covariances span 1e-15..1
 RTOL, ATOL = 1e-9, 1e-18
 
 
-@pytest.fixture(scope="module")
-def estimator(params):
-    """An estimator after the first 50 samples of a recorded rest: realistic x, P,
-    transition and chord."""
+@pytest.fixture(scope="module", params=[None, "accelerometer"])
+def estimator(request, params):
+    """An estimator after 50 synthetic samples at the start pose (3 measurement
+    channels, or 5 with an accelerometer): realistic x, P, transition and chord."""
+    from lambda_exu.models.parameters import Accelerometer
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
     h = params.drive.sample_time
-    est = ekf.EndEffectorEstimator(params, ff, h)
+    acc = None if request.param is None else Accelerometer()
+    est = ekf.EndEffectorEstimator(params, ff, h, accelerometer=acc)
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
     for k in range(50):
-        est.update(k * h, s0, 1e-4, (0.0, 0.0))
+        est.update(k * h, s0, 1e-4, (0.0, 0.0), None if acc is None else (0.0, 0.0))
     return est
 
 
@@ -35,10 +38,14 @@ def python(fn):
     return getattr(fn, "py_func", fn)
 
 
-def sample_args(est, consider):
-    y = np.array([est.x[0] + 2e-6, est.x[1] - 1e-6, 2e-4])
-    return (est.x, est.P, est.Phi, est.GB, est.c, est.Qd, np.array([1.5, -0.5]), True, y,
-            est.H, est.R, consider, est.layout.mass)
+def sample_args(est, consider, dt=None):
+    """Arguments of one filter sample: the measurement a little off the prediction;
+    the transition over ``dt`` (default the sample time)."""
+    H = est.H if est.accelerometer is None else est.Hm
+    y = H @ est.x + 1e-6 * np.arange(1, H.shape[0] + 1)
+    Phi, GB, c, Qd = (est.Phi, est.GB, est.c, est.Qd) if dt is None else est._transition(dt)
+    return (est.x, est.P, Phi, GB, c, Qd, np.array([1.5, -0.5]), True, y, H, est.R,
+            consider, est.layout.mass)
 
 
 def assert_same(a, b):
@@ -47,9 +54,13 @@ def assert_same(a, b):
 
 
 @pytest.mark.parametrize("consider", [True, False])
-def test_kalman_sample_compiled_equals_python(estimator, consider):
-    args = sample_args(estimator, consider)
+@pytest.mark.parametrize("dt", [None, 0.7e-3])
+def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypatch):
+    args = sample_args(estimator, consider, dt)
     out = ekf._kalman_sample(*args)
+    assert_same(out, python(ekf._kalman_sample)(*args))
+    # and the Python source with the solve it uses without numba (LAPACK's dposv)
+    monkeypatch.setattr(ekf, "_spd_solve", ekf._spd_solve_lapack)
     assert_same(out, python(ekf._kalman_sample)(*args))
     x, P, r, nis, r_max = out
     np.testing.assert_allclose(P, P.T, rtol=0, atol=0)  # symmetrised exactly
@@ -64,20 +75,24 @@ def test_kalman_sample_compiled_equals_python(estimator, consider):
     IKH = np.eye(x0.size) - K @ H
     P_ref = IKH @ Pp @ IKH.T + K @ R @ K.T
     nu = y - H @ xp
-    np.testing.assert_allclose(x, xp + K @ nu, rtol=1e-9, atol=1e-15)
+    # the explicit inverse of S (cond up to 1e8 with the accelerometer) against a
+    # solve: 1e-9 relative covers it
+    x_ref = xp + K @ nu
+    x_ref[im] = max(x_ref[im], 0.0)  # a load is never negative: the projection
+    np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-15)
     # relative to sqrt(P_ii P_jj): the entries span 1e-15..1 (stiff coordinates and
-    # the mass); the two forms differ by round-off, 4e-15 here
+    # the mass); the two forms differ by round-off, 4e-15 measured
     scale = np.sqrt(np.outer(np.diag(P_ref), np.diag(P_ref)))
     assert (np.abs(P - P_ref) <= 1e-10 * scale).all()
-    assert nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)
-    np.testing.assert_allclose(r, nu / np.sqrt(np.diag(S)), rtol=1e-12)
+    assert nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)  # as x
+    np.testing.assert_allclose(r, nu / np.sqrt(np.diag(S)), rtol=1e-12)  # round-off
     if consider:  # the mass stays where the prediction put it
         assert x[im] == xp[im]
 
 
 def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):
     args = list(sample_args(estimator, False))
-    args[10] = -np.eye(3)  # R negative definite: S = H P H^T + R is not positive
+    args[10] = -np.eye(args[10].shape[0])  # S = H P H^T + R is not positive definite
     for fn in {ekf._kalman_sample, python(ekf._kalman_sample)}:
         with pytest.raises(np.linalg.LinAlgError):
             fn(*args)
@@ -94,10 +109,11 @@ def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
     # the chord step's E is the nonlinear kinematics' one
     ny = est.layout.ny
     z = est.dyn.full_coordinates(est.x[None, :ny], est.alpha[None], 8)
+    # one chord step from a converged point: round-off (1e-16 m measured)
     np.testing.assert_allclose(out[0], est.dyn.end_effector(z)[0], rtol=0, atol=1e-12)
 
 
-def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params, estimator):
+def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params):
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
     ctrl = ee_feedback.EEFeedbackController(params, ff, params.drive.sample_time,
                                             StrainGaugeBridge(params.gauge))
@@ -114,14 +130,24 @@ def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params, e
         a.append(fn(ctrl._table, k, i, v, w, y_est, y_ff, xf, s_c, v_c, 2.0, 3.0))
         x.append(xf)
     assert_same(a + x, a[::-1] + x[::-1])
-    # against the gains of the schedule themselves, interpolated by hand
+    # against the schedule's own gains and modal projections, interpolated by hand,
+    # and the feedback state built from the deviations
     sch = ctrl.schedule
-    K = ((1 - v) * ((1 - w) * sch.K[k, i] + w * sch.K[k, i + 1])
-         + v * ((1 - w) * sch.K[k + 1, i] + w * sch.K[k + 1, i + 1]))
+
+    def bilinear(A):
+        return ((1 - v) * ((1 - w) * A[k][i] + w * A[k][i + 1])
+                + v * ((1 - w) * A[k + 1][i] + w * A[k + 1][i + 1]))
+    K = bilinear(sch.K)
+    p = bilinear([m.projection for m in sch.models])
+    d, ny = y_est[:16] - y_ff, 8
+    x_ref = np.concatenate([d[0:2], d[ny:ny + 2], [p @ d[2:ny], p @ d[ny + 2:]],
+                            [1e-5, -2e-5]])
+    np.testing.assert_allclose(x[0], x_ref, rtol=1e-12, atol=1e-18)  # round-off
     kf, cf = ctrl._kf, ctrl._cf
     pull = np.zeros((2, 8))
     pull[[0, 1], [0, 1]], pull[[0, 1], [2, 3]] = kf, cf
-    expected = -(K - pull) @ x[0] - 2.0 * s_c - 3.0 * v_c
+    expected = -(K - pull) @ x_ref - 2.0 * s_c - 3.0 * v_c
+    # the table holds K - pull: another order of the same sums
     np.testing.assert_allclose(a[0], expected, rtol=1e-12, atol=1e-15)
 
 
@@ -129,6 +155,7 @@ def test_spd_solve_both_ways():
     rng = np.random.default_rng(0)
     B = rng.normal(size=(3, 3))
     S, rhs = B @ B.T + np.eye(3), rng.normal(size=(3, 22))
+    # a well-conditioned 3 x 3 system: round-off
     np.testing.assert_allclose(ekf._spd_solve_lapack(S, rhs), np.linalg.solve(S, rhs),
                                rtol=1e-12)
     np.testing.assert_allclose(ekf._spd_solve(S, rhs), np.linalg.solve(S, rhs),
@@ -141,7 +168,7 @@ def test_spd_solve_both_ways():
 def test_kernels_are_compiled_when_numba_is_installed():
     """The test extra installs numba: the suite runs what users of ``fast`` run."""
     pytest.importorskip("numba")
-    assert _jit.COMPILED or _jit.numba.config.DISABLE_JIT
+    assert _jit.COMPILED == (not _jit.numba.config.DISABLE_JIT)
     if _jit.COMPILED:
         assert hasattr(ekf._kalman_sample, "py_func")
         assert hasattr(ee_feedback._lqr_acceleration, "py_func")
