@@ -14,6 +14,7 @@ import json
 import os
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from .exceptions import (InversionError, LambdaExuError, ParameterError,
@@ -598,6 +599,10 @@ def _fail(args, kind: str, message: str, code: int) -> int:
     return code
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"lambda-exu: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -609,7 +614,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.plant and args.command not in PLANT_COMMANDS:
             raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "
                              f"{args.command!r} (sweeps and studies take plant.* keys)")
-        return args.func(args)
+        with warnings.catch_warnings():
+            # the toolkit's warnings (a cache not written, a sweep mixing versions)
+            # as one line each, like its errors
+            warnings.showwarning = _show_warning
+            return args.func(args)
     except KeyboardInterrupt:
         return _fail(args, "interrupted", "interrupted by the user", 130)
     except SweepInterrupted as err:

@@ -73,6 +73,9 @@ def versions() -> dict:
     import scipy
 
     from . import __version__
+    from ._jit import COMPILED, numba
 
     return {"lambda-exu": __version__, "exudyn": exudyn.__version__,
-            "numpy": numpy.__version__, "scipy": scipy.__version__}
+            "numpy": numpy.__version__, "scipy": scipy.__version__,
+            # the EE kernels compiled or in Python: the same numbers to round-off
+            "numba": numba.__version__ if COMPILED else None}

@@ -9,12 +9,14 @@ import subprocess
 import sys
 import textwrap
 import time
+import warnings
 from pathlib import Path
 
 import pytest
 
 from lambda_exu.cli import main as cli_main
 from lambda_exu.experiments.sweep import SweepSpecError, case_key, parse_spec, run_sweep
+from lambda_exu.storage import versions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -234,6 +236,25 @@ def test_killed_dask_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypa
     s = run_sweep(_toy_spec(out), progress=False, runner=_toy_runner, retry_failed=True,
                   backend="serial")
     assert (s.done, s.failed, s.skipped) == (1, 0, 7)
+
+
+def test_resume_warns_when_finished_cases_are_of_another_version(tmp_path):
+    """A rerun keeps finished cases, also those of an older lambda-exu, and says so:
+    the table would mix versions."""
+    out = tmp_path / "v"
+    run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner, backend="serial")
+    path = sorted((out / "cases").glob("*.json"))[0]
+    rec = json.loads(path.read_text())
+    rec["versions"]["lambda-exu"] = "0.1.0"
+    path.write_text(json.dumps(rec))
+    with pytest.warns(RuntimeWarning, match="cases of lambda-exu 0.1.0 are kept"):
+        s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner,
+                      backend="serial")
+    assert s.skipped == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # and none when all are of this version
+        path.write_text(json.dumps({**rec, "versions": versions()}))
+        run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner, backend="serial")
 
 
 def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):

@@ -46,6 +46,7 @@ import sys
 import threading
 import tomllib
 import traceback
+import warnings
 from collections import deque
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -618,14 +619,24 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
     scheduler = sp.scheduler if scheduler is None else scheduler
     cases_dir = sp.out / "cases"
     cases_dir.mkdir(parents=True, exist_ok=True)
-    todo, skipped = [], 0
+    todo, skipped, older = [], 0, set()
+    current = versions()["lambda-exu"]
     for settings in sp.cases:
         key = case_key(settings)
         rec = _load_result(cases_dir / f"{key}.json", key)
         if rec is not None and not (retry_failed and rec["status"] == "failed"):
             skipped += 1
+            made = rec.get("versions", {}).get("lambda-exu")
+            if made != current:
+                older.add(str(made))
         else:
             todo.append((key, settings))
+    if older:
+        # kept, as every finished case: a rerun must not throw work away, but the
+        # table then mixes versions (each case file records its own)
+        warnings.warn(f"{sp.out}: finished cases of lambda-exu {', '.join(sorted(older))} "
+                      f"are kept beside new ones of {current}; use a new out folder for "
+                      "a table of one version", RuntimeWarning, stacklevel=2)
     done = failed = 0
     bar = tqdm(total=len(todo), desc="sweep", disable=not progress, unit="case")
 
