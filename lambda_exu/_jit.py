@@ -33,4 +33,3 @@ def kernel(fn: Callable) -> Callable:
     if not COMPILED:
         return fn
     return numba.njit(cache=True, nogil=True)(fn)
-

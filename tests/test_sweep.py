@@ -306,7 +306,6 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     assert summary.skipped == finished and summary.done == 6 - finished
 
 
-
 def test_cases_of_one_parameter_set_stay_on_one_worker():
     """The process backend's queue: a worker keeps to its physical parameter set (its
     reduced link is cached there), a free worker takes a set nobody has, and one that

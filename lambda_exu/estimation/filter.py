@@ -8,11 +8,12 @@ coordinates, 0.05 mm of E after 3 s), the unknown load mass m at the load mounti
 point, and two mover force disturbances d (what the identified friction model misses).
 The mass is learnt from the link's response only (its column in the movers' equations
 is dropped: through them it would be fitted to friction), and only once the motion has
-begun (before, a Schmidt update keeps its prior: at rest it has no effect but soaked up
-the drives' stiction and the gauge drift, -0.2 kg before the motion). Measurements, as on the rig: the quantised mover
-encoders and the strain-gauge bridge's curvature (noise, drift, ADC); inputs: the
-mover forces the drives command (current commands through the known current loop)
-less the identified friction of the desired velocity.
+begun (before, a Schmidt update keeps its prior: at rest it has no effect but soaked
+up the drives' stiction and the gauge drift, -0.2 kg before the motion). Measurements,
+as on the rig: the quantised mover encoders and the strain-gauge bridge's curvature
+(noise, drift, ADC), optionally an accelerometer at E (two more bias states); inputs:
+the mover forces the drives command (current commands through the known current
+loop) less the identified friction at the velocities the drives compensated.
 
 Prediction. The elastic coordinates reach 370 Hz, beyond what an explicit step of the
 1 ms controller sample resolves, so the prediction is a trapezoidal (Crank-Nicolson)
@@ -21,9 +22,9 @@ step of the model linearised at the current estimate:
     (I - A h/2)(x+ - x) = h [F(x0, u0) + A (x - x0) + B (u - u0)],
 
 A-stable, second order, and for the first mode (omega h = 0.03) in error by
-(omega h)^3 / 12 = 2e-6 rad of phase per step; the 300-370 Hz coordinates keep their amplitude with a phase error
-(they hardly show in E). A matrix exponential gives the exact step of the
-linearised model but cost 14 ms per evaluation (the stiff coordinates need many
+(omega h)^3 / 12 = 2e-6 rad of phase per step; the 300-370 Hz coordinates keep their
+amplitude with a phase error (they hardly show in E). A matrix exponential gives the
+exact step of the linearised model but cost 14 ms per evaluation (the stiff coordinates need many
 squarings), ten times the rest of a refresh. The linearisation (A, B by forward
 differences of the nonlinear model over a batch of perturbed states, angles by Newton
 on the loop constraint) costs about as much as several controller samples of the whole
@@ -39,8 +40,10 @@ step on the loop constraint).
 
 Update: the measurement is linear in x (s, and kappa = gauge . q_e + b), so the
 Kalman update is exact; the gain comes from a linear solve with the innovation
-covariance. A channel whose normalised innovation stays beyond ``divergence_bound``
-for ``divergence_time`` marks the filter as diverged (the closed loop stops).
+covariance. Prediction, update and E run in kernels that numba compiles with the
+``fast`` extra (:mod:`lambda_exu._jit`). A channel whose normalised innovation stays
+beyond ``divergence_bound`` for ``divergence_time`` marks the filter as diverged (the
+closed loop stops).
 """
 
 from __future__ import annotations
@@ -552,7 +555,6 @@ class EndEffectorEstimator:
                            nis, meta)
 
 
-
 def _spd_solve_lapack(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     _, sol, info = dposv(S, rhs)
     if info:
@@ -569,6 +571,7 @@ def _spd_solve_numpy(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 #: compiled, numpy's Cholesky check and solve; in Python, LAPACK's dposv directly
 #: (numpy's wrappers cost 12 us on a 3 x 3 system, five times the solve)
 _spd_solve = kernel(_spd_solve_numpy) if COMPILED else _spd_solve_lapack
+
 
 @kernel
 def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
@@ -613,4 +616,3 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
         nis += nu[i] * sol[i, nx]
         r_max = max(r_max, abs(r[i]))
     return x, P, r, nis, r_max
-

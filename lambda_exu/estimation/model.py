@@ -147,7 +147,8 @@ class ConstrainedDynamics:
         ca, sa = np.cos(z[..., 3]), np.sin(z[..., 3])
         AuJ = np.stack([c * uJ[..., 0] - s * uJ[..., 1], s * uJ[..., 0] + c * uJ[..., 1]],
                        -1)
-        r = np.stack([c1 - z[..., 0] + AuJ[..., 0] - c2 - z[..., 1] - b * ca, AuJ[..., 1] - b * sa], -1)
+        r = np.stack([c1 - z[..., 0] + AuJ[..., 0] - c2 - z[..., 1] - b * ca,
+                      AuJ[..., 1] - b * sa], -1)
         return r, np.stack([_perp(AuJ), np.stack([b * sa, -b * ca], -1)], -1)
 
     def _point_terms(self, z, zd, x, Phi):

@@ -78,9 +78,6 @@ __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
            "write_table"]
 
 
-
-
-
 @dataclass(frozen=True)
 class SweepSpec:
     """A validated sweep."""
