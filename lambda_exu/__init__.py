@@ -28,28 +28,54 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 # first: chooses Exudyn's compiled module (LAMBDA_EXU_EXUDYN) before anything imports it
 from . import exudyn_module  # noqa: F401  # isort: skip
-from .controllers.cases import CASES, ControlCase
-from .controllers.closed_loop import Run, RunMetrics, run_closed_loop
-from .controllers.settings import RunSettings
-from .controllers.tuning import LqrMatch, match_lqr_corrections
 from .exceptions import (ControlError, FeedforwardMismatch, InversionError,
                          KinematicsError, LambdaExuError, MeasurementError, ParameterError,
                          SweepInterrupted, SweepSpecError, TrajectoryError)
-from .experiments.paper import reproduce
-from .experiments.robustness import RobustnessResult, parse_robustness, run_robustness
-from .experiments.sweep import run_sweep
-from .inversion.cache import cached_feedforward
-from .inversion.elastic import BVPReport, elastic_feedforward, zero_dynamics
-from .inversion.feedforward import Feedforward
-from .inversion.replay import path_error, replay
-from .inversion.rigid import rigid_feedforward
-from .inversion.trajectories import (TRAJECTORY_NAMES, Trajectory, ellipse,
-                                     get_trajectory, line)
-from .models import kinematics
-from .models.assembly import Model, build_model
-from .models.linear import LinearSystem, linearize
-from .models.parameters import ManipulatorParameters
-from .models.simulation import SimulationResult, integrate
+
+# The rest of the public API is imported on first use (PEP 562): ``import lambda_exu``
+# and the command line stay light (numpy only), and python-control, scipy.signal and
+# numba load only where a command needs them (importing everything took 2.5 s)
+_LAZY = {
+    "CASES": "controllers.cases", "ControlCase": "controllers.cases",
+    "Run": "controllers.closed_loop", "RunMetrics": "controllers.closed_loop",
+    "run_closed_loop": "controllers.closed_loop",
+    "RunSettings": "controllers.settings",
+    "LqrMatch": "controllers.tuning", "match_lqr_corrections": "controllers.tuning",
+    "reproduce": "experiments.paper",
+    "RobustnessResult": "experiments.robustness", "parse_robustness": "experiments.robustness",
+    "run_robustness": "experiments.robustness",
+    "run_sweep": "experiments.sweep",
+    "cached_feedforward": "inversion.cache",
+    "BVPReport": "inversion.elastic", "elastic_feedforward": "inversion.elastic",
+    "zero_dynamics": "inversion.elastic",
+    "Feedforward": "inversion.feedforward",
+    "path_error": "inversion.replay", "replay": "inversion.replay",
+    "rigid_feedforward": "inversion.rigid",
+    "TRAJECTORY_NAMES": "inversion.trajectories", "Trajectory": "inversion.trajectories",
+    "ellipse": "inversion.trajectories", "get_trajectory": "inversion.trajectories",
+    "line": "inversion.trajectories",
+    "kinematics": "models",
+    "Model": "models.assembly", "build_model": "models.assembly",
+    "LinearSystem": "models.linear", "linearize": "models.linear",
+    "ManipulatorParameters": "models.parameters",
+    "SimulationResult": "models.simulation", "integrate": "models.simulation",
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lambda_exu' has no attribute {name!r}")
+    from importlib import import_module
+
+    value = getattr(import_module(f".{module}", __name__), name)
+    globals()[name] = value  # once: later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "__version__",
