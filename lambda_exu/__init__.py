@@ -35,31 +35,28 @@ from .exceptions import (ControlError, FeedforwardMismatch, InversionError,
 # The rest of the public API is imported on first use (PEP 562): ``import lambda_exu``
 # and the command line stay light (numpy only), and python-control, scipy.signal and
 # numba load only where a command needs them (importing everything took 2.5 s)
-_LAZY = {
-    "CASES": "controllers.cases", "ControlCase": "controllers.cases",
-    "Run": "controllers.closed_loop", "RunMetrics": "controllers.closed_loop",
-    "run_closed_loop": "controllers.closed_loop",
-    "RunSettings": "controllers.settings",
-    "LqrMatch": "controllers.tuning", "match_lqr_corrections": "controllers.tuning",
-    "reproduce": "experiments.paper",
-    "RobustnessResult": "experiments.robustness", "parse_robustness": "experiments.robustness",
-    "run_robustness": "experiments.robustness",
-    "run_sweep": "experiments.sweep",
-    "cached_feedforward": "inversion.cache",
-    "BVPReport": "inversion.elastic", "elastic_feedforward": "inversion.elastic",
-    "zero_dynamics": "inversion.elastic",
-    "Feedforward": "inversion.feedforward",
-    "path_error": "inversion.replay", "replay": "inversion.replay",
-    "rigid_feedforward": "inversion.rigid",
-    "TRAJECTORY_NAMES": "inversion.trajectories", "Trajectory": "inversion.trajectories",
-    "ellipse": "inversion.trajectories", "get_trajectory": "inversion.trajectories",
-    "line": "inversion.trajectories",
-    "kinematics": "models",
-    "Model": "models.assembly", "build_model": "models.assembly",
-    "LinearSystem": "models.linear", "linearize": "models.linear",
-    "ManipulatorParameters": "models.parameters",
-    "SimulationResult": "models.simulation", "integrate": "models.simulation",
+_LAZY_MODULES = {
+    "controllers.cases": ("CASES", "ControlCase"),
+    "controllers.closed_loop": ("Run", "RunMetrics", "run_closed_loop"),
+    "controllers.settings": ("RunSettings",),
+    "controllers.tuning": ("LqrMatch", "match_lqr_corrections"),
+    "experiments.paper": ("reproduce",),
+    "experiments.robustness": ("RobustnessResult", "parse_robustness", "run_robustness"),
+    "experiments.sweep": ("run_sweep",),
+    "inversion.cache": ("cached_feedforward",),
+    "inversion.elastic": ("BVPReport", "elastic_feedforward", "zero_dynamics"),
+    "inversion.feedforward": ("Feedforward",),
+    "inversion.replay": ("path_error", "replay"),
+    "inversion.rigid": ("rigid_feedforward",),
+    "inversion.trajectories": ("TRAJECTORY_NAMES", "Trajectory", "ellipse",
+                               "get_trajectory", "line"),
+    "models": ("kinematics",),
+    "models.assembly": ("Model", "build_model"),
+    "models.linear": ("LinearSystem", "linearize"),
+    "models.parameters": ("ManipulatorParameters",),
+    "models.simulation": ("SimulationResult", "integrate"),
 }
+_LAZY = {name: module for module, names in _LAZY_MODULES.items() for name in names}
 
 
 def __getattr__(name: str):

@@ -9,6 +9,7 @@ from lambda_exu.controllers.closed_loop import ControlError, run_closed_loop
 from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
                                    EstimatorSettings)
+from lambda_exu.estimation.model import chord_end_effector
 from lambda_exu.models.sensors import StrainGaugeBridge
 
 TRAJ = "line-0.5"
@@ -190,7 +191,8 @@ def test_linearisation_solves_the_loop_after_a_jump(params, ff):
     # and the E of the chord step agrees with a full Newton solve at the new state
     dyn, ny = est.dyn, est.layout.ny
     z = dyn.full_coordinates(est.x[None, :ny], est.alpha[None], 8)
-    np.testing.assert_allclose(est.dyn.end_effector_chord(est.x[:ny], est._chord),
+    G, g, ci, _ = est._chord
+    np.testing.assert_allclose(chord_end_effector(G, g, ci, dyn.geometry, est.x[:ny]),
                                dyn.end_effector(z)[0], rtol=0, atol=1e-12)  # round-off
 
 

@@ -474,13 +474,17 @@ class EEFeedbackController:
             self.failure = est.failure
             return None
         x = self.x
+        # the E error and the estimate's standard deviation, for the hold and the
+        # integrator's deadband
+        eE, PE = est.E - self.E_d[j], est.P_E
+        n = math.hypot(eE[0], eE[1])
+        sigma = math.sqrt(max(PE[0, 0] + PE[1, 1], 0.0))
         if self.holding:  # released when the motion resumes, or when E is out of
             # position beyond twice the band and beyond 3 sigma of the estimate
             # (which wanders by that much at rest: the gauge's drift against the
             # curvature)
-            eE, PE = est.E - self.E_d[j], est.P_E
-            out = max(2.0 * self._hold_band, 3.0 * math.sqrt(max(PE[0, 0] + PE[1, 1], 0.0)))
-            self.holding = self._at_rest[j] and math.hypot(eE[0], eE[1]) <= out
+            self.holding = (self._at_rest[j]
+                            and n <= max(2.0 * self._hold_band, 3.0 * sigma))
             self._hold_spent = not self.holding and bool(self._at_rest[j])
         elif not self._at_rest[j]:
             self._hold_spent = False
@@ -500,10 +504,7 @@ class EEFeedbackController:
                 v_c[out] = a[out] = 0.0
                 self.clipped += out
             s_c[:] = s_new
-            eE = est.E - self.E_d[j]
-            n = math.hypot(eE[0], eE[1])
-            band = self.design.integral_deadband * math.sqrt(
-                max(est.P_E[0, 0] + est.P_E[1, 1], 0.0))
+            band = self.design.integral_deadband * sigma
             if n > band and not clipped:  # conditional integration (anti-windup)
                 x[6:8] += (self.h * (1.0 - band / n)) * eE
             self.a = a.tolist()  # plain floats for the drives' hot path

@@ -472,22 +472,20 @@ class EndEffectorEstimator:
                 Phi, GB, c, Qd = self._transition(dt)
             self.u_prev = u
         q = self.enc
-        if self.accelerometer is None:
-            y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa])
-            H = self.H
-        else:
+        y = [round(s[0] / q) * q, round(s[1] / q) * q, kappa]
+        H = self.H
+        if self.accelerometer is not None:
             if accel is None:
                 raise ValueError(f"no accelerometer reading at t = {t!r} s; the "
                                  "estimator was built with an accelerometer")
             # the reading less its affine part: the rest is H x
             a1, a2 = (self.acc_c + self.acc_D @ self.u_prev).tolist()
-            y = np.array([round(s[0] / q) * q, round(s[1] / q) * q, kappa,
-                          accel[0] - a1, accel[1] - a2])
+            y += [accel[0] - a1, accel[1] - a2]
             H = self.Hm
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior
             self.x, self.P, r, self.nis, r_max = _kalman_sample(
-                self.x, self.P, Phi, GB, c, Qd, self.u_prev, predict, y, H, self.R,
+                self.x, self.P, Phi, GB, c, Qd, self.u_prev, predict, np.array(y), H, self.R,
                 t < self.t_learn, self._im)
         except np.linalg.LinAlgError:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
@@ -495,13 +493,13 @@ class EndEffectorEstimator:
         bound = self.bound
         if r_max > bound or any(self.outlying):
             r = r.tolist()
-            for c in range(len(r)):
-                self.outlying[c] = self.outlying[c] + 1 if abs(r[c]) > bound else 0
-                if self.outlying[c] >= self.hold and self.failure is None:
+            for ch in range(len(r)):
+                self.outlying[ch] = self.outlying[ch] + 1 if abs(r[ch]) > bound else 0
+                if self.outlying[ch] >= self.hold and self.failure is None:
                     self.failure = (
-                        f"estimator diverged at t = {t:.4g} s: {self.channels[c]} innovation "
-                        f"beyond {bound:g} standard deviations for "
-                        f"{self.hold * self.h * 1e3:.3g} ms (last {r[c]:+.3g})")
+                        f"estimator diverged at t = {t:.4g} s: {self.channels[ch]} "
+                        f"innovation beyond {bound:g} standard deviations for "
+                        f"{self.hold * self.h * 1e3:.3g} ms (last {r[ch]:+.3g})")
         self.k += 1
         self.t_prev = t
         since = self.k - self.k_lin

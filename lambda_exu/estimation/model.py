@@ -187,7 +187,7 @@ class ConstrainedDynamics:
         return CE @ T
 
     def chord_data(self, z: np.ndarray, T: np.ndarray) -> tuple:
-        """What :meth:`end_effector_chord` needs about a known point z (nz,) with
+        """What :func:`chord_end_effector` needs about a known point z (nz,) with
         null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
         G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
         prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
@@ -206,12 +206,6 @@ class ConstrainedDynamics:
         r, C_alpha = self.loop_and_jacobian(z)
         Ci = np.linalg.inv(C_alpha)
         return G, g, Ci[0].copy(), float(np.abs(r).max())
-
-    def end_effector_chord(self, y: np.ndarray, chord: tuple) -> np.ndarray:
-        """E (2,) [m] for one state y near the point of ``chord``
-        (:meth:`chord_data`; :func:`chord_end_effector`)."""
-        G, g, ci, _ = chord
-        return chord_end_effector(G, g, ci, self.geometry, y)
 
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
