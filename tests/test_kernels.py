@@ -113,6 +113,44 @@ def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
     np.testing.assert_allclose(out[0], est.dyn.end_effector(z)[0], rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("steps", [1, 3])
+def test_linearisation_batch_equals_the_batched_model(params, steps):
+    """The compiled linearisation (state by state) against the batched numpy of
+    ``accelerations`` it replaces, over states off the feedforward, with a load mass
+    and from an angle guess that needs the Newton steps."""
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    dyn = model.ConstrainedDynamics(params)
+    rng = np.random.default_rng(7)
+    b, j = 18, 1500  # the linearisation's batch, mid-motion
+    y = np.r_[ff.s[j], ff.q_e[j]] + 1e-4 * rng.normal(size=(b, dyn.layout.ny))
+    yd = np.r_[ff.v[j], ff.q_e_t[j]] + 1e-2 * rng.normal(size=(b, dyn.layout.ny))
+    alpha = ff.alpha[j] + 1e-4 * rng.normal(size=(b, 2))
+    u, m = rng.normal(size=(b, 2)), rng.uniform(0.0, 0.6, b)
+    ydd, z, sens, T, _ = dyn.accelerations(y, yd, alpha, u, m, True, steps)
+    r, C_alpha = dyn.loop_and_jacobian(z[0])
+    ref = (ydd, sens[0], z, T[0], dyn.end_effector_jacobian(z[:1], T[:1])[0],
+           np.linalg.inv(C_alpha)[0])
+    for fn in {model.linearisation_batch, python(model.linearisation_batch)}:
+        out = fn(*dyn.constants, y, yd, alpha, u, m, steps)
+        # the same equations in another order: round-off of accelerations up to
+        # 2e4 (the stiff coordinates), 1e-12 relative measured
+        for a, e in zip(out, ref):
+            np.testing.assert_allclose(a, e, rtol=1e-9, atol=1e-9 * np.abs(e).max())
+        # the residual after the steps: 1e-4 rad off converges to round-off in 3
+        assert out[-1] == pytest.approx(np.abs(r).max(), abs=1e-15)
+    assert (out[-1] < 1e-12) == (steps == 3)
+
+
+def test_trapezoidal_step_compiled_equals_python(estimator):
+    args = (*estimator._expansion, 0.7e-3)
+    out = ekf._trapezoidal_step(*args)
+    assert_same(out, python(ekf._trapezoidal_step)(*args))
+    A, Baug, f, Qc, dt = args
+    # the definition: (I - A dt/2) (Phi - I) = dt A
+    lhs = (np.eye(A.shape[0]) - 0.5 * dt * A) @ (out[0] - np.eye(A.shape[0]))
+    np.testing.assert_allclose(lhs, dt * A, rtol=1e-9, atol=1e-12 * np.abs(dt * A).max())
+
+
 def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params):
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
     ctrl = ee_feedback.EEFeedbackController(params, ff, params.drive.sample_time,

@@ -40,8 +40,9 @@ step on the loop constraint).
 
 Update: the measurement is linear in x (s, and kappa = gauge . q_e + b), so the
 Kalman update is exact; the gain comes from a linear solve with the innovation
-covariance. Prediction, update and E run in kernels that numba compiles with the
-``fast`` extra (:mod:`lambda_exu._jit`). A channel whose normalised innovation stays
+covariance. Prediction, update, E, the linearisation's model evaluations and its
+trapezoidal step run in kernels that numba compiles with the ``fast`` extra
+(:mod:`lambda_exu._jit`; a refresh then costs 0.4 ms instead of 1.1). A channel whose normalised innovation stays
 beyond ``divergence_bound`` for ``divergence_time`` marks the filter as diverged (the
 closed loop stops).
 """
@@ -318,6 +319,14 @@ class EndEffectorEstimator:
         self.nis = 0.0
         self.log: list[tuple] = []
         self._chord = None  # the loop's chord data at the last refresh
+        # the linearisation's fixed parts: the perturbed columns (y, y', m), the
+        # kinematic and drift rows of A, the random walks and modal noise of Qc
+        self._idx = np.r_[0:2 * ny, lay.mass]
+        self._A = np.zeros((nx, nx))
+        self._A[0:ny, ny:2 * ny] = np.eye(ny)
+        self._A[lay.bias, lay.bias_rate] = 1.0
+        self._Qc = np.diag(self.q_walk)
+        self._Qc[ny + 2:2 * ny, ny + 2:2 * ny] += np.eye(n) * st.modal_noise**2
         self._linearise(np.zeros(2))
 
     # -- model ------------------------------------------------------------------------
@@ -326,16 +335,15 @@ class EndEffectorEstimator:
         the forward-difference perturbations, and the trapezoidal step matrices."""
         lay, dyn, x0 = self.layout, self.dyn, self.x
         ny, nx = lay.ny, lay.nx
-        npert = 2 * ny + 1  # y, y', m
-        X = np.repeat(x0[None], npert + 1, 0)
-        idx = np.r_[0:2 * ny, lay.mass]
+        idx = self._idx
+        X = np.repeat(x0[None], idx.size + 1, 0)
         eps = 1e-7 * np.maximum(1.0, np.abs(x0[idx]))
         eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
-        X[1 + np.arange(npert), idx] += eps
+        X[1 + np.arange(idx.size), idx] += eps
         u = u0[None] + X[:, lay.dist]
         chord = self._chord
         if chord is None:
-            alpha, steps = np.repeat(self.alpha[None], npert + 1, 0), NEWTON_STEPS
+            alpha, steps = np.repeat(self.alpha[None], idx.size + 1, 0), NEWTON_STEPS
         else:
             # the angles' linear prediction from the last refresh is within about
             # |y - y0|^2 / L^2 (5e-6 rad for the 1.5 mm of five samples at 0.3 m/s), so
@@ -343,30 +351,26 @@ class EndEffectorEstimator:
             G, g = chord[0][4:6], chord[1][4:6]
             alpha, steps = X[:, :ny] @ G.T + g, 1
         acc = self.accelerometer is not None
-        ydd, z, sens, T, am = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], alpha, u,
-                                                X[:, lay.mass], with_input=True,
-                                                newton_steps=steps, with_sensor=acc)
-        self._chord = chord = dyn.chord_data(z[0], T[0])
-        if chord[3] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
-            ydd, z, sens, T, am = dyn.accelerations(X[:, :ny], X[:, ny:2 * ny], z[:, 2:4],
-                                                    u, X[:, lay.mass], with_input=True,
-                                                    with_sensor=acc)
-            self._chord = dyn.chord_data(z[0], T[0])
+        args = X[:, :ny], X[:, ny:2 * ny], alpha, u, X[:, lay.mass]
+        ydd, sens, z, T0, self.JE, *loop, am = dyn.linearisation_terms(*args, steps, acc)
+        if loop[1] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
+            args = args[0], args[1], z[:, 2:4], u, args[4]
+            ydd, sens, z, T0, self.JE, *loop, am = dyn.linearisation_terms(
+                *args, NEWTON_STEPS, acc)
+        self._chord = dyn.chord_data(z[0], T0, tuple(loop))
         self.alpha = z[0, 2:4].copy()
         self.E_lin = self.E.copy()
         self.y0 = x0[:ny].copy()
         self.yd0 = x0[ny:ny + 2].copy()
         self.k_lin = self.k
-        A = np.zeros((nx, nx))
-        A[0:ny, ny:2 * ny] = np.eye(ny)
+        A = self._A.copy()
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
         # the load is learnt from the link's response only: the movers' own equations
         # hold the rail friction, which the identified model misses by 10 % and more at
         # rest (stiction), and through them the mass would be fitted to friction
         A[ny:ny + 2, lay.mass] = 0.0
-        Bu = sens[0][:, 0:2]
+        Bu = sens[:, 0:2]
         A[ny:2 * ny, lay.dist] = Bu
-        A[lay.bias, lay.bias_rate] = 1.0
         F0 = np.zeros(nx)
         F0[0:ny] = x0[ny:2 * ny]
         F0[ny:2 * ny] = ydd[0]
@@ -375,14 +379,12 @@ class EndEffectorEstimator:
         Baug[ny:2 * ny] = Bu
         # process noise: white forces through the model's input sensitivities
         st = self.settings
-        BL = sens[0][:, 2:4]
-        Qc = np.diag(self.q_walk)
-        Qy = (st.mover_force_noise**2 * Bu @ Bu.T + st.load_force_noise**2 * BL @ BL.T)
-        Qy[2:, 2:] += np.eye(ny - 2) * st.modal_noise**2
-        Qc[ny:2 * ny, ny:2 * ny] += Qy
+        BL = sens[:, 2:4]
+        Qc = self._Qc.copy()
+        Qc[ny:2 * ny, ny:2 * ny] += (st.mover_force_noise**2 * Bu @ Bu.T
+                                     + st.load_force_noise**2 * BL @ BL.T)
         self._expansion = (A, Baug, F0 - A @ x0 - Baug @ u0, Qc)
         self.Phi, self.GB, self.c, self.Qd = self._transition(self.h)
-        self.JE = dyn.end_effector_jacobian(z[:1], T[:1])[0]
         if acc:
             # the accelerometer's reading, first order about x0, u0 as the prediction:
             # forward differences over the same batch, the inputs through the
@@ -407,10 +409,7 @@ class EndEffectorEstimator:
     def _transition(self, dt: float) -> tuple[np.ndarray, ...]:
         """Trapezoidal step over ``dt`` of the current linearisation: state
         transition, input matrix, affine term and process noise."""
-        A, Baug, f, Qc = self._expansion
-        nx = A.shape[0]
-        Gam = np.linalg.solve(np.eye(nx) - 0.5 * dt * A, dt * np.eye(nx))
-        return np.eye(nx) + Gam @ A, Gam @ Baug, Gam @ f, Gam @ Qc @ Gam.T / dt
+        return _trapezoidal_step(*self._expansion, dt)
 
     def _end_effector(self) -> None:
         """E (nonlinear kinematics: the angles' prediction and a chord-Newton step),
@@ -569,6 +568,16 @@ def _spd_solve_numpy(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 #: compiled, numpy's Cholesky check and solve; in Python, LAPACK's dposv directly
 #: (numpy's wrappers cost 12 us on a 3 x 3 system, five times the solve)
 _spd_solve = kernel(_spd_solve_numpy) if COMPILED else _spd_solve_lapack
+
+
+@kernel
+def _trapezoidal_step(A, Baug, f, Qc, dt):
+    """Transition, input matrix, affine term and process noise of the trapezoidal
+    step over ``dt`` of x' = A x + Baug u + f with white noise of intensity Qc
+    (compiled with the ``fast`` extra)."""
+    nx = A.shape[0]
+    Gam = np.linalg.solve(np.eye(nx) - 0.5 * dt * A, dt * np.eye(nx))
+    return np.eye(nx) + Gam @ A, Gam @ Baug, Gam @ f, Gam @ Qc @ Gam.T / dt
 
 
 @kernel

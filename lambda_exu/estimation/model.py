@@ -26,13 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._jit import kernel
+from .._jit import COMPILED, kernel
 from ..inversion.planar import N_RIGID, PlanarModel
 from ..models.assembly import section_rotation_row
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import reduce_link
 
-__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector", "end_effector_outputs"]
+__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector", "end_effector_outputs",
+           "linearisation_batch"]
 
 #: Newton iterations on the loop constraint from a nearby guess (quadratic
 #: convergence: from a micrometre guess two reach round-off)
@@ -121,6 +122,13 @@ class ConstrainedDynamics:
         #: rail centres c1, c2 [m] and short link length b [m] (the loop's constants)
         self.geometry = np.array([params.rails.center1, params.rails.center2,
                                   params.short_link.length])
+        sl, hb = params.short_link, params.short_link.length / 2
+        #: the model's constants in the order :func:`linearisation_batch` takes them
+        self.constants = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+            [pm.m_l + params.rails.mover_mass, params.rails.mover_mass + sl.mass,
+             sl.mass * hb, sl.mass * hb**2 + sl.inertia, pm.J0, *self.geometry],
+            pm.s0, pm.S, pm.J1, pm.J2, pm.G0, pm.G1, pm.Mqq, pm.Kqq, pm.Dqq, pm.xJ,
+            pm.PhiJ, pm.xE, pm.PhiE, self.xL, self.PhiL))
 
     # -- kinematics --------------------------------------------------------------------
     def full_coordinates(self, y: np.ndarray, alpha: np.ndarray,
@@ -186,13 +194,14 @@ class ConstrainedDynamics:
         CE, _ = self._point_terms(z, np.zeros_like(z), self.pm.xE, self.pm.PhiE)
         return CE @ T
 
-    def chord_data(self, z: np.ndarray, T: np.ndarray) -> tuple:
+    def chord_data(self, z: np.ndarray, T: np.ndarray, loop: tuple | None = None
+                   ) -> tuple:
         """What :func:`chord_end_effector` needs about a known point z (nz,) with
         null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
         G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
         prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
         Jacobian's angle columns at z (its first row: the step of alpha1), and the
-        loop residual at z [m]."""
+        loop residual at z [m]; ``loop``: that row and residual, if known."""
         pm = self.pm
         ny = self.layout.ny
         T_alpha = T[2:4, :]
@@ -203,9 +212,10 @@ class ConstrainedDynamics:
         G[4:6] = T_alpha
         G[6, 0] = G[7, 1] = 1.0
         g = np.concatenate([pm.xJ, pm.xE, z[2:4] - T_alpha @ y0, np.zeros(2)])
-        r, C_alpha = self.loop_and_jacobian(z)
-        Ci = np.linalg.inv(C_alpha)
-        return G, g, Ci[0].copy(), float(np.abs(r).max())
+        if loop is None:
+            r, C_alpha = self.loop_and_jacobian(z)
+            loop = np.linalg.inv(C_alpha)[0].copy(), float(np.abs(r).max())
+        return G, g, *loop
 
     # -- dynamics ----------------------------------------------------------------------
     def accelerations(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
@@ -295,6 +305,27 @@ class ConstrainedDynamics:
         CE, _ = self._point_terms(z, zd, self.pm.xE, self.pm.PhiE)
         return E, np.einsum("...ij,...j->...i", CE, zd)
 
+    def linearisation_terms(self, y: np.ndarray, yd: np.ndarray, alpha: np.ndarray,
+                            u: np.ndarray, m: np.ndarray, newton_steps: int = NEWTON_STEPS,
+                            with_sensor: bool = False) -> tuple:
+        """What a linearisation over a batch of perturbed states (..., first: the base
+        state) needs: y'' (b, 2 + n), the base state's input sensitivities
+        (2 + n, 4) (:meth:`accelerations`), z (b, nz), the base state's null-space
+        basis T (nz, 2 + n), E Jacobian dE/dy (2, 2 + n), the first row of the inverse
+        angle Jacobian of the loop and the loop residual [m] there, and with
+        ``with_sensor`` the accelerometer readings (b, 2) (else None).
+
+        Compiled (:func:`linearisation_batch`) when numba is installed and there is
+        no accelerometer; otherwise the batched numpy of :meth:`accelerations`."""
+        if COMPILED and not with_sensor:
+            arrays = (np.ascontiguousarray(a, dtype=float) for a in (y, yd, alpha, u, m))
+            return (*linearisation_batch(*self.constants, *arrays, newton_steps), None)
+        ydd, z, sens, T, am = self.accelerations(y, yd, alpha, u, m, True, newton_steps,
+                                                 with_sensor)
+        r, C_alpha = self.loop_and_jacobian(z[0])
+        return (ydd, sens[0], z, T[0], self.end_effector_jacobian(z[:1], T[:1])[0],
+                np.linalg.inv(C_alpha)[0], float(np.abs(r).max()), am)
+
 
 @kernel
 def chord_end_effector(G: np.ndarray, g: np.ndarray, ci: np.ndarray,
@@ -331,3 +362,126 @@ def end_effector_outputs(x, P, JE, G, g, ci, geometry):
     E_t = JE @ x[ny:2 * ny]
     P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
     return E, E_t, P_E
+
+
+@kernel
+def linearisation_batch(scal, s0, S, J1, J2, G0, G1, Mqq, Kqq, Dqq, xJ, PhiJ, xE, PhiE,
+                        xL, PhiL, Y, Yd, alpha, U, m, steps):
+    """:meth:`ConstrainedDynamics.linearisation_terms` state by state (compiled with
+    the ``fast`` extra: the batched numpy spends most of its time on call overhead of
+    2 x 10 arrays). ``scal`` = [M_s1s1, M_s2s2, m_b b/2, M_a2a2, J0, c1, c2, b] and
+    the rest the planar model's invariants (:attr:`ConstrainedDynamics.constants`);
+    Y, Yd (b, 2 + n), alpha (b, 2) the angles' guess, U (b, 2) mover forces [N], m
+    (b,) load mass [kg], ``steps`` Newton iterations on the loop."""
+    nb, ny = Y.shape
+    n = ny - 2
+    nz = n + 4
+    M00, M11, mhb, M33, J0, c1, c2, b = scal[0], scal[1], scal[2], scal[3], scal[4], \
+        scal[5], scal[6], scal[7]
+    ydd = np.empty((nb, ny))
+    Z = np.empty((nb, nz))
+    sens = np.empty((ny, 4))
+    T0 = np.empty((nz, ny))
+    JE = np.empty((2, ny))
+    ci = np.empty(2)
+    res = 0.0
+    M = np.zeros((nz, nz))  # the entries the load adds to are set anew per state
+    T = np.zeros((nz, ny))
+    T[0, 0] = T[1, 1] = 1.0
+    for i in range(n):
+        T[4 + i, 2 + i] = 1.0
+    C = np.zeros((2, nz))
+    CL = np.zeros((2, nz))
+    f = np.empty(nz)
+    w = np.zeros(nz)
+    for k in range(nb):
+        s1, s2 = Y[k, 0], Y[k, 1]
+        q = np.ascontiguousarray(Y[k, 2:])
+        uJ = xJ + PhiJ @ q
+        a1, a2 = alpha[k, 0], alpha[k, 1]
+        for _ in range(steps):
+            c, s, ca, sa = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
+            AJ0, AJ1 = c * uJ[0] - s * uJ[1], s * uJ[0] + c * uJ[1]
+            r0 = c1 - s1 + AJ0 - c2 - s2 - b * ca
+            r1 = AJ1 - b * sa
+            det = AJ1 * b * ca - b * sa * AJ0  # of [[-AJ1, b sa], [AJ0, -b ca]]
+            a1 -= (-b * ca * r0 - b * sa * r1) / det
+            a2 -= (-AJ0 * r0 - AJ1 * r1) / det
+        c, s, ca, sa = math.cos(a1), math.sin(a1), math.cos(a2), math.sin(a2)
+        AJ0, AJ1 = c * uJ[0] - s * uJ[1], s * uJ[0] + c * uJ[1]
+        Z[k, 0], Z[k, 1], Z[k, 2], Z[k, 3] = s1, s2, a1, a2
+        Z[k, 4:] = q
+        # the loop Jacobian C (angle columns: j00, j01; j10, j11) and T = [I; -C_a^-1 C_y]
+        j00, j01, j10, j11 = -AJ1, b * sa, AJ0, -b * ca
+        det = j00 * j11 - j01 * j10
+        C[0, 0] = C[0, 1] = -1.0
+        C[0, 2], C[1, 2], C[0, 3], C[1, 3] = j00, j10, j01, j11
+        C[0, 4:] = c * PhiJ[0] - s * PhiJ[1]
+        C[1, 4:] = s * PhiJ[0] + c * PhiJ[1]
+        for col in range(ny):
+            jc = col if col < 2 else col + 2
+            u0, u1 = C[0, jc], C[1, jc]
+            T[2, col] = -(j11 * u0 - j01 * u1) / det
+            T[3, col] = -(-j10 * u0 + j00 * u1) / det
+        zd = T @ np.ascontiguousarray(Yd[k])
+        th, zd3 = zd[2], zd[3]
+        qd = np.ascontiguousarray(zd[4:])
+        gL0 = -th * th * AJ0 - 2 * th * (C[1, 4:] @ qd) + b * zd3 * zd3 * ca
+        gL1 = -th * th * AJ1 + 2 * th * (C[0, 4:] @ qd) + b * zd3 * zd3 * sa
+        # mass matrix and forces of the design model
+        sq = s0 + S @ q
+        AS0 = c * S[0] - s * S[1]
+        AS1 = s * S[0] + c * S[1]
+        dJ = 0.5 * J1 + J2 @ q
+        g = G0 + G1 @ q
+        M[0, 0] = M00
+        M[0, 2] = M[2, 0] = s * sq[0] + c * sq[1]
+        M[0, 4:] = -AS0
+        M[4:, 0] = -AS0
+        M[2, 2] = J0 + J1 @ q + q @ (J2 @ q)
+        M[2, 4:] = g
+        M[4:, 2] = g
+        M[4:, 4:] = Mqq
+        M[1, 1] = M11
+        M[1, 3] = M[3, 1] = -mhb * sa
+        M[3, 3] = M33
+        f[0] = -th * th * (c * sq[0] - s * sq[1]) - 2 * th * (AS1 @ qd) + U[k, 0]
+        f[1] = mhb * zd3 * zd3 * ca + U[k, 1]
+        f[2] = -2 * th * (dJ @ qd)
+        f[3] = 0.0
+        f[4:] = th * th * dJ - 2 * th * (G1 @ qd) - Kqq @ q - Dqq @ qd
+        # the load: a point mass m at xL + PhiL q
+        uL = xL + PhiL @ q
+        AL0, AL1 = c * uL[0] - s * uL[1], s * uL[0] + c * uL[1]
+        CL[0, 0] = -1.0
+        CL[0, 2], CL[1, 2] = -AL1, AL0
+        CL[0, 4:] = c * PhiL[0] - s * PhiL[1]
+        CL[1, 4:] = s * PhiL[0] + c * PhiL[1]
+        gp0 = -th * th * AL0 - 2 * th * (CL[1, 4:] @ qd)
+        gp1 = -th * th * AL1 + 2 * th * (CL[0, 4:] @ qd)
+        mk = m[k]
+        M += mk * (CL.T @ CL)
+        f -= mk * (CL[0] * gp0 + CL[1] * gp1)
+        w[2] = -(j11 * gL0 - j01 * gL1) / det
+        w[3] = -(-j10 * gL0 + j00 * gL1) / det
+        Mr = T.T @ M @ T
+        rhs = T.T @ (f - M @ w)
+        if k == 0:
+            R = np.empty((ny, 5))
+            R[:, 0] = rhs
+            R[:, 1] = T[0]
+            R[:, 2] = T[1]
+            R[:, 3:] = T.T @ CL.T
+            sol = np.linalg.solve(Mr, R)
+            ydd[0] = sol[:, 0]
+            sens[:] = sol[:, 1:]
+            T0[:] = T
+            uE = xE + PhiE @ q
+            AE0, AE1 = c * uE[0] - s * uE[1], s * uE[0] + c * uE[1]
+            JE[0] = -T[0] - AE1 * T[2] + (c * PhiE[0] - s * PhiE[1]) @ T[4:]
+            JE[1] = AE0 * T[2] + (s * PhiE[0] + c * PhiE[1]) @ T[4:]
+            ci[0], ci[1] = j11 / det, -j01 / det
+            res = max(abs(c1 - s1 + AJ0 - c2 - s2 - b * ca), abs(AJ1 - b * sa))
+        else:
+            ydd[k] = np.linalg.solve(Mr, rhs)
+    return ydd, sens, Z, T0, JE, ci, res
