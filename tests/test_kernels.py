@@ -114,7 +114,7 @@ def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
 
 
 @pytest.mark.parametrize("steps", [1, 3])
-def test_linearisation_batch_equals_the_batched_model(params, steps):
+def test_linearisation_batch_equals_the_batched_model(params, steps, monkeypatch):
     """The compiled linearisation (state by state) against the batched numpy of
     ``accelerations`` it replaces, over states off the feedforward, with a load mass
     and from an angle guess that needs the Newton steps."""
@@ -139,6 +139,14 @@ def test_linearisation_batch_equals_the_batched_model(params, steps):
         # the residual after the steps: 1e-4 rad off converges to round-off in 3
         assert out[-1] == pytest.approx(np.abs(r).max(), abs=1e-15)
     assert (out[-1] < 1e-12) == (steps == 3)
+    # and the estimator's entry point takes the kernel or the numpy by COMPILED alike
+    both = []
+    for compiled in (True, False):
+        monkeypatch.setattr(model, "COMPILED", compiled)
+        both.append(dyn.linearisation_terms(y, yd, alpha, u, m, steps))
+    for a, e in zip(both[0][:-1], both[1][:-1]):
+        np.testing.assert_allclose(a, e, rtol=1e-9, atol=1e-9 * np.abs(e).max())  # as above
+    assert both[0][-1] is None and both[1][-1] is None  # no accelerometer readings
 
 
 def test_trapezoidal_step_compiled_equals_python(estimator):
