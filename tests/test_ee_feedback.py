@@ -88,6 +88,9 @@ def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
 def test_design_is_validated():
     with pytest.raises(ValueError, match="EEFeedbackDesign.acceleration"):
         EEFeedbackDesign(acceleration=0.0)
+    # a release bound inside the band would release a hold as it latches
+    with pytest.raises(ValueError, match=r"EEFeedbackDesign.release_band = 4e-05 .*\[5e-05"):
+        EEFeedbackDesign(release_band=4e-5)
 
 
 @pytest.mark.parametrize("load", [0.2, 0.4])
@@ -177,11 +180,11 @@ def test_stiffer_plant(params, ff):
 def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
     """Unloaded, three gauge-noise seeds, from 0.5 s after the motion: without the
     in-position hold the loop and the rail stiction settle into an 8 Hz limit cycle
-    (corrections 0.25-0.27 mm peak to peak, E 0.045 mm off on average, e_max 0.094
-    mm; case 1 alone 0.022 and 0.087 mm). With it the corrections stop (in one seed
-    of three the hold is released 1.2 s after the motion, when the movers' creep has
-    moved E 0.07 mm, and the cycle returns): E 0.023 mm off on average, e_max 0.058
-    mm. The bounds sit halfway between the measured values."""
+    (corrections 0.25-0.27 mm peak to peak, E 0.046 mm off on average, e_max 0.088
+    mm; case 1 alone 0.022 and 0.087 mm). With it the corrections stop in every seed
+    (with a release bound of twice the band seed 0 was released by the movers' creep
+    and cycled again): E 0.026 mm off on average, e_max 0.061 mm. The bounds sit
+    halfway between the measured values."""
     runs = {band: [run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                                    feedback="ee", seed=seed, t_end=3.0,
                                    ee_design=EEFeedbackDesign(hold_band=band))
@@ -198,7 +201,7 @@ def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
     still = {b: sum(np.ptp(r.s_cc[after(r)], axis=0).max() == 0.0 for r in rs)
              for b, rs in runs.items()}
     assert still[free] == 0 and e[free] > 0.04e-3
-    assert still[held] >= 2 and e[held] < 0.035e-3 and e_max[held] < 0.075e-3
+    assert still[held] == 3 and e[held] < 0.035e-3 and e_max[held] < 0.075e-3
 
 
 def test_in_position_hold_releases(params, ff):

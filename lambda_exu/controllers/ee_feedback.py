@@ -153,23 +153,30 @@ class EEFeedbackDesign:
         the desired E and its rate within the band times the first mode's angular
         frequency at the estimated load (a vibration of more than about the band's
         amplitude is left to the loop), the corrections are held: the drives keep
-        their references, as without the loop. E out of position by more than twice
-        the band and three standard deviations of the estimate (which wanders by
-        that much at rest) releases the hold for the rest of that rest (the plant
-        still vibrates or drifts: the loop stays on; holding again made a 5 %
-        stiffer link toggle, 0.41 mm off at the end), as does a new motion. Below
-        about twice the estimate's standard deviation (25-40 um at rest) the
-        estimate cannot resolve the error, and the drives follow a correction only
-        by breaking the rail's stiction: without the hold, line-0.5 without load
-        settles after the motion into an 8 Hz limit cycle of 0.25 mm peak-to-peak
-        corrections, E 0.045 mm off on average from 0.5 s after the motion (case 1
-        alone 0.022 mm) and e_max 0.094 mm, set there (ideal E, three seeds). With
-        50 um: 0.023 mm and 0.058 mm, Newton iterations 11k instead of 17.5k (case 1
-        alone 10.7k); in one seed of three the movers' creep moves E 0.07 mm while
-        held, the hold is released 1.2 s after the motion and the cycle returns.
-        The price: E may rest anywhere within the release bound, unloaded ellipse-2
-        ends 0.067 mm off instead of 0.043, the stiffer link 0.26 mm instead of 0.17
-        after one release (seed 0). 0 never holds.
+        their references, as without the loop. Below about twice the estimate's
+        standard deviation (25-40 um at rest) the estimate cannot resolve the error,
+        and the drives follow a correction only by breaking the rail's stiction:
+        without the hold, line-0.5 without load settles after the motion into an 8
+        Hz limit cycle of 0.25 mm peak-to-peak corrections, E 0.046 mm off on
+        average from 0.5 s after the motion (case 1 alone 0.022 mm) and e_max 0.088
+        mm, set there (ideal E, three seeds). With 50 um: 0.026 mm and 0.061 mm,
+        Newton iterations 10.7k instead of 17.5k (case 1 alone 10.7k). The price: E
+        may rest anywhere within the release bound; unloaded ellipse-2 ends 0.063 mm
+        off instead of 0.005 (three seeds). 0 never holds.
+    release_band : float
+        E out of position [m] by more than this and three standard deviations of the
+        estimate releases a hold for the rest of that rest (the plant still vibrates
+        or drifts: the loop stays on; holding again made a 5 % stiffer link toggle,
+        0.41 mm off at the end), as does a new motion. It must exceed what a held
+        rest moves the estimate by without a cause the loop can remove: the movers'
+        own creep against the stiction moves E by up to 0.07 mm while held (case 1
+        alone: e_max 0.087 mm) and the estimate wanders from E by up to 0.04 mm (1.5
+        standard deviations). At 0.1 mm (twice the band, the default before) four of
+        six unloaded line-0.5 seeds were released 0.1-0.35 s after latching and the
+        limit cycle returned (ideal e_max 0.075 mm, 14.9k Newton iterations); at
+        0.15 mm none (0.063 mm, 10.7k), with 0.1 kg E ends 0.036 instead of 0.062 mm
+        off, and with 0.4 kg, a 5 % stiffer link, line-2 and ellipse-2 nothing
+        changes (three seeds each).
 
     Notes
     -----
@@ -195,6 +202,7 @@ class EEFeedbackDesign:
     load_margin: float = 0.0
     engage_at_motion: bool = True
     hold_band: float = 5e-5
+    release_band: float = 1.5e-4
 
     def __post_init__(self) -> None:
         if not isinstance(self.engage_at_motion, bool):
@@ -205,6 +213,8 @@ class EEFeedbackDesign:
             check_range("EEFeedbackDesign", name, getattr(self, name))
         for name in ("follow_frequency", "integral_deadband", "load_margin", "hold_band"):
             check_range("EEFeedbackDesign", name, getattr(self, name), low_open=False)
+        check_range("EEFeedbackDesign", "release_band", self.release_band, self.hold_band,
+                    low_open=False)
 
 
 @dataclass(frozen=True)
@@ -418,7 +428,7 @@ class EEFeedbackController:
         # within the band times the first mode's angular frequency at the estimated
         # load (the slowest over the stroke: a vibration of more than about the
         # band's amplitude is left to the loop), while the movers rest after a motion
-        self._hold_band = design.hold_band
+        self._hold_band, self._release_band = design.hold_band, design.release_band
         self._hold_omega = (np.array(sch.loads),
                             2 * np.pi * np.array([mm.f_hz.min() for mm in sch.models]))
         self._at_rest = rest_after_motion(ff.v)
@@ -480,11 +490,11 @@ class EEFeedbackController:
         n = math.hypot(eE[0], eE[1])
         sigma = math.sqrt(max(PE[0, 0] + PE[1, 1], 0.0))
         if self.holding:  # released when the motion resumes, or when E is out of
-            # position beyond twice the band and beyond 3 sigma of the estimate
+            # position beyond the release band and beyond 3 sigma of the estimate
             # (which wanders by that much at rest: the gauge's drift against the
             # curvature)
             self.holding = (self._at_rest[j]
-                            and n <= max(2.0 * self._hold_band, 3.0 * sigma))
+                            and n <= max(self._release_band, 3.0 * sigma))
             self._hold_spent = not self.holding and bool(self._at_rest[j])
         elif not self._at_rest[j]:
             self._hold_spent = False
