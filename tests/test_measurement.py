@@ -62,7 +62,9 @@ def test_camera_without_noise_below_quantisation_bound(params, line_run):
     meas = camera_measurement(cam, cam.fps_line, r.t, r.marker1, r.marker2, cal,
                               traj.position(0.0), r.t, r.E, traj.window[0])
     window = (r.t >= 1.0) & (r.t <= 2.0)
-    e_cam = np.linalg.norm(meas.at(r.t[window]) - r.E[window], axis=1)
+    # on the camera's clock, which is the simulation's here (offset 0): the
+    # synchronisation's error, E's speed times the onset's, is not the pixels'
+    e_cam = np.linalg.norm(meas.spline(r.t[window]) - r.E[window], axis=1)
     # rounding to whole pixels: 0.5 px per axis for the E mid-point (0.71 px), the same
     # for the translation from the start rest, and for each calibration point over the
     # 0.29 m calibration baseline scaled to the largest distance from the start
@@ -84,6 +86,29 @@ def test_time_offset_recovered_within_one_frame(params, line_run):
                                   traj.window[0], np.random.default_rng(1),
                                   clock_offset=shift)
         assert abs(meas.offset - shift) < 1.0 / cam.fps_line
+
+
+def test_frames_on_the_camera_clock():
+    """The camera exposes at whole frame periods of its own clock, so the clock offset
+    decides where in the motion the frames fall (frames locked to the simulation's
+    start gave every seed the same onset sampling, and one synchronisation error per
+    path); each frame shows the markers at its instant on the simulation clock."""
+    cam = Camera(exposure=0.0, pixel_size=1e-9, centroid_noise=0.0, rotation=0.0)
+    fps = 100.0
+    t = np.linspace(0.0, 1.0, 1001)
+    P = np.stack([0.1 * np.sin(3 * t), 0.05 * t**2], axis=1)
+    phases = []
+    for offset in (0.0, 0.3 / fps, 0.71 / fps, 0.2537):
+        tf, px, _ = camera_frames(cam, fps, t, P, P, clock_offset=offset)
+        k = tf * fps
+        np.testing.assert_allclose(k, np.round(k), rtol=0, atol=1e-9)  # whole periods
+        ts = tf - offset  # on the simulation clock, all inside the run
+        assert ts[0] >= t[0] and ts[-1] <= t[-1] and ts[0] < t[0] + 1 / fps
+        # the markers interpolated at the frame instants, up to the 1e-9 m pixels
+        expected = np.stack([np.interp(ts, t, P[:, j]) for j in range(2)], axis=1)
+        np.testing.assert_allclose(px * cam.pixel_size, expected, rtol=0, atol=2e-9)
+        phases.append(round((ts[0] * fps) % 1.0, 6))
+    assert len(set(phases)) == 4  # each offset samples the motion at its own phase
 
 
 def test_seeds_mean_spread_and_reproducibility(params):

@@ -308,12 +308,14 @@ def camera_frames(camera: Camera, fps: float, t: np.ndarray, marker1: np.ndarray
     t, marker1, marker2 : ndarray
         Simulation time [s] and marker positions (n, 2) [m] in the inertial frame.
     clock_offset : float
-        Camera clock minus simulation clock [s] (unknown to the evaluation).
+        Camera clock minus simulation clock [s] (unknown to the evaluation). The
+        camera exposes at whole multiples of its frame period on its own clock, so
+        the offset also decides where in the motion the frames fall.
 
     Returns
     -------
     t_frames : ndarray
-        Frame times on the camera clock [s].
+        Frame times on the camera clock [s] (multiples of ``1 / fps``).
     px1, px2 : ndarray, shape (n_frames, 2)
     """
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
@@ -326,13 +328,19 @@ def camera_frames(camera: Camera, fps: float, t: np.ndarray, marker1: np.ndarray
         raise MeasurementError(f"run has {t.size} sample(s); at least two are needed")
     m1, m2 = _finite("marker1", marker1), _finite("marker2", marker2)
     half = camera.exposure / 2
-    ts = np.arange(t[0] + half, t[-1] - half, 1.0 / fps)
+    # frames locked to the simulation's start would sample every run's onset at the
+    # same phase: then the pixel rounding there, which sets the synchronisation,
+    # gives one seed-independent error per path (ellipse-2: -3.5 ms, or -6.3 ms for a
+    # 0.03 mm different E, at 70 frames/s)
+    k = np.arange(math.ceil((t[0] + half + clock_offset) * fps - 1e-9),
+                  math.floor((t[-1] - half + clock_offset) * fps + 1e-9) + 1)
+    ts = np.clip(k / fps - clock_offset, t[0] + half, t[-1] - half)
     sub = ts[:, None] + np.linspace(-half, half, 8)[None, :]  # exposure sub-samples
     out = []
     for m in (m1, m2):
         avg = np.stack([np.interp(sub, t, m[:, k]).mean(axis=1) for k in range(2)], -1)
         out.append(_pixels(camera, avg, rng))
-    return ts + clock_offset, out[0], out[1]
+    return k / fps, out[0], out[1]
 
 
 @dataclass(frozen=True)
