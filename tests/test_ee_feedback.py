@@ -166,15 +166,19 @@ def test_corrections_stay_put_while_the_drives_stick(params, ff):
 
 
 def test_stiffer_plant(params, ff):
-    """A 5 % stiffer link than the model (feedforward and EE design nominal): ideal
-    e_max below case 1 without feedback (0.68 against 0.77 mm; the issue's camera
-    score misses it, 1.00 against 0.87 mm over three seeds: README)."""
+    """A 5 % stiffer link than the model (feedforward and EE design nominal): e_max
+    below case 1 without feedback, in ideal E (0.68 against 0.77 mm) and with the
+    camera's fitted clock over three seeds (0.72 against 0.96 mm; the paper's 2 mm
+    rule adds a synchronisation error that reverses it, 1.54 against 1.42: README)."""
     stiff = stiffer_plant(params, 1.05)
-    off = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
-                          feedforward=ff, t_end=T_END)
-    ee = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
-                         feedforward=ff, feedback="ee", t_end=T_END)
-    assert ee.metrics.e_max < off.metrics.e_max
+    e_max = {}
+    for feedback in ("off", "ee"):
+        runs = [run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
+                                feedforward=ff, feedback=feedback, t_end=T_END,
+                                measure="camera-fit", seed=seed) for seed in (0, 1, 2)]
+        e_max[feedback] = (runs[0].metrics.ideal_e_max,
+                           np.mean([r.metrics.e_max for r in runs]))
+    assert e_max["ee"][0] < e_max["off"][0] and e_max["ee"][1] < e_max["off"][1]
 
 
 def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):

@@ -111,6 +111,43 @@ def test_frames_on_the_camera_clock():
     assert len(set(phases)) == 4  # each offset samples the motion at its own phase
 
 
+def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
+    """On ellipse-2 E starts slowly (0.04 m/s at 2 mm) and the start rest rounds to its
+    pixel, so the paper's 2 mm rule finds the clock 2.5-6.4 ms early; fitting the
+    first 20 mm (with a translation for the rest's rounding) finds it within 0.51 ms
+    over six seeds. Bounds: 1 ms, twice the fit's largest error; 2 ms, below the onset
+    rule's smallest."""
+    cam = params.camera
+    traj = get_trajectory("ellipse-2")
+    r = run_closed_loop(case=1, trajectory="ellipse-2", params=params).result
+    cal = calibrate_camera(cam, REFERENCE_LINE)
+    for seed, shift in enumerate((0.0, 0.004, 0.009, 0.2531)):
+        err = {}
+        for sync in ("onset", "fit"):
+            meas = camera_measurement(cam, cam.fps_ellipse, r.t, r.marker1, r.marker2,
+                                      cal, traj.position(0.0), r.t, r.E, traj.window[0],
+                                      np.random.default_rng(seed), clock_offset=shift,
+                                      sync=sync)
+            err[sync] = abs(meas.offset - shift)
+        assert err["onset"] > 2e-3 and err["fit"] < 1e-3
+    with pytest.raises(MeasurementError, match="sync = 'best'; allowed: 'onset', 'fit'"):
+        camera_measurement(cam, cam.fps_ellipse, r.t, r.marker1, r.marker2, cal,
+                           traj.position(0.0), r.t, r.E, traj.window[0], sync="best")
+
+
+def test_camera_fit_scores_follow_the_ideal_measurement(params):
+    """Unloaded ellipse-2, three seeds: the 2 mm rule's clock error at top speed makes
+    the camera read e_max 3.8 mm against 0.26 mm ideal; with the fitted clock 0.73 mm,
+    within pixel rounding of the ideal (the bound: twice the 0.33 mm pixel above it)."""
+    scores = {m: np.mean([run_closed_loop(case=1, trajectory="ellipse-2", params=params,
+                                          measure=m, seed=seed).metrics.e_max
+                          for seed in range(3)])
+              for m in ("camera", "camera-fit")}
+    ideal = run_closed_loop(case=1, trajectory="ellipse-2", params=params).metrics
+    assert scores["camera-fit"] < ideal.e_max + 2 * params.camera.pixel_size
+    assert scores["camera"] > 3 * scores["camera-fit"]
+
+
 def test_seeds_mean_spread_and_reproducibility(params):
     summary, runs = scored_runs(1, "line-2", params=params)
     assert summary["n"] == 3 and summary["seeds"] == [0, 1, 2]

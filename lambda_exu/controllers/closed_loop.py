@@ -468,18 +468,21 @@ class CascadePair:
 
 
 def camera_error(params: ManipulatorParameters, traj: Trajectory, res: SimulationResult,
-                 E_desired: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+                 E_desired: np.ndarray, rng: np.random.Generator,
+                 sync: str = "onset") -> np.ndarray:
     """|E_camera - E_desired| on the result's time grid, as the paper measures it: a
     reference calibration on the reference line's end points, then the run's video,
     synchronised where E has moved 2 mm in the video and in the simulation (section
     2.2; against the desired path instead, a sluggish loop that starts late would be
-    shifted by its whole lag)."""
+    shifted by its whole lag); ``sync="fit"`` fits the clock over the motion's first
+    20 mm instead (:func:`~lambda_exu.models.sensors.camera_measurement`)."""
     cam = params.camera
     fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
     cal = calibrate_camera(cam, REFERENCE_LINE, rng)
     meas = camera_measurement(cam, fps, res.t, res.marker1, res.marker2, cal,
                               traj.position(0.0), res.t, res.E, traj.window[0], rng,
-                              clock_offset=float(rng.uniform(0.0, 1.0 / fps)))
+                              clock_offset=float(rng.uniform(0.0, 1.0 / fps)),
+                              sync=sync)
     inside = (res.t >= meas.t_frames[0] - meas.offset) & \
         (res.t <= meas.t_frames[-1] - meas.offset)
     e = np.full(res.t.size, np.nan)
@@ -669,8 +672,9 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     log_i = np.asarray(ctrl.log_i)
     i = np.column_stack([np.interp(t, log_t, log_i[:, k], left=0.0) for k in range(2)])
     ideal = error_metrics(t, e, window)
-    if st.measure == "camera":
-        e = camera_error(plant, traj, res, E_d, np.random.default_rng(st.seed))
+    if st.measure != "ideal":
+        e = camera_error(plant, traj, res, E_d, np.random.default_rng(st.seed),
+                         sync="fit" if st.measure == "camera-fit" else "onset")
     em = error_metrics(t, e, window)
     overshoot = error_metrics(t, e, (traj.window[1], window[1]))["max"]
     mm = error_metrics(t, res.s - s_ff, window)

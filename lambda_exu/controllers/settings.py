@@ -63,8 +63,11 @@ class RunSettings:
     load : float
         Extra load mass in the plant at ``plant.extra_load.position`` [kg], unknown to
         the model (feedforward and controllers).
-    measure : {"ideal", "camera"}
-        How E is measured for e_rms / e_max.
+    measure : {"ideal", "camera", "camera-fit"}
+        How E is measured for e_rms / e_max: exactly, with the emulated camera
+        synchronised by the paper's 2 mm rule, or with the camera's clock fitted over
+        the motion's first 20 mm (much less synchronisation error; README, section
+        "Measurement emulation and scoring").
     seed : int
         Seed of the measurement noise (camera and strain-gauge bridge); the same seed
         gives a bit-identical run.
@@ -106,8 +109,10 @@ class RunSettings:
         "line-0.5", "reference trajectory", choices=TRAJECTORY_NAMES)
     load: float = _setting(0.0, "extra load in the plant, unknown to the model",
                            unit="kg", low=0.0, high=10.0)
-    measure: str = _setting("ideal", "how E is measured for e_rms / e_max",
-                            choices=("ideal", "camera"))
+    measure: str = _setting("ideal", "how E is measured for e_rms / e_max (camera: "
+                            "the paper's 2 mm synchronisation; camera-fit: the clock "
+                            "fitted over the first 20 mm)",
+                            choices=("ideal", "camera", "camera-fit"))
     seed: int = _setting(0, "seed of the camera and gauge noise", low=0)
     curvature: str = _setting("off", "curvature control on top of the drives",
                               choices=("off", "p", "lqr"))

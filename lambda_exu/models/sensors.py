@@ -15,13 +15,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.optimize import minimize_scalar
 
 from .parameters import Accelerometer, Camera, StrainGauge
 from ..exceptions import MeasurementError
 
 __all__ = ['StrainGaugeBridge', 'AccelerometerSensor', 'CameraMeasurement',
            'motion_onset', 'camera_frames', 'CameraCalibration', 'calibrate_camera',
-           'camera_measurement']
+           'camera_measurement', 'CAMERA_SYNCS', 'ONSET_DISTANCE', 'FIT_DISTANCE']
 
 
 
@@ -269,7 +270,18 @@ class CameraMeasurement:
         return self.spline(np.asarray(t) + self.offset)
 
 
-def motion_onset(t: np.ndarray, E: np.ndarray, distance: float = 2e-3) -> float:
+#: clock synchronisations of :func:`camera_measurement`
+CAMERA_SYNCS = ("onset", "fit")
+#: the paper's synchronisation: where E has moved this far from its start [m]
+ONSET_DISTANCE = 2e-3
+#: the fitted clock uses the frames from half the onset distance to this distance from
+#: the start [m]: the smooth start, where the paper assumes measurement and simulation
+#: agree, but fast enough that a pixel is a fraction of a millisecond (line-0.5: 7
+#: frames, ellipse-2: 16)
+FIT_DISTANCE = 20e-3
+
+
+def motion_onset(t: np.ndarray, E: np.ndarray, distance: float = ONSET_DISTANCE) -> float:
     """First time at which E is ``distance`` [m] from its start, linearly interpolated."""
     d = np.linalg.norm(E - E[0], axis=1)
     k = int(np.argmax(d >= distance))
@@ -375,22 +387,72 @@ def camera_measurement(camera: Camera, fps: float, t: np.ndarray, marker1: np.nd
                        marker2: np.ndarray, calibration: CameraCalibration,
                        E_start: np.ndarray, t_ref: np.ndarray, E_ref: np.ndarray,
                        t_motion: float, rng: np.random.Generator | None = None,
-                       clock_offset: float = 0.0) -> CameraMeasurement:
+                       clock_offset: float = 0.0, sync: str = "onset"
+                       ) -> CameraMeasurement:
     """Emulate the video tracking and its evaluation (section 2.2).
 
     E is the mid-point of the two markers, converted with the calibration, translated
     so that the initial rest (frames before ``t_motion`` on the simulation clock) sits
-    on the theoretical start ``E_start``, and interpolated with a cubic spline. The
-    clock offset is found where E has moved 2 mm, in the measurement and in the
-    reference (``t_ref``, ``E_ref``).
+    on the theoretical start ``E_start``, and interpolated with a cubic spline.
+
+    Parameters
+    ----------
+    sync : {"onset", "fit"}
+        How the clock offset is found. ``"onset"``, the paper's rule: where E has moved
+        2 mm from its start, in the measurement and in the reference (``t_ref``,
+        ``E_ref``). Its error comes from the whole-pixel centroids where E starts
+        slowly (ellipse-2: 2.5-6.4 ms early, a few millimetres at top speed).
+        ``"fit"``: from there, the offset that best fits the measured to the
+        reference displacement from the start (least squares, with a constant
+        translation) over the frames from 1 mm to :data:`FIT_DISTANCE` (20 mm): the
+        same assumption, that measurement and simulation agree at the smooth start,
+        over more and faster frames (six seeds: ellipse-2 within 0.51 ms, line-0.5
+        within 0.17 ms, line-2 within 0.29 ms).
     """
+    if sync not in CAMERA_SYNCS:
+        raise MeasurementError(f"sync = {sync!r}; allowed: "
+                               + ", ".join(map(repr, CAMERA_SYNCS)))
     tf, p1, p2 = camera_frames(camera, fps, t, marker1, marker2, rng, clock_offset)
     if tf.size < 4:
         raise MeasurementError(f"only {tf.size} camera frames in the run")
     E_px = calibration.to_plane(0.5 * (p1 + p2))
+    t_ref, E_ref = np.asarray(t_ref, dtype=float), np.asarray(E_ref, dtype=float)
     offset = motion_onset(tf, E_px) - motion_onset(t_ref, E_ref)
     rest = tf - offset < t_motion
     if not rest.any():
         raise MeasurementError("the run needs a rest phase before the motion")
+    if sync == "fit":
+        ref_rest = t_ref < t_motion
+        start = E_ref[ref_rest].mean(axis=0) if ref_rest.any() else E_ref[0]
+        offset = _fitted_offset(tf, E_px - E_px[rest].mean(axis=0), t_ref,
+                                E_ref - start, offset, 1.0 / fps)
+        rest = tf - offset < t_motion
     E_meas = E_px - E_px[rest].mean(axis=0) + np.asarray(E_start)
     return CameraMeasurement(tf, E_meas, offset, CubicSpline(tf, E_meas))
+
+
+def _fitted_offset(tf: np.ndarray, D: np.ndarray, t_ref: np.ndarray, D_ref: np.ndarray,
+                   guess: float, period: float) -> float:
+    """Clock offset [s] that fits the measured displacements ``D`` from the start to
+    the reference's ``D_ref`` over the start of the motion, within a frame period of
+    ``guess``, together with a constant translation: the start rest's own pixel
+    rounding (up to half a pixel per axis), which would otherwise bias the clock
+    (ellipse-2: 1.1-1.5 ms early instead of within 0.5 ms). The translation only serves
+    the fit; the measurement keeps the paper's, from the rest."""
+    d = np.linalg.norm(D, axis=1)
+    k0 = int(np.argmax(d >= 0.5 * ONSET_DISTANCE))
+    k1 = int(np.argmax(d >= FIT_DISTANCE))
+    if d[k1] < FIT_DISTANCE:
+        raise MeasurementError(f"E never moves {FIT_DISTANCE * 1e3:g} mm from its start; "
+                               "use the onset synchronisation")
+    frames, Df = tf[k0:k1 + 1], D[k0:k1 + 1]
+
+    def misfit(offset: float) -> float:
+        ts = frames - offset
+        r = [Df[:, j] - np.interp(ts, t_ref, D_ref[:, j]) for j in range(2)]
+        return float(sum(np.sum((rj - rj.mean()) ** 2) for rj in r))
+
+    # the onset rule is within a frame of the true offset; the misfit is smooth there
+    return float(minimize_scalar(misfit, bounds=(guess - period, guess + period),
+                                 method="bounded", options={"xatol": 1e-7}).x)
+
