@@ -50,28 +50,31 @@ _LAZY_MODULES = {
     "inversion.rigid": ("rigid_feedforward",),
     "inversion.trajectories": ("TRAJECTORY_NAMES", "Trajectory", "ellipse",
                                "get_trajectory", "line"),
-    "models": ("kinematics",),
     "models.assembly": ("Model", "build_model"),
     "models.linear": ("LinearSystem", "linearize"),
     "models.parameters": ("ManipulatorParameters",),
     "models.simulation": ("SimulationResult", "integrate"),
 }
 _LAZY = {name: module for module, names in _LAZY_MODULES.items() for name in names}
+#: public submodules, imported on first use as well
+_LAZY_SUBMODULES = {"kinematics": "models.kinematics"}
 
 
 def __getattr__(name: str):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'lambda_exu' has no attribute {name!r}")
     from importlib import import_module
 
-    value = getattr(import_module(f".{module}", __name__), name)
+    if name in _LAZY_SUBMODULES:
+        value = import_module(f".{_LAZY_SUBMODULES[name]}", __name__)
+    elif name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    else:
+        raise AttributeError(f"module 'lambda_exu' has no attribute {name!r}")
     globals()[name] = value  # once: later lookups skip this function
     return value
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_LAZY_SUBMODULES))
 
 
 __all__ = [

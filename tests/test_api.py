@@ -7,6 +7,8 @@ import importlib
 import inspect
 import pkgutil
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +47,28 @@ def test_top_level_api():
     # one name per concept: the plain integration and the closed-loop run differ
     assert lx.integrate is not lx.run_closed_loop
     assert not hasattr(lx, "simulate")
+
+
+def test_every_public_name_resolves_first_in_a_fresh_interpreter():
+    # the names load on first use (PEP 562); within this session other tests have
+    # imported their modules already, which hid a name that only resolved after them
+    script = """
+import sys
+import lambda_exu
+failed = []
+for name in lambda_exu.__all__:
+    for mod in [m for m in sys.modules if m.split(".")[0] == "lambda_exu"]:
+        del sys.modules[mod]
+    import lambda_exu
+    try:
+        getattr(lambda_exu, name)
+    except Exception as exc:
+        failed.append(f"{name}: {exc!r}")
+print("\\n".join(failed))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert not out.stdout.strip(), out.stdout
 
 
 _SECTION = re.compile(r"^\s*(Parameters|Attributes|Returns|Raises|Yields|Notes|Examples|"
