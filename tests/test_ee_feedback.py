@@ -89,8 +89,16 @@ def test_design_is_validated():
     with pytest.raises(ValueError, match="EEFeedbackDesign.acceleration"):
         EEFeedbackDesign(acceleration=0.0)
     # a release bound inside the band would release a hold as it latches
-    with pytest.raises(ValueError, match=r"EEFeedbackDesign.release_band = 4e-05 .*\[5e-05"):
+    with pytest.raises(ValueError, match=r"EEFeedbackDesign.release_band = 4e-05 m is "
+                       r"below hold_band = 5e-05 m; allowed: release_band >= hold_band"):
         EEFeedbackDesign(release_band=4e-5)
+    # a wider band alone names the bound the user did not set, and how to fix it
+    with pytest.raises(ValueError, match=r"release_band = 0.00015 m is below hold_band "
+                       r"= 0.0002 m.*\(set both\)"):
+        EEFeedbackDesign(hold_band=2e-4)
+    with pytest.raises(ValueError, match=r"release_band = -1.0 is outside the allowed range \[0, inf\)"):
+        EEFeedbackDesign(release_band=-1.0)
+    EEFeedbackDesign(hold_band=2e-4, release_band=2e-4)
 
 
 @pytest.mark.parametrize("load", [0.2, 0.4])
@@ -168,8 +176,10 @@ def test_corrections_stay_put_while_the_drives_stick(params, ff):
 def test_stiffer_plant(params, ff):
     """A 5 % stiffer link than the model (feedforward and EE design nominal): e_max
     below case 1 without feedback, in ideal E (0.68 against 0.77 mm) and with the
-    camera's fitted clock over three seeds (0.72 against 0.96 mm; the paper's 2 mm
-    rule adds a synchronisation error that reverses it, 1.54 against 1.42: README)."""
+    camera's fitted clock over three seeds (0.66 against 0.95 mm over this 2.1 s run;
+    seed by seed it does not always hold: seed 4 reads 0.84 against 0.71. The paper's
+    2 mm rule adds a synchronisation error that reverses the mean, 1.38 against
+    1.24)."""
     stiff = stiffer_plant(params, 1.05)
     e_max = {}
     for feedback in ("off", "ee"):

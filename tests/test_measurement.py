@@ -113,10 +113,11 @@ def test_frames_on_the_camera_clock():
 
 def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
     """On ellipse-2 E starts slowly (0.04 m/s at 2 mm) and the start rest rounds to its
-    pixel, so the paper's 2 mm rule finds the clock 2.5-6.4 ms early; fitting the
-    first 20 mm (with a translation for the rest's rounding) finds it within 0.51 ms
-    over six seeds. Bounds: 1 ms, twice the fit's largest error; 2 ms, below the onset
-    rule's smallest."""
+    pixel, so the paper's 2 mm rule finds the clock early: 3.0-5.0 ms in the four
+    cases below, 0.9-7.3 ms over 60 random clock phases. Fitting the first 20 mm (with
+    a translation for the rest's rounding) finds it within 0.63 ms here, 0.85 ms over
+    the 60. Bounds: 1 ms, above the fit's largest of the 60; 2 ms, below the onset
+    rule's error in these four cases."""
     cam = params.camera
     traj = get_trajectory("ellipse-2")
     r = run_closed_loop(case=1, trajectory="ellipse-2", params=params).result
@@ -133,6 +134,67 @@ def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
     with pytest.raises(MeasurementError, match="sync = 'best'; allowed: 'onset', 'fit'"):
         camera_measurement(cam, cam.fps_ellipse, r.t, r.marker1, r.marker2, cal,
                            traj.position(0.0), r.t, r.E, traj.window[0], sync="best")
+
+
+def test_fitted_clock_is_searched_beyond_a_frame_at_high_frame_rates(params):
+    """The onset rule's error is the pixel rounding over E's speed at 2 mm, the same at
+    any frame rate: at 1000 fps (exposure 0.5 ms) it is 1-6.4 ms over twelve seeds,
+    and a search within a frame period of it ended on its bound. Searched over the
+    reference's time to move 2 mm the fit is within 0.16 ms; bound 0.3 ms, twice
+    that."""
+    cam = dataclasses.replace(params.camera, exposure=0.5e-3)
+    traj = get_trajectory("ellipse-2")
+    r = run_closed_loop(case=1, trajectory="ellipse-2", params=params).result
+    cal = calibrate_camera(cam, REFERENCE_LINE)
+    for seed in (1, 6, 9):  # onset 5.3, 6.4 and 6.0 ms early
+        shift = np.random.default_rng(100 + seed).uniform(0.0, 1e-3)
+        meas = camera_measurement(cam, 1000.0, r.t, r.marker1, r.marker2, cal,
+                                  traj.position(0.0), r.t, r.E, traj.window[0],
+                                  np.random.default_rng(seed), clock_offset=shift,
+                                  sync="fit")
+        assert abs(meas.offset - shift) < 0.3e-3
+
+
+def _ramp_markers(t, t0, v, accel_time):
+    """Markers 40 mm either side of an E that rests until t0 and then reaches the
+    speed v [m/s] along x within accel_time [s]."""
+    tau = np.clip(t - t0, 0.0, None)
+    x = np.where(tau < accel_time, 0.5 * v / accel_time * tau ** 2,
+                 v * (tau - 0.5 * accel_time))
+    E = np.column_stack([-0.6 + x, np.full_like(t, -0.5)])
+    return E, E + [0.0, 0.04], E - [0.0, 0.04]
+
+
+@pytest.mark.parametrize("fps, accel_time, match", [
+    (8.0, 0.05, "only 2 camera frames between 1 and 20 mm"),
+    (70.0, 1e-3, "velocity hardly changes"),
+])
+def test_fitted_clock_refuses_starts_it_cannot_resolve(params, fps, accel_time, match):
+    """A fit over fewer than three frames or over a start at nearly constant speed
+    is refused (the translation absorbs the clock shift), while the onset rule
+    still gives an offset for the same frames."""
+    t = np.arange(0.0, 2.0, 1e-3)
+    E, m1, m2 = _ramp_markers(t, 0.5, 0.1, accel_time)
+    cal = calibrate_camera(params.camera, REFERENCE_LINE)
+    args = (params.camera, fps, t, m1, m2, cal, E[0], t, E, 0.5)
+    camera_measurement(*args, sync="onset")
+    with pytest.raises(MeasurementError, match=match):
+        camera_measurement(*args, sync="fit")
+
+
+def test_fitted_clock_far_from_the_onset_rules_is_refused(params):
+    """A fit whose best offset lies at the edge of its search window (the onset rule
+    far off) is an error, not the window's edge returned as the clock."""
+    from lambda_exu.models.sensors import _fitted_offset
+
+    t = np.arange(0.0, 2.0, 1e-3)
+    E, *_ = _ramp_markers(t, 0.5, 0.1, 0.3)
+    tf = np.arange(0.0, 2.0, 1.0 / 70.0)
+    D = np.interp(tf, t, E[:, 0] - E[0, 0])[:, None] * [1.0, 0.0]
+    D_ref = E - E[0]
+    assert abs(_fitted_offset(tf, D, t, D_ref, 0.004, 1.0 / 70.0)) < 1e-4
+    with pytest.raises(MeasurementError, match="lies more than"):
+        _fitted_offset(tf, D, t, D_ref, 0.15, 1.0 / 70.0)  # window 0.1 s
 
 
 def test_camera_fit_scores_follow_the_ideal_measurement(params):

@@ -213,8 +213,12 @@ class EEFeedbackDesign:
             check_range("EEFeedbackDesign", name, getattr(self, name))
         for name in ("follow_frequency", "integral_deadband", "load_margin", "hold_band"):
             check_range("EEFeedbackDesign", name, getattr(self, name), low_open=False)
-        check_range("EEFeedbackDesign", "release_band", self.release_band, self.hold_band,
-                    low_open=False)
+        check_range("EEFeedbackDesign", "release_band", self.release_band, low_open=False)
+        if self.release_band < self.hold_band:  # a hold would release as it latches
+            raise ParameterError(
+                f"EEFeedbackDesign.release_band = {self.release_band:g} m is below "
+                f"hold_band = {self.hold_band:g} m; allowed: release_band >= hold_band "
+                "(set both)")
 
 
 @dataclass(frozen=True)

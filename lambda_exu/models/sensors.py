@@ -22,7 +22,8 @@ from ..exceptions import MeasurementError
 
 __all__ = ['StrainGaugeBridge', 'AccelerometerSensor', 'CameraMeasurement',
            'motion_onset', 'camera_frames', 'CameraCalibration', 'calibrate_camera',
-           'camera_measurement', 'CAMERA_SYNCS', 'ONSET_DISTANCE', 'FIT_DISTANCE']
+           'camera_measurement', 'CAMERA_SYNCS', 'ONSET_DISTANCE', 'FIT_DISTANCE',
+           'MIN_FIT_FRAMES', 'MAX_FIT_INFLATION']
 
 
 
@@ -251,13 +252,14 @@ class CameraMeasurement:
     Attributes
     ----------
     t_frames : ndarray
-        Frame times (on the simulation clock) [s].
+        Frame times on the camera's clock [s].
     E_frames : ndarray, shape (n, 2)
         Calibrated E of each frame [m].
     offset : float
-        Time offset found by the 2 mm rule (measurement minus reference) [s].
+        Clock offset found by the synchronisation, camera minus reference clock [s]
+        (a reference time t is camera time t + offset).
     spline : CubicSpline
-        E(t) on the synchronised clock.
+        E(t) on the camera's clock (:meth:`at` evaluates it on the reference clock).
     """
 
     t_frames: np.ndarray
@@ -279,6 +281,12 @@ ONSET_DISTANCE = 2e-3
 #: agree, but fast enough that a pixel is a fraction of a millisecond (line-0.5: 7
 #: frames, ellipse-2: 16)
 FIT_DISTANCE = 20e-3
+#: frames the fitted clock needs between half the onset distance and FIT_DISTANCE (with
+#: one, the translation absorbs any offset)
+MIN_FIT_FRAMES = 3
+#: the largest growth of the fitted offset's spread that the free translation may
+#: cause (the toolkit's rest-to-rest laws: 2.1-2.5; a start at constant speed: 1e12)
+MAX_FIT_INFLATION = 5.0
 
 
 def motion_onset(t: np.ndarray, E: np.ndarray, distance: float = ONSET_DISTANCE) -> float:
@@ -401,13 +409,22 @@ def camera_measurement(camera: Camera, fps: float, t: np.ndarray, marker1: np.nd
         How the clock offset is found. ``"onset"``, the paper's rule: where E has moved
         2 mm from its start, in the measurement and in the reference (``t_ref``,
         ``E_ref``). Its error comes from the whole-pixel centroids where E starts
-        slowly (ellipse-2: 2.5-6.4 ms early, a few millimetres at top speed).
+        slowly (ellipse-2: 1-7 ms early, a few millimetres at top speed).
         ``"fit"``: from there, the offset that best fits the measured to the
         reference displacement from the start (least squares, with a constant
         translation) over the frames from 1 mm to :data:`FIT_DISTANCE` (20 mm): the
         same assumption, that measurement and simulation agree at the smooth start,
         over more and faster frames (six seeds: ellipse-2 within 0.51 ms, line-0.5
         within 0.17 ms, line-2 within 0.29 ms).
+
+    Raises
+    ------
+    MeasurementError
+        Fewer than four frames, no rest before the motion, or (``"fit"``) a start the
+        fit cannot resolve: E never 20 mm from its start, fewer than
+        :data:`MIN_FIT_FRAMES` frames between 1 and 20 mm, a nearly constant speed
+        there (:data:`MAX_FIT_INFLATION`), or the best offset at the edge of the
+        search window.
     """
     if sync not in CAMERA_SYNCS:
         raise MeasurementError(f"sync = {sync!r}; allowed: "
@@ -434,25 +451,52 @@ def camera_measurement(camera: Camera, fps: float, t: np.ndarray, marker1: np.nd
 def _fitted_offset(tf: np.ndarray, D: np.ndarray, t_ref: np.ndarray, D_ref: np.ndarray,
                    guess: float, period: float) -> float:
     """Clock offset [s] that fits the measured displacements ``D`` from the start to
-    the reference's ``D_ref`` over the start of the motion, within a frame period of
-    ``guess``, together with a constant translation: the start rest's own pixel
-    rounding (up to half a pixel per axis), which would otherwise bias the clock
-    (ellipse-2: 1.1-1.5 ms early instead of within 0.5 ms). The translation only serves
-    the fit; the measurement keeps the paper's, from the rest."""
+    the reference's ``D_ref`` over the start of the motion, together with a constant
+    translation: the start rest's own pixel rounding (up to half a pixel per axis),
+    which would otherwise bias the clock (ellipse-2: 1.1-1.5 ms early instead of
+    within 0.5 ms). The translation only serves the fit; the measurement keeps the
+    paper's, from the rest. The offset is searched within the time the reference
+    takes to move the onset distance (at least two frame periods) of the onset
+    rule's ``guess``: the rule's error is the pixel rounding over E's speed there, not
+    a fraction of a frame."""
     d = np.linalg.norm(D, axis=1)
     k0 = int(np.argmax(d >= 0.5 * ONSET_DISTANCE))
     k1 = int(np.argmax(d >= FIT_DISTANCE))
     if d[k1] < FIT_DISTANCE:
         raise MeasurementError(f"E never moves {FIT_DISTANCE * 1e3:g} mm from its start; "
-                               "use the onset synchronisation")
+                               "use sync='onset'")
     frames, Df = tf[k0:k1 + 1], D[k0:k1 + 1]
+    if frames.size < MIN_FIT_FRAMES:
+        raise MeasurementError(
+            f"only {frames.size} camera frames between {0.5 * ONSET_DISTANCE * 1e3:g} and "
+            f"{FIT_DISTANCE * 1e3:g} mm from the start; the fitted clock needs "
+            f"{MIN_FIT_FRAMES} (more frames per second or a slower start), or use "
+            "sync='onset'")
+    # with the translation free, only the change of E's velocity over the frames
+    # fixes the clock: the offset's spread grows by sqrt(sum |v|^2 / sum |v - mean|^2)
+    V = np.column_stack([np.gradient(np.interp(frames - guess, t_ref, D_ref[:, j]), frames)
+                         for j in range(2)])
+    spread = np.sum((V - V.mean(axis=0)) ** 2)
+    if not spread > (np.sum(V ** 2) / MAX_FIT_INFLATION ** 2):
+        raise MeasurementError(
+            "E's velocity hardly changes over the start of the motion, where a clock "
+            "shift and a translation look alike; use sync='onset'")
 
     def misfit(offset: float) -> float:
         ts = frames - offset
         r = [Df[:, j] - np.interp(ts, t_ref, D_ref[:, j]) for j in range(2)]
         return float(sum(np.sum((rj - rj.mean()) ** 2) for rj in r))
 
-    # the onset rule is within a frame of the true offset; the misfit is smooth there
-    return float(minimize_scalar(misfit, bounds=(guess - period, guess + period),
+    dr = np.linalg.norm(D_ref, axis=1)
+    window = max(2.0 * period, float(t_ref[np.argmax(dr >= ONSET_DISTANCE)]
+                                     - t_ref[np.argmax(dr >= 1e-2 * ONSET_DISTANCE)]))
+    step = min(0.25 * period, window / 8.0)
+    grid = guess + np.arange(-window, window + 0.5 * step, step)
+    i = int(np.argmin([misfit(o) for o in grid]))
+    if i in (0, grid.size - 1):
+        raise MeasurementError(
+            f"the fitted clock lies more than {window * 1e3:.3g} ms from the onset rule's; "
+            "use sync='onset'")
+    # a grid first: the misfit need not be unimodal over the whole window
+    return float(minimize_scalar(misfit, bounds=(grid[i] - step, grid[i] + step),
                                  method="bounded", options={"xatol": 1e-7}).x)
-
