@@ -54,6 +54,11 @@ def line_run(params):
     return run_closed_loop(case=1, trajectory="line-0.5", params=params)
 
 
+@pytest.fixture(scope="module")
+def ellipse_run(params):
+    return run_closed_loop(case=1, trajectory="ellipse-2", params=params)
+
+
 def test_camera_without_noise_below_quantisation_bound(params, line_run):
     cam = dataclasses.replace(params.camera, centroid_noise=0.0)
     traj = get_trajectory("line-0.5")
@@ -111,7 +116,7 @@ def test_frames_on_the_camera_clock():
     assert len(set(phases)) == 4  # each offset samples the motion at its own phase
 
 
-def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
+def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params, ellipse_run):
     """On ellipse-2 E starts slowly (0.04 m/s at 2 mm) and the start rest rounds to its
     pixel, so the paper's 2 mm rule finds the clock early: 3.0-5.0 ms in the four
     cases below, 0.9-7.3 ms over 60 random clock phases. Fitting the first 20 mm (with
@@ -120,7 +125,7 @@ def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
     rule's error in these four cases."""
     cam = params.camera
     traj = get_trajectory("ellipse-2")
-    r = run_closed_loop(case=1, trajectory="ellipse-2", params=params).result
+    r = ellipse_run.result
     cal = calibrate_camera(cam, REFERENCE_LINE)
     for seed, shift in enumerate((0.0, 0.004, 0.009, 0.2531)):
         err = {}
@@ -136,7 +141,7 @@ def test_fitted_clock_removes_the_onset_rules_synchronisation_error(params):
                            traj.position(0.0), r.t, r.E, traj.window[0], sync="best")
 
 
-def test_fitted_clock_is_searched_beyond_a_frame_at_high_frame_rates(params):
+def test_fitted_clock_is_searched_beyond_a_frame_at_high_frame_rates(params, ellipse_run):
     """The onset rule's error is the pixel rounding over E's speed at 2 mm, the same at
     any frame rate: at 1000 fps (exposure 0.5 ms) it is 1-6.4 ms over twelve seeds,
     and a search within a frame period of it ended on its bound. Searched over the
@@ -144,7 +149,7 @@ def test_fitted_clock_is_searched_beyond_a_frame_at_high_frame_rates(params):
     that."""
     cam = dataclasses.replace(params.camera, exposure=0.5e-3)
     traj = get_trajectory("ellipse-2")
-    r = run_closed_loop(case=1, trajectory="ellipse-2", params=params).result
+    r = ellipse_run.result
     cal = calibrate_camera(cam, REFERENCE_LINE)
     for seed in (1, 6, 9):  # onset 5.3, 6.4 and 6.0 ms early
         shift = np.random.default_rng(100 + seed).uniform(0.0, 1e-3)
@@ -201,12 +206,12 @@ def test_camera_fit_scores_follow_the_ideal_measurement(params):
     """Unloaded ellipse-2, three seeds: the 2 mm rule's clock error at top speed makes
     the camera read e_max 3.8 mm against 0.26 mm ideal; with the fitted clock 0.73 mm,
     within pixel rounding of the ideal (the bound: twice the 0.33 mm pixel above it)."""
-    scores = {m: np.mean([run_closed_loop(case=1, trajectory="ellipse-2", params=params,
-                                          measure=m, seed=seed).metrics.e_max
-                          for seed in range(3)])
-              for m in ("camera", "camera-fit")}
-    ideal = run_closed_loop(case=1, trajectory="ellipse-2", params=params).metrics
-    assert scores["camera-fit"] < ideal.e_max + 2 * params.camera.pixel_size
+    metrics = {m: [run_closed_loop(case=1, trajectory="ellipse-2", params=params,
+                                   measure=m, seed=seed).metrics for seed in range(3)]
+               for m in ("camera", "camera-fit")}
+    scores = {m: np.mean([r.e_max for r in ms]) for m, ms in metrics.items()}
+    ideal = metrics["camera-fit"][0].ideal_e_max  # the same run scored exactly
+    assert scores["camera-fit"] < ideal + 2 * params.camera.pixel_size
     assert scores["camera"] > 3 * scores["camera-fit"]
 
 

@@ -42,9 +42,9 @@ Update: the measurement is linear in x (s, and kappa = gauge . q_e + b), so the
 Kalman update is exact; the gain comes from a linear solve with the innovation
 covariance. Prediction, update, E, the linearisation's model evaluations and its
 trapezoidal step run in kernels that numba compiles with the ``fast`` extra
-(:mod:`lambda_exu._jit`; a refresh then costs 0.4 ms instead of 1.1). A channel whose normalised innovation stays
-beyond ``divergence_bound`` for ``divergence_time`` marks the filter as diverged (the
-closed loop stops).
+(:mod:`lambda_exu._jit`; a refresh then costs 0.4 ms instead of 1.1). A channel whose
+normalised innovation stays beyond ``divergence_bound`` for ``divergence_time`` marks
+the filter as diverged (the closed loop stops).
 """
 
 from __future__ import annotations

@@ -487,9 +487,8 @@ def _fitted_offset(tf: np.ndarray, D: np.ndarray, t_ref: np.ndarray, D_ref: np.n
         r = [Df[:, j] - np.interp(ts, t_ref, D_ref[:, j]) for j in range(2)]
         return float(sum(np.sum((rj - rj.mean()) ** 2) for rj in r))
 
-    dr = np.linalg.norm(D_ref, axis=1)
-    window = max(2.0 * period, float(t_ref[np.argmax(dr >= ONSET_DISTANCE)]
-                                     - t_ref[np.argmax(dr >= 1e-2 * ONSET_DISTANCE)]))
+    window = max(2.0 * period, motion_onset(t_ref, D_ref)
+                 - motion_onset(t_ref, D_ref, 1e-2 * ONSET_DISTANCE))
     step = min(0.25 * period, window / 8.0)
     grid = guess + np.arange(-window, window + 0.5 * step, step)
     i = int(np.argmin([misfit(o) for o in grid]))
