@@ -27,6 +27,31 @@ def test_bridge_round_trip_without_noise(params):
                                 * gauge.excitation)
 
 
+def test_bridge_samples_are_the_chain_with_one_draw_per_sample(params):
+    """The bridge draws its noise in blocks: sample for sample the chain of its
+    docstring with one standard-normal draw each, over more than a block and the
+    calibration's 400 samples, to the last bit."""
+    from lambda_exu.models.sensors import NOISE_BLOCK
+    g = params.gauge
+    bridge = StrainGaugeBridge(g, np.random.default_rng(11), 1e-3)
+    bridge.calibrate()
+    kappa = 0.02 * np.sin(np.linspace(0.0, 20.0, 2 * NOISE_BLOCK))
+    got = np.array([bridge.measure(float(k)) for k in kappa])
+    rng, offset, q = np.random.default_rng(11), 0.0, g.adc_resolution
+
+    def sample(U_o):
+        nonlocal offset
+        offset += g.drift_rate * 1e-3
+        return round((g.amplifier_gain * U_o + offset + g.noise_rms
+                      * rng.standard_normal()) / q) * q
+    cal = g.gauge_factor * g.calibration_strain * g.excitation
+    zero = np.mean([sample(0.0) for _ in range(200)])
+    gain = (np.mean([sample(cal) for _ in range(200)]) - zero) / cal
+    U = np.array([sample(-g.gauge_factor * g.distance * g.excitation * k) for k in kappa])
+    expected = -((U - zero) / gain) / (g.gauge_factor * g.distance * g.excitation)
+    np.testing.assert_array_equal(got, expected)
+
+
 def test_bridge_with_noise_within_three_sigma(params):
     gauge = dataclasses.replace(params.gauge, drift_rate=0.0)
     bridge = StrainGaugeBridge(gauge, np.random.default_rng(3))

@@ -25,6 +25,9 @@ __all__ = ['StrainGaugeBridge', 'AccelerometerSensor', 'CameraMeasurement',
            'camera_measurement', 'CAMERA_SYNCS', 'ONSET_DISTANCE', 'FIT_DISTANCE',
            'MIN_FIT_FRAMES', 'MAX_FIT_INFLATION']
 
+#: gauge noise samples the bridge draws at a time (a few seconds of a run at 1 kHz
+#: come in a handful of draws)
+NOISE_BLOCK = 1024
 
 
 def _finite(name: str, x: np.ndarray) -> np.ndarray:
@@ -51,7 +54,8 @@ class StrainGaugeBridge:
     gauge : StrainGauge
         The gauge as it is (the plant's): position, factor, distance, chain.
     rng : numpy.random.Generator, optional
-        Noise source; None gives the noise-free chain.
+        Noise source, the bridge's own (it draws ahead, in blocks: the same numbers
+        as one draw per sample); None gives the noise-free chain.
     h : float
         Sample time [s] (drift integrates over it).
     assumed : StrainGauge, optional
@@ -65,6 +69,7 @@ class StrainGaugeBridge:
         self.g = gauge
         self.assumed = gauge if assumed is None else assumed
         self.rng = rng
+        self._noise: list[float] = []  # drawn ahead, in reverse: pop() is the next
         self.h = h
         self._bridge = -gauge.gauge_factor * gauge.distance * gauge.excitation  # U_o/kappa
         self.offset = 0.0
@@ -83,7 +88,9 @@ class StrainGaugeBridge:
         noise = 0.0
         if self.rng is not None:
             self.offset += g.drift_rate * self.h
-            noise = g.noise_rms * self.rng.standard_normal()
+            if not self._noise:  # a draw per call costs a third of the chain
+                self._noise = self.rng.standard_normal(NOISE_BLOCK)[::-1].tolist()
+            noise = g.noise_rms * self._noise.pop()
         return self._adc(g.amplifier_gain * (self._bridge * kappa + u_add) + self.offset
                          + noise)
 
@@ -109,7 +116,11 @@ class StrainGaugeBridge:
 
     def measure(self, kappa: float) -> float:
         """Curvature as the controller sees it, one sample [1/m] (online use)."""
-        return float(self.to_curvature(self.output(kappa)))
+        # eq. (1) on plain floats, the operations of :meth:`to_curvature` in its
+        # order: the array path costs more than the rest of the sample's chain
+        a = self.assumed
+        U_o = (self.output(kappa) - self.offset_estimate) / self.gain_estimate
+        return -U_o / (a.gauge_factor * a.distance * a.excitation)
 
     def measure_signal(self, kappa: np.ndarray) -> np.ndarray:
         """Curvature samples as measured, for a whole signal [1/m] (offline use)."""
