@@ -76,13 +76,18 @@ def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
     est.x[im], est.P[im, im] = 0.3, 0.01**2
     assert ctrl.gain_load == pytest.approx(0.3 + 2.0 * 0.01)
     assert EEFeedbackController(params, ff, h, bridge).gain_load == 0.0
-    # and the update schedules its gains there
-    loads = []
-    grid = ctrl._grid
-    ctrl._grid = lambda s_sum, load: loads.append(load) or grid(s_sum, load)
+    # and the update schedules its gains there: its acceleration is the LQR step's
+    # at the margin's load (from the first sample's state), not at the estimate's
+    from lambda_exu.controllers import ee_feedback as eef
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
     ctrl.update(0.0, 0, s0, 0.0, s0, sum(s0), (0.0, 0.0))
-    assert loads == [pytest.approx(ctrl.gain_load)]
+
+    def step_at(load):
+        return eef._lqr_acceleration(ctrl._table, *eef._grid(ctrl._const, sum(s0), load),
+                                     est.x, ctrl.y_ff[0], np.zeros(8), np.zeros(2),
+                                     np.zeros(2), ctrl._kf, ctrl._cf)
+    np.testing.assert_array_equal(ctrl.a, step_at(ctrl.gain_load))  # the same sums
+    assert not np.allclose(ctrl.a, step_at(float(est.x[im])), rtol=1e-3, atol=0)
 
 
 def test_design_is_validated():
@@ -229,18 +234,18 @@ def test_in_position_hold_releases(params, ff):
     for j, rest in ((end, True), (0, False)):
         ctrl = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge))
         assert bool(ctrl._at_rest[j]) is rest  # before the motion is no rest after it
-        ctrl.holding = True
+        ctrl._hold[:] = True, False  # holding
         ctrl.update(0.0, j, s0, 0.0, s0, sum(s0), (0.0, 0.0))
-        assert not ctrl.holding and ctrl._hold_spent is rest
+        assert not ctrl.holding and ctrl._hold[1] == rest  # released (in this rest)
     # spent: with E in position and still, the loop stays on in this rest
     ctrl = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge),
                                 EEFeedbackDesign(engage_at_motion=False))
     ctrl.update(0.0, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
-    ctrl.holding, ctrl._hold_spent = False, True
+    ctrl._hold[:] = False, True  # released once in this rest
     ctrl.E_d = np.tile(ctrl.estimator.E, (ff.t.size, 1))  # E exactly in position
     ctrl.update(h, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
     assert not ctrl.holding
-    ctrl._hold_spent = False  # and without the release before, it holds
+    ctrl._hold[1] = False  # and without the release before, it holds
     ctrl.update(2 * h, end, s0, 0.0, s0, sum(s0), (0.0, 0.0))
     assert ctrl.holding
 

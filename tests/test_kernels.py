@@ -90,6 +90,34 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
         assert x[im] == xp[im]
 
 
+def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, params):
+    """The sample from raw readings: forces less the identified friction at the
+    compensated velocities, encoders quantised, an accelerometer reading less its
+    affine part; compiled and Python alike."""
+    from lambda_exu.models.friction import stribeck_scalar
+    est, f, q = estimator, params.friction, estimator.enc
+    s1, s2, kappa, f1, f2, w1, w2 = 0.1 + 0.3 * q, -0.2 - 0.6 * q, 1e-4, 3.0, -2.0, 0.01, -2e-4
+    acc = np.array([0.5, -0.25]) if est.accelerometer is not None else ekf._NO_READING
+    H = est.H if est.accelerometer is None else est.Hm
+    out = []
+    for fn in (ekf._filter_sample, python(ekf._filter_sample)):
+        u = np.zeros(2)
+        out.append((*fn(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, H, est.R, u,
+                        est._friction, q, s1, s2, kappa, f1, f2, w1, w2, acc, est.acc_c,
+                        est.acc_D, True, False, est.layout.mass), u))
+    assert_same(out[0], out[1])
+    # by hand: the friction model's scalar form, Python's rounding
+    scale = f.identified_fraction
+    u = np.array([f1 - stribeck_scalar(f, w1, scale), f2 - stribeck_scalar(f, w2, scale)])
+    y = [round(s1 / q) * q, round(s2 / q) * q, kappa]
+    if est.accelerometer is not None:
+        y += list(acc - (est.acc_c + est.acc_D @ u))
+    ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, True,
+                             np.array(y), H, est.R, False, est.layout.mass)
+    np.testing.assert_array_equal(out[0][-1], u)  # the same operations in the same order
+    assert_same(out[0][:-1], ref)
+
+
 def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):
     args = list(sample_args(estimator, False))
     args[10] = -np.eye(args[10].shape[0])  # S = H P H^T + R is not positive definite
@@ -163,7 +191,7 @@ def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params):
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
     ctrl = ee_feedback.EEFeedbackController(params, ff, params.drive.sample_time,
                                             StrainGaugeBridge(params.gauge))
-    k, i, v, w = ctrl._grid(0.03, 0.3)
+    k, i, v, w = ee_feedback._grid(ctrl._const, 0.03, 0.3)
     assert (k, v) == (1, pytest.approx(0.5))  # 0.3 kg: halfway between 0.2 and 0.4
     y_ff = ctrl.y_ff[100]
     rng = np.random.default_rng(3)
@@ -195,6 +223,56 @@ def test_lqr_acceleration_compiled_equals_python_and_the_bilinear_gain(params):
     expected = -(K - pull) @ x_ref - 2.0 * s_c - 3.0 * v_c
     # the table holds K - pull: another order of the same sums
     np.testing.assert_allclose(a[0], expected, rtol=1e-12, atol=1e-15)
+
+
+@pytest.fixture
+def controller(params):
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    return ee_feedback.EEFeedbackController(params, ff, params.drive.sample_time,
+                                            StrainGaugeBridge(params.gauge))
+
+
+@pytest.mark.parametrize("case", ["step", "clip", "latch", "release", "idle"])
+def test_ee_sample_compiled_equals_python(controller, case):
+    """The controller's sample after the estimate, compiled and Python, in each of
+    its branches: an LQR step, a correction clipped at the stroke, the hold latching,
+    a hold released, and the loop not engaged."""
+    ctrl = controller
+    est, rng = ctrl.estimator, np.random.default_rng(5)
+    j = ctrl.y_ff.shape[0] - 1 if case in ("latch", "release") else 700
+    x_est = np.concatenate([ctrl.y_ff[j], np.zeros(5)]) + 1e-5 * rng.normal(size=21)
+    E_d = ctrl.E_d[j]
+    E = E_d + (np.array([1e-5, -1e-5]) if case != "release" else np.array([3e-3, 0.0]))
+    E_t = np.zeros(2) if case == "latch" else np.array([1e-3, 2e-3])
+    s_ff = (ctrl.stroke - 1e-6, -0.1) if case == "clip" else (0.0, -0.1)
+    v_c0 = np.array([0.5 if case == "clip" else 1e-3, -1e-3])
+    hold0 = np.array([case == "release", False])
+    results = []
+    for fn in (ee_feedback._ee_sample, python(ee_feedback._ee_sample)):
+        state = [ctrl.x.copy(), np.array([1e-5, 2e-5]), v_c0.copy(), np.zeros(2),
+                 np.zeros(2, dtype=np.int64), hold0.copy()]
+        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E, E_t,
+               1e-12 * np.eye(2), E_d, ctrl.y_ff[j], *state, *s_ff, sum(s_ff),
+               ctrl._at_rest[j], case != "idle", ctrl._im)
+        results.append((np.array(c), *state))
+    for a, b in zip(*results):
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL)
+    c, x, s_c, v_c, a, clipped, hold = results[0]
+    np.testing.assert_array_equal(c, s_c)  # the corrections it returns are s_c
+    if case == "clip":  # the first axis at the bound, still, and counted
+        assert s_ff[0] + s_c[0] == pytest.approx(ctrl.stroke, abs=1e-15)
+        assert v_c[0] == a[0] == 0.0 and tuple(clipped) == (1, 0)
+        assert (x[6:8] == 0.0).all()  # no integration while clipped
+    else:
+        assert tuple(clipped) == (0, 0)
+    assert hold[0] == (case == "latch") and hold[1] == (case == "release")
+    if case == "latch":
+        assert (v_c == 0.0).all() and (a == 0.0).all()
+    if case == "idle":  # not engaged: nothing moves
+        np.testing.assert_array_equal(s_c, [1e-5, 2e-5])
+        np.testing.assert_array_equal(v_c, v_c0)
+    if case == "step":  # the E error is integrated
+        assert (x[6:8] != 0.0).all()
 
 
 def test_spd_solve_both_ways():

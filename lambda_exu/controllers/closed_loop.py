@@ -426,9 +426,9 @@ class CascadePair:
                 self.failure = f"{self.ee.failure}; stopped"
                 return None
             r1, r2 = r1 + c[0], r2 + c[1]
-            a = self.ee.a
-            f1 += self.mass_over_kF[0] * a[0]
-            f2 += self.mass_over_kF[1] * a[1]
+            a1, a2 = self.ee.a.tolist()
+            f1 += self.mass_over_kF[0] * a1
+            f2 += self.mass_over_kF[1] * a2
         if self.friction is not None:
             # compensation from the desired velocity: smooth, and the well-tuned
             # cascade keeps the mover close to it; the measured velocity would flip

@@ -406,8 +406,6 @@ class EEFeedbackController:
         self.schedule = sch = ee_schedule(params, design)
         m = sch.model
         ds = np.diff(m.sums)
-        self._s0, self._inv_ds, self._last = float(m.sums[0]), 1.0 / float(ds[0]), \
-            m.sums.size - 2
         # gains and modal projections side by side: one interpolation per sample; the
         # pull towards the movers (a = -K x - kf (s_c - s) - cf (v_c - v)) is folded
         # into the gains' position and rate columns (exact: the interpolation is
@@ -419,25 +417,24 @@ class EEFeedbackController:
         self._table = np.concatenate(
             [(sch.K - pull).reshape(len(sch.loads), m.sums.size, 16),
              np.array([mm.projection for mm in sch.models])], axis=-1)
-        self._dload, self._lastload = sch.loads[1] - sch.loads[0], len(sch.loads) - 2
         self.bridge = bridge
         bridge.calibrate()
         self.accelerometer = accelerometer
         self.estimator = EndEffectorEstimator(
             params, ff, h, estimator, initial_offset,
             None if accelerometer is None else accelerometer.acc)
+        self._im = self.estimator.layout.mass
         self.close_loop = close_loop
         self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf
         # in position (EEFeedbackDesign.hold_band): E within the band, and its rate
         # within the band times the first mode's angular frequency at the estimated
         # load (the slowest over the stroke: a vibration of more than about the
         # band's amplitude is left to the loop), while the movers rest after a motion
-        self._hold_band, self._release_band = design.hold_band, design.release_band
         self._hold_omega = (np.array(sch.loads),
                             2 * np.pi * np.array([mm.f_hz.min() for mm in sch.models]))
-        self._at_rest = rest_after_motion(ff.v)
-        self.holding = False
-        self._hold_spent = False  # released once in this rest: the loop stays on
+        self._at_rest = rest_after_motion(ff.v).tolist()
+        # holding, and released once in this rest (the loop then stays on)
+        self._hold = np.zeros(2, dtype=np.bool_)
         self.h = h
         self.E_d = ff.E
         n = self.estimator.n
@@ -448,10 +445,15 @@ class EEFeedbackController:
         self.x = np.zeros(8)  # feedback state (module docstring)
         self.s_c = np.zeros(2)  # commanded corrections and their rates
         self.v_c = np.zeros(2)
-        self.a = [0.0, 0.0]
+        self.a = np.zeros(2)
         self.design = design
         self.stroke = params.rails.stroke - STROKE_MARGIN
-        self.clipped = np.zeros(2, dtype=int)
+        self.clipped = np.zeros(2, dtype=np.int64)
+        self._const = np.array([
+            m.sums[0], 1.0 / ds[0], m.sums.size - 2, sch.loads[1] - sch.loads[0],
+            len(sch.loads) - 2, kf, cf, h,
+            self.stroke, design.hold_band, design.release_band, design.integral_deadband,
+            design.load_margin])
         self.failure: str | None = None
         self.log: list[tuple[float, float, float, float]] = []
 
@@ -462,15 +464,11 @@ class EEFeedbackController:
         est, im = self.estimator, self.estimator.layout.mass
         return float(est.x[im] + self.design.load_margin * math.sqrt(est.P[im, im]))
 
-    def _grid(self, s_sum: float, load: float) -> tuple[int, int, float, float]:
-        """Cell (load index k, sum index i) of the gain table and the weights (v, w)
-        along load and s1 + s2 of the bilinear interpolation, held beyond the
-        grids."""
-        x = (s_sum - self._s0) * self._inv_ds
-        i = min(max(int(math.floor(x)), 0), self._last)
-        y = load / self._dload
-        k = min(max(int(math.floor(y)), 0), self._lastload)
-        return k, i, min(max(y - k, 0.0), 1.0), min(max(x - i, 0.0), 1.0)
+    @property
+    def holding(self) -> bool:
+        """Whether the in-position hold holds the corrections
+        (``EEFeedbackDesign.hold_band``)."""
+        return bool(self._hold[0])
 
     def update(self, t: float, j: int, s: tuple[float, float], kappa: float,
                s_ff: tuple[float, float], s_sum: float, force: tuple[float, float],
@@ -487,57 +485,90 @@ class EEFeedbackController:
                           friction_velocity):
             self.failure = est.failure
             return None
-        x = self.x
-        # the E error and the estimate's standard deviation, for the hold and the
-        # integrator's deadband
-        eE, PE = est.E - self.E_d[j], est.P_E
-        n = math.hypot(eE[0], eE[1])
-        sigma = math.sqrt(max(PE[0, 0] + PE[1, 1], 0.0))
-        if self.holding:  # released when the motion resumes, or when E is out of
-            # position beyond the release band and beyond 3 sigma of the estimate
-            # (which wanders by that much at rest: the gauge's drift against the
-            # curvature)
-            self.holding = (self._at_rest[j]
-                            and n <= max(self._release_band, 3.0 * sigma))
-            self._hold_spent = not self.holding and bool(self._at_rest[j])
-        elif not self._at_rest[j]:
-            self._hold_spent = False
-        if self.close_loop and t >= self._t_engage and not self.holding:
-            s_c, v_c = self.s_c, self.v_c
-            a = _lqr_acceleration(self._table, *self._grid(s_sum, self.gain_load),
-                                  est.x, self.y_ff[j], x, s_c, v_c, self._kf, self._cf)
-            v_c += self.h * a
-            s_new = s_c + self.h * v_c
-            n1, n2 = s_new.tolist()
-            clipped = (abs(s_ff[0] + n1) > self.stroke or abs(s_ff[1] + n2) > self.stroke)
-            if clipped:
-                s_ff = np.asarray(s_ff)
-                s_abs = s_ff + s_new
-                out = np.abs(s_abs) > self.stroke
-                s_new[out] = np.copysign(self.stroke, s_abs[out]) - s_ff[out]
-                v_c[out] = a[out] = 0.0
-                self.clipped += out
-            s_c[:] = s_new
-            band = self.design.integral_deadband * sigma
-            if n > band and not clipped:  # conditional integration (anti-windup)
-                x[6:8] += (self.h * (1.0 - band / n)) * eE
-            self.a = a.tolist()  # plain floats for the drives' hot path
-            if (n < self._hold_band and self._at_rest[j] and not self._hold_spent
-                    and math.hypot(est.E_t[0], est.E_t[1]) < self._hold_band * float(
-                        np.interp(self.gain_load, *self._hold_omega))):
-                self.holding = True  # the corrections stay where they are
-                v_c[:] = 0.0
-                self.a = [0.0, 0.0]
-        c1, c2 = self.s_c.tolist()
+        c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
+                            self._hold_omega[1], est.x, est.P, est.E, est.E_t, est.P_E,
+                            self.E_d[j], self.y_ff[j], self.x, self.s_c, self.v_c, self.a,
+                            self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
+                            float(s_sum), self._at_rest[j],
+                            self.close_loop and t >= self._t_engage, self._im)
         self.log.append((t, c1, c2))
         return c1, c2
+
+
+@kernel
+def _grid(const, s_sum, load):
+    """Cell (load index k, sum index i) of the gain table and the weights (v, w)
+    along load and s1 + s2 of the bilinear interpolation, held beyond the grids
+    (``const``: :func:`_ee_sample`)."""
+    x = (s_sum - const[0]) * const[1]
+    i = min(max(int(math.floor(x)), 0), int(const[2]))
+    y = load / const[3]
+    k = min(max(int(math.floor(y)), 0), int(const[4]))
+    return k, i, min(max(y - k, 0.0), 1.0), min(max(x - i, 0.0), 1.0)
+
+
+@kernel
+def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, E_d,
+               y_ff, x, s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active,
+               im):
+    """One sample of :meth:`EEFeedbackController.update` after the estimate (compiled
+    with the ``fast`` extra): the in-position hold, the scheduled LQR step, the double
+    integration into the corrections, their clipping at the stroke and the
+    conditional integration of the E error. Updates the feedback state x, the
+    corrections s_c, their rates v_c, the accelerations a, the clip counts and
+    hold = [holding, released once in this rest] in place and returns s_c as two
+    floats. ``const`` = [s0, 1/ds, last sum cell, load step, last load cell, kf, cf,
+    h, stroke bound, hold band, release band, integral deadband, load margin]; the
+    estimate (x_est, P_est, E, E', cov E) and the feedforward's E_d and [y, y'] at
+    this sample; ``active``: the loop engaged and closed."""
+    h, stroke = const[7], const[8]
+    hold_band, release_band, deadband = const[9], const[10], const[11]
+    e0, e1 = E[0] - E_d[0], E[1] - E_d[1]
+    n = math.hypot(e0, e1)
+    sigma = math.sqrt(max(P_E[0, 0] + P_E[1, 1], 0.0))
+    if hold[0]:  # released when the motion resumes, or when E is out of position
+        # beyond the release band and beyond 3 sigma of the estimate (which wanders
+        # by that much at rest: the gauge's drift against the curvature)
+        hold[0] = at_rest and n <= max(release_band, 3.0 * sigma)
+        hold[1] = (not hold[0]) and at_rest
+    elif not at_rest:
+        hold[1] = False
+    if active and not hold[0]:
+        load = x_est[im] + const[12] * math.sqrt(P_est[im, im])
+        k, i, v, w = _grid(const, s_sum, load)
+        acc = _lqr_acceleration(table, k, i, v, w, x_est, y_ff, x, s_c, v_c, const[5],
+                                const[6])
+        is_clipped = False
+        for ax in range(2):
+            v_c[ax] += h * acc[ax]
+            s_new = s_c[ax] + h * v_c[ax]
+            s_ff = s_ff1 if ax == 0 else s_ff2
+            s_abs = s_ff + s_new
+            if abs(s_abs) > stroke:
+                s_new = math.copysign(stroke, s_abs) - s_ff
+                v_c[ax] = acc[ax] = 0.0
+                clipped[ax] += 1
+                is_clipped = True
+            s_c[ax] = s_new
+            a[ax] = acc[ax]
+        band = deadband * sigma
+        if n > band and not is_clipped:  # conditional integration (anti-windup)
+            gain = h * (1.0 - band / n)
+            x[6] += gain * e0
+            x[7] += gain * e1
+        if (n < hold_band and at_rest and not hold[1] and math.hypot(E_t[0], E_t[1])
+                < hold_band * np.interp(load, hold_loads, hold_omega)):
+            hold[0] = True  # the corrections stay where they are
+            v_c[:] = 0.0
+            a[:] = 0.0
+    return s_c[0], s_c[1]
 
 
 @kernel
 def _lqr_acceleration(table, k, i, v, w, y_est, y_ff, x, s_c, v_c, kf, cf):
     """Corrective accelerations a = -K x - kf s_c - cf v_c [m/s^2] (compiled with the
     ``fast`` extra). Gains K and modal projection p are interpolated in the table's
-    cell (k, i) with the weights (v, w) (:meth:`EEFeedbackController._grid`); the
+    cell (k, i) with the weights (v, w) (:func:`_grid`); the
     feedback state's first six entries x[0:6] = (ds, ds', eta, eta') are filled here
     from the deviation y_est - y_ff of the estimated [y, y'] from the feedforward."""
     row = ((1.0 - v) * (1.0 - w) * table[k, i] + (1.0 - v) * w * table[k, i + 1]

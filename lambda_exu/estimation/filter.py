@@ -57,7 +57,6 @@ from scipy.linalg.lapack import dposv
 
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
-from ..models.friction import stribeck, stribeck_scalar
 from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
 from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout, end_effector_outputs
 
@@ -79,6 +78,7 @@ LOOP_TOLERANCE = 1e-8
 #: measurement channels, in the order of the innovation vector
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature", "accelerometer x",
             "accelerometer y")
+_NO_READING = np.zeros(0)  # the accelerometer reading of an estimator without one
 
 
 @dataclass(frozen=True)
@@ -299,8 +299,10 @@ class EndEffectorEstimator:
             self.q_walk[lay.acc_bias] = accelerometer.bias_walk**2
         # the identified friction of the desired velocity, per feedforward sample: the
         # filter's input is the commanded force less it
-        self.friction, self.fric_scale = params.friction, params.friction.identified_fraction
-        self.u_friction = stribeck(params.friction, ff.v, self.fric_scale)
+        f = params.friction
+        self._friction = np.array([f.coulomb, f.static - f.coulomb, f.stribeck_velocity,
+                                   f.regularisation, f.viscous, f.identified_fraction])
+        self._v_ff = ff.v
         self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
             ff.t.size
         # the load mass is learnt once the motion has begun: at rest it has no effect
@@ -309,7 +311,9 @@ class EndEffectorEstimator:
         self.t_learn = float(ff.t[np.argmax(moving)]) if moving.any() else math.inf
         self.k = 0
         self._ny, self._im = ny, lay.mass  # the layout's properties, once
-        self.u_prev = np.zeros(2)
+        self.u_prev = np.zeros(2)  # the input over the step that ended (in place)
+        # the accelerometer's affine part (set by the linearisation with one)
+        self.acc_c, self.acc_D = np.zeros(2), np.zeros((2, 2))
         self.bound = st.divergence_bound
         self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
         self.outlying = [0] * len(R)
@@ -450,16 +454,14 @@ class EndEffectorEstimator:
         bool
             False once the filter has diverged (``failure`` says where and why).
         """
-        j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
         predict = self.k > 0
         Phi, GB, c, Qd = self.Phi, self.GB, self.c, self.Qd
         if predict:
             if friction_velocity is None:
-                u = np.subtract(force, self.u_friction[max(j - 1, 0)])
+                j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
+                w1, w2 = self._v_ff[max(j - 1, 0)].tolist()
             else:
-                f, w = self.friction, friction_velocity
-                u = np.array([force[0] - stribeck_scalar(f, w[0], self.fric_scale),
-                              force[1] - stribeck_scalar(f, w[1], self.fric_scale)])
+                w1, w2 = friction_velocity
             dt = t - self.t_prev
             if not dt > 0.0:
                 raise ValueError(f"sample time t = {t!r} s is not after the previous "
@@ -469,23 +471,22 @@ class EndEffectorEstimator:
                 # prediction over h would misplace a mover at 0.3 m/s by 0.15 mm
                 # for half a step, 250 encoder standard deviations
                 Phi, GB, c, Qd = self._transition(dt)
-            self.u_prev = u
-        q = self.enc
-        y = [round(s[0] / q) * q, round(s[1] / q) * q, kappa]
-        H = self.H
-        if self.accelerometer is not None:
+        else:
+            w1 = w2 = 0.0
+        if self.accelerometer is None:
+            H, acc = self.H, _NO_READING
+        else:
             if accel is None:
                 raise ValueError(f"no accelerometer reading at t = {t!r} s; the "
                                  "estimator was built with an accelerometer")
-            # the reading less its affine part: the rest is H x
-            a1, a2 = (self.acc_c + self.acc_D @ self.u_prev).tolist()
-            y += [accel[0] - a1, accel[1] - a2]
-            H = self.Hm
+            H, acc = self.Hm, np.array(accel, dtype=float)
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior
-            self.x, self.P, r, self.nis, r_max = _kalman_sample(
-                self.x, self.P, Phi, GB, c, Qd, self.u_prev, predict, np.array(y), H, self.R,
-                t < self.t_learn, self._im)
+            self.x, self.P, r, self.nis, r_max = _filter_sample(
+                self.x, self.P, Phi, GB, c, Qd, H, self.R, self.u_prev, self._friction,
+                self.enc, float(s[0]), float(s[1]), float(kappa), float(force[0]),
+                float(force[1]), float(w1), float(w2), acc,
+                self.acc_c, self.acc_D, predict, t < self.t_learn, self._im)
         except np.linalg.LinAlgError:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
                                         f"at t = {t:.4g} s") from None
@@ -578,6 +579,36 @@ def _trapezoidal_step(A, Baug, f, Qc, dt):
     nx = A.shape[0]
     Gam = np.linalg.solve(np.eye(nx) - 0.5 * dt * A, dt * np.eye(nx))
     return np.eye(nx) + Gam @ A, Gam @ Baug, Gam @ f, Gam @ Qc @ Gam.T / dt
+
+
+@kernel
+def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, f1, f2,
+                   w1, w2, acc, acc_c, acc_D, predict, consider, im):
+    """One sample of :meth:`EndEffectorEstimator.update` from the raw readings (compiled
+    with the ``fast`` extra): with ``predict`` the input u (in place) is the held
+    forces (f1, f2) [N] less the identified friction at (w1, w2) [m/s], ``friction`` =
+    [Fc, Fs - Fc, vs, v_reg, dv, scale] (:func:`~lambda_exu.models.friction.
+    stribeck_scalar`); the encoders (s1, s2) [m] are quantised to ``enc``; an
+    accelerometer reading ``acc`` (2,) (empty without) enters less its affine part
+    acc_c + acc_D u. Then :func:`_kalman_sample`, whose results it returns."""
+    if predict:
+        u[0] = f1 - _friction_force(friction, w1)
+        u[1] = f2 - _friction_force(friction, w2)
+    y = np.empty(3 + acc.size)
+    y[0] = np.rint(s1 / enc) * enc
+    y[1] = np.rint(s2 / enc) * enc
+    y[2] = kappa
+    if acc.size:
+        y[3:] = acc - (acc_c + acc_D @ u)
+    return _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im)
+
+
+@kernel
+def _friction_force(friction, v):
+    """:func:`~lambda_exu.models.friction.stribeck_scalar` with the parameter array of
+    :func:`_filter_sample`, its operations in its order."""
+    level = friction[0] + friction[1] * math.exp(-(v / friction[2]) ** 2)
+    return friction[5] * (level * math.tanh(v / friction[3]) + friction[4] * v)
 
 
 @kernel
