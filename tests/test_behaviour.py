@@ -49,13 +49,14 @@ def rig_stribeck(v):
 
 class _MoverStub:
     """Stands in for the Exudyn model in the controller protocol of ``build_model``
-    (``controller(model, t)`` reads ``model.mover_state()``): movers held at ``s``."""
+    (``controller(model, t)`` reads ``model.mover_positions()``): movers held at
+    ``s``."""
 
     def __init__(self, s):
         self.s = np.asarray(s, dtype=float)
 
-    def mover_state(self):
-        return self.s.copy(), np.zeros(2)
+    def mover_positions(self):
+        return float(self.s[0]), float(self.s[1])
 
     def current_curvature(self):
         return 0.0

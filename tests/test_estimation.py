@@ -9,7 +9,7 @@ from lambda_exu.controllers.closed_loop import ControlError, run_closed_loop
 from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
                                    EstimatorSettings)
-from lambda_exu.estimation.model import chord_end_effector
+from lambda_exu.estimation.filter import chord_end_effector
 from lambda_exu.models.sensors import StrainGaugeBridge
 
 TRAJ = "line-0.5"

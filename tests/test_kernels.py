@@ -104,7 +104,8 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
         u = np.zeros(2)
         out.append((*fn(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, H, est.R, u,
                         est._friction, q, s1, s2, kappa, f1, f2, w1, w2, acc, est.acc_c,
-                        est.acc_D, True, False, est.layout.mass), u))
+                        est.acc_D, True, False, est.layout.mass, est.JE, *est._chord[:3],
+                        est.dyn.geometry), u))
     assert_same(out[0], out[1])
     # by hand: the friction model's scalar form, Python's rounding
     scale = f.identified_fraction
@@ -115,7 +116,10 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
     ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, True,
                              np.array(y), H, est.R, False, est.layout.mass)
     np.testing.assert_array_equal(out[0][-1], u)  # the same operations in the same order
-    assert_same(out[0][:-1], ref)
+    assert_same(out[0][:5], ref)
+    # and E of the new estimate on the current chord
+    assert_same(out[0][5:8], ekf.end_effector_outputs(ref[0], ref[1], est.JE,
+                                                      *est._chord[:3], est.dyn.geometry))
 
 
 def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):
@@ -130,9 +134,9 @@ def test_end_effector_outputs_compiled_equal_python_and_full_newton(estimator):
     est = estimator
     G, g, ci, _ = est._chord
     args = (est.x, est.P, est.JE, G, g, ci, est.dyn.geometry)
-    out = model.end_effector_outputs(*args)
-    assert_same(out, python(model.end_effector_outputs)(*args))
-    assert_same(out[:1], (python(model.chord_end_effector)(G, g, ci, est.dyn.geometry,
+    out = ekf.end_effector_outputs(*args)
+    assert_same(out, python(ekf.end_effector_outputs)(*args))
+    assert_same(out[:1], (python(ekf.chord_end_effector)(G, g, ci, est.dyn.geometry,
                                                            est.x[:est.layout.ny]),))
     # the chord step's E is the nonlinear kinematics' one
     ny = est.layout.ny

@@ -319,7 +319,7 @@ class CascadePair:
     The per-sample path is scalar Python on plain floats: the references, the current
     feedforward and the gain schedule are tabulated here as flat lists (no containers
     per sample, which would also wake the garbage collector), the state is read once
-    per sample (``model.mover_state()``, the controller protocol of
+    per sample (``model.mover_positions()``, the controller protocol of
     :func:`~lambda_exu.models.assembly.build_model`) and nothing is interpolated with
     numpy. The ``curvature`` hook gets the sample index, the curvature
     (``model.current_curvature()``), the mover references and s1 + s2 and returns
@@ -402,8 +402,7 @@ class CascadePair:
         if x - sample > 1e-6:
             self.off_grid_samples += 1
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
-        s, _ = model.mover_state()
-        s1, s2 = float(s[0]), float(s[1])  # plain floats: numpy scalars are slower
+        s1, s2 = model.mover_positions()
         s_sum = s1 + s2
         r1, r2 = self._s1[j], self._s2[j]
         f1, f2 = self._i1[j], self._i2[j]

@@ -58,9 +58,10 @@ from scipy.linalg.lapack import dposv
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
 from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
-from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout, end_effector_outputs
+from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout
 
-__all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS"]
+__all__ = ["EstimatorSettings", "EndEffectorEstimator", "EstimateLog", "CHANNELS",
+           "chord_end_effector", "end_effector_outputs"]
 
 #: the motion has begun once a feedforward acceleration passes this share of its peak
 LEARN_FRACTION = 0.01
@@ -415,13 +416,6 @@ class EndEffectorEstimator:
         transition, input matrix, affine term and process noise."""
         return _trapezoidal_step(*self._expansion, dt)
 
-    def _end_effector(self) -> None:
-        """E (nonlinear kinematics: the angles' prediction and a chord-Newton step),
-        E' and the covariance of E at the current estimate."""
-        G, g, ci, _ = self._chord
-        self.E, self.E_t, self.P_E = end_effector_outputs(
-            self.x, self.P, self.JE, G, g, ci, self.dyn.geometry)
-
     # -- online ------------------------------------------------------------------------
     def update(self, t: float, s: tuple[float, float], kappa: float,
                force: tuple[float, float], accel: tuple[float, float] | None = None,
@@ -482,11 +476,13 @@ class EndEffectorEstimator:
             H, acc = self.Hm, np.array(accel, dtype=float)
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior
-            self.x, self.P, r, self.nis, r_max = _filter_sample(
+            G, g, ci, _ = self._chord
+            self.x, self.P, r, self.nis, r_max, E, E_t, P_E = _filter_sample(
                 self.x, self.P, Phi, GB, c, Qd, H, self.R, self.u_prev, self._friction,
                 self.enc, float(s[0]), float(s[1]), float(kappa), float(force[0]),
                 float(force[1]), float(w1), float(w2), acc,
-                self.acc_c, self.acc_D, predict, t < self.t_learn, self._im)
+                self.acc_c, self.acc_D, predict, t < self.t_learn, self._im, self.JE,
+                G, g, ci, self.dyn.geometry)
         except np.linalg.LinAlgError:
             raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
                                         f"at t = {t:.4g} s") from None
@@ -504,16 +500,20 @@ class EndEffectorEstimator:
         self.t_prev = t
         since = self.k - self.k_lin
         if since >= self.settings.relinearise:
+            # the refresh decides on the last sample's E (self.E until below)
             ny, x = self._ny, self.x
             x0, x1, v0, v1 = x[0], x[1], x[ny], x[ny + 1]
-            y0, E, E_lin = self.y0, self.E, self.E_lin
+            y0, E0, E_lin = self.y0, self.E, self.E_lin
             moved = (abs(x0 - y0[0]) + abs(x1 - y0[1]) > REFRESH_MOTION
                      or abs(v0 - self.yd0[0]) + abs(v1 - self.yd0[1]) > REFRESH_RATE
-                     or abs(E[0] - E_lin[0]) + abs(E[1] - E_lin[1]) > REFRESH_MOTION)
+                     or abs(E0[0] - E_lin[0]) + abs(E0[1] - E_lin[1]) > REFRESH_MOTION)
             if moved or since >= self.settings.relinearise_max:
                 self._linearise(self.u_prev)
-        self._end_effector()
-        self.log.append((t, self.E, self.E_t, self.P_E, self.x, self.nis))
+                G, g, ci, _ = self._chord  # E on the new linearisation's chord
+                E, E_t, P_E = end_effector_outputs(self.x, self.P, self.JE, G, g, ci,
+                                                   self.dyn.geometry)
+        self.E, self.E_t, self.P_E = E, E_t, P_E
+        self.log.append((t, E, E_t, P_E, self.x, self.nis))
         return self.failure is None
 
     def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
@@ -582,15 +582,55 @@ def _trapezoidal_step(A, Baug, f, Qc, dt):
 
 
 @kernel
+def chord_end_effector(G: np.ndarray, g: np.ndarray, ci: np.ndarray,
+                       geometry: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """E (2,) [m] for one state y (2 + n,) near a known point of the loop: the angles'
+    linear prediction G y + g (:meth:`ConstrainedDynamics.chord_data`) and one
+    chord-Newton step of alpha1 on the loop constraint with the first row ``ci`` of
+    the inverse angle Jacobian there (the step's error is the square of the
+    prediction's times the Jacobian's relative change); ``geometry`` = [c1, c2, b]
+    [m]. Scalar arithmetic after one matrix-vector product: it runs at every
+    controller sample (compiled with the ``fast`` extra)."""
+    v = G @ y + g
+    uJ0, uJ1, uE0, uE1, a1, a2, s1, s2 = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+    b = geometry[2]
+    c, s = math.cos(a1), math.sin(a1)
+    x1 = geometry[0] - s1
+    r0 = x1 + c * uJ0 - s * uJ1 - geometry[1] - s2 - b * math.cos(a2)
+    r1 = s * uJ0 + c * uJ1 - b * math.sin(a2)
+    a1 -= ci[0] * r0 + ci[1] * r1
+    c, s = math.cos(a1), math.sin(a1)
+    E = np.empty(2)
+    E[0] = x1 + c * uE0 - s * uE1
+    E[1] = s * uE0 + c * uE1
+    return E
+
+
+@kernel
+def end_effector_outputs(x, P, JE, G, g, ci, geometry):
+    """E [m] from the chord step (:func:`chord_end_effector`), E' = J_E y' [m/s] and
+    the covariance of E, J_E P_yy J_E^T [m^2], for an estimator's state x = [y, y',
+    ...] and covariance P (compiled with the ``fast`` extra)."""
+    ny = JE.shape[1]
+    E = chord_end_effector(G, g, ci, geometry, x[:ny])
+    E_t = JE @ x[ny:2 * ny]
+    P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
+    return E, E_t, P_E
+
+
+@kernel
 def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, f1, f2,
-                   w1, w2, acc, acc_c, acc_D, predict, consider, im):
+                   w1, w2, acc, acc_c, acc_D, predict, consider, im, JE, G, g, ci,
+                   geometry):
     """One sample of :meth:`EndEffectorEstimator.update` from the raw readings (compiled
     with the ``fast`` extra): with ``predict`` the input u (in place) is the held
     forces (f1, f2) [N] less the identified friction at (w1, w2) [m/s], ``friction`` =
     [Fc, Fs - Fc, vs, v_reg, dv, scale] (:func:`~lambda_exu.models.friction.
     stribeck_scalar`); the encoders (s1, s2) [m] are quantised to ``enc``; an
     accelerometer reading ``acc`` (2,) (empty without) enters less its affine part
-    acc_c + acc_D u. Then :func:`_kalman_sample`, whose results it returns."""
+    acc_c + acc_D u. Then :func:`_kalman_sample`, whose results it returns followed
+    by E, E' and cov E of the new estimate (:func:`end_effector_outputs` with the
+    E Jacobian and chord data JE, G, g, ci of the current linearisation)."""
     if predict:
         u[0] = f1 - _friction_force(friction, w1)
         u[1] = f2 - _friction_force(friction, w2)
@@ -600,7 +640,10 @@ def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, 
     y[2] = kappa
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
-    return _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im)
+    x, P, r, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
+                                         consider, im)
+    E, E_t, P_E = end_effector_outputs(x, P, JE, G, g, ci, geometry)
+    return x, P, r, nis, r_max, E, E_t, P_E
 
 
 @kernel

@@ -32,8 +32,7 @@ from ..models.assembly import section_rotation_row
 from ..models.parameters import ManipulatorParameters
 from ..models.reduction import reduce_link
 
-__all__ = ["ConstrainedDynamics", "StateLayout", "chord_end_effector", "end_effector_outputs",
-           "linearisation_batch"]
+__all__ = ["ConstrainedDynamics", "StateLayout", "linearisation_batch"]
 
 #: Newton iterations on the loop constraint from a nearby guess (quadratic
 #: convergence: from a micrometre guess two reach round-off)
@@ -196,7 +195,7 @@ class ConstrainedDynamics:
 
     def chord_data(self, z: np.ndarray, T: np.ndarray, loop: tuple | None = None
                    ) -> tuple:
-        """What :func:`chord_end_effector` needs about a known point z (nz,) with
+        """What :func:`~lambda_exu.estimation.filter.chord_end_effector` needs about a known point z (nz,) with
         null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
         G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
         prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
@@ -325,43 +324,6 @@ class ConstrainedDynamics:
         r, C_alpha = self.loop_and_jacobian(z[0])
         return (ydd, sens[0], z, T[0], self.end_effector_jacobian(z[:1], T[:1])[0],
                 np.linalg.inv(C_alpha)[0], float(np.abs(r).max()), am)
-
-
-@kernel
-def chord_end_effector(G: np.ndarray, g: np.ndarray, ci: np.ndarray,
-                       geometry: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """E (2,) [m] for one state y (2 + n,) near a known point of the loop: the angles'
-    linear prediction G y + g (:meth:`ConstrainedDynamics.chord_data`) and one
-    chord-Newton step of alpha1 on the loop constraint with the first row ``ci`` of
-    the inverse angle Jacobian there (the step's error is the square of the
-    prediction's times the Jacobian's relative change); ``geometry`` = [c1, c2, b]
-    [m]. Scalar arithmetic after one matrix-vector product: it runs at every
-    controller sample (compiled with the ``fast`` extra)."""
-    v = G @ y + g
-    uJ0, uJ1, uE0, uE1, a1, a2, s1, s2 = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
-    b = geometry[2]
-    c, s = math.cos(a1), math.sin(a1)
-    x1 = geometry[0] - s1
-    r0 = x1 + c * uJ0 - s * uJ1 - geometry[1] - s2 - b * math.cos(a2)
-    r1 = s * uJ0 + c * uJ1 - b * math.sin(a2)
-    a1 -= ci[0] * r0 + ci[1] * r1
-    c, s = math.cos(a1), math.sin(a1)
-    E = np.empty(2)
-    E[0] = x1 + c * uE0 - s * uE1
-    E[1] = s * uE0 + c * uE1
-    return E
-
-
-@kernel
-def end_effector_outputs(x, P, JE, G, g, ci, geometry):
-    """E [m] from the chord step (:func:`chord_end_effector`), E' = J_E y' [m/s] and
-    the covariance of E, J_E P_yy J_E^T [m^2], for an estimator's state x = [y, y',
-    ...] and covariance P (compiled with the ``fast`` extra)."""
-    ny = JE.shape[1]
-    E = chord_end_effector(G, g, ci, geometry, x[:ny])
-    E_t = JE @ x[ny:2 * ny]
-    P_E = JE @ np.ascontiguousarray(P[:ny, :ny]) @ JE.T
-    return E, E_t, P_E
 
 
 @kernel

@@ -141,6 +141,13 @@ class Model:
         self.mover_force_values[0].SetValue(-F1)
         self.mover_force_values[1].SetValue(F2)
 
+    def mover_positions(self) -> tuple[float, float]:
+        """Current (s1, s2) [m] as plain floats: what a controller sample reads (a
+        third of the cost of :meth:`mover_state`)."""
+        q = self.mbs.systemData.GetODE2Coordinates()
+        i1, i2 = self.mover_indices
+        return -float(q[i1]), float(q[i2])
+
     def mover_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Current (s, v) of both movers [m, m/s]."""
         sd = self.mbs.systemData
