@@ -17,6 +17,14 @@ process) and not timed. Per load:
 The per-sample kernels run compiled when numba is installed (``fast`` extra);
 ``python_*`` repeats the EE rows in a subprocess with ``NUMBA_DISABLE_JIT=1``.
 
+``*_replay_us``: the EE controller's own cost per sample (estimator, controller,
+bridge; :meth:`EEFeedbackController.update`) replaying the inputs recorded in one
+closed-loop run, best of N back to back, without Exudyn in between: a number that
+follows the code and hardly the machine's load (the whole-run ratios scatter by
++-10 % on a shared machine). ``*_in_run_us`` is the pre-step time per sample of the
+EE run less the plain run's: the replay's cost plus the cascade's share and what
+the integration between two samples costs the controller in caches.
+
 Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
 """
 
@@ -31,7 +39,7 @@ from pathlib import Path
 
 from lambda_exu import _jit
 from lambda_exu.controllers import closed_loop
-from lambda_exu.controllers.ee_feedback import ee_schedule
+from lambda_exu.controllers.ee_feedback import EEFeedbackController, ee_schedule
 from lambda_exu.estimation.filter import EstimatorSettings
 from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.models.parameters import ManipulatorParameters
@@ -44,17 +52,20 @@ class _PreStepTimer:
 
     def __init__(self) -> None:
         self.total = 0.0
+        self.samples = 0  # calls that took a controller sample (others hold)
         self._call = closed_loop.CascadePair.__call__
 
     def __enter__(self) -> "_PreStepTimer":
         timer, call = self, self._call
 
         def timed(ctrl, model, t):
+            last = ctrl.last_sample
             t0 = time.perf_counter()
             try:
                 return call(ctrl, model, t)
             finally:
                 timer.total += time.perf_counter() - t0
+                timer.samples += ctrl.last_sample != last
 
         closed_loop.CascadePair.__call__ = timed
         return self
@@ -73,6 +84,41 @@ def interleaved_best(fns: dict, n: int) -> dict:
             fn()
             best[key] = min(best[key], time.perf_counter() - t)
     return best
+
+
+def replay_cost(params, ff, run, n: int) -> float:
+    """Best of ``n`` per-sample wall times [s] of the EE controller replaying the
+    inputs that ``run(feedback="ee")`` gave it, through fresh controllers."""
+    calls = []
+    update = EEFeedbackController.update
+
+    def recording(ctrl, *args):
+        calls.append(args)
+        return update(ctrl, *args)
+
+    EEFeedbackController.update = recording
+    try:
+        run(feedback="ee")
+    finally:
+        EEFeedbackController.update = update
+    h = params.drive.sample_time
+    best = float("inf")
+    for _ in range(n):
+        ctrl = EEFeedbackController(params, ff, h, ee_feedback_bridge(params, h))
+        t = time.perf_counter()
+        for args in calls:
+            ctrl.update(*args)
+        best = min(best, time.perf_counter() - t)
+    return best / len(calls)
+
+
+def ee_feedback_bridge(params, h):
+    """A gauge bridge as the closed loop gives the EE controller (seed 0)."""
+    import numpy as np
+
+    from lambda_exu.models.sensors import StrainGaugeBridge
+    return StrainGaugeBridge(params.gauge, np.random.default_rng([0, 1]), h,
+                             assumed=params.gauge)
 
 
 def measure(n: int, variants: bool = True) -> dict:
@@ -110,6 +156,11 @@ def measure(n: int, variants: bool = True) -> dict:
             out[f"{tag}_{key}_wall_s"] = wall
             out[f"{tag}_{key}_steps"] = res.steps
             out[f"{tag}_{key}_newton_iterations"] = res.newton_iterations
+            out[f"{tag}_{key}_samples"] = timer.samples
+        out[f"{tag}_ee_replay_us"] = 1e6 * replay_cost(params, ff, run, max(n, 5))
+        out[f"{tag}_ee_in_run_us"] = 1e6 * (
+            out[f"{tag}_ee_controller_python_s"] / out[f"{tag}_ee_samples"]
+            - out[f"{tag}_plain_controller_python_s"] / out[f"{tag}_plain_samples"])
     return out
 
 
