@@ -90,36 +90,77 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
         assert x[im] == xp[im]
 
 
-def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, params):
+@pytest.mark.parametrize("predict, consider", [(True, False), (True, True),
+                                               (False, True)])
+@pytest.mark.parametrize("at_velocity", [True, False])
+def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, params,
+                                                                 predict, consider,
+                                                                 at_velocity):
     """The sample from raw readings: forces less the identified friction at the
-    compensated velocities, encoders quantised, an accelerometer reading less its
-    affine part; compiled and Python alike."""
+    compensated velocities (or less given friction forces), encoders quantised, an
+    accelerometer reading less its affine part, then E of the new estimate; compiled
+    and Python alike."""
     from lambda_exu.models.friction import stribeck_scalar
     est, f, q = estimator, params.friction, estimator.enc
-    s1, s2, kappa, f1, f2, w1, w2 = 0.1 + 0.3 * q, -0.2 - 0.6 * q, 1e-4, 3.0, -2.0, 0.01, -2e-4
+    s1, s2, kappa, f1, f2 = 0.1 + 0.3 * q, -0.2 - 0.6 * q, 1e-4, 3.0, -2.0
+    w1, w2 = (0.01, -2e-4) if at_velocity else (12.5, -7.25)
     acc = np.array([0.5, -0.25]) if est.accelerometer is not None else ekf._NO_READING
     H = est.H if est.accelerometer is None else est.Hm
     out = []
     for fn in (ekf._filter_sample, python(ekf._filter_sample)):
         u = np.zeros(2)
         out.append((*fn(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, H, est.R, u,
-                        est._friction, q, s1, s2, kappa, f1, f2, w1, w2, acc, est.acc_c,
-                        est.acc_D, True, False, est.layout.mass, est.JE, *est._chord[:3],
-                        est.dyn.geometry), u))
+                        est._friction, q, s1, s2, kappa, f1, f2, w1, w2, at_velocity,
+                        acc, est.acc_c, est.acc_D, predict, consider, est.layout.mass,
+                        est.JE, *est._chord[:3], est.dyn.geometry), u))
     assert_same(out[0], out[1])
     # by hand: the friction model's scalar form, Python's rounding
     scale = f.identified_fraction
-    u = np.array([f1 - stribeck_scalar(f, w1, scale), f2 - stribeck_scalar(f, w2, scale)])
+    u = np.zeros(2)
+    if predict:
+        u = (np.array([f1 - stribeck_scalar(f, w1, scale), f2 - stribeck_scalar(f, w2, scale)])
+             if at_velocity else np.array([f1 - w1, f2 - w2]))
     y = [round(s1 / q) * q, round(s2 / q) * q, kappa]
     if est.accelerometer is not None:
         y += list(acc - (est.acc_c + est.acc_D @ u))
-    ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, True,
-                             np.array(y), H, est.R, False, est.layout.mass)
+    ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, predict,
+                             np.array(y), H, est.R, consider, est.layout.mass)
     np.testing.assert_array_equal(out[0][-1], u)  # the same operations in the same order
     assert_same(out[0][:5], ref)
     # and E of the new estimate on the current chord
     assert_same(out[0][5:8], ekf.end_effector_outputs(ref[0], ref[1], est.JE,
                                                       *est._chord[:3], est.dyn.geometry))
+
+
+def test_estimator_input_and_e_on_a_refresh(params):
+    """Without the compensated velocities the input is the force less numpy's Stribeck
+    curve at the desired velocity of the step that ended (its exp and tanh differ
+    from the scalar ones in the last bit); on a refresh sample E, E' and cov E are
+    those of the new linearisation's chord; a non-finite estimate is a divergence."""
+    from lambda_exu.models.friction import stribeck
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    h = params.drive.sample_time
+    est = ekf.EndEffectorEstimator(params, ff, h)
+    u_ff = stribeck(params.friction, ff.v, params.friction.identified_fraction)
+    j0 = int(np.argmax(np.abs(ff.v).max(axis=1) > 0.1))  # in the motion
+    refreshed = 0
+    for k in range(j0 + 60):  # the movers on the feedforward, its forces
+        force = (float(ff.F[k, 0]), float(ff.F[k, 1]))
+        k_lin = est.k_lin
+        assert est.update(float(ff.t[k]), tuple(ff.s[k]), float(ff.kappa[k]), force)
+        if k < j0:
+            continue
+        np.testing.assert_array_equal(est.u_prev, np.subtract(force, u_ff[k - 1]))
+        if est.k_lin != k_lin:  # refreshed at this sample
+            refreshed += 1
+            out = ekf.end_effector_outputs(est.x, est.P, est.JE, *est._chord[:3],
+                                           est.dyn.geometry)
+            for a, b in zip((est.E, est.E_t, est.P_E), out):
+                np.testing.assert_array_equal(a, b)
+    assert refreshed >= 2
+    est.x[est.layout.mass] = np.nan
+    assert not est.update(float(ff.t[j0 + 60]), tuple(ff.s[j0 + 60]), 0.0, (0.0, 0.0))
+    assert "the estimate is not finite" in est.failure
 
 
 def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):
@@ -255,11 +296,13 @@ def test_ee_sample_compiled_equals_python(controller, case):
     for fn in (ee_feedback._ee_sample, python(ee_feedback._ee_sample)):
         state = [ctrl.x.copy(), np.array([1e-5, 2e-5]), v_c0.copy(), np.zeros(2),
                  np.zeros(2, dtype=np.int64), hold0.copy()]
-        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E, E_t,
-               1e-12 * np.eye(2), E_d, ctrl.y_ff[j], *state, *s_ff, sum(s_ff),
-               ctrl._at_rest[j], case != "idle", ctrl._im)
+        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E,
+               float(np.hypot(*(E - E_d))), float(np.hypot(*E_t)), 1e-12 * np.eye(2),
+               E_d, ctrl.y_ff[j], *state, *s_ff, sum(s_ff), ctrl._at_rest[j],
+               case != "idle", ctrl._im)
         results.append((np.array(c), *state))
     for a, b in zip(*results):
+        # the LQR step's two products (BLAS in both, in another order): round-off
         np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL)
     c, x, s_c, v_c, a, clipped, hold = results[0]
     np.testing.assert_array_equal(c, s_c)  # the corrections it returns are s_c

@@ -461,8 +461,9 @@ class EEFeedbackController:
     def gain_load(self) -> float:
         """Load the gains are scheduled at [kg]: the estimate plus ``load_margin`` of
         its standard deviations."""
-        est, im = self.estimator, self.estimator.layout.mass
-        return float(est.x[im] + self.design.load_margin * math.sqrt(est.P[im, im]))
+        est, im = self.estimator, self._im
+        return float(est.x[im] + self.design.load_margin * math.sqrt(max(est.P[im, im],
+                                                                          0.0)))
 
     @property
     def holding(self) -> bool:
@@ -485,12 +486,18 @@ class EEFeedbackController:
                           friction_velocity):
             self.failure = est.failure
             return None
+        # the norms of the E error and of E' here: numba's hypot is the C library's,
+        # which differs from Python's in the last bit (and stick-slip grows that)
+        (E0, E1), (d0, d1) = est.E.tolist(), self.E_d[j]
+        n = math.hypot(E0 - d0, E1 - d1)
+        n_t = math.hypot(*est.E_t.tolist())
         c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
-                            self._hold_omega[1], est.x, est.P, est.E, est.E_t, est.P_E,
+                            self._hold_omega[1], est.x, est.P, est.E, n, n_t, est.P_E,
                             self.E_d[j], self.y_ff[j], self.x, self.s_c, self.v_c, self.a,
                             self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
                             float(s_sum), self._at_rest[j],
-                            self.close_loop and t >= self._t_engage, self._im)
+                            bool(self.close_loop and t >= self._t_engage), self._im)
+        c1, c2 = float(c1), float(c2)  # plain floats for the drives, also in Python
         self.log.append((t, c1, c2))
         return c1, c2
 
@@ -508,7 +515,7 @@ def _grid(const, s_sum, load):
 
 
 @kernel
-def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, E_d,
+def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, n, n_t, P_E, E_d,
                y_ff, x, s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active,
                im):
     """One sample of :meth:`EEFeedbackController.update` after the estimate (compiled
@@ -519,12 +526,12 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, 
     hold = [holding, released once in this rest] in place and returns s_c as two
     floats. ``const`` = [s0, 1/ds, last sum cell, load step, last load cell, kf, cf,
     h, stroke bound, hold band, release band, integral deadband, load margin]; the
-    estimate (x_est, P_est, E, E', cov E) and the feedforward's E_d and [y, y'] at
-    this sample; ``active``: the loop engaged and closed."""
+    estimate (x_est, P_est, E, cov E) and the feedforward's E_d and [y, y'] at this
+    sample, with the norms n = |E - E_d| [m] and n_t = |E'| [m/s]; ``active``: the
+    loop engaged and closed."""
     h, stroke = const[7], const[8]
     hold_band, release_band, deadband = const[9], const[10], const[11]
     e0, e1 = E[0] - E_d[0], E[1] - E_d[1]
-    n = math.hypot(e0, e1)
     sigma = math.sqrt(max(P_E[0, 0] + P_E[1, 1], 0.0))
     if hold[0]:  # released when the motion resumes, or when E is out of position
         # beyond the release band and beyond 3 sigma of the estimate (which wanders
@@ -534,7 +541,7 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, 
     elif not at_rest:
         hold[1] = False
     if active and not hold[0]:
-        load = x_est[im] + const[12] * math.sqrt(P_est[im, im])
+        load = x_est[im] + const[12] * math.sqrt(max(P_est[im, im], 0.0))
         k, i, v, w = _grid(const, s_sum, load)
         acc = _lqr_acceleration(table, k, i, v, w, x_est, y_ff, x, s_c, v_c, const[5],
                                 const[6])
@@ -556,8 +563,8 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, 
             gain = h * (1.0 - band / n)
             x[6] += gain * e0
             x[7] += gain * e1
-        if (n < hold_band and at_rest and not hold[1] and math.hypot(E_t[0], E_t[1])
-                < hold_band * np.interp(load, hold_loads, hold_omega)):
+        if (n < hold_band and at_rest and not hold[1]
+                and n_t < hold_band * np.interp(load, hold_loads, hold_omega)):
             hold[0] = True  # the corrections stay where they are
             v_c[:] = 0.0
             a[:] = 0.0

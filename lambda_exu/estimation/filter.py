@@ -57,6 +57,7 @@ from scipy.linalg.lapack import dposv
 
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
+from ..models.friction import stribeck
 from ..models.parameters import Accelerometer, ManipulatorParameters, check_range
 from .model import NEWTON_STEPS, ConstrainedDynamics, StateLayout
 
@@ -298,12 +299,14 @@ class EndEffectorEstimator:
         self.q_walk[lay.dist] = st.disturbance_walk**2
         if accelerometer is not None:
             self.q_walk[lay.acc_bias] = accelerometer.bias_walk**2
-        # the identified friction of the desired velocity, per feedforward sample: the
-        # filter's input is the commanded force less it
+        # the filter's input is the commanded force less the identified friction: at
+        # the velocities the drives compensated (the kernel evaluates it), else at the
+        # desired velocity, per feedforward sample (numpy's exp and tanh, which differ
+        # from the scalar ones in the last bit)
         f = params.friction
         self._friction = np.array([f.coulomb, f.static - f.coulomb, f.stribeck_velocity,
                                    f.regularisation, f.viscous, f.identified_fraction])
-        self._v_ff = ff.v
+        self._u_friction = stribeck(f, ff.v, f.identified_fraction).tolist()
         self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
             ff.t.size
         # the load mass is learnt once the motion has begun: at rest it has no effect
@@ -450,12 +453,13 @@ class EndEffectorEstimator:
         """
         predict = self.k > 0
         Phi, GB, c, Qd = self.Phi, self.GB, self.c, self.Qd
+        at_velocity = friction_velocity is not None
         if predict:
-            if friction_velocity is None:
-                j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
-                w1, w2 = self._v_ff[max(j - 1, 0)].tolist()
-            else:
+            if at_velocity:
                 w1, w2 = friction_velocity
+            else:  # the friction forces themselves
+                j = min(max(int(round((t - self.ff_t0) / self.ff_dt)), 0), self.n_ff - 1)
+                w1, w2 = self._u_friction[max(j - 1, 0)]
             dt = t - self.t_prev
             if not dt > 0.0:
                 raise ValueError(f"sample time t = {t!r} s is not after the previous "
@@ -480,12 +484,16 @@ class EndEffectorEstimator:
             self.x, self.P, r, self.nis, r_max, E, E_t, P_E = _filter_sample(
                 self.x, self.P, Phi, GB, c, Qd, H, self.R, self.u_prev, self._friction,
                 self.enc, float(s[0]), float(s[1]), float(kappa), float(force[0]),
-                float(force[1]), float(w1), float(w2), acc,
+                float(force[1]), float(w1), float(w2), at_velocity, acc,
                 self.acc_c, self.acc_D, predict, t < self.t_learn, self._im, self.JE,
                 G, g, ci, self.dyn.geometry)
         except np.linalg.LinAlgError:
-            raise np.linalg.LinAlgError(f"innovation covariance not positive definite "
-                                        f"at t = {t:.4g} s") from None
+            # a numerical divergence: the loop stops as for the innovations below
+            what = ("the estimate is not finite" if not np.isfinite(self.x).all() else
+                    "innovation covariance not positive definite")
+            if self.failure is None:
+                self.failure = f"estimator diverged at t = {t:.4g} s: {what}"
+            return False
         bound = self.bound
         if r_max > bound or any(self.outlying):
             r = r.tolist()
@@ -496,6 +504,13 @@ class EndEffectorEstimator:
                         f"estimator diverged at t = {t:.4g} s: {self.channels[ch]} "
                         f"innovation beyond {bound:g} standard deviations for "
                         f"{self.hold * self.h * 1e3:.3g} ms (last {r[ch]:+.3g})")
+        if not math.isfinite(self.nis):
+            # NaN compares false with every bound: caught here before it reaches the
+            # corrections or a refresh
+            if self.failure is None:
+                self.failure = (f"estimator diverged at t = {t:.4g} s: the estimate is "
+                                f"not finite (NIS {self.nis})")
+            return False
         self.k += 1
         self.t_prev = t
         since = self.k - self.k_lin
@@ -620,20 +635,24 @@ def end_effector_outputs(x, P, JE, G, g, ci, geometry):
 
 @kernel
 def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, f1, f2,
-                   w1, w2, acc, acc_c, acc_D, predict, consider, im, JE, G, g, ci,
-                   geometry):
+                   w1, w2, at_velocity, acc, acc_c, acc_D, predict, consider, im, JE, G, g,
+                   ci, geometry):
     """One sample of :meth:`EndEffectorEstimator.update` from the raw readings (compiled
     with the ``fast`` extra): with ``predict`` the input u (in place) is the held
-    forces (f1, f2) [N] less the identified friction at (w1, w2) [m/s], ``friction`` =
-    [Fc, Fs - Fc, vs, v_reg, dv, scale] (:func:`~lambda_exu.models.friction.
-    stribeck_scalar`); the encoders (s1, s2) [m] are quantised to ``enc``; an
+    forces (f1, f2) [N] less the identified friction, with ``at_velocity`` at the
+    velocities (w1, w2) [m/s] (``friction`` = [Fc, Fs - Fc, vs, v_reg, dv, scale],
+    :func:`~lambda_exu.models.friction.stribeck_scalar`), else (w1, w2) are the
+    friction forces [N]; the encoders (s1, s2) [m] are quantised to ``enc``; an
     accelerometer reading ``acc`` (2,) (empty without) enters less its affine part
     acc_c + acc_D u. Then :func:`_kalman_sample`, whose results it returns followed
     by E, E' and cov E of the new estimate (:func:`end_effector_outputs` with the
     E Jacobian and chord data JE, G, g, ci of the current linearisation)."""
     if predict:
-        u[0] = f1 - _friction_force(friction, w1)
-        u[1] = f2 - _friction_force(friction, w2)
+        if at_velocity:
+            w1 = _friction_force(friction, w1)
+            w2 = _friction_force(friction, w2)
+        u[0] = f1 - w1
+        u[1] = f2 - w2
     y = np.empty(3 + acc.size)
     y[0] = np.rint(s1 / enc) * enc
     y[1] = np.rint(s2 / enc) * enc

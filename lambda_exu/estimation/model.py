@@ -195,12 +195,12 @@ class ConstrainedDynamics:
 
     def chord_data(self, z: np.ndarray, T: np.ndarray, loop: tuple | None = None
                    ) -> tuple:
-        """What :func:`~lambda_exu.estimation.filter.chord_end_effector` needs about a known point z (nz,) with
-        null-space basis T (nz, 2 + n): one matrix G (8, 2 + n) and offset g giving
-        G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y (the angles' linear
-        prediction alpha + T_alpha (y - y0)), and the inverse of the constraint
-        Jacobian's angle columns at z (its first row: the step of alpha1), and the
-        loop residual at z [m]; ``loop``: that row and residual, if known."""
+        """What :func:`~lambda_exu.estimation.filter.chord_end_effector` needs about a
+        known point z (nz,) with null-space basis T (nz, 2 + n): one matrix G (8, 2 + n)
+        and offset g giving G y + g = [u_J, u_E, angle guess, s1, s2] for a nearby y
+        (the angles' linear prediction alpha + T_alpha (y - y0)), and the inverse of the
+        constraint Jacobian's angle columns at z (its first row: the step of alpha1),
+        and the loop residual at z [m]; ``loop``: that row and residual, if known."""
         pm = self.pm
         ny = self.layout.ny
         T_alpha = T[2:4, :]
