@@ -603,13 +603,36 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"lambda-exu: warning: {message}", file=sys.stderr if file is None else file)
 
 
+def _stray_arguments(argv: list[str]) -> list[str]:
+    """The arguments no option takes (e.g. ``modes 5 5`` for ``--s1 5 --s2 5``), which
+    argparse reports only once the required options are given."""
+    parser = build_parser()
+    actions = list(parser._actions)
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                actions += sub._actions
+    for action in actions:
+        if action.option_strings:  # the subcommand itself stays required
+            action.required = False
+    try:
+        return parser.parse_known_args(argv)[1]
+    except _UsageError:
+        return []
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as err:
-        return _fail(argparse.Namespace(json="--json" in argv), "usage", str(err), 2)
+        message = str(err)
+        if "arguments are required" in message:  # argparse names strays only after
+            stray = _stray_arguments(argv)
+            if stray:
+                message = f"unrecognized arguments: {' '.join(stray)}; {message}"
+        return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)
     try:
         if args.plant and args.command not in PLANT_COMMANDS:
             raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "

@@ -35,6 +35,18 @@ def test_modes_bad_pose_is_a_clear_error():
     assert "Traceback" not in r.stderr
 
 
+def test_stray_positionals_are_named_with_the_missing_options(capsys):
+    """``modes 5 5`` (values without their options): argparse alone says only that
+    --s1 and --s2 are required."""
+    assert main(["modes", "5", "5"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "unrecognized arguments: 5 5; the following arguments are required: --s1, " \
+           "--s2" in err
+    assert main(["modes", "--s1", "0"]) == 2  # nothing stray: argparse's message alone
+    assert "unrecognized" not in capsys.readouterr().err
+
+
 def test_match_p_needs_the_lqr():
     r = run_cli("simulate", "--curvature", "p", "--match-p")
     assert r.returncode == 2
