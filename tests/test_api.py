@@ -71,6 +71,24 @@ print("\\n".join(failed))
     assert not out.stdout.strip(), out.stdout
 
 
+def test_a_plain_closed_loop_imports_no_design_or_plotting_library():
+    """Every CLI command, sweep worker and Dask worker starts by importing the closed
+    loop: python-control (which imports matplotlib), scipy.signal and
+    scipy.interpolate took 1.5 s of its 2.5 s and are needed only for an LQR design,
+    a stable inversion or the camera (each imports its own on first use)."""
+    script = """
+import sys
+import lambda_exu as lx
+run = lx.run_closed_loop(case=4, trajectory="line-0.5", t_end=2.0)
+heavy = [m for m in ("control", "scipy.signal", "scipy.interpolate", "matplotlib")
+         if m in sys.modules]
+print(",".join(heavy))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True, timeout=300)
+    assert out.stdout.strip() == "", out.stdout
+
+
 _SECTION = re.compile(r"^\s*(Parameters|Attributes|Returns|Raises|Yields|Notes|Examples|"
                       r"See Also|References|Other Parameters)\s*\n\s*-{3,}\s*$", re.M)
 

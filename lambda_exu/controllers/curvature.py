@@ -38,8 +38,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 
 from ..inversion.feedforward import Feedforward
@@ -48,6 +48,9 @@ from ..models.linear import feasible_sum_range
 from ..models.parameters import ManipulatorParameters
 from ..models.sensors import StrainGaugeBridge
 from .settings import HIGH_PASS, LQR_AGGRESSIVENESS, PCC
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ['N_SCHEDULE', 'BAND', 'STROKE_MARGIN', 'CurvatureSchedule', 'design_system',
            'p_closed_loop_damping', 'design_mode', 'state_maxima', 'curvature_schedule',
@@ -84,6 +87,8 @@ def design_system(mode: FirstMode, j: int) -> control.StateSpace:
     State x = (q~_m, q~_m'), input u_cc [m/s^2], outputs (q~_m, kappa_ff' - kappa'),
     the latter c_m q~_m' [1/(m s)] (eq. 4b), which the P controller feeds back.
     """
+    import control  # on first use: importing it takes 0.7 s (matplotlib)
+
     A = [[0.0, 1.0], [-mode.k_m[j], -mode.d_m[j]]]
     B = [[0.0], [-mode.r[j]]]
     C = [[1.0, 0.0], [0.0, mode.c_m[j]]]
@@ -91,6 +96,8 @@ def design_system(mode: FirstMode, j: int) -> control.StateSpace:
 
 
 def _lqr_gains(mode: FirstMode, Q: np.ndarray, R: float) -> np.ndarray:
+    import control  # on first use: importing it takes 0.7 s (matplotlib)
+
     k = []
     for j in range(mode.sums.size):
         K, _, _ = control.lqr(design_system(mode, j), Q, np.array([[R]]))

@@ -66,8 +66,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
 from scipy.linalg import eigh
 
@@ -80,6 +80,9 @@ from ..models import kinematics
 from ..models.linear import feasible_sum_range
 from ..models.parameters import ManipulatorParameters, check_range
 from ..models.sensors import AccelerometerSensor
+
+if TYPE_CHECKING:
+    import control
 
 __all__ = ["EEFeedbackDesign", "EEDesignModel", "EESchedule", "ee_design_model",
            "design_system", "ee_schedule", "EEFeedbackController", "N_EE_SCHEDULE"]
@@ -293,6 +296,8 @@ def design_system(m: EEDesignModel, j: int) -> control.StateSpace:
     State (s_c1, s_c2, s_c1', s_c2', eta, eta', xi_x, xi_y), input the corrective mover
     accelerations [m/s^2], output the E deviation (x, y) [m].
     """
+    import control  # on first use: importing it takes 0.7 s (matplotlib)
+
     A = np.zeros((8, 8))
     A[0:2, 2:4] = np.eye(2)
     A[4, 5] = 1.0
@@ -326,6 +331,8 @@ class EESchedule:
 
 def lqr_gain(m: EEDesignModel, j: int, design: EEFeedbackDesign) -> np.ndarray:
     """LQR gain (2, 8) at grid point ``j`` with Bryson's weights of ``design``."""
+    import control  # on first use: importing it takes 0.7 s (matplotlib)
+
     sys = design_system(m, j)
     cE = float(np.linalg.norm(m.c_E[j]))
     Q = sys.C.T @ sys.C / design.E_error**2

@@ -25,7 +25,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.interpolate import CubicHermiteSpline
 from scipy.linalg import lapack
 
 __all__ = ["CollocationResult", "solve_collocation"]
@@ -80,6 +79,8 @@ class CollocationResult:
 
     def sol(self, t: np.ndarray) -> np.ndarray:
         """The collocation spline at times ``t``, shape (n, len(t))."""
+        from scipy.interpolate import CubicHermiteSpline  # 0.4 s to import
+
         return CubicHermiteSpline(self.x, self.y, self.yp, axis=1)(t)
 
 
@@ -286,6 +287,8 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
             break
         bc_res = np.abs(np.r_[Ra @ y[:, 0], Rb @ y[:, -1]]).max()
         if added:
+            from scipy.interpolate import CubicHermiteSpline
+
             spline = CubicHermiteSpline(x, y, f, axis=1)
             x = np.sort(np.r_[x, 0.5 * (x[insert_1] + x[insert_1 + 1]),
                               (2 * x[insert_2] + x[insert_2 + 1]) / 3,

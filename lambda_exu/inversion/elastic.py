@@ -24,7 +24,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.signal import lfilter
 
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
@@ -480,6 +479,8 @@ def _exp_integrate(lam: np.ndarray, h: float, c0: np.ndarray, n: np.ndarray
     w[:, 0] = (mu0[:, 0] * n[:, 0] + mu1[:, 0] * (n[:, 1] - n[:, 0])
                + 0.5 * (mu2 - mu1)[:, 0] * d2[:, 0])
     w *= h
+    from scipy.signal import lfilter  # here: importing scipy.signal takes 0.8 s
+
     c = np.empty_like(w, shape=n.shape)
     for i in range(lam.size):
         c[i] = lfilter([1.0], [1.0, -E[i]], np.r_[c0[i], w[i]])

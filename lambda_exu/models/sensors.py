@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.optimize import minimize_scalar
 
 from .parameters import Accelerometer, Camera, StrainGauge
 from ..exceptions import MeasurementError
+
+if TYPE_CHECKING:
+    from scipy.interpolate import CubicSpline
 
 __all__ = ['StrainGaugeBridge', 'AccelerometerSensor', 'CameraMeasurement',
            'motion_onset', 'camera_frames', 'CameraCalibration', 'calibrate_camera',
@@ -455,6 +457,8 @@ def camera_measurement(camera: Camera, fps: float, t: np.ndarray, marker1: np.nd
         offset = _fitted_offset(tf, E_px - E_px[rest].mean(axis=0), t_ref,
                                 E_ref - start, offset, 1.0 / fps)
         rest = tf - offset < t_motion
+    from scipy.interpolate import CubicSpline  # here: scipy.interpolate takes 0.4 s
+
     E_meas = E_px - E_px[rest].mean(axis=0) + np.asarray(E_start)
     return CameraMeasurement(tf, E_meas, offset, CubicSpline(tf, E_meas))
 
@@ -507,6 +511,8 @@ def _fitted_offset(tf: np.ndarray, D: np.ndarray, t_ref: np.ndarray, D_ref: np.n
         raise MeasurementError(
             f"the fitted clock lies more than {window * 1e3:.3g} ms from the onset rule's; "
             "use sync='onset'")
+    from scipy.optimize import minimize_scalar
+
     # a grid first: the misfit need not be unimodal over the whole window
     return float(minimize_scalar(misfit, bounds=(grid[i] - step, grid[i] + step),
                                  method="bounded", options={"xatol": 1e-7}).x)
