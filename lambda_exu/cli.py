@@ -44,6 +44,10 @@ class _UsageError(ParameterError):
     """An option that does not parse (argparse's message, on one line)."""
 
 
+#: the --json option of every command
+JSON_HELP = "print the result (or the error) as one JSON object on stdout"
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with its errors raised, so that they print as one line (or JSON)."""
 
@@ -467,7 +471,7 @@ def _add_study_options(parser: argparse.ArgumentParser, spec_help: str) -> None:
     parser.add_argument("--retry-failed", action="store_true",
                         help="run recorded failures again (default: they count as "
                              "finished)")
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--json", action="store_true", help=JSON_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -483,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="run the headline demonstration, results under --out")
     d.add_argument("--out", default="results")
-    d.add_argument("--json", action="store_true")
+    d.add_argument("--json", action="store_true", help=JSON_HELP)
     d.set_defaults(func=_cmd_demo)
 
     m = sub.add_parser("modes", help="eigenfrequencies with movers locked at (s1, s2)")
@@ -493,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--load", type=float, default=0.0, help="extra load mass [kg]")
     m.add_argument("--plot", help="also plot f1..f3 over s1+s2 to this PNG")
     m.add_argument("--points", type=_at_least_two, default=25, help="poses of the plot")
-    m.add_argument("--json", action="store_true")
+    m.add_argument("--json", action="store_true", help=JSON_HELP)
     m.set_defaults(func=_cmd_modes)
 
     f = sub.add_parser("feedforward", help="precompute the feedforward of a trajectory")
@@ -506,14 +510,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--friction", action="store_true", help="add the rail friction")
     f.add_argument("--out", help="write the feedforward to this .npz")
     f.add_argument("--plot", help="plot s, v, F, i to this PNG")
-    f.add_argument("--json", action="store_true")
+    f.add_argument("--json", action="store_true", help=JSON_HELP)
     f.set_defaults(func=_cmd_feedforward)
 
     z = sub.add_parser("zero-dynamics",
                        help="eigenvalues of the linearised internal dynamics at rest")
     z.add_argument("--point", type=float, nargs=2, required=True, metavar=("X", "Y"),
                    help="end-effector position [m]")
-    z.add_argument("--json", action="store_true")
+    z.add_argument("--json", action="store_true", help=JSON_HELP)
     z.set_defaults(func=_cmd_zero_dynamics)
 
     c = sub.add_parser("simulate", help="closed-loop run of a Table 1 case",
@@ -527,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="runs with noise seeds seed..seed+N-1 (the paper reports means "
                         "of 3)")
     c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed)")
-    c.add_argument("--json", action="store_true")
+    c.add_argument("--json", action="store_true", help=JSON_HELP)
     c.set_defaults(func=_cmd_simulate)
 
     sc = sub.add_parser("schedule", help="curvature-controller design tables over s1+s2")
@@ -538,7 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--aggressiveness", type=float, default=None,
                     help="LQR velocity gain relative to the P controller's")
     sc.add_argument("--plot", default=None, help="plot Q11, Q21 over s1+s2 (Fig. 8)")
-    sc.add_argument("--json", action="store_true")
+    sc.add_argument("--json", action="store_true", help=JSON_HELP)
     sc.set_defaults(func=_cmd_schedule)
 
     sw = sub.add_parser("sweep", help="run or resume a parameter sweep from a TOML spec")
@@ -561,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-beyond", action="store_true",
                     help="skip the section comparing end-effector feedback with "
                          "curvature control (about half the runs)")
-    rp.add_argument("--json", action="store_true")
+    rp.add_argument("--json", action="store_true", help=JSON_HELP)
     rp.set_defaults(func=_cmd_reproduce)
 
     an = sub.add_parser("animate", help="animate a closed-loop run (GIF, or MP4 with "

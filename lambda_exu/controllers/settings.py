@@ -138,7 +138,8 @@ class RunSettings:
     anti_windup: bool = _setting(True, "conditional integration of the velocity PI")
     substeps: int = _setting(1, "integration steps per controller sample", low=1,
                              high=100)
-    step: float | None = _setting(None, "controller sample time", unit="s", low=1e-5,
+    step: float | None = _setting(None, "controller sample time (default: the drive's, "
+                                  "params.drive.sample_time)", unit="s", low=1e-5,
                                   high=0.1)
     t_end: float | None = _setting(None, "end time (default: the trajectory's end)",
                                    unit="s", low=0.0, high=1e3, low_open=True)
