@@ -113,16 +113,15 @@ class StrainGaugeBridge:
     def to_curvature(self, U: float | np.ndarray) -> float | np.ndarray:
         """Eq. (1) with the calibrated gain and offset [1/m]."""
         a = self.assumed
-        U_o = (np.asarray(U) - self.offset_estimate) / self.gain_estimate
+        # a float stays a float: the array path cost more than the rest of a
+        # controller sample's chain
+        U = U if isinstance(U, float) else np.asarray(U)
+        U_o = (U - self.offset_estimate) / self.gain_estimate
         return -U_o / (a.gauge_factor * a.distance * a.excitation)
 
     def measure(self, kappa: float) -> float:
         """Curvature as the controller sees it, one sample [1/m] (online use)."""
-        # eq. (1) on plain floats, the operations of :meth:`to_curvature` in its
-        # order: the array path costs more than the rest of the sample's chain
-        a = self.assumed
-        U_o = (self.output(kappa) - self.offset_estimate) / self.gain_estimate
-        return -U_o / (a.gauge_factor * a.distance * a.excitation)
+        return self.to_curvature(self.output(kappa))
 
     def measure_signal(self, kappa: np.ndarray) -> np.ndarray:
         """Curvature samples as measured, for a whole signal [1/m] (offline use)."""
