@@ -291,11 +291,12 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     stderr = message + rest
     finished = len(list((out / "cases").glob("*.json")))
     assert 1 <= finished < 6, "interrupt the sweep midway"
-    # the workers are killed at once: the message comes within 2 s (0.1-0.2 s
-    # measured on a loaded machine); the exit adds the interpreter's teardown of the
-    # scientific stack, 0.25 s of CPU but up to 3 s of wall time at a load of 8 on 2
-    # cores, hence 6 s (before: 24 s, the running cases finished first)
-    assert stopped < 2.0, f"took {stopped:.1f} s to stop"
+    # the workers are killed at once: the message comes within 0.5 s (0.01-0.15 s
+    # measured, also beside three busy processes on 2 cores; Dask's graceful close
+    # took 0.8-1.3 s idle and 3-3.7 s so loaded); the exit adds the interpreter's
+    # teardown of the scientific stack, 0.25 s of CPU but up to 3 s of wall time at a
+    # load of 8 on 2 cores, hence 6 s (before: 24 s, the running cases finished first)
+    assert stopped < 0.5, f"took {stopped:.2f} s to stop"
     assert exited < 6.0, f"took {exited:.1f} s to exit"
     assert proc.returncode == 130
     assert stderr.count("\n") == 1 and "run the same command again" in stderr, stderr

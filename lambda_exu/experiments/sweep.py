@@ -507,10 +507,26 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
                 result = {"status": "failed", "error": f"WorkerDied: {type(err).__name__}: "
                           f"{err}"}
             record(*index[fut.key], result)
+    except BaseException:
+        if cluster is not None:
+            _kill_workers(cluster)
+        raise
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _kill_workers(cluster) -> None:
+    """Kill a LocalCluster's worker processes mid-task: closing it gracefully waits
+    up to the nannies' timeout (4 s measured) for workers whose task holds the GIL."""
+    for nanny in list(cluster.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        if pid:
+            try:
+                os.kill(pid, getattr(signal, "SIGKILL", signal.SIGTERM))
+            except (ProcessLookupError, PermissionError):
+                pass
 
 
 @contextmanager
