@@ -291,7 +291,7 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     stderr = message + rest
     finished = len(list((out / "cases").glob("*.json")))
     assert 1 <= finished < 6, "interrupt the sweep midway"
-    # the workers are killed at once: the message comes within 0.5 s (0.01-0.15 s
+    # the workers are killed at once: the message comes within 0.5 s (0.01-0.2 s
     # measured, also beside three busy processes on 2 cores; Dask's graceful close
     # took 0.8-1.3 s idle and 3-3.7 s so loaded); the exit adds the interpreter's
     # teardown of the scientific stack, 0.25 s of CPU but up to 3 s of wall time at a

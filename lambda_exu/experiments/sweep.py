@@ -509,7 +509,7 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
             record(*index[fut.key], result)
     except BaseException:
         if cluster is not None:
-            _kill_workers(cluster)
+            _close_workers_now(cluster)
         raise
     finally:
         client.close()
@@ -517,16 +517,17 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
             cluster.close()
 
 
-def _kill_workers(cluster) -> None:
-    """Kill a LocalCluster's worker processes mid-task: closing it gracefully waits
-    up to the nannies' timeout (4 s measured) for workers whose task holds the GIL."""
-    for nanny in list(cluster.workers.values()):
-        pid = getattr(nanny, "pid", None)
-        if pid:
-            try:
-                os.kill(pid, getattr(signal, "SIGKILL", signal.SIGTERM))
-            except (ProcessLookupError, PermissionError):
-                pass
+def _close_workers_now(cluster) -> None:
+    """Close a LocalCluster's nannies with a 0.1 s timeout, their workers killed
+    mid-task: the graceful close waits up to 4 s (measured) for workers whose task
+    holds the GIL, and a nanny restarts a worker killed behind its back."""
+    import asyncio
+
+    async def close(nannies):
+        await asyncio.gather(*(n.close(timeout=0.1) for n in nannies),
+                             return_exceptions=True)
+
+    cluster.sync(close, list(cluster.workers.values()))
 
 
 @contextmanager
