@@ -445,5 +445,6 @@ def linearisation_batch(scal, s0, S, J1, J2, G0, G1, Mqq, Kqq, Dqq, xJ, PhiJ, xE
             ci[0], ci[1] = j11 / det, -j01 / det
             res = max(abs(c1 - s1 + AJ0 - c2 - s2 - b * ca), abs(AJ1 - b * sa))
         else:
-            ydd[k] = np.linalg.solve(Mr, rhs)
+            # a one-column system: the same LAPACK call as a vector, one solve to compile
+            ydd[k] = np.linalg.solve(Mr, rhs.reshape(ny, 1))[:, 0]
     return ydd, sens, Z, T0, JE, ci, res
