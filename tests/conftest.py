@@ -26,3 +26,9 @@ def pose_s(params):
         p = kinematics.inverse(params, E)
         out.append((float(p.s1), float(p.s2)))
     return out
+
+
+def pytest_xdist_auto_num_workers(config):
+    """Test processes of ``-n auto``: the cores, at most 4 (the heaviest tests run
+    pools of their own; more processes than cores only contend)."""
+    return max(1, min(os.cpu_count() or 1, 4))
