@@ -277,6 +277,19 @@ def controller(params):
                                             StrainGaugeBridge(params.gauge))
 
 
+def test_controller_constants_are_read_only(controller):
+    """What the compiled sample takes packed at construction cannot be reassigned
+    (an assignment would be ignored by the sample)."""
+    const = controller._const.copy()
+    for name, value in (("h", 2e-3), ("stroke", 0.1),
+                        ("design", ee_feedback.EEFeedbackDesign(integral_time=1.0))):
+        with pytest.raises(AttributeError):
+            setattr(controller, name, value)
+    np.testing.assert_array_equal(controller._const, const)
+    assert controller.stroke == controller._const[8]
+    assert controller.h == controller._const[7]
+
+
 @pytest.mark.parametrize("case", ["step", "clip", "latch", "release", "idle"])
 def test_ee_sample_compiled_equals_python(controller, case):
     """The controller's sample after the estimate, compiled and Python, in each of

@@ -442,7 +442,7 @@ class EEFeedbackController:
         self._at_rest = rest_after_motion(ff.v).tolist()
         # holding, and released once in this rest (the loop then stays on)
         self._hold = np.zeros(2, dtype=np.bool_)
-        self.h = h
+        self._h = h
         self.E_d = ff.E
         n = self.estimator.n
         q_ff = np.zeros((ff.t.size, n)) if ff.q_e is None else ff.q_e
@@ -453,16 +453,33 @@ class EEFeedbackController:
         self.s_c = np.zeros(2)  # commanded corrections and their rates
         self.v_c = np.zeros(2)
         self.a = np.zeros(2)
-        self.design = design
-        self.stroke = params.rails.stroke - STROKE_MARGIN
+        self._design = design
+        self._stroke = params.rails.stroke - STROKE_MARGIN
         self.clipped = np.zeros(2, dtype=np.int64)
         self._const = np.array([
             m.sums[0], 1.0 / ds[0], m.sums.size - 2, sch.loads[1] - sch.loads[0],
             len(sch.loads) - 2, kf, cf, h,
-            self.stroke, design.hold_band, design.release_band, design.integral_deadband,
+            self._stroke, design.hold_band, design.release_band, design.integral_deadband,
             design.load_margin])
         self.failure: str | None = None
         self.log: list[tuple[float, float, float, float]] = []
+
+    # read-only: the compiled sample takes them packed in ``_const`` at construction
+    @property
+    def h(self) -> float:
+        """Controller sample time [s]."""
+        return self._h
+
+    @property
+    def stroke(self) -> float:
+        """Largest |s_ff + s_c| the corrections keep the mover references within [m]:
+        the rails' stroke less ``STROKE_MARGIN``."""
+        return self._stroke
+
+    @property
+    def design(self) -> EEFeedbackDesign:
+        """The design the gains and bands are of."""
+        return self._design
 
     @property
     def gain_load(self) -> float:
