@@ -104,21 +104,13 @@ def replay_cost(params, ff, run, n: int) -> float:
     h = params.drive.sample_time
     best = float("inf")
     for _ in range(n):
-        ctrl = EEFeedbackController(params, ff, h, ee_feedback_bridge(params, h))
+        ctrl = EEFeedbackController(params, ff, h,
+                                    closed_loop.gauge_bridge(params, params, 0, 1, h))
         t = time.perf_counter()
         for args in calls:
             ctrl.update(*args)
         best = min(best, time.perf_counter() - t)
     return best / len(calls)
-
-
-def ee_feedback_bridge(params, h):
-    """A gauge bridge as the closed loop gives the EE controller (seed 0)."""
-    import numpy as np
-
-    from lambda_exu.models.sensors import StrainGaugeBridge
-    return StrainGaugeBridge(params.gauge, np.random.default_rng([0, 1]), h,
-                             assumed=params.gauge)
 
 
 def measure(n: int, variants: bool = True) -> dict:

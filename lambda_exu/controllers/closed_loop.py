@@ -42,7 +42,8 @@ from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
-           "check_feedforward", "camera_error", "error_metrics", "tracking_window"]
+           "check_feedforward", "camera_error", "error_metrics", "tracking_window",
+           "gauge_bridge"]
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
@@ -543,6 +544,27 @@ def _fmt(value: Any) -> str:
     return f"{value:.6g}" if isinstance(value, float) else repr(value)
 
 
+def gauge_bridge(params: ManipulatorParameters, plant: ManipulatorParameters, seed: int,
+                 stream: int, h: float) -> StrainGaugeBridge:
+    """The strain-gauge bridge a closed-loop run gives a controller: the plant's chain,
+    calibrated with the model's data sheet, its noise from stream ``stream`` of the
+    run's ``seed`` (1: the first controller on the gauge, 2: a second one).
+
+    Parameters
+    ----------
+    params, plant : ManipulatorParameters
+        Model (the data sheet the calibration assumes) and plant (the real chain).
+    seed : int
+        The run's noise seed.
+    stream : int
+        Noise stream of this bridge.
+    h : float
+        Sample time [s].
+    """
+    return StrainGaugeBridge(plant.gauge, np.random.default_rng([seed, stream]), h,
+                             assumed=params.gauge)
+
+
 def run_closed_loop(settings: RunSettings | None = None, /, *,
                     params: ManipulatorParameters | None = None,
                     plant: ManipulatorParameters | None = None,
@@ -625,15 +647,13 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     ff = feedforward
     cc = None
     if st.curvature != "off":
-        bridge = StrainGaugeBridge(plant.gauge, np.random.default_rng([st.seed, 1]), h,
-                                   assumed=params.gauge)
+        bridge = gauge_bridge(params, plant, st.seed, 1, h)
         cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
                                  st.aggressiveness, st.high_pass, st.x_max)
     ee = None
     if st.feedback != "off":
         # the curvature controller's noise stream; a second bridge's when both run
-        ee_bridge = StrainGaugeBridge(plant.gauge, np.random.default_rng(
-            [st.seed, 1 if cc is None else 2]), h, assumed=params.gauge)
+        ee_bridge = gauge_bridge(params, plant, st.seed, 1 if cc is None else 2, h)
         accelerometer = None
         if st.accelerometer:
             # its own noise stream: the bridges' stay as they are without it
