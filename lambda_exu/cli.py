@@ -474,8 +474,9 @@ def _add_study_options(parser: argparse.ArgumentParser, spec_help: str) -> None:
     parser.add_argument("--json", action="store_true", help=JSON_HELP)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the console script."""
+def build_parser(required: bool = True) -> argparse.ArgumentParser:
+    """The argument parser of the console script; ``required=False`` makes every
+    option optional (to find the arguments no option takes)."""
     p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
@@ -491,8 +492,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     m = sub.add_parser("modes", help="eigenfrequencies with movers locked at (s1, s2)")
-    m.add_argument("--s1", type=float, required=True, help="mover 1 position [m]")
-    m.add_argument("--s2", type=float, required=True, help="mover 2 position [m]")
+    m.add_argument("--s1", type=float, required=required, help="mover 1 position [m]")
+    m.add_argument("--s2", type=float, required=required, help="mover 2 position [m]")
     m.add_argument("--n", type=_positive_int, default=6, help="number of frequencies")
     m.add_argument("--load", type=float, default=0.0, help="extra load mass [kg]")
     m.add_argument("--plot", help="also plot f1..f3 over s1+s2 to this PNG")
@@ -501,7 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=_cmd_modes)
 
     f = sub.add_parser("feedforward", help="precompute the feedforward of a trajectory")
-    f.add_argument("--trajectory", required=True,
+    f.add_argument("--trajectory", required=required,
                    help="reference trajectory: line-0.5, line-2 or ellipse-2")
     f.add_argument("--model", choices=["rigid", "elastic"], default="elastic",
                    help="inversion model: algebraic rigid, or stable inversion of the "
@@ -515,7 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     z = sub.add_parser("zero-dynamics",
                        help="eigenvalues of the linearised internal dynamics at rest")
-    z.add_argument("--point", type=float, nargs=2, required=True, metavar=("X", "Y"),
+    z.add_argument("--point", type=float, nargs=2, required=required, metavar=("X", "Y"),
                    help="end-effector position [m]")
     z.add_argument("--json", action="store_true", help=JSON_HELP)
     z.set_defaults(func=_cmd_zero_dynamics)
@@ -610,17 +611,8 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 def _stray_arguments(argv: list[str]) -> list[str]:
     """The arguments no option takes (e.g. ``modes 5 5`` for ``--s1 5 --s2 5``), which
     argparse reports only once the required options are given."""
-    parser = build_parser()
-    actions = list(parser._actions)
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for sub in action.choices.values():
-                actions += sub._actions
-    for action in actions:
-        if action.option_strings:  # the subcommand itself stays required
-            action.required = False
     try:
-        return parser.parse_known_args(argv)[1]
+        return build_parser(required=False).parse_known_args(argv)[1]
     except _UsageError:
         return []
 
