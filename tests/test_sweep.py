@@ -307,6 +307,36 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     assert summary.skipped == finished and summary.done == 6 - finished
 
 
+def test_ctrl_c_while_the_dask_cluster_starts(tmp_path):
+    """Ctrl-C while the LocalCluster's nannies start is held until the cluster is up
+    (1-2 s) and then stops the sweep like any other: interrupted mid-start, the
+    cluster could not close and Dask's exit-time cleanup printed a 29-line traceback
+    after the message."""
+    pytest.importorskip("dask.distributed")
+    out = tmp_path / "c"
+    spec = _case4_spec(tmp_path, out, [0.0, 0.1])
+    script = tmp_path / "interrupt_at_start.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, signal, sys
+        import distributed
+        init, fired = distributed.Nanny.__init__, []
+        def interrupting(self, *args, **kwargs):  # the first nanny made, not started
+            init(self, *args, **kwargs)
+            if not fired:
+                fired.append(os.kill(os.getpid(), signal.SIGINT))
+        distributed.Nanny.__init__ = interrupting
+        if __name__ == "__main__":  # the workers import this file (spawn)
+            from lambda_exu.cli import main
+            sys.exit(main(["sweep", {str(spec)!r}, "--backend", "dask", "--quiet"]))
+    """))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "0 of 2 cases finished" in proc.stderr, \
+        proc.stderr
+    assert not list((out / "cases").glob("*.json"))
+
+
 def test_cases_of_one_parameter_set_stay_on_one_worker():
     """The process backend's queue: a worker keeps to its physical parameter set (its
     reduced link is cached there), a free worker takes a set nobody has, and one that

@@ -482,7 +482,7 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
     except ImportError:
         raise SweepSpecError("backend 'dask' needs dask.distributed: "
                              "pip install -e '.[dist]'") from None
-    cluster = None
+    cluster, held = None, {"hit": False}
     if scheduler:
         try:
             client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
@@ -492,11 +492,14 @@ def _run_dask(todo, record, workers: int, scheduler: str, runner) -> None:
     else:
         # the sweep records a worker's death and an interrupt itself (one line on
         # the command line): Dask's own warnings and tracebacks about them stay quiet
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                               processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)
-        client = Client(cluster)
+        with _held_interrupt() as held:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.CRITICAL)
+            client = Client(cluster)
     try:
+        if held["hit"]:  # Ctrl-C while the cluster started: stop now that it can close
+            raise KeyboardInterrupt
         futs = client.map(_execute, [s for _, s in todo], [runner] * len(todo),
                           pure=False)
         index = {f.key: item for f, item in zip(futs, todo)}
@@ -527,7 +530,31 @@ def _close_workers_now(cluster) -> None:
         await asyncio.gather(*(n.close(timeout=0.1) for n in nannies),
                              return_exceptions=True)
 
-    cluster.sync(close, list(cluster.workers.values()))
+    try:
+        # bounded: a nanny restarting a worker that died just before waits for it
+        cluster.sync(close, list(cluster.workers.values()), callback_timeout=2.0)
+    except Exception:  # the graceful close that follows still runs; the interrupt wins
+        pass
+
+
+@contextmanager
+def _held_interrupt():
+    """Hold Ctrl-C back while Dask starts a LocalCluster: a cluster interrupted while
+    its nannies start cannot close, and Dask's exit-time cleanup prints a traceback.
+    The yielded flag says whether one came (the start takes 1-2 s)."""
+    held = {"hit": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield held
+        return
+
+    def hold(signum, frame):
+        held["hit"] = True
+
+    previous = signal.signal(signal.SIGINT, hold)
+    try:
+        yield held
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextmanager
