@@ -337,6 +337,39 @@ def test_ctrl_c_while_the_dask_cluster_starts(tmp_path):
     assert not list((out / "cases").glob("*.json"))
 
 
+def test_second_ctrl_c_while_the_dask_workers_close(tmp_path):
+    """A second Ctrl-C as the nannies close is held too: it cancelled the closes
+    half done, and Dask reaped the workers at exit with a line each (3 more lines)."""
+    pytest.importorskip("dask.distributed")
+    out = tmp_path / "c"
+    spec = _case4_spec(tmp_path, out, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    script = tmp_path / "interrupt_twice.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, signal, sys, threading, time
+        from pathlib import Path
+        import distributed
+        close, fired = distributed.Nanny.close, []
+        async def closing(self, *args, **kwargs):  # the second as the first close begins
+            if not fired:
+                fired.append(os.kill(os.getpid(), signal.SIGINT))
+            return await close(self, *args, **kwargs)
+        distributed.Nanny.close = closing
+        def first():  # once a case is finished
+            while not list(Path({str(out)!r}, "cases").glob("*.json")):
+                time.sleep(0.05)
+            os.kill(os.getpid(), signal.SIGINT)
+        if __name__ == "__main__":
+            threading.Thread(target=first, daemon=True).start()
+            from lambda_exu.cli import main
+            sys.exit(main(["sweep", {str(spec)!r}, "--backend", "dask", "--quiet"]))
+    """))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "run the same command again" in proc.stderr, \
+        proc.stderr
+
+
 def test_cases_of_one_parameter_set_stay_on_one_worker():
     """The process backend's queue: a worker keeps to its physical parameter set (its
     reduced link is cached there), a free worker takes a set nobody has, and one that

@@ -530,18 +530,21 @@ def _close_workers_now(cluster) -> None:
         await asyncio.gather(*(n.close(timeout=0.1) for n in nannies),
                              return_exceptions=True)
 
-    try:
-        # bounded: a nanny restarting a worker that died just before waits for it
-        cluster.sync(close, list(cluster.workers.values()), callback_timeout=2.0)
-    except Exception:  # the graceful close that follows still runs; the interrupt wins
-        pass
+    # a second Ctrl-C would cancel the closes half done (Dask then reaps the workers
+    # at exit, with a line each); bounded: a nanny restarting a worker that died just
+    # before waits for it
+    with _held_interrupt():
+        try:
+            cluster.sync(close, list(cluster.workers.values()), callback_timeout=2.0)
+        except Exception:  # the graceful close that follows still runs
+            pass
 
 
 @contextmanager
 def _held_interrupt():
-    """Hold Ctrl-C back while Dask starts a LocalCluster: a cluster interrupted while
-    its nannies start cannot close, and Dask's exit-time cleanup prints a traceback.
-    The yielded flag says whether one came (the start takes 1-2 s)."""
+    """Hold Ctrl-C back while Dask starts or stops a LocalCluster: a cluster
+    interrupted while its nannies start cannot close, and Dask's exit-time cleanup
+    prints a traceback. The yielded flag says whether one came (the start takes 1-2 s)."""
     held = {"hit": False}
     if threading.current_thread() is not threading.main_thread():
         yield held
