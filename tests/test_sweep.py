@@ -27,8 +27,8 @@ def _cache(tmp_path_factory, monkeypatch):
 
 
 def _spec(out):
-    # rigid feedforward (case 4): no BVP, each case is a ~1 s simulation
-    return {"sweep": {"out": str(out)}, "base": {"case": 4, "trajectory": "line-2"},
+    # rigid feedforward (case 4) on the shortest path: no BVP, each case a 3 s run (0.5 s)
+    return {"sweep": {"out": str(out)}, "base": {"case": 4, "trajectory": "line-0.5"},
             "grid": {"load": [0.0, 0.3], "params.end_effector.mass": [0.25, 0.3]}}
 
 
