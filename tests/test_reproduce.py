@@ -79,3 +79,74 @@ def test_beyond_the_paper_section(paper):
                  for r in csv.DictReader(fh)}
     ee, lqr = (table["line-0.5", "0.4", c, "nominal"] for c in ("EE", "LQR"))
     assert float(ee["e_max"]) < float(lqr["e_max"])  # the section's headline
+
+
+class _Recorded(Exception):
+    """Stops a job once its call of run_closed_loop is recorded."""
+
+
+def test_reused_curvature_runs_are_the_runs_beyond_would_make(monkeypatch, params):
+    """The reproduction hands its off / P curvature runs to "Beyond the paper": the two
+    jobs call run_closed_loop with the same settings, model, plant and feedforward
+    (a run is a function of those)."""
+    from lambda_exu.controllers.settings import RunSettings
+    from lambda_exu.experiments import beyond, paper as paper_mod
+
+    calls = []
+
+    def record(settings=None, /, **kw):
+        calls.append(kw)
+        raise _Recorded
+
+    monkeypatch.setattr(beyond, "run_closed_loop", record)
+    monkeypatch.setattr(paper_mod, "run_closed_loop", record)
+    for c, label in paper_mod._SAME_AS_BEYOND.items():
+        calls.clear()
+        with pytest.raises(_Recorded):
+            paper_mod._curvature_job(params, params, "line-0.5", 0.4, c, 2.0, 1)
+        with pytest.raises(_Recorded):
+            beyond._job(params, params, "line-0.5", 0.4, label, 1, False)
+        runs = []
+        for kw in calls:
+            kw = dict(kw)
+            objects = [kw.pop(k) for k in ("params", "plant", "feedforward")]
+            runs.append((objects, RunSettings().replace(**kw)))
+        (a, sa), (b, sb) = runs
+        assert all(x is y for x, y in zip(a, b)) and sa == sb, label
+
+
+def test_beyond_uses_the_runs_it_is_given(tmp_path, params):
+    """Configurations given as runs are not submitted again, and their rows are the
+    given runs' (a pool that records the jobs, the same stand-in result for each)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from lambda_exu.experiments import beyond
+    from lambda_exu.experiments._pool import Done
+
+    t = np.linspace(0.0, 3.0, 301)
+    E = np.zeros((t.size, 2))
+
+    def run(e_max):
+        m = SimpleNamespace(e_max=e_max, end_overshoot=1e-3, e_rms=1e-4, ideal_e_max=2e-4,
+                            ideal_e_rms=5e-5, estimate_e_rms=None, estimate_nees=None)
+        return SimpleNamespace(metrics=m, meta={"trajectory": "line-0.5"}, t=t,
+                               result=SimpleNamespace(E=E), E_desired=E)
+
+    submitted = []
+
+    class Recording:
+        def submit(self, jobs):
+            # nominal plant?, trajectory, load, label
+            submitted.extend((job[1][1] is params, *job[1][2:5]) for job in jobs)
+            return [Done(beyond._summary(run(9e-3), False)) for _ in jobs]
+
+    given = {("line-0.5", 0.0, label, 0): run(e) for label, e in (("off", 1e-3), ("P", 2e-3))}
+    out = beyond.beyond_the_paper(tmp_path, params, loads=(0.0,), other_trajectories=(),
+                                  seeds=(0,), figure_load=0.0, pool=Recording(), runs=given)
+    assert sorted(submitted) == [(False, "line-0.5", 0.0, "EE"), (False, "line-0.5", 0.0, "off"),
+                                 (True, "line-0.5", 0.0, "EE"), (True, "line-0.5", 0.0, "LQR")]
+    rows = {(r["controller"], r["plant"]): r["e_max"] for r in out["rows"]}
+    assert rows["off", "nominal"] == 1e-3 and rows["P", "nominal"] == 2e-3
+    assert rows["off", "E x 1.05"] == 9e-3  # another plant: run, not taken

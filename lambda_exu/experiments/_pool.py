@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from threadpoolctl import threadpool_limits
 
-__all__ = ["Pool"]
+__all__ = ["Pool", "Done"]
 
 
 def _call(job):
@@ -34,7 +34,7 @@ class Pool:
     def submit(self, jobs: list) -> list:
         """Futures (``.result()``) of ``(function, args)`` jobs, in order."""
         if self.executor is None:
-            return [_Done(_call(j)) for j in jobs]
+            return [Done(_call(j)) for j in jobs]
         return [self.executor.submit(_call, j) for j in jobs]
 
     def close(self) -> None:
@@ -44,7 +44,9 @@ class Pool:
 
 
 @dataclass
-class _Done:
+class Done:
+    """A result that is there already, with a future's ``.result()``."""
+
     value: object
 
     def result(self):

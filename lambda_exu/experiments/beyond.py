@@ -23,7 +23,7 @@ from ..inversion.cache import cached_feedforward
 from ..inversion.trajectories import get_trajectory
 from ..models.parameters import ManipulatorParameters
 from ..storage import write_csv_atomic
-from ._pool import Pool
+from ._pool import Done, Pool
 from .paper import ReportSection
 
 __all__ = ["CONTROLLERS", "SETTLE_BAND", "beyond_the_paper", "beyond_section",
@@ -80,6 +80,11 @@ def _job(params, plant, trajectory: str, load: float, label: str, seed: int,
                               **CONTROLLERS[label])
     except ControlError as err:
         return {"error": str(err)}
+    return _summary(run, trace)
+
+
+def _summary(run: Run, trace: bool) -> dict:
+    """What a row takes from a run (and the figure's trace, with ``trace``)."""
     out = {"metrics": run.metrics, "settling": settling_time(run)}
     if trace:
         out["trace"] = (run.t, np.linalg.norm(run.result.E - run.E_desired, axis=1))
@@ -110,7 +115,7 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
                      other_loads: tuple[float, ...] = (0.0, 0.4),
                      seeds: tuple[int, ...] = (0, 1, 2), figure_load: float = 0.4,
                      stiffness_factor: float = 1.05, workers: int = 1,
-                     pool: Pool | None = None) -> dict:
+                     pool: Pool | None = None, runs: dict | None = None) -> dict:
     """Run the comparison, write ``beyond.csv`` and ``beyond_error.png``.
 
     Parameters
@@ -136,6 +141,11 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         Processes the runs are spread over (ignored with ``pool``).
     pool : Pool, optional
         Worker pool to use (the reproduction's).
+    runs : dict, optional
+        Runs made already, keyed ``(trajectory, load, label, seed)``: case 1 with
+        ``CONTROLLERS[label]`` on the model's plant, camera measurement, the elastic
+        feedforward of ``params``; they are used instead of running them again (the
+        reproduction passes its curvature-control runs).
 
     Returns
     -------
@@ -165,13 +175,21 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         # here first: workers forked later inherit it, a given pool's workers (forked
         # already) read it from the disk cache instead of inverting once each
         cached_feedforward(params, tr, "elastic")
+    runs = {} if runs is None else runs
     own = pool is None
     pool = Pool(workers) if own else pool
+
+    def result(tr, load, label, plant, seed):
+        trace = tr == "line-0.5" and load == figure_load and plant is params \
+            and seed == seeds[0]
+        made = runs.get((tr, load, label, seed)) if plant is params else None
+        if made is not None:
+            return Done(_summary(made, trace))
+        return pool.submit([(_job, (params, plant, tr, load, label, seed, trace))])[0]
+
     try:
-        futures = [[pool.submit([(_job, (params, plant, tr, load, label, seed,
-                                         tr == "line-0.5" and load == figure_load
-                                         and plant is params and seed == seeds[0]))])[0]
-                    for seed in seeds] for tr, load, label, plant, _ in configs]
+        futures = [[result(tr, load, label, plant, seed) for seed in seeds]
+                   for tr, load, label, plant, _ in configs]
         results = [[f.result() for f in fs] for fs in futures]
     finally:
         if own:

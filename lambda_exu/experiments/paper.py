@@ -109,6 +109,21 @@ def _curvature_job(params, plant, name: str, load: float, cc: str, aggressivenes
                            curvature=cc, measure="camera", seed=seed, **lqr)
 
 
+#: curvature control of :func:`_curvature_job` -> the same run's label in
+#: ``beyond.CONTROLLERS`` (not the LQR: the curvature experiments use the matched
+#: aggressiveness on line-0.5 and ``AGGRESSIVE_LQR`` on the ellipse)
+_SAME_AS_BEYOND = {"off": "off", "p": "P"}
+
+
+def _beyond_runs(exact: dict, seeds) -> dict:
+    """The exact plant's curvature-control runs that the section "Beyond the paper"
+    would make again, keyed as :func:`~lambda_exu.experiments.beyond.beyond_the_paper`
+    takes them."""
+    return {(name, m_load, _SAME_AS_BEYOND[c], seed): run
+            for (name, m_load, c), rs in exact["curvature_runs"].items()
+            if c in _SAME_AS_BEYOND for seed, run in zip(seeds, rs)}
+
+
 def _experiments(params, plant, seeds, pool: _Pool, match_aggressiveness, progress: bool,
                  label: str) -> dict:
     """Every run of the report on one plant: Table 1 cases with camera scores and
@@ -156,7 +171,7 @@ def _experiments(params, plant, seeds, pool: _Pool, match_aggressiveness, progre
                       "kappa_max": rs[0].metrics.kappa_max})
     loaded = {c: cc_runs["line-0.5", load, c][0] for c in ("off", "p", "lqr")}
     return {"runs": runs, "table1": table1, "fig5": fig5, "fig6": fig6, "fig11": fig11,
-            "loaded": loaded}
+            "loaded": loaded, "curvature_runs": cc_runs}
 
 
 def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
@@ -225,7 +240,8 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
         if beyond:
             from .beyond import beyond_the_paper
 
-            beyond_result = beyond_the_paper(out, params, seeds=seeds, pool=pool)
+            beyond_result = beyond_the_paper(out, params, seeds=seeds, pool=pool,
+                                             runs=_beyond_runs(exact, seeds))
     finally:
         pool.close()
     write_csv_atomic(out / "table1_fig4.csv", exact["table1"])
