@@ -307,6 +307,23 @@ def test_ctrl_c_stops_at_once_keeps_cases_and_resumes(tmp_path, backend):
     assert summary.skipped == finished and summary.done == 6 - finished
 
 
+def _interrupted_dask_sweep(tmp_path, spec, patch: str) -> subprocess.CompletedProcess:
+    """``lambda-exu sweep spec --backend dask`` in a script that first runs ``patch``
+    (Python that sends the process its SIGINTs); asserts the one-line interrupt."""
+    script = tmp_path / "interrupted.py"
+    script.write_text(textwrap.dedent(patch) + textwrap.dedent(f"""
+        if __name__ == "__main__":  # the workers import this file (spawn)
+            from lambda_exu.cli import main
+            sys.exit(main(["sweep", {str(spec)!r}, "--backend", "dask", "--quiet"]))
+    """))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "run the same command again" in proc.stderr, \
+        proc.stderr
+    return proc
+
+
 def test_ctrl_c_while_the_dask_cluster_starts(tmp_path):
     """Ctrl-C while the LocalCluster's nannies start is held until the cluster is up
     (1-2 s) and then stops the sweep like any other: interrupted mid-start, the
@@ -315,8 +332,7 @@ def test_ctrl_c_while_the_dask_cluster_starts(tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "c"
     spec = _case4_spec(tmp_path, out, [0.0, 0.1])
-    script = tmp_path / "interrupt_at_start.py"
-    script.write_text(textwrap.dedent(f"""
+    proc = _interrupted_dask_sweep(tmp_path, spec, """
         import os, signal, sys
         import distributed
         init, fired = distributed.Nanny.__init__, []
@@ -325,15 +341,8 @@ def test_ctrl_c_while_the_dask_cluster_starts(tmp_path):
             if not fired:
                 fired.append(os.kill(os.getpid(), signal.SIGINT))
         distributed.Nanny.__init__ = interrupting
-        if __name__ == "__main__":  # the workers import this file (spawn)
-            from lambda_exu.cli import main
-            sys.exit(main(["sweep", {str(spec)!r}, "--backend", "dask", "--quiet"]))
-    """))
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 130, proc.stderr
-    assert proc.stderr.count("\n") == 1 and "0 of 2 cases finished" in proc.stderr, \
-        proc.stderr
+    """)
+    assert "0 of 2 cases finished" in proc.stderr
     assert not list((out / "cases").glob("*.json"))
 
 
@@ -343,8 +352,7 @@ def test_second_ctrl_c_while_the_dask_workers_close(tmp_path):
     pytest.importorskip("dask.distributed")
     out = tmp_path / "c"
     spec = _case4_spec(tmp_path, out, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
-    script = tmp_path / "interrupt_twice.py"
-    script.write_text(textwrap.dedent(f"""
+    _interrupted_dask_sweep(tmp_path, spec, f"""
         import os, signal, sys, threading, time
         from pathlib import Path
         import distributed
@@ -358,16 +366,9 @@ def test_second_ctrl_c_while_the_dask_workers_close(tmp_path):
             while not list(Path({str(out)!r}, "cases").glob("*.json")):
                 time.sleep(0.05)
             os.kill(os.getpid(), signal.SIGINT)
-        if __name__ == "__main__":
+        if __name__ == "__main__":  # not in the workers, which import this file
             threading.Thread(target=first, daemon=True).start()
-            from lambda_exu.cli import main
-            sys.exit(main(["sweep", {str(spec)!r}, "--backend", "dask", "--quiet"]))
-    """))
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 130, proc.stderr
-    assert proc.stderr.count("\n") == 1 and "run the same command again" in proc.stderr, \
-        proc.stderr
+    """)
 
 
 def test_cases_of_one_parameter_set_stay_on_one_worker():
