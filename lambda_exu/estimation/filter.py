@@ -489,27 +489,23 @@ class EndEffectorEstimator:
                 G, g, ci, self.dyn.geometry)
         except np.linalg.LinAlgError:
             # a numerical divergence: the loop stops as for the innovations below
-            what = ("the estimate is not finite" if not np.isfinite(self.x).all() else
-                    "innovation covariance not positive definite")
-            if self.failure is None:
-                self.failure = f"estimator diverged at t = {t:.4g} s: {what}"
+            self._diverged(t, "the estimate is not finite" if not np.isfinite(self.x).all()
+                           else "innovation covariance not positive definite")
             return False
         bound = self.bound
         if r_max > bound or any(self.outlying):
             r = r.tolist()
             for ch in range(len(r)):
                 self.outlying[ch] = self.outlying[ch] + 1 if abs(r[ch]) > bound else 0
-                if self.outlying[ch] >= self.hold and self.failure is None:
-                    self.failure = (
-                        f"estimator diverged at t = {t:.4g} s: {self.channels[ch]} "
-                        f"innovation beyond {bound:g} standard deviations for "
-                        f"{self.hold * self.h * 1e3:.3g} ms (last {r[ch]:+.3g})")
+                if self.outlying[ch] >= self.hold:
+                    self._diverged(t, f"{self.channels[ch]} innovation beyond {bound:g} "
+                                      f"standard deviations for "
+                                      f"{self.hold * self.h * 1e3:.3g} ms (last "
+                                      f"{r[ch]:+.3g})")
         if not math.isfinite(self.nis):
             # NaN compares false with every bound: caught here before it reaches the
             # corrections or a refresh
-            if self.failure is None:
-                self.failure = (f"estimator diverged at t = {t:.4g} s: the estimate is "
-                                f"not finite (NIS {self.nis})")
+            self._diverged(t, f"the estimate is not finite (NIS {self.nis})")
             return False
         self.k += 1
         self.t_prev = t
@@ -530,6 +526,11 @@ class EndEffectorEstimator:
         self.E, self.E_t, self.P_E = E, E_t, P_E
         self.log.append((t, E, E_t, P_E, self.x, self.nis))
         return self.failure is None
+
+    def _diverged(self, t: float, why: str) -> None:
+        """Record a divergence at ``t`` [s]; the first one is the run's failure."""
+        if self.failure is None:
+            self.failure = f"estimator diverged at t = {t:.4g} s: {why}"
 
     def replay(self, t: np.ndarray, s: np.ndarray, kappa: np.ndarray,
                force: np.ndarray, accel: np.ndarray | None = None) -> EstimateLog:
