@@ -184,7 +184,8 @@ def test_stiffer_plant(params, ff):
     camera's fitted clock over three seeds (0.66 against 0.95 mm over this 2.1 s run;
     seed by seed it does not always hold: seed 4 reads 0.84 against 0.71. The paper's
     2 mm rule adds a synchronisation error that reverses the mean, 1.38 against
-    1.24)."""
+    1.24; over 30 seeds of the 3 s run it reads -0.03 +- 0.21 mm at 95 %, not resolved,
+    while the fitted clock reads -0.19 +- 0.06 mm)."""
     stiff = stiffer_plant(params, 1.05)
     e_max = {}
     for feedback in ("off", "ee"):

@@ -1,5 +1,6 @@
 """`reproduce --quick` produces every figure and table of the paper (issue 8)."""
 import csv
+import re
 
 import pytest
 
@@ -79,6 +80,14 @@ def test_beyond_the_paper_section(paper):
                  for r in csv.DictReader(fh)}
     ee, lqr = (table["line-0.5", "0.4", c, "nominal"] for c in ("EE", "LQR"))
     assert float(ee["e_max"]) < float(lqr["e_max"])  # the section's headline
+    # the stiffer plant's reading, from the quick run's one seed: the rows' difference
+    found = re.search(r"Plant E x 1\.05, EE feedback minus no feedback: camera e_max "
+                      r"([+-][0-9.]+) mm, ideal e_max ([+-][0-9.]+) mm \(one seed", section)
+    assert found, section[-600:]
+    stiff = {c: table["line-0.5", "0.0", c, "E x 1.05"] for c in ("off", "EE")}
+    for k, key in ((1, "e_max"), (2, "ideal_e_max")):
+        diff = float(stiff["EE"][key]) - float(stiff["off"][key])
+        assert float(found[k]) == pytest.approx(1e3 * diff, abs=6e-4)  # printed to 1 um
 
 
 class _Recorded(Exception):
@@ -150,3 +159,74 @@ def test_beyond_uses_the_runs_it_is_given(tmp_path, params):
     rows = {(r["controller"], r["plant"]): r["e_max"] for r in out["rows"]}
     assert rows["off", "nominal"] == 1e-3 and rows["P", "nominal"] == 2e-3
     assert rows["off", "E x 1.05"] == 9e-3  # another plant: run, not taken
+
+
+def test_stiffer_plant_comparison_pairs_the_seeds(tmp_path, params):
+    """The stiffer-plant sentence is the seed-by-seed difference of the two stiffer rows
+    (EE minus off), with its standard error and 95 % interval (Student's t, two degrees
+    of freedom: 4.303 standard errors), "not resolved" as the interval holds zero
+    (stand-in runs whose camera e_max per seed is known)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from lambda_exu.experiments import beyond
+    from lambda_exu.experiments._pool import Done
+
+    t = np.linspace(0.0, 3.0, 301)
+    E = np.zeros((t.size, 2))
+    # camera e_max of the stiffer rows by (label, seed) [m]; the nominal rows differ
+    camera = {("off", 0): 1.4e-3, ("off", 1): 0.7e-3, ("off", 2): 2.0e-3,
+              ("EE", 0): 1.5e-3, ("EE", 1): 0.6e-3, ("EE", 2): 2.3e-3}
+
+    class Stand:
+        def submit(self, jobs):
+            out = []
+            for _, (_, plant, _tr, _load, label, seed, _trace) in jobs:
+                stiff = plant is not params
+                m = SimpleNamespace(e_max=camera[label, seed] if stiff else 5e-3,
+                                    end_overshoot=1e-3, e_rms=1e-4,
+                                    ideal_e_max=(0.67e-3 if label == "EE" else 0.77e-3)
+                                    if stiff else 1e-3,
+                                    ideal_e_rms=5e-5, estimate_e_rms=None,
+                                    estimate_nees=None)
+                run = SimpleNamespace(metrics=m, meta={"trajectory": "line-0.5"}, t=t,
+                                      result=SimpleNamespace(E=E), E_desired=E)
+                out.append(Done(beyond._summary(run, False)))
+            return out
+
+    res = beyond.beyond_the_paper(tmp_path, params, loads=(0.0,), other_trajectories=(),
+                                  seeds=(0, 1, 2), figure_load=0.0, pool=Stand())
+    d = np.array([0.1e-3, -0.1e-3, 0.3e-3])  # EE - off, seed by seed
+    mean, se = res["stiffer"]["e_max"]
+    assert mean == pytest.approx(d.mean(), rel=1e-12)
+    assert se == pytest.approx(d.std(ddof=1) / np.sqrt(3), rel=1e-12)
+    assert res["stiffer"]["ideal_e_max"][0] == pytest.approx(-0.1e-3, rel=1e-12)
+    text = beyond.beyond_section(res).lines[-1]
+    # se = 0.2 / sqrt(3) mm, times 4.303
+    assert "camera e_max +0.100 +- 0.5 mm (95 % confidence over 3 seeds" in text
+    assert "does not resolve it" in text and "ideal e_max -0.100 +- 0 mm" in text
+
+
+@pytest.mark.parametrize("seeds, diff, reading", [
+    (3, -0.44e-3, "resolves it: lower with EE feedback"),
+    (3, 0.44e-3, "resolves it: higher with EE feedback"),
+    (3, -0.42e-3, "does not resolve it with 3 seeds"),  # 4.303 se at 3 seeds
+    (30, -0.21e-3, "resolves it: lower"),  # 2.045 se at 30
+    (30, -0.20e-3, "does not resolve it with 30 seeds"),
+    (1, -0.3e-3, "one seed, no confidence interval")])
+def test_stiffer_plant_verdict(seeds, diff, reading):
+    """Resolved outside the 95 % interval of Student's t either way, not inside it
+    (standard error 0.1 mm)."""
+    from lambda_exu.experiments.beyond import stiffer_sentence
+
+    se = 0.1e-3 if seeds > 1 else float("nan")
+    text = stiffer_sentence({"seeds": seeds, "e_max": (diff, se),
+                             "ideal_e_max": (-0.1e-3, se)}, 1.05)
+    assert reading in text
+
+
+def test_stiffer_plant_comparison_without_a_failed_run():
+    from lambda_exu.experiments.beyond import stiffer_sentence
+
+    assert stiffer_sentence(None, 1.05) == "Stiffer plant: a run failed, no comparison."

@@ -134,6 +134,20 @@ def test_example_spec_parses(tmp_path, monkeypatch):
     assert sp.out == ROOT / "results" / "sweeps" / "load_and_gain"
 
 
+def test_stiffer_plant_seeds_example_pairs_every_seed(tmp_path, monkeypatch):
+    """The camera-resolution study: every seed has all four (feedback, measure) runs on
+    the plant 5 % stiffer than the model's link."""
+    from lambda_exu import ManipulatorParameters
+
+    monkeypatch.chdir(tmp_path)
+    sp = parse_spec(ROOT / "examples" / "sweep_stiffer_plant_seeds.toml")
+    E = ManipulatorParameters().long_link.youngs_modulus
+    assert {c["plant.long_link.youngs_modulus"] for c in sp.cases} == {1.05 * E}
+    runs = {(c["seed"], c["feedback"], c["measure"]) for c in sp.cases}
+    assert runs == {(s, f, m) for s in range(30) for f in ("off", "ee")
+                    for m in ("camera", "camera-fit")}
+
+
 def test_relative_out_resolves_against_the_spec_folder(tmp_path, monkeypatch):
     folder = tmp_path / "studies"
     folder.mkdir()

@@ -8,7 +8,10 @@ control, with the unknown load, over loads, trajectories and a stiffer plant.
 
 scores each with the camera (mean of the seeds) and writes a figure of the E error over
 time (ideal measurement, first seed) and a CSV table; the rows are returned for a
-report section.
+report section. On the stiffer plant the section also says whether the camera resolves
+the difference EE feedback makes, from the seed-by-seed differences (the camera's
+synchronisation by the paper's 2 mm rule scatters its e_max by more than the 0.09 mm
+the loop gains there in ideal E: -0.03 +- 0.21 mm over 30 seeds, 95 % confidence).
 """
 
 from __future__ import annotations
@@ -26,14 +29,17 @@ from ..storage import write_csv_atomic
 from ._pool import Done, Pool
 from .paper import ReportSection
 
-__all__ = ["CONTROLLERS", "SETTLE_BAND", "beyond_the_paper", "beyond_section",
-           "settling_time", "stiffer_plant"]
+__all__ = ["CONFIDENCE", "CONTROLLERS", "SETTLE_BAND", "beyond_the_paper",
+           "beyond_section", "paired_difference", "settling_time", "stiffer_plant",
+           "stiffer_sentence"]
 
 #: the compared controllers: label -> settings of ``run_closed_loop``
 CONTROLLERS = {"off": {}, "P": {"curvature": "p"}, "LQR": {"curvature": "lqr"},
                "EE": {"feedback": "ee"}}
 #: E is back at the end point once |E - E_d| stays below this [m] (issue 14)
 SETTLE_BAND = 1e-3
+#: two-sided confidence level at which a mean paired difference counts as resolved
+CONFIDENCE = 0.95
 
 
 def settling_time(run: Run, band: float = SETTLE_BAND) -> float:
@@ -88,6 +94,28 @@ def _summary(run: Run, trace: bool) -> dict:
     out = {"metrics": run.metrics, "settling": settling_time(run)}
     if trace:
         out["trace"] = (run.t, np.linalg.norm(run.result.E - run.E_desired, axis=1))
+    return out
+
+
+def paired_difference(a: list[float], b: list[float]) -> tuple[float, float]:
+    """Mean and standard error of the seed-by-seed difference ``b - a``.
+
+    The two runs of a seed share its camera clock and noise, so the difference of
+    their camera scores is a paired sample; the standard error is nan for one seed.
+    """
+    d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+    se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
+    return float(d.mean()), se
+
+
+def _stiffer_comparison(off: list[dict], ee: list[dict]) -> dict | None:
+    """EE minus no feedback on the stiffer plant, camera and ideal e_max [m]."""
+    if any("error" in r for r in off + ee):
+        return None
+    out: dict = {"seeds": len(off)}
+    for key in ("e_max", "ideal_e_max"):
+        out[key] = paired_difference([getattr(r["metrics"], key) for r in off],
+                                     [getattr(r["metrics"], key) for r in ee])
     return out
 
 
@@ -154,7 +182,9 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         end_overshoot, e_rms [m] (means over the seeds), ideal e_max / e_rms [m],
         settling_1mm [s], estimate_e_rms [m] and estimate_nees (EE only); a
         configuration whose run fails (ControlError) has the error instead of
-        numbers. ``figure``: the PNG's path.
+        numbers. ``figure``: the PNG's path. ``stiffer``: EE minus no feedback on the
+        stiffer plant, seed by seed, as (mean, standard error) [m] of the camera
+        ``e_max`` and of ``ideal_e_max``, and ``seeds``; None if a run failed.
     """
     import matplotlib
 
@@ -199,6 +229,7 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         rows.append(_row(tr, load, label, res, plant_name_))
         if "trace" in res[0]:
             traces[label] = res[0]["trace"]
+    stiffer = _stiffer_comparison(results[-2], results[-1])
     write_csv_atomic(out / "beyond.csv", rows)
     fig, ax = plt.subplots(figsize=(8, 3.6))
     names = {"off": "no curvature control", "P": "curvature P", "LQR": "curvature LQR",
@@ -217,7 +248,45 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
     figure = out / "beyond_error.png"
     fig.savefig(figure, dpi=110)
     plt.close(fig)
-    return {"rows": rows, "figure": figure}
+    return {"rows": rows, "figure": figure, "stiffer": stiffer,
+            "stiffness_factor": stiffness_factor}
+
+
+def stiffer_sentence(stiffer: dict | None, factor: float | None) -> str:
+    """The report's reading of the stiffer-plant rows: whether the camera resolves the
+    difference EE feedback makes, beside the same difference in ideal E.
+
+    Resolved means that the :data:`CONFIDENCE` interval of the mean seed-by-seed
+    difference (Student's t, paired over the seeds) excludes zero.
+
+    Parameters
+    ----------
+    stiffer, factor : dict or None, float or None
+        ``stiffer`` and ``stiffness_factor`` of :func:`beyond_the_paper`.
+    """
+    from scipy.stats import t as student
+
+    if stiffer is None:
+        return "Stiffer plant: a run failed, no comparison."
+    mm, n = 1e3, stiffer["seeds"]
+    q = float(student.ppf(0.5 + CONFIDENCE / 2, n - 1)) if n > 1 else float("nan")
+    (cam, se), (ideal, ideal_se) = stiffer["e_max"], stiffer["ideal_e_max"]
+    if not np.isfinite(q * se):
+        return (f"Plant E x {factor:g}, EE feedback minus no feedback: camera e_max "
+                f"{cam * mm:+.3f} mm, ideal e_max {ideal * mm:+.3f} mm (one seed, no "
+                "confidence interval).")
+    if abs(cam) > q * se:
+        verdict = "the camera resolves it: " + ("lower" if cam < 0 else "higher") + \
+            " with EE feedback"
+    else:
+        verdict = (f"the interval contains zero, so the camera does not resolve it "
+                   f"with {n} seeds: its e_max scatters from seed to seed by more than "
+                   "the difference")
+    level = f"{CONFIDENCE * 100:g} %"
+    return (f"Plant E x {factor:g}, EE feedback minus no feedback, seed by seed: camera "
+            f"e_max {cam * mm:+.3f} +- {q * se * mm:.2g} mm ({level} confidence over {n} "
+            f"seeds; {verdict}); ideal e_max {ideal * mm:+.3f} +- {q * ideal_se * mm:.2g}"
+            " mm.")
 
 
 def beyond_section(result: dict) -> ReportSection:
@@ -236,20 +305,23 @@ def beyond_section(result: dict) -> ReportSection:
              "an LQR with integral action on E, scheduled over s1 + s2 and the estimated "
              "load, corrects the mover references instead of curvature control. Camera "
              "e_max / end overshoot [mm] (mean over the seeds), E back within 1 mm of the "
-             "end point after the motion [s] (ideal E):", "",
+             "end point after the motion [s] and ideal e_max [mm] (ideal E):", "",
              "| trajectory | load [kg] | plant | controller | e_max | end overshoot | "
-             "back within 1 mm | estimate rms error |", "|---|---|---|---|---|---|---|---|"]
+             "back within 1 mm | ideal e_max | estimate rms error |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if "error" in r:
             lines.append(f"| {r['trajectory']} | {r['load']:g} | {r['plant']} | "
-                         f"{r['controller']} | failed: {r['error']} | | | |")
+                         f"{r['controller']} | failed: {r['error']} | | | | |")
             continue
         est = "" if r["estimate_e_rms"] is None else f"{r['estimate_e_rms'] * mm:.3f}"
         back = ("not by the run's end" if not np.isfinite(r["settling_1mm"])
                 else f"{r['settling_1mm']:.2f}")
         lines.append(f"| {r['trajectory']} | {r['load']:g} | {r['plant']} | "
                      f"{r['controller']} | {r['e_max'] * mm:.2f} | "
-                     f"{r['end_overshoot'] * mm:.2f} | {back} | {est} |")
+                     f"{r['end_overshoot'] * mm:.2f} | {back} | "
+                     f"{r['ideal_e_max'] * mm:.3f} | {est} |")
+    lines += ["", stiffer_sentence(result.get("stiffer"), result.get("stiffness_factor"))]
     return ReportSection("Beyond the paper: end-effector feedback", tuple(lines),
                          ((result["figure"], "E error over time on the loaded line-0.5: "
                            "no curvature control, curvature P and LQR, end-effector "
