@@ -23,6 +23,8 @@ import io
 import os
 import sys
 
+from .exceptions import ParameterError
+
 __all__ = ["ENVIRONMENT_VARIABLE", "MODULES", "exu", "loaded_module"]
 
 #: environment variable that chooses the compiled module
@@ -35,8 +37,8 @@ _FAST_NOTE = "Imported exudyn fast version without range checks"
 def _requested() -> str:
     value = os.environ.get(ENVIRONMENT_VARIABLE, "").strip().lower() or MODULES[0]
     if value not in MODULES:
-        raise ValueError(f"{ENVIRONMENT_VARIABLE} = {value!r}; allowed: "
-                         + ", ".join(repr(m) for m in MODULES))
+        raise ParameterError(f"{ENVIRONMENT_VARIABLE} = {value!r}; allowed: "
+                             + ", ".join(repr(m) for m in MODULES))
     return value
 
 

@@ -254,3 +254,37 @@ def test_settings_round_trip_through_json():
     with pytest.raises(lx.ParameterError, match="ee_design= applies to feedback = 'ee'"):
         from lambda_exu.controllers.ee_feedback import EEFeedbackDesign
         lx.run_closed_loop(feedback="observe", ee_design=EEFeedbackDesign())
+
+
+@pytest.mark.parametrize("call", [
+    lambda p: lx.linearize(p, 0.0, 0.0, movers="loose"),
+    lambda p: lx.build_model(p, load=-1.0),
+    lambda p: lx.build_model(p, load=float("inf")),
+    lambda p: lx.integrate(lx.build_model(p), -1.0),
+    lambda p: lx.ControlCase(5, False, False, None, "flat"),
+])
+def test_bad_input_is_a_lambda_exu_error(call):
+    """Every expected failure is a LambdaExuError (and, for bad input, a ValueError)."""
+    with pytest.raises(lx.ParameterError):
+        call(lx.ManipulatorParameters())
+
+
+def test_the_package_raises_no_bare_value_error():
+    """Input checks raise ParameterError or a kind of it, which callers can tell from a
+    bug's ValueError (the console script's own usage errors aside)."""
+    root = Path(lx.__file__).parent
+    bare = [f"{path.relative_to(root)}:{n}" for path in root.rglob("*.py")
+            if path.name != "cli.py"
+            for n, line in enumerate(path.read_text().splitlines(), 1)
+            if re.search(r"raise ValueError\b", line)]
+    assert not bare, bare
+
+
+def test_numpy_scalars_in_overrides_become_python_numbers():
+    import json
+
+    p = lx.ManipulatorParameters().updated({"long_link": {"n_length": np.int64(50),
+                                                          "youngs_modulus": np.float32(7e10)}})
+    assert type(p.long_link.n_length) is int and p.long_link.n_length == 50
+    assert type(p.long_link.youngs_modulus) is float
+    json.dumps(p.to_dict())  # what a run records

@@ -5,6 +5,7 @@ import pytest
 
 from lambda_exu.models.parameters import (Drive, EndEffector, Friction, LongLink,
                                           ManipulatorParameters, Rails, ShortLink)
+from lambda_exu.exceptions import ParameterError
 
 
 def test_reference_values_and_derived(params):
@@ -71,3 +72,19 @@ def test_joint_must_lie_on_mesh_node():
 def test_frozen(params):
     with pytest.raises(dataclasses.FrozenInstanceError):
         params.rails.stroke = 0.5
+
+
+@pytest.mark.parametrize("pose", [(1.0,), (0.1, float("nan")), "ab", (0.1, True)])
+def test_damping_pose_is_a_point(pose):
+    with pytest.raises(ParameterError, match=r"LongLink.damping_pose = .* must be a point "
+                                             r"\(x, y\): two finite numbers"):
+        ManipulatorParameters().updated({"long_link": {"damping_pose": pose}})
+
+
+def test_from_json_says_it_takes_text():
+    with pytest.raises(ParameterError, match=r"not valid JSON: .*\(from_json takes JSON "
+                                             r"text; for a file pass Path"):
+        ManipulatorParameters.from_json("/nonexistent.json")
+    with pytest.raises(ParameterError) as err:  # JSON text: no hint
+        ManipulatorParameters.from_json("{nope")
+    assert "from_json takes" not in str(err.value)

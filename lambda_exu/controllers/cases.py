@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..exceptions import ParameterError
 from .cascade import CascadeGains
 
 __all__ = ['ControlCase', 'CASES', 'get_case']
@@ -34,8 +35,8 @@ class ControlCase:
 
     def __post_init__(self) -> None:
         if self.feedforward not in ("elastic", "rigid"):
-            raise ValueError(f"feedforward = {self.feedforward!r}; allowed: 'elastic', "
-                             "'rigid'")
+            raise ParameterError(f"feedforward = {self.feedforward!r}; allowed: 'elastic', "
+                                 "'rigid'")
 
 
 _WELL_TUNED = CascadeGains(Pp=18.33, Pv=5.0, Iv=400.0)
@@ -52,6 +53,6 @@ def get_case(case: int | ControlCase) -> ControlCase:
     if isinstance(case, ControlCase):
         return case
     if case not in CASES:
-        raise ValueError(f"case = {case!r}; allowed: 1, 2, 3, 4 (Table 1) or a "
-                         "ControlCase")
+        raise ParameterError(f"case = {case!r}; allowed: 1, 2, 3, 4 (Table 1) or a "
+                             "ControlCase")
     return CASES[case]

@@ -42,10 +42,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from ..inversion.feedforward import Feedforward
 from ..inversion.planar import FirstMode, PlanarModel, first_mode
 from ..models.linear import feasible_sum_range
-from ..models.parameters import ManipulatorParameters
+from ..models.parameters import ManipulatorParameters, check_range
 from ..models.sensors import StrainGaugeBridge
 from .settings import HIGH_PASS, LQR_AGGRESSIVENESS, PCC
 
@@ -129,8 +130,8 @@ def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
         The feedforward has no curvature trajectory (a rigid one): pass ``x_max``.
     """
     if ff.kappa is None or not np.any(ff.kappa):
-        raise ValueError(f"the {ff.model} feedforward has no curvature trajectory, so the "
-                         "LQR's largest expected states are unknown: pass x_max")
+        raise ParameterError(f"the {ff.model} feedforward has no curvature trajectory, so the "
+                             "LQR's largest expected states are unknown: pass x_max")
     q = ff.kappa / np.interp(ff.s.sum(axis=1), mode.sums, mode.c_m)
     return float(np.abs(q).max()), float(np.abs(np.gradient(q, ff.t)).max())
 
@@ -138,7 +139,7 @@ def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
 def _check_x_max(x_max) -> tuple[float, float]:
     x = tuple(float(v) for v in x_max)
     if len(x) != 2 or not all(math.isfinite(v) and v > 0 for v in x):
-        raise ValueError(f"x_max = {x_max!r}: two finite values > 0 (|q~_m|, |q~_m'|)")
+        raise ParameterError(f"x_max = {x_max!r}: two finite values > 0 (|q~_m|, |q~_m'|)")
     return x
 
 
@@ -162,8 +163,10 @@ def curvature_schedule(params: ManipulatorParameters, x_max: tuple[float, float]
         more aggressive LQR for the ellipse.
     """
     x_max = _check_x_max(x_max)
-    if not (math.isfinite(aggressiveness) and aggressiveness > 0):
-        raise ValueError(f"aggressiveness = {aggressiveness!r} must be finite and > 0")
+    # the ranges of RunSettings; the LQR's input weight is matched to Pcc, so not 0
+    check_range("curvature_schedule", "Pcc", Pcc, 0.0, 1e3, high_open=False)
+    check_range("curvature_schedule", "aggressiveness", aggressiveness, 0.0, 1e3,
+                high_open=False)
     mode = design_mode(params)
     Q = np.diag([1.0 / x_max[0] ** 2, 1.0 / x_max[1] ** 2])
     from ..models import kinematics
@@ -245,14 +248,14 @@ class CurvatureController:
                  high_pass: float = HIGH_PASS,
                  x_max: tuple[float, float] | None = None) -> None:
         if kind not in ("p", "lqr"):
-            raise ValueError(f"curvature = {kind!r}; allowed: 'off', 'p', 'lqr'")
+            raise ParameterError(f"curvature = {kind!r}; allowed: 'off', 'p', 'lqr'")
         if not (math.isfinite(Pcc) and Pcc >= 0):
-            raise ValueError(f"Pcc = {Pcc!r} m^2/s must be finite and >= 0")
+            raise ParameterError(f"Pcc = {Pcc!r} m^2/s must be finite and >= 0")
         w = 2 * math.pi * high_pass
         # the semi-implicit Euler of the filter is accurate for w h << 1
         if not (math.isfinite(high_pass) and high_pass > 0 and w * h <= 0.05):
-            raise ValueError(f"high_pass = {high_pass!r} Hz; allowed: 0 < high_pass <= "
-                             f"{0.05 / (2 * math.pi * h):.3g} Hz at the sample time {h} s")
+            raise ParameterError(f"high_pass = {high_pass!r} Hz; allowed: 0 < high_pass <= "
+                                 f"{0.05 / (2 * math.pi * h):.3g} Hz at the sample time {h} s")
         self.kind = kind
         self.Pcc = Pcc
         self.high_pass = high_pass
@@ -270,7 +273,7 @@ class CurvatureController:
         # on plain tuples (five np.interp calls per sample cost more than the rest)
         ds = np.diff(m.sums)
         if not np.allclose(ds, ds[0], rtol=1e-9, atol=0.0):
-            raise ValueError("the curvature schedule needs a uniform grid over s1 + s2")
+            raise ParameterError("the curvature schedule needs a uniform grid over s1 + s2")
         self._s0, self._inv_ds, self._last = float(m.sums[0]), 1.0 / float(ds[0]), m.sums.size - 2
         self._rows = list(zip(m.c_m.tolist(), m.Q11.tolist(), m.Q21.tolist(),
                               k_lqr[:, 0].tolist(), k_lqr[:, 1].tolist()))

@@ -14,6 +14,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from ..inversion.rigid import rigid_mass_matrix
 from ..models import kinematics
 from ..models.linear import feasible_sum_range
@@ -68,7 +69,7 @@ class GainTable:
         x = schedule.sums
         dx = np.diff(x)
         if not (np.all(dx > 0) and np.allclose(dx, dx[0], rtol=1e-9, atol=0.0)):
-            raise ValueError("GainTable needs a uniform, increasing s1 + s2 grid")
+            raise ParameterError("GainTable needs a uniform, increasing s1 + s2 grid")
         self._x = x.tolist()
         self._x0, self._inv_dx, self._last = float(x[0]), 1.0 / float(dx[0]), x.size - 1
         self._m = [schedule.mass[:, k].tolist() for k in range(2)]

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from scipy.optimize import brentq
 from tqdm import tqdm
 
+from ..exceptions import ParameterError
 from ..models.parameters import ManipulatorParameters
 from .closed_loop import run_closed_loop
 from .settings import PCC
@@ -106,8 +107,8 @@ def match_lqr_corrections(params: ManipulatorParameters | None = None,
 
         target = largest("p")[0]
         if not target > 0:
-            raise ValueError(f"the P controller makes no correction on {trajectory!r} "
-                             f"(load {load} kg): nothing to match")
+            raise ParameterError(f"the P controller makes no correction on {trajectory!r} "
+                                 f"(load {load} kg): nothing to match")
         runs: dict[float, tuple[float, dict]] = {}  # log(a) -> (f, the LQR's R, x_max)
 
         def f(log_a: float) -> float:
@@ -136,14 +137,14 @@ def _bracket(f, target: float) -> tuple[float, float]:
         while f(lo) > 0:
             lo -= step
             if lo < math.log(BOUNDS[0]):
-                raise ValueError(f"even aggressiveness {math.exp(lo + step):.3g} gives "
-                                 f"corrections above the P controller's "
-                                 f"{target * 1e3:.3g} mm (range {BOUNDS})")
+                raise ParameterError(f"even aggressiveness {math.exp(lo + step):.3g} gives "
+                                     f"corrections above the P controller's "
+                                     f"{target * 1e3:.3g} mm (range {BOUNDS})")
         return lo, lo + step
     while f(hi) < 0:
         hi += step
         if hi > math.log(BOUNDS[1]):
-            raise ValueError(f"even aggressiveness {math.exp(hi - step):.3g} gives "
-                             f"corrections below the P controller's "
-                             f"{target * 1e3:.3g} mm (range {BOUNDS})")
+            raise ParameterError(f"even aggressiveness {math.exp(hi - step):.3g} gives "
+                                 f"corrections below the P controller's "
+                                 f"{target * 1e3:.3g} mm (range {BOUNDS})")
     return hi - step, hi

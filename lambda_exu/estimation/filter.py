@@ -55,6 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg.lapack import dposv
 
+from ..exceptions import ParameterError
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
 from ..models.friction import stribeck
@@ -152,13 +153,13 @@ class EstimatorSettings:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.relinearise, int) and 1 <= self.relinearise <= 50):
-            raise ValueError(f"EstimatorSettings.relinearise = {self.relinearise!r}; "
-                             "allowed: an integer 1..50 samples")
+            raise ParameterError(f"EstimatorSettings.relinearise = {self.relinearise!r}; "
+                                 "allowed: an integer 1..50 samples")
         if not (isinstance(self.relinearise_max, int)
                 and self.relinearise <= self.relinearise_max <= 1000):
-            raise ValueError(f"EstimatorSettings.relinearise_max = "
-                             f"{self.relinearise_max!r}; allowed: an integer "
-                             f"{self.relinearise}..1000 samples (>= relinearise)")
+            raise ParameterError(f"EstimatorSettings.relinearise_max = "
+                                 f"{self.relinearise_max!r}; allowed: an integer "
+                                 f"{self.relinearise}..1000 samples (>= relinearise)")
         o = "EstimatorSettings"
         for name in ("load_force_noise", "mover_force_noise", "modal_noise",
                      "disturbance_walk", "mass_walk"):
@@ -238,7 +239,7 @@ class EndEffectorEstimator:
                  initial_offset: np.ndarray | None = None,
                  accelerometer: Accelerometer | None = None) -> None:
         if not (math.isfinite(h) and h > 0):
-            raise ValueError(f"sample time h = {h!r} s must be finite and > 0")
+            raise ParameterError(f"sample time h = {h!r} s must be finite and > 0")
         self.settings = st = settings
         self.dyn = dyn = ConstrainedDynamics(params, st.load_position)
         self.accelerometer = accelerometer
@@ -462,8 +463,8 @@ class EndEffectorEstimator:
                 w1, w2 = self._u_friction[max(j - 1, 0)]
             dt = t - self.t_prev
             if not dt > 0.0:
-                raise ValueError(f"sample time t = {t!r} s is not after the previous "
-                                 f"sample's {self.t_prev!r} s; allowed: increasing times")
+                raise ParameterError(f"sample time t = {t!r} s is not after the previous "
+                                     f"sample's {self.t_prev!r} s; allowed: increasing times")
             if abs(dt - self.h) > 1e-6 * self.h:
                 # an interval other than h (a replay of irregular samples): a
                 # prediction over h would misplace a mover at 0.3 m/s by 0.15 mm
@@ -475,8 +476,8 @@ class EndEffectorEstimator:
             H, acc = self.H, _NO_READING
         else:
             if accel is None:
-                raise ValueError(f"no accelerometer reading at t = {t!r} s; the "
-                                 "estimator was built with an accelerometer")
+                raise ParameterError(f"no accelerometer reading at t = {t!r} s; the "
+                                     "estimator was built with an accelerometer")
             H, acc = self.Hm, np.array(accel, dtype=float)
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from .._jit import COMPILED, kernel
 from ..inversion.planar import N_RIGID, PlanarModel
 from ..models.assembly import section_rotation_row
@@ -108,8 +109,8 @@ class ConstrainedDynamics:
         red = reduce_link(params)
         x_l = params.extra_load.position if load_position is None else float(load_position)
         if not 0.0 < x_l <= params.long_link.length:
-            raise ValueError(f"load_position = {load_position!r} m; allowed: "
-                             f"(0, {params.long_link.length:g}] m along the long link")
+            raise ParameterError(f"load_position = {load_position!r} m; allowed: "
+                                 f"(0, {params.long_link.length:g}] m along the long link")
         nodes = red.mesh.section_nodes(x_l)
         self.xL = red.mesh.nodes[nodes, :2].mean(axis=0)
         self.PhiL = np.stack([red.basis[3 * nodes + k].mean(axis=0) for k in range(2)])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from ..controllers.closed_loop import Run, run_closed_loop
 
 __all__ = ['DEFAULT_SEEDS', 'score', 'scored_runs']
@@ -24,7 +25,7 @@ def score(runs: list[Run]) -> dict:
         For an empty list.
     """
     if not runs:
-        raise ValueError("score() needs at least one run, got an empty list")
+        raise ParameterError("score() needs at least one run, got an empty list")
     out = {"n": len(runs), "seeds": [r.settings.seed for r in runs]}
     for k in _KEYS:
         x = np.array([getattr(r.metrics, k) for r in runs], dtype=float)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from .. import __version__
 from ..models.parameters import ManipulatorParameters
 from .elastic import elastic_feedforward
@@ -112,7 +113,7 @@ def cached_feedforward(params: ManipulatorParameters, trajectory: str | Trajecto
         Shared between callers of the same process: do not modify it.
     """
     if model not in _MODELS:
-        raise ValueError(f"model = {model!r}; allowed: 'elastic', 'rigid'")
+        raise ParameterError(f"model = {model!r}; allowed: 'elastic', 'rigid'")
     dt = params.drive.sample_time if dt is None else float(dt)
     if isinstance(trajectory, Trajectory):
         return _invert(params, trajectory, model, dt)

@@ -27,6 +27,8 @@ from typing import Callable
 import numpy as np
 from scipy.linalg import lapack
 
+from ..exceptions import ParameterError
+
 __all__ = ["CollocationResult", "solve_collocation"]
 
 #: ``solve_bvp``'s messages for its status codes
@@ -263,8 +265,8 @@ def solve_collocation(fun: Callable[[np.ndarray, np.ndarray], np.ndarray],
     Ra, Rb = np.atleast_2d(Ra), np.atleast_2d(Rb)
     n = y.shape[0]
     if Ra.shape[1] != n or Rb.shape[1] != n or Ra.shape[0] + Rb.shape[0] != n:
-        raise ValueError(f"end conditions of shapes {Ra.shape} and {Rb.shape} do not "
-                         f"give {n} conditions on {n} states")
+        raise ParameterError(f"end conditions of shapes {Ra.shape} and {Rb.shape} do not "
+                             f"give {n} conditions on {n} states")
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
     status, iteration = 0, 0

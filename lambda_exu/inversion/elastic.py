@@ -32,7 +32,7 @@ from .feedforward import Feedforward
 from .planar import N_RIGID, PlanarModel, PoseTerms, first_mode
 from .rigid import check_current, rigid_feedforward
 from .trajectories import Trajectory, check_workspace, get_trajectory
-from ..exceptions import InversionError
+from ..exceptions import InversionError, ParameterError
 
 __all__ = ['N_TAU', 'InternalDynamics', 'ZeroDynamics', 'zero_dynamics', 'Tail',
            'stable_tail', 'BVPReport', 'elastic_feedforward']
@@ -413,6 +413,10 @@ def zero_dynamics(params: ManipulatorParameters, point, model: PlanarModel | Non
     from .trajectories import line
 
     pm = PlanarModel.from_params(params) if model is None else model
+    xy = np.asarray(point, dtype=float)
+    if xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ParameterError(f"point = {point!r} must be E's position (x, y): two finite "
+                             "numbers [m]")
     hold = line(point, point, T=1.0, name="hold")
     check_workspace(params, hold)
     return ZeroDynamics.from_matrix(InternalDynamics(pm, hold).linearise(0.0))
@@ -697,7 +701,7 @@ def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | 
         t_bvp = N_TAU / np.min(zd_b.unstable.real)
     for name, value in (("t_pre", t_pre), ("t_post", t_post), ("t_bvp", t_bvp)):
         if not value > 0:
-            raise ValueError(f"{name} = {value!r} s must be > 0")
+            raise ParameterError(f"{name} = {value!r} s must be > 0")
     t_bvp = min(t_post, t_bvp)
     # output grid: the whole trajectory and the pre/post-actuation, rests as rests; the
     # BVP ends on a grid point where the tail takes over

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..exceptions import ParameterError
 from ..models.assembly import build_model
 from ..models.parameters import ManipulatorParameters
 from ..models.simulation import DEFAULT_STEP, SimulationResult, integrate
@@ -47,10 +48,10 @@ def replay(plant: ManipulatorParameters, ff: Feedforward, *, actuation: str = "p
         ``friction``).
     """
     if actuation not in ("position", "force"):
-        raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
+        raise ParameterError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
     if pd is not None and actuation != "force":
-        raise ValueError("pd applies to force actuation only: actuation = 'position' "
-                         "prescribes the motion")
+        raise ParameterError("pd applies to force actuation only: actuation = 'position' "
+                             "prescribes the motion")
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
     if actuation == "position":
         model = build_model(plant, s0=s0, motion=ff.motion(), flexible=flexible, **build_kw)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Callable
 
+from ..exceptions import ParameterError
 from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import exudyn.itemInterface as eii
 import numpy as np
@@ -43,7 +44,7 @@ from threadpoolctl import threadpool_limits
 from . import kinematics
 from .fe import rigid_link_inertia
 from .friction import stribeck_scalar, symbolic_stribeck
-from .parameters import Friction, ManipulatorParameters
+from .parameters import Friction, ManipulatorParameters, check_range
 from .reduction import INTERFACES, ReducedLink, reduce_link
 
 __all__ = ["Model", "build_model", "section_centre", "section_rotation_row",
@@ -295,8 +296,8 @@ def section_centre(reduced: ReducedLink, name: str) -> int:
     d = np.linalg.norm(X - X.mean(axis=0), axis=1)
     k = int(np.argmin(d))
     if d[k] > 1e-9:  # [m]; a node at the centroid differs from the mean by round-off only
-        raise ValueError(f"interface section {name!r} has no node at its centroid "
-                         f"(nearest {d[k]:.3g} m away): use joint_markers='section'")
+        raise ParameterError(f"interface section {name!r} has no node at its centroid "
+                             f"(nearest {d[k]:.3g} m away): use joint_markers='section'")
     return int(nodes[k])
 
 
@@ -438,41 +439,43 @@ def build_model(params: ManipulatorParameters | None = None, *,
     """
     params = ManipulatorParameters() if params is None else params
     if actuation not in ("position", "force"):
-        raise ValueError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
+        raise ParameterError(f"actuation = {actuation!r}; allowed: 'position', 'force'")
     # arguments that do not apply are refused rather than ignored
     for name, value, applies in (("motion", motion, "position"),
                                  ("controller", controller, "force"),
                                  ("forces", forces, "force"), ("lock", lock, "force")):
         if value and actuation != applies:
-            raise ValueError(f"{name}= applies to actuation = {applies!r} only, not "
-                             f"{actuation!r}")
+            raise ParameterError(f"{name}= applies to actuation = {applies!r} only, not "
+                                 f"{actuation!r}")
     if not flexible and (reduced is not None or damping is not None
                          or method != "gramian" or node_type != "planar"):
-        raise ValueError("reduced=, damping=, method= and node_type= apply to the "
-                         "flexible link only: flexible = False")
+        raise ParameterError("reduced=, damping=, method= and node_type= apply to the "
+                             "flexible link only: flexible = False")
     if reduced is not None and damping is None:
-        raise ValueError("reduced= needs damping= (the stiffness-proportional damping "
-                         "beta [s] of a reduced body that is not made from params)")
+        raise ParameterError("reduced= needs damping= (the stiffness-proportional damping "
+                             "beta [s] of a reduced body that is not made from params)")
     if reduced is not None and method != "gramian":
-        raise ValueError("method= applies to the reduction build_model makes, not to a "
-                         "given reduced= body")
+        raise ParameterError("method= applies to the reduction build_model makes, not to a "
+                             "given reduced= body")
     if node_type not in ("planar", "3d"):
-        raise ValueError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
+        raise ParameterError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
     if joint_markers not in ("centre", "section"):
-        raise ValueError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
+        raise ParameterError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
     if sample_grid is not None:
         if controller is None:
-            raise ValueError("sample_grid= applies to a controller= only")
+            raise ParameterError("sample_grid= applies to a controller= only")
         if not (len(sample_grid) == 2 and all(math.isfinite(v) for v in sample_grid)
                 and sample_grid[1] > 0):
-            raise ValueError(f"sample_grid = {sample_grid!r}; allowed: (origin [s], "
-                             "period [s] > 0), both finite")
+            raise ParameterError(f"sample_grid = {sample_grid!r}; allowed: (origin [s], "
+                                 "period [s] > 0), both finite")
     if friction_function not in ("symbolic", "python"):
-        raise ValueError(f"friction_function = {friction_function!r}; allowed: "
-                         "'symbolic', 'python'")
-    load_mass = params.extra_load.mass if load is True else float(load)
-    if not load_mass >= 0.0:
-        raise ValueError(f"load = {load!r} kg must be >= 0")
+        raise ParameterError(f"friction_function = {friction_function!r}; allowed: "
+                             "'symbolic', 'python'")
+    load_mass = params.extra_load.mass if load is True else load
+    # RunSettings.load's range
+    check_range("build_model", "load", load_mass, 0.0, 10.0, low_open=False,
+                high_open=False)
+    load_mass = float(load_mass)
     if s0 is None:
         pose = kinematics.inverse(params, params.long_link.damping_pose)
         s0 = (float(pose.s1), float(pose.s2))
@@ -509,7 +512,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
         else:
             beta = float(damping)
         if not beta >= 0.0:
-            raise ValueError(f"damping = {damping!r} s must be >= 0")
+            raise ParameterError(f"damping = {damping!r} s must be >= 0")
         node_kind = "NodeType.RotationRxyz" if node_type == "planar" \
             else "NodeType.RotationEulerParameters"
         cms = _ffrf_interface(red, load_mass, float(params.extra_load.position), node_kind)
@@ -618,7 +621,7 @@ def build_model(params: ManipulatorParameters | None = None, *,
         model.mover_force_values = tuple(values)
         for k in lock:
             if k not in (1, 2):
-                raise ValueError(f"lock = {lock!r}: movers are numbered 1 and 2")
+                raise ParameterError(f"lock = {lock!r}: movers are numbered 1 and 2")
             _fix_coordinate(mbs, m_ground, mover_nodes[k - 1], 0,
                             offset=(-s0[0], s0[1])[k - 1])
         if controller is not None:

@@ -19,6 +19,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 import scipy.sparse as sp
 
+from ..exceptions import ParameterError
 from .parameters import LongLink, ManipulatorParameters
 
 __all__ = ['element_matrices', 'BeamMesh', 'build_mesh', 'in_plane_fraction',
@@ -143,7 +144,7 @@ class BeamMesh:
         """Nodes of the cross-section at axial position ``x`` [m] (must be a grid plane)."""
         idx = np.flatnonzero(np.abs(self.nodes[:, 0] - x) < 1e-9)
         if idx.size == 0:
-            raise ValueError(f"x = {x} m is not a cross-section of the mesh")
+            raise ParameterError(f"x = {x} m is not a cross-section of the mesh")
         return idx
 
     def midplane_nodes(self) -> np.ndarray:

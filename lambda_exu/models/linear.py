@@ -15,7 +15,7 @@ import exudyn as exu
 import numpy as np
 import scipy.linalg as sla
 
-from ..exceptions import KinematicsError
+from ..exceptions import KinematicsError, ParameterError
 from .parameters import ManipulatorParameters
 
 __all__ = ['LinearSystem', 'linearize_model', 'mover_mass_matrix', 'SINGULAR_FREQUENCY', 'linearize',
@@ -53,8 +53,12 @@ class LinearSystem:
         Parameters
         ----------
         n : int, optional
-            How many, from the lowest; default all.
+            How many, from the lowest (1 to the model's coordinates); default all.
         """
+        size = self.M.shape[0]
+        if n is not None and not (isinstance(n, (int, np.integer)) and 1 <= n <= size):
+            raise ParameterError(f"n = {n!r} frequencies; allowed: 1..{size}, the "
+                                 "linearised model's coordinates")
         w = sla.eigh(self.K, self.M, eigvals_only=True)
         f = np.sqrt(np.abs(w)) / (2 * np.pi)
         return f if n is None else f[:n]
@@ -81,7 +85,7 @@ class LinearSystem:
             End-effector x, y (the only output implemented).
         """
         if outputs != "E":
-            raise ValueError(f"outputs = {outputs!r}; allowed: 'E'")
+            raise ParameterError(f"outputs = {outputs!r}; allowed: 'E'")
         n, m = self.M.shape[0], self.B.shape[1]
         A = np.block([[np.zeros((n, n)), np.eye(n), np.zeros((n, m))],
                       [-self.K, -self.D, self.B],
@@ -188,7 +192,7 @@ def linearize(params: ManipulatorParameters, s1: float, s2: float, *,
     from .assembly import build_model
 
     if movers not in ("locked", "free"):
-        raise ValueError(f"movers = {movers!r}; allowed: 'locked', 'free'")
+        raise ParameterError(f"movers = {movers!r}; allowed: 'locked', 'free'")
     model = build_model(params, s0=(s1, s2),
                         actuation="position" if movers == "locked" else "force",
                         sensors=False, **build_kw)

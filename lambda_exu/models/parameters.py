@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,6 +43,30 @@ def check_range(owner: str, name: str, value: float, low: float = 0.0,
         hb = ")" if high_open else "]"
         raise ParameterError(f"{owner}.{name} = {value!r} is outside the allowed range "
                          f"{lb}{low:g}, {high:g}{hb}")
+
+
+def _plain(value: Any) -> Any:
+    """A value of an override as the parameter sets hold it: numpy scalars as Python
+    numbers (which JSON writes), lists as tuples."""
+    if isinstance(value, (list, tuple)):
+        return tuple(_plain(v) for v in value)
+    if isinstance(value, bool) or type(value) in (int, float):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    return value
+
+
+def _check_point(owner: str, name: str, value: Any) -> None:
+    """A plane point (x, y) [m]: two finite numbers."""
+    ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(
+        isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+        for c in value)
+    if not ok:
+        raise ParameterError(f"{owner}.{name} = {value!r} must be a point (x, y): two "
+                             "finite numbers [m]")
 
 
 def _check_int(owner: str, name: str, value: int, low: int) -> None:
@@ -98,6 +123,7 @@ class LongLink:
         check_range(o, "joint_position", self.joint_position, 0.0, self.length)
         check_range(o, "poissons_ratio", self.poissons_ratio, 0.0, 0.5, low_open=False)
         check_range(o, "damping_ratio", self.damping_ratio, 0.0, 1.0, low_open=False)
+        _check_point(o, "damping_pose", self.damping_pose)
         _check_int(o, "n_length", self.n_length, 2)
         _check_int(o, "n_thickness", self.n_thickness, 1)
         _check_int(o, "n_height", self.n_height, 2)
@@ -202,8 +228,10 @@ class ExtraLoad:
     Attributes
     ----------
     mass : float
-        [kg]; the load is only added when a model is built with ``load=True`` or a
-        load mass.
+        The paper's load [kg], the default where a load is asked for without a mass
+        (``build_model(load=True)``, the reproduction's loaded runs); a closed-loop
+        run's load is ``RunSettings.load`` (0 by default), and no model is built
+        with a load unless asked.
     position : float
         Distance from P1 along the link [m].
     """
@@ -538,7 +566,7 @@ class ManipulatorParameters:
             if unknown:
                 raise ParameterError(f"unknown field(s) {sorted(unknown)} in group "
                                      f"{group!r}; allowed: {sorted(names)}")
-            vals = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+            vals = {k: _plain(v) for k, v in values.items()}
             kwargs[group] = dataclasses.replace(current, **vals)
         return dataclasses.replace(self, **kwargs)
 
@@ -581,7 +609,9 @@ class ManipulatorParameters:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as err:
-            raise ParameterError(f"parameters are not valid JSON: {err}") from None
+            hint = "" if str(text).lstrip().startswith(("{", "[")) else \
+                " (from_json takes JSON text; for a file pass Path(name).read_text())"
+            raise ParameterError(f"parameters are not valid JSON: {err}{hint}") from None
         return cls.from_dict(data)
 
     def replace(self, **groups: Any) -> "ManipulatorParameters":

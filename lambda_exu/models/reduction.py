@@ -27,6 +27,7 @@ import scipy.sparse.linalg as spla
 from exudyn.FEM import FEMinterface, HCBstaticModeSelection
 from threadpoolctl import threadpool_limits
 
+from ..exceptions import ParameterError
 from .fe import BeamMesh, build_mesh, in_plane_fraction, rigid_fields
 from .parameters import ManipulatorParameters
 
@@ -109,7 +110,7 @@ def gauge_operator(mesh: BeamMesh, x: float) -> sp.csr_matrix:
     xs = np.unique(mesh.nodes[:, 0])
     i = int(np.argmin(np.abs(xs - x)))
     if abs(xs[i] - x) > 1e-9 or i == 0 or i == xs.size - 1:
-        raise ValueError(f"gauge position {x} m must be an interior cross-section of the mesh")
+        raise ParameterError(f"gauge position {x} m must be an interior cross-section of the mesh")
     h = xs[i + 1] - xs[i - 1]
     c = mesh.nodes[:, 1].max()
     row = np.zeros(mesh.n_dof)
@@ -228,7 +229,7 @@ def reduce_link(params: ManipulatorParameters, method: str = "gramian",
         Override ``params.reduction.n_fixed_interface`` (e.g. a 20+-mode CB reference).
     """
     if method not in ("gramian", "cb", "modal"):
-        raise ValueError(f"method = {method!r}; allowed: 'gramian', 'cb', 'modal'")
+        raise ParameterError(f"method = {method!r}; allowed: 'gramian', 'cb', 'modal'")
     if n_fixed_interface is None:
         n_fixed_interface = params.reduction.n_fixed_interface
     return _reduce_link(params, method, int(n_fixed_interface))

@@ -11,6 +11,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..exceptions import ParameterError
 from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
 import numpy as np
 
@@ -61,14 +62,14 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
         Eigen's dense LU (default), Exudyn's dense LU or Eigen's sparse LU.
     """
     if not step > 0:
-        raise ValueError(f"step = {step!r} s must be > 0")
+        raise ParameterError(f"step = {step!r} s must be > 0")
     if not t_end > t_start:
-        raise ValueError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
+        raise ParameterError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
     if not 0.0 < newton_tolerance < 1.0:
-        raise ValueError(f"newton_tolerance = {newton_tolerance!r}; allowed: 0 < tol < 1")
+        raise ParameterError(f"newton_tolerance = {newton_tolerance!r}; allowed: 0 < tol < 1")
     if linear_solver not in LINEAR_SOLVERS:
-        raise ValueError(f"linear_solver = {linear_solver!r}; allowed: "
-                         + ", ".join(repr(k) for k in LINEAR_SOLVERS))
+        raise ParameterError(f"linear_solver = {linear_solver!r}; allowed: "
+                             + ", ".join(repr(k) for k in LINEAR_SOLVERS))
     ss = exu.SimulationSettings()
     ti = ss.timeIntegration
     ti.startTime = t_start
