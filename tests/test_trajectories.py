@@ -89,3 +89,38 @@ def test_reference_trajectories_in_workspace(params, name):
     s_sum = pose.s1 + pose.s2
     # docs/parameters.md: along the reference trajectories s1 + s2 stays in [-0.06, 0.15] m
     assert s_sum.min() > -0.065 and s_sum.max() < 0.155
+
+
+def test_custom_paths_get_names_of_their_own():
+    """The default name of a custom line or ellipse carries its geometry: runs, cache
+    entries and feedforward checks tell trajectories apart by name."""
+    assert tr.line(*tr.REFERENCE_LINE, 0.5).name == "line-0.5"
+    assert tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0).name == "ellipse-2"
+    other = tr.line((-0.6, -0.5), (-0.70, -0.30), 0.5)
+    assert other.name == "line-0.5-from--0.6_-0.5-to--0.7_-0.3"
+    flat = tr.ellipse((-0.65, -0.30), 0.15, 0.05, 2.0)
+    assert flat.name == "ellipse-2-at--0.65_-0.3-0.15x0.05-phase3.14159"
+    assert tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0, phase0=0.0).name != "ellipse-2"
+
+
+@pytest.mark.parametrize("make", [
+    lambda: tr.line((-0.6, -0.5), (-0.70, -0.30), 0.5, name="line-0.5"),  # path
+    lambda: tr.line(*tr.REFERENCE_LINE, 0.7, name="line-2"),  # duration
+    lambda: tr.line(*tr.REFERENCE_LINE, 2.0, name="line-2", t0=0.5),  # timing
+    lambda: tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0, name="ellipse-2", phase0=0.0)])
+def test_a_reference_name_on_another_trajectory_is_refused(make):
+    with pytest.raises(TrajectoryError, match="is a reference trajectory's"):
+        make()
+    # the reference itself, built the same way, keeps its name
+    assert tr.line(*tr.REFERENCE_LINE, 2.0, name="line-2").name == "line-2"
+
+
+def test_grid_spacing_range():
+    """Below the controllers' shortest sample time the grid would only fill memory."""
+    line = tr.get_trajectory("line-0.5")
+    with pytest.raises(TrajectoryError, match=r"dt = 1e-06 s is outside the allowed "
+                                              r"range \[1e-05, 0.05\] s for 'line-0.5'"):
+        line.time_grid(1e-6)
+    with pytest.raises(TrajectoryError, match="dt = inf s is outside"):
+        line.time_grid(float("inf"))
+    assert line.time_grid(1e-5).size == 300001

@@ -8,6 +8,7 @@ time derivative and vectorised over time grids.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -72,6 +73,9 @@ def ellipse_path(center: ArrayLike, semi_x: float, semi_y: float,
 
 #: fewest grid steps a motion must span (:meth:`Trajectory.time_grid`)
 MIN_MOTION_STEPS = 10
+#: finest grid spacing [s]: the controllers' shortest sample time (``RunSettings.step``);
+#: a finer grid of a few seconds' path fills the memory to no purpose
+MIN_DT = 1e-5
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,17 @@ class Trajectory:
         if r.shape != (11, 2) or not np.all(np.isfinite(r)):
             raise TrajectoryError(f"path of {self.name!r} must return finite (n, 2) "
                                   f"points, got shape {r.shape}")
+        ref = _REFERENCES.get(self.name)
+        if ref is not None:
+            # a run, a cache entry or a report names its trajectory: a reference name
+            # on another path or timing would pass for the reference
+            path, T = ref
+            same = (self.T, self.t0, self.rest_after) == (T, REST_BEFORE, REST_AFTER) \
+                and np.allclose(r, path(np.linspace(0, 1, 11))[0], rtol=0.0, atol=1e-12)
+            if not same:
+                raise TrajectoryError(f"name {self.name!r} is a reference trajectory's, "
+                                      "and this path or timing differs from it; give "
+                                      "the trajectory another name")
 
     @property
     def window(self) -> tuple[float, float]:
@@ -135,8 +150,10 @@ class Trajectory:
             (fewer samples would miss the acceleration phases, and the feedforward
             would jump between rests).
         """
-        if not dt > 0:
-            raise TrajectoryError(f"dt = {dt!r} s must be > 0")
+        if not (isinstance(dt, (int, float)) and MIN_DT <= dt < math.inf):
+            raise TrajectoryError(f"dt = {dt!r} s is outside the allowed range "
+                                  f"[{MIN_DT:g}, {self.T / MIN_MOTION_STEPS:g}] s for "
+                                  f"{self.name!r}")
         if self.T < MIN_MOTION_STEPS * dt:
             raise TrajectoryError(
                 f"motion duration T = {self.T:g} s of {self.name!r} spans fewer than "
@@ -196,11 +213,23 @@ def line(start: ArrayLike, end: ArrayLike, T: float, name: str | None = None,
     T : float
         Motion duration [s].
     name : str, optional
-        Default ``line-<T>``.
+        Default ``line-<T>`` on the reference line, else with the end points, e.g.
+        ``line-0.5-from--0.6_-0.5-to--0.7_-0.3`` (a feedforward is matched to its
+        trajectory by name and path).
     **kw
         ``t0``, ``rest_after`` of :class:`Trajectory`.
     """
-    return Trajectory(name or f"line-{T:g}", line_path(start, end), T, kind="line", **kw)
+    if name is None:
+        name = f"line-{T:g}"
+        a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+        if a.shape != (2,) or b.shape != (2,) \
+                or not np.array_equal(np.stack([a, b]), np.asarray(REFERENCE_LINE)):
+            name += f"-from-{_point(start)}-to-{_point(end)}"
+    return Trajectory(name, line_path(start, end), T, kind="line", **kw)
+
+
+def _point(p: ArrayLike) -> str:
+    return "_".join(f"{float(c):g}" for c in np.ravel(p))
 
 
 def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
@@ -216,18 +245,33 @@ def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
     T : float
         Motion duration [s].
     name : str, optional
-        Default ``ellipse-<T>``.
+        Default ``ellipse-<T>`` on the reference ellipse, else with its centre,
+        semi-axes and start phase, e.g. ``ellipse-2-at--0.65_-0.3-0.1x0.05-phase3.14159``.
     phase0 : float
         Start phase [rad] (pi: the left end of the x axis).
     **kw
         ``t0``, ``rest_after`` of :class:`Trajectory`.
     """
-    return Trajectory(name or f"ellipse-{T:g}", ellipse_path(center, semi_x, semi_y, phase0),
-                      T, kind="ellipse", **kw)
+    if name is None:
+        name = f"ellipse-{T:g}"
+        c = np.asarray(center, dtype=float)
+        ref_c, ref_x, ref_y = REFERENCE_ELLIPSE
+        if c.shape != (2,) or not np.array_equal(c, ref_c) or \
+                (semi_x, semi_y, phase0) != (ref_x, ref_y, np.pi):
+            name += f"-at-{_point(center)}-{semi_x:g}x{semi_y:g}-phase{phase0:g}"
+    return Trajectory(name, ellipse_path(center, semi_x, semi_y, phase0), T,
+                      kind="ellipse", **kw)
 
 
 REFERENCE_LINE = ((-0.6, -0.5), (-0.75, -0.25))
 REFERENCE_ELLIPSE = ((-0.65, -0.30), 0.15, 0.10)
+
+#: reference name -> (path, T), which no other trajectory may carry
+_REFERENCES: dict[str, tuple[PathFn, float]] = {
+    "line-0.5": (line_path(*REFERENCE_LINE), 0.5),
+    "line-2": (line_path(*REFERENCE_LINE), 2.0),
+    "ellipse-2": (ellipse_path(*REFERENCE_ELLIPSE, np.pi), 2.0),
+}
 
 _NAMED: dict[str, Callable[[], Trajectory]] = {
     "line-0.5": lambda: line(*REFERENCE_LINE, 0.5, name="line-0.5"),
