@@ -1,5 +1,6 @@
 """Model error as an input: the feedforward and the controllers are designed on the model
 (``params``), Exudyn simulates the plant (``plant``)."""
+import numpy as np
 import pytest
 
 import lambda_exu as lx
@@ -119,3 +120,21 @@ def test_gauge_errors_the_calibration_does_and_does_not_remove(params):
         bridge.calibrate()
         # the 16-bit ADC quantises the reading: 2e-4 relative at this curvature
         assert bridge.measure(kappa) / kappa == pytest.approx(ratio, rel=3e-4)
+
+
+def test_feedforward_of_another_path_is_refused(params):
+    """The trajectory check compares the path itself, not only the name: a feedforward
+    whose desired E is off the trajectory by 1 mm is refused, naming where."""
+    import dataclasses
+
+    from lambda_exu.controllers.cases import get_case
+    from lambda_exu.controllers.closed_loop import check_feedforward
+
+    ff = lx.cached_feedforward(params, "line-2", "rigid")
+    moved = dataclasses.replace(ff, E=ff.E + np.array([0.0, 1e-3]))
+    with pytest.raises(lx.FeedforwardMismatch, match=r"computed for another path than "
+                                                     r"this trajectory 'line-2': E 1 mm"):
+        lx.run_closed_loop(case=4, trajectory="line-2", params=params, feedforward=moved)
+    # the same path evaluated again passes (PATH_TOLERANCE 1 nm)
+    check_feedforward(dataclasses.replace(ff, E=ff.E + 1e-10), params, get_case(4),
+                      lx.get_trajectory("line-2"))

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ..exceptions import ControlError, FeedforwardMismatch, ParameterError
+from ..exceptions import ControlError, FeedforwardMismatch, MeasurementError, ParameterError
 from ..inversion.cache import cached_feedforward
 from ..inversion.feedforward import Feedforward
 from ..inversion.trajectories import REFERENCE_LINE, Trajectory, get_trajectory
@@ -42,8 +42,9 @@ from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
-           "check_feedforward", "camera_error", "error_metrics", "tracking_window",
-           "gauge_bridge"]
+           "MODEL_ONLY_FIELDS", "check_feedforward", "check_plant", "check_run",
+           "camera_error",
+           "camera_tail", "error_metrics", "tracking_window", "gauge_bridge"]
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
@@ -72,9 +73,9 @@ def error_metrics(t: np.ndarray, e: np.ndarray, window: tuple[float, float]) -> 
     """rms and max of an error signal (..., k) over ``window``."""
     m = (t >= window[0]) & (t <= window[1])
     if not m.any():
-        raise ValueError(f"evaluation window {window} s holds no samples")
+        raise ParameterError(f"evaluation window {window} s holds no samples")
     if not np.all(np.isfinite(e[m])):
-        raise ValueError(f"error signal has NaN samples inside the window {window} s")
+        raise MeasurementError(f"error signal has NaN samples inside the window {window} s")
     ew = e[m]
     return {"rms": np.sqrt(np.mean(ew**2, axis=0)).tolist(),
             "max": np.abs(ew).max(axis=0).tolist()}
@@ -287,7 +288,8 @@ class Run:
         return out
 
     def plot(self, out_dir: str | os.PathLike) -> list[Path]:
-        """Path, tracking error, mover errors and currents as PNGs in ``out_dir``.
+        """Path, tracking error and mover errors as PNGs in ``out_dir`` (``path.png``,
+        ``error.png``, ``mover_error.png``).
 
         Parameters
         ----------
@@ -467,6 +469,14 @@ class CascadePair:
         return self.held
 
 
+def camera_tail(params: ManipulatorParameters, traj: Trajectory) -> float:
+    """Time a camera run must go on after the evaluation window [s]: one frame period
+    (where the frames fall depends on the camera clock) and half an exposure."""
+    cam = params.camera
+    fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
+    return 1.0 / fps + cam.exposure / 2
+
+
 def camera_error(params: ManipulatorParameters, traj: Trajectory, res: SimulationResult,
                  E_desired: np.ndarray, rng: np.random.Generator,
                  sync: str = "onset") -> np.ndarray:
@@ -483,8 +493,13 @@ def camera_error(params: ManipulatorParameters, traj: Trajectory, res: Simulatio
                               traj.position(0.0), res.t, res.E, traj.window[0], rng,
                               clock_offset=float(rng.uniform(0.0, 1.0 / fps)),
                               sync=sync)
-    inside = (res.t >= meas.t_frames[0] - meas.offset) & \
-        (res.t <= meas.t_frames[-1] - meas.offset)
+    last = meas.t_frames[-1] - meas.offset
+    if last < tracking_window(traj)[1]:
+        # the synchronisation shifted the video's end into the window
+        raise MeasurementError(f"the synchronised video ends at {last:.4g} s, inside the "
+                               f"evaluation window (to {tracking_window(traj)[1]:g} s): "
+                               "the run must last longer (t_end)")
+    inside = (res.t >= meas.t_frames[0] - meas.offset) & (res.t <= last)
     e = np.full(res.t.size, np.nan)
     e[inside] = np.linalg.norm(meas.at(res.t[inside]) - E_desired[inside], axis=1)
     return e
@@ -495,6 +510,66 @@ def camera_error(params: ManipulatorParameters, traj: Trajectory, res: Simulatio
 #: feedforward is made) and the extra load (never in a design model) do not enter
 FEEDFORWARD_FIELDS = ("long_link.", "short_link.", "rails.", "end_effector.",
                       "reduction.", "drive.force_constant")
+
+
+#: fields a run takes from the model (or the settings), never from the plant: a plant
+#: that differs there would be recorded as a model error that was not simulated
+MODEL_ONLY_FIELDS = {
+    "drive.sample_time": "the controllers' sample time (or RunSettings.step)",
+    "drive.current_limit": "the drive controller's current clip",
+    "drive.encoder_resolution": "the drive controller's and the estimator's quantisation",
+    "friction.identified_fraction": "how much of the friction the controllers know",
+    "extra_load.mass": "the default of load=True; a run's load is RunSettings.load",
+}
+
+
+def check_plant(params: ManipulatorParameters, plant: ManipulatorParameters) -> None:
+    """Refuse a plant that differs from the model in :data:`MODEL_ONLY_FIELDS`.
+
+    Raises
+    ------
+    ParameterError
+        Naming the first such field, both values and what the field is.
+    """
+    for key, (a, b) in plant.difference(params).items():
+        if key in MODEL_ONLY_FIELDS:
+            raise ParameterError(f"plant {key} = {_fmt(a)} differs from the model's "
+                                 f"{_fmt(b)}, but a run takes it from the model: "
+                                 f"{MODEL_ONLY_FIELDS[key]}; give the plant the "
+                                 "model's value")
+
+
+def check_run(settings: RunSettings, params: ManipulatorParameters,
+              plant: ManipulatorParameters) -> float:
+    """What :func:`run_closed_loop` refuses before computing anything: a plant that
+    differs from the model where a run takes the model's value (:func:`check_plant`),
+    and an end time before the evaluation window (or, with the camera, before its
+    last frame there). Returns the run's end time [s].
+
+    Raises
+    ------
+    ParameterError
+    """
+    check_plant(params, plant)
+    traj = get_trajectory(settings.trajectory)
+    window = tracking_window(traj)
+    t_end = traj.t_end if settings.t_end is None else settings.t_end
+    if t_end < window[1]:
+        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
+                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
+                             f"allowed: t_end >= {window[1]:g} s")
+    need = window[1] + camera_tail(plant, traj)
+    if settings.measure != "ideal" and t_end < need:
+        raise ParameterError(f"t_end = {t_end:g} s with measure = {settings.measure!r}: "
+                             f"the camera's last frame must come after the evaluation "
+                             f"window's end {window[1]:g} s; allowed: t_end >= "
+                             f"{need:.4g} s")
+    return t_end
+
+
+#: a feedforward's desired E may differ from its trajectory's by this much [m]: the same
+#: path evaluated again, bit for bit where nothing changed
+PATH_TOLERANCE = 1e-9
 
 
 def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
@@ -511,7 +586,8 @@ def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
     case : ControlCase
         Its inversion model must be the feedforward's.
     traj : Trajectory
-        Must be the feedforward's trajectory.
+        Must be the feedforward's trajectory: its name and its path at the
+        feedforward's samples (within ``PATH_TOLERANCE``).
 
     Raises
     ------
@@ -524,6 +600,13 @@ def check_feedforward(ff: Feedforward, params: ManipulatorParameters,
     if ff.trajectory != traj.name:
         raise FeedforwardMismatch(f"feedforward of {ff.trajectory!r} used on trajectory "
                                   f"{traj.name!r}")
+    # names can collide (two custom paths given the same name): the path itself
+    off = np.linalg.norm(traj.position(ff.t) - ff.E, axis=1)
+    if not off.max() <= PATH_TOLERANCE:
+        k = int(np.nanargmax(off)) if np.isfinite(off).any() else 0
+        raise FeedforwardMismatch(f"feedforward of {ff.trajectory!r} was computed for "
+                                  f"another path than this trajectory {traj.name!r}: E "
+                                  f"{off[k] * 1e3:.4g} mm apart at t = {ff.t[k]:.4g} s")
     record = ff.meta.get("params")
     if record is None:
         raise FeedforwardMismatch("feedforward records no model parameters "
@@ -632,15 +715,11 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise ParameterError(f"{name}= applies to feedback = "
                                  f"{' or '.join(repr(a) for a in applies)} only, not "
                                  f"{st.feedback!r}")
+    t_end = check_run(st, params, plant)
     case = get_case(st.case)
     traj = get_trajectory(st.trajectory)
     h = params.drive.sample_time if st.step is None else float(st.step)
     window = tracking_window(traj)
-    t_end = traj.t_end if st.t_end is None else st.t_end
-    if t_end < window[1]:
-        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
-                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
-                             f"allowed: t_end >= {window[1]:g} s")
     if feedforward is None:
         feedforward = cached_feedforward(params, st.trajectory, case.feedforward, h)
     check_feedforward(feedforward, params, case, traj)

@@ -70,7 +70,9 @@ class RunSettings:
         "Measurement emulation and scoring").
     seed : int
         Seed of the measurement noise (camera and strain-gauge bridge); the same seed
-        gives a bit-identical run.
+        gives a bit-identical run. The camera draws its noise frame by frame over the
+        whole run, so another ``t_end`` gives the camera scores of another noise
+        sample (the simulation itself is the same).
     curvature : {"off", "p", "lqr"}
         Curvature control on top of the drives (section 4 of the paper).
     Pcc : float
