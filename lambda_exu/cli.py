@@ -23,6 +23,8 @@ from .models.parameters import ManipulatorParameters
 
 __all__ = ["main", "build_parser", "EXIT_CODES"]
 
+#: options of the console script itself, given before the command
+GLOBAL_OPTIONS = ("--params", "--plant")
 #: the commands that simulate a plant apart from the model (``--plant``)
 PLANT_COMMANDS = ("simulate", "animate")
 #: exit codes of the console script
@@ -242,6 +244,7 @@ def _run_settings(args):
 def _cmd_simulate(args) -> int:
     from .controllers.closed_loop import run_closed_loop
     from .experiments.scoring import score
+    from .storage import write_text_atomic
 
     params = _params(args)
     plant = _plant(args, params)
@@ -276,6 +279,10 @@ def _cmd_simulate(args) -> int:
         out["lqr_match"] = dataclasses.asdict(match)
     if len(runs) > 1:
         out["score"] = score(runs)
+        if args.out:
+            write_text_atomic(Path(args.out) / "score.json", json.dumps(
+                {"settings": settings.to_dict(), "score": out["score"],
+                 "versions": run.meta["versions"]}, indent=2))
     if args.json:
         _print_json(out)
     else:
@@ -285,10 +292,17 @@ def _cmd_simulate(args) -> int:
             on.append(f"feedback {s.feedback}" + (" with accelerometer"
                                                   if s.accelerometer else ""))
         on.append(f"{s.measure} measure")
+        seed = f", seed {s.seed}" if len(runs) > 1 else ""
         print(f"case {s.case}, {run.meta['trajectory']}, load {s.load:g} kg "
-              f"({', '.join(on)}): e_rms "
+              f"({', '.join(on)}{seed}): e_rms "
               f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
               f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
+        if len(runs) > 1:
+            sc = out["score"]
+            print(f"  mean over seeds {sc['seeds'][0]}-{sc['seeds'][-1]}: e_rms "
+                  f"{sc['e_rms']['mean'] * 1e3:.3f} mm (std {sc['e_rms']['std'] * 1e3:.3f}), "
+                  f"e_max {sc['e_max']['mean'] * 1e3:.3f} mm (std "
+                  f"{sc['e_max']['std'] * 1e3:.3f})")
         if m.get("estimate_e_rms") is not None:
             print(f"  estimate of E: rms error {m['estimate_e_rms'] * 1e3:.4f} mm, mean "
                   f"NEES {m['estimate_nees']:.2f}, load learnt "
@@ -337,10 +351,12 @@ def _cmd_sweep(args) -> int:
                         retry_failed=args.retry_failed)
     if args.json:
         _print_json({"done": summary.done, "failed": summary.failed,
-                     "skipped": summary.skipped, "table": str(summary.csv)})
+                     "skipped": summary.skipped, "failed_before": summary.failed_before,
+                     "first_error": summary.first_error, "table": str(summary.csv)})
     else:
         print(summary)
-    return 1 if summary.failed else 0
+    # the table holds failed cases, of this run or an earlier one
+    return 1 if summary.failed or summary.failed_before else 0
 
 
 def _cmd_robustness(args) -> int:
@@ -365,7 +381,8 @@ def _cmd_robustness(args) -> int:
             print(f"{r['config']:<36} {r['n']:>4} {r['failed']:>6}  {1e3 * r['P50']:7.3f} "
                   f"{1e3 * r['P90']:7.3f} {1e3 * r['P99']:7.3f}  "
                   f"{sensitive.get(r['config'], '-')}")
-        print(f"{res.summary}; plots {res.box_png}, {res.tornado_png}")
+        plots = ", ".join(str(p) for p in (res.box_png, res.tornado_png) if p is not None)
+        print(f"{res.summary}; plots {plots}")
     return 1 if res.summary.failed else 0
 
 
@@ -530,8 +547,9 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
                         "P controller's on this run (the paper's rule; about 5 extra runs)")
     c.add_argument("--seeds", type=_positive_int, default=1,
                    help="runs with noise seeds seed..seed+N-1 (the paper reports means "
-                        "of 3)")
-    c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed)")
+                        "of 3); the text shows the first seed's run and the mean")
+    c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed) and, "
+                                 "with --seeds, score.json (the mean over the seeds)")
     c.add_argument("--json", action="store_true", help=JSON_HELP)
     c.set_defaults(func=_cmd_simulate)
 
@@ -628,6 +646,11 @@ def main(argv: list[str] | None = None) -> int:
             stray = _stray_arguments(argv)
             if stray:
                 message = f"unrecognized arguments: {' '.join(stray)}; {message}"
+        misplaced = [o for o in GLOBAL_OPTIONS if o in argv[1:] and argv[0] != o
+                     and "unrecognized arguments" in message and o in message]
+        if misplaced:
+            message += (f"; {misplaced[0]} goes before the command: lambda-exu "
+                        f"{misplaced[0]} FILE <command> ...")
         return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)
     try:
         if args.plant and args.command not in PLANT_COMMANDS:

@@ -21,7 +21,7 @@ __all__ = ["plot_frequencies_over_stroke", "plot_motion_response", "plot_feedfor
            "plot_run", "plot_schedule", "plot_paths", "plot_bars", "plot_mover_bars",
            "plot_curvature_runs", "plot_curvature_bars", "plot_headline",
            "deviation_magnification", "magnified_path", "CURVATURE_LABELS",
-           "error_bar_caption"]
+           "error_bar_caption", "run_title"]
 
 #: legend names of the curvature-control settings
 CURVATURE_LABELS = {"off": "curvature control off", "p": "curvature P",
@@ -252,6 +252,30 @@ def plot_paths(runs: dict, title: str, path: str | Path | None,
     return _save(fig, path)
 
 
+def run_title(meta: dict) -> str:
+    """What a run's plots are of: case, trajectory and, where set, the load, the
+    controllers beyond the cascade, the measurement and a plant apart from the model.
+
+    Parameters
+    ----------
+    meta : dict
+        ``Run.meta``.
+    """
+    st = meta.get("settings", {})
+    parts = [f"case {meta.get('case')}", str(meta.get("trajectory"))]
+    if st.get("load"):
+        parts.append(f"load {st['load']:g} kg")
+    if st.get("curvature", "off") != "off":
+        parts.append(f"curvature {st['curvature']}")
+    if st.get("feedback", "off") != "off":
+        parts.append(f"feedback {st['feedback']}")
+    if st.get("measure", "ideal") != "ideal":
+        parts.append(f"{st['measure']} seed {st.get('seed', 0)}")
+    if meta.get("plant_difference"):
+        parts.append("plant != model")
+    return ", ".join(parts)
+
+
 def plot_run(run, out_dir: str | Path) -> list[Path]:
     """E path vs desired, E error over time and mover errors of a closed-loop run.
 
@@ -263,7 +287,7 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
     """
     out = Path(out_dir)
     r = run.result
-    title = f"case {run.meta.get('case')}, {run.meta.get('trajectory')}"
+    title = run_title(run.meta)
     paths = [plot_paths({"simulated E": run}, f"{title}: E path vs desired",
                         out / "path.png")]
     fig, ax = plt.subplots(figsize=(6, 3.4))

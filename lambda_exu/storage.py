@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import threading
 from pathlib import Path
 
 __all__ = ['save_npz_atomic', 'load_npz', 'write_text_atomic', 'write_csv_atomic',
@@ -18,9 +18,11 @@ def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    # unique per process and thread, created with the umask's mode as the JSON and
+    # CSV files are (mkstemp's would be 0600)
+    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}-{threading.get_ident()}")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "wb") as f:
             np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
         os.replace(tmp, path)
     except BaseException:
@@ -31,12 +33,30 @@ def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
 
 
 def load_npz(path: str | os.PathLike) -> tuple[dict, dict]:
-    """Inverse of :func:`save_npz_atomic`: (arrays, meta)."""
+    """Inverse of :func:`save_npz_atomic`: (arrays, meta).
+
+    Raises
+    ------
+    ParameterError
+        A file that is not a complete .npz archive of arrays with a JSON ``meta``
+        (empty, cut short, another format, pickled objects), naming the file.
+    OSError
+        A file that cannot be read (missing, no permission).
+    """
+    import zipfile
+
     import numpy as np
 
-    with np.load(path) as data:
-        arrays = {k: data[k] for k in data.files if k != "meta"}
-        meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+    from .exceptions import ParameterError
+
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files if k != "meta"}
+            meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+    except (EOFError, zipfile.BadZipFile, ValueError) as err:
+        # ValueError: pickled objects (refused), a bad array header or bad JSON
+        why = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ParameterError(f"{path} is not a lambda-exu .npz file ({why})") from None
     return arrays, meta
 
 

@@ -70,3 +70,19 @@ def test_demo_writes_results(tmp_path):
         assert (tmp_path / "res" / name).stat().st_size > 100
     e = {row["case"]: row["e_max"] for row in summary["rows"]}
     assert e[1] < 0.1 * e[4]  # the headline: elastic feedforward beats rigid
+
+
+def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
+    """With --seeds the text names the first run's seed and gives the mean over the
+    seeds, and --out writes the score beside the first run."""
+    out = tmp_path / "run"
+    assert main(["simulate", "--trajectory", "line-2", "--measure", "camera", "--seeds",
+                 "2", "--out", str(out), "--t-end", "3.6"]) == 0
+    first, mean = capsys.readouterr().out.splitlines()[:2]
+    assert "(camera measure, seed 0)" in first
+    score = json.loads((out / "score.json").read_text())
+    assert score["score"]["seeds"] == [0, 1] and "lambda-exu" in score["versions"]
+    e_max = score["score"]["e_max"]["mean"]
+    assert mean.startswith("  mean over seeds 0-1:") and f"e_max {e_max * 1e3:.3f} mm" in mean
+    run = json.loads((out / "run.json").read_text())
+    assert e_max != pytest.approx(run["metrics"]["e_max"])  # the mean, not seed 0's

@@ -113,6 +113,20 @@ def test_unwritable_out_is_refused_before_computing(files):
     (["modes", "--s1", "0.5", "--s2", "0"], ["s1 = 0.5 m exceeds the stroke"]),
     (["modes", "--s1=-0.0425", "--s2=-0.0425"], ["is singular", "stretched or folded"]),
     (["feedforward", "--trajectory", "circle"], ["unknown trajectory 'circle'"]),
+    (["feedforward", "--trajectory", "line-0.5", "--model", "rigid", "--dt", "1e-9"],
+     ["dt = 1e-09 s is outside the allowed range [1e-05, 0.05] s for 'line-0.5'"]),
+    (["schedule", "--pcc=-1"],
+     ["curvature_schedule.Pcc = -1.0 is outside the allowed range (0, 1000]"]),
+    (["schedule", "--pcc", "nan"], ["curvature_schedule.Pcc = nan is outside"]),
+    (["simulate", "--measure", "camera", "--t-end", "2"],
+     ["the camera's last frame must come after", "allowed: t_end >= 2.012 s"]),
+    (["modes", "--s1", "0", "--s2", "0", "--load", "inf"],
+     ["build_model.load = inf is outside the allowed range [0, 10]"]),
+    (["modes", "--s1", "0", "--s2", "0", "--n", "1000"],
+     ["n = 1000 frequencies; allowed: 1..6"]),
+    (["zero-dynamics", "--point", "nan", "0"], ["point = (nan, 0.0) must be E's position"]),
+    (["simulate", "--plant", "p.json"],
+     ["unrecognized arguments: --plant p.json", "--plant goes before the command"]),
 ])
 def test_bad_options(tmp_path, args, fragments):
     one_line_error(run_cli(*args, cwd=tmp_path), 2, *fragments)
@@ -175,3 +189,36 @@ def test_unreachable_dask_scheduler(tmp_path, monkeypatch):
 def test_sweep_spec_that_does_not_exist(tmp_path):
     r = run_cli("sweep", str(tmp_path / "nope.toml"))
     one_line_error(r, 2, "sweep spec file", "nope.toml' does not exist")
+
+
+@pytest.mark.parametrize("field,value", [("drive", {"current_limit": 0.5}),
+                                         ("drive", {"sample_time": 2e-3}),
+                                         ("drive", {"encoder_resolution": 5e-6}),
+                                         ("friction", {"identified_fraction": 1.0}),
+                                         ("extra_load", {"mass": 0.0})])
+def test_plant_field_a_run_takes_from_the_model(tmp_path, field, value):
+    """A plant override the simulation would ignore is refused, not recorded as a model
+    error that was never simulated."""
+    path = tmp_path / "plant.json"
+    path.write_text(json.dumps({field: value}))
+    key = f"{field}.{next(iter(value))}"
+    one_line_error(run_cli("--plant", str(path), "simulate", "--t-end", "2.1"), 2,
+                   f"plant {key} = ", "a run takes it from the model")
+
+
+@pytest.mark.parametrize("damage", ["empty", "cut", "noise", "pickled"])
+def test_damaged_run_file(tmp_path, damage):
+    """A run file that is not a complete archive of arrays: one line naming the file."""
+    from lambda_exu.storage import save_npz_atomic
+
+    good = save_npz_atomic(tmp_path / "good.npz", {"t": np.linspace(0.0, 1.0, 50_000)},
+                           {"x": 1})
+    path = tmp_path / "run.npz"
+    data = {"empty": b"", "cut": good.read_bytes()[:60_000],
+            "noise": np.random.default_rng(0).bytes(5000)}.get(damage)
+    if data is None:
+        np.savez(path, t=np.array([{"x": 1}], dtype=object))
+    else:
+        path.write_bytes(data)
+    one_line_error(run_cli("animate", "--run", str(path), "--out", str(tmp_path / "a.gif")),
+                   2, f"{path} is not a lambda-exu .npz file")

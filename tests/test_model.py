@@ -114,7 +114,7 @@ def test_result_save_load_round_trip(tmp_path, example_run):
     np.testing.assert_array_equal(back.E, example_run.E)
     assert back.meta["params"]["rails"]["stroke"] == 0.3
     assert "lambda-exu" in back.meta["versions"]
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob("*.tmp*"))  # nothing left of the atomic write
 
 
 def test_extra_load_lowers_first_frequency(params, pose_s):
@@ -147,3 +147,17 @@ def test_rigid_model_has_same_mass_properties(params, pose_s, pose, load):
 def test_bad_build_arguments(params, kw, match):
     with pytest.raises(ValueError, match=match):
         build_model(params, **kw)
+
+
+def test_saved_files_follow_the_umask(tmp_path, example_run):
+    """The .npz written atomically gets the mode of the JSON beside it (mkstemp's
+    temporary files are 0600: a shared results folder would hide the arrays)."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        npz = example_run.save(tmp_path / "run.npz")
+        (tmp_path / "x.json").write_text("{}")
+    finally:
+        os.umask(old)
+    assert npz.stat().st_mode & 0o777 == (tmp_path / "x.json").stat().st_mode & 0o777 == 0o644

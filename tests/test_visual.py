@@ -248,3 +248,16 @@ def test_workspace_map_against_the_inverse_kinematics(params):
     out = next(ln for ln in ax.lines if ln.get_label() == "mine: outside the workspace")
     assert np.array_equal(np.column_stack(out.get_data()), [[0.0, -0.3]])
     plt.close(fig)
+
+
+def test_run_plot_titles_say_what_was_run():
+    from lambda_exu.plotting import run_title
+
+    meta = {"case": 1, "trajectory": "line-2", "plant_difference": {"x": [1, 2]},
+            "settings": {"load": 0.2, "curvature": "off", "feedback": "ee",
+                         "measure": "camera", "seed": 1}}
+    assert run_title(meta) == ("case 1, line-2, load 0.2 kg, feedback ee, camera seed 1, "
+                               "plant != model")
+    plain = {"case": 4, "trajectory": "line-0.5", "plant_difference": {},
+             "settings": {"load": 0.0, "curvature": "p", "measure": "ideal"}}
+    assert run_title(plain) == "case 4, line-0.5, curvature p"
