@@ -123,6 +123,12 @@ def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
 def test_case_key_is_stable_and_defaults_aware():
     assert case_key({"load": 0.0}) == case_key({})
     assert case_key({"load": 0.1}) != case_key({})
+    # a number is keyed in its field's type: one case, one result file
+    assert case_key({"load": 0}) == case_key({"load": 0.0}) == case_key({})
+    assert case_key({"case": 1.0}) == case_key({"case": 1})
+    assert case_key({"params.long_link.density": 2700}) == \
+        case_key({"params.long_link.density": 2700.0})
+    assert parse_spec("[grid]\nload = [0, 0.1]").cases[0] == {"load": 0.0}
     spec = '[base]\ncurvature = "p"\n[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]'
     assert len(parse_spec(spec).cases) == 4
 
@@ -157,6 +163,15 @@ def test_relative_out_resolves_against_the_spec_folder(tmp_path, monkeypatch):
     assert parse_spec(folder / "s.toml").out == folder / "res" / "a"
     # TOML text and dicts have no folder: the working directory
     assert parse_spec('[sweep]\nout = "b"\n[grid]\nload = [0.0]').out == tmp_path / "b"
+
+
+def test_out_folder_that_cannot_be_made(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(SweepSpecError, match=r"sweep.out = .*a_file/out': cannot create "
+                                             r"the results folder \(Not a directory\)"):
+        run_sweep({"sweep": {"out": str(blocker / "out")}, "grid": {"load": [0.0]}},
+                  progress=False)
 
 
 def test_missing_spec_file_says_so(tmp_path, capsys):
@@ -283,6 +298,52 @@ def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
     s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner,
                   retry_failed=True)
     assert (s.done, s.failed, s.skipped) == (0, 1, 2)
+
+
+def test_summary_names_the_first_failure_also_on_rerun(tmp_path, monkeypatch):
+    """The summary says which case failed and why, this run's or a recorded one, and a
+    rerun that skips a recorded failure still counts it (the console script exits 1:
+    the table holds a failed case)."""
+    out = tmp_path / "f"
+    monkeypatch.setenv("LX_TEST_FAIL_SEED", "1")
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner)
+    assert s.first_error == "{'seed': 1}: ValueError: seed 1 fails"
+    assert "first failure: {'seed': 1}: ValueError: seed 1 fails" in str(s)
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner)
+    assert (s.failed, s.failed_before) == (0, 1) and s.first_error.endswith("seed 1 fails")
+    assert "1 of them failed (--retry-failed reruns them)" in str(s)
+    monkeypatch.delenv("LX_TEST_FAIL_SEED")
+    s = run_sweep(_toy_spec(out, 3), progress=False, runner=_toy_runner, retry_failed=True)
+    assert (s.done, s.failed, s.failed_before, s.first_error) == (1, 0, 0, None)
+
+
+def test_rerun_with_a_recorded_failure_exits_1(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text('[sweep]\nout = "o"\n[base]\ncase = 4\ntrajectory = "line-2"\n'
+                    '[grid]\nload = [0.0]\n')
+    assert cli_main(["sweep", str(spec), "--quiet"]) == 0
+    path = next((tmp_path / "o" / "cases").glob("*.json"))
+    rec = json.loads(path.read_text())
+    # a case file records the model and the plant's difference beside the settings
+    assert rec["params"]["end_effector"]["mass"] > 0 and rec["plant_difference"] == {}
+    path.write_text(json.dumps({**rec, "status": "failed", "error": "ControlError: x"}))
+    capsys.readouterr()
+    assert cli_main(["sweep", str(spec), "--quiet"]) == 1
+    assert "first failure: {'case': 4, 'trajectory': 'line-2', 'load': 0.0}: " \
+           "ControlError: x" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("entry, match", [
+    ('"params.long_link.density" = [-2700.0]',
+     r"LongLink.density = -2700.0 is outside the allowed range"),
+    ('"plant.long_link.density" = [nan]', r"LongLink.density = nan is outside"),
+    ('t_end = [1.0]', r"t_end = 1 s ends before the evaluation window"),
+    ('"plant.drive.current_limit" = [5.0]', r"plant drive.current_limit = 5 differs"),
+])
+def test_values_a_run_would_refuse_are_refused_when_parsing(entry, match):
+    """Checked before any computing, as the other spec errors (exit 2 from the CLI)."""
+    with pytest.raises(SweepSpecError, match=match):
+        parse_spec(f"[grid]\n{entry}\nload = [0.0, 0.1]\n")
 
 
 @pytest.mark.parametrize("backend", ["serial", "processes", "dask"])

@@ -54,7 +54,7 @@ import numpy as np
 
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
-from ..storage import write_csv_atomic, write_text_atomic
+from ..storage import versions, write_csv_atomic, write_text_atomic
 from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSummary, _check_value, case_key,
                     case_params, parse_spec, read_spec, run_case, run_sweep)
 
@@ -630,7 +630,7 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
                      "total": len(sp.cases)},
             "run_wall_time_median": statistics.median(times) if times else None,
             "percentiles": pct, "tornado": torn,
-            "most_sensitive": {}}
+            "most_sensitive": {}, "versions": versions()}
     result = RobustnessResult(summary, samples_csv, pct_csv, torn_csv,
                               rs.out / "summary.json", box, tor, pct, torn)
     info["most_sensitive"] = result.most_sensitive()

@@ -73,8 +73,8 @@ SCHEDULER_TIMEOUT = 10
 PARAM_PREFIXES = ("params", "plant")
 
 __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
-           "SweepSpec", "SweepSpecError", "SweepSummary", "case_key", "case_params",
-           "case_plant", "parse_spec", "read_spec", "run_case", "run_sweep",
+           "SweepSpec", "SweepSpecError", "SweepSummary", "canonical", "case_key",
+           "case_params", "case_plant", "parse_spec", "read_spec", "run_case", "run_sweep",
            "write_table"]
 
 
@@ -118,11 +118,23 @@ def _check_value(name: str, value: Any) -> None:
         raise SweepSpecError(str(err)) from None
 
 
-def _check_case(i: int, case: dict) -> None:
-    """A whole case's settings together (combinations that do not apply)."""
+def _check_case(i: int, case: dict, checked: set) -> None:
+    """A whole case together, before any computing: settings that do not apply to each
+    other, parameter values out of range, what a run refuses up front
+    (:func:`~lambda_exu.controllers.closed_loop.check_run`, once per distinct
+    parameters, trajectory, end time and measurement in ``checked``)."""
+    from ..controllers.closed_loop import check_run
+
     try:
-        RunSettings.from_dict({k: v for k, v in case.items()
-                               if k.split(".")[0] not in PARAM_PREFIXES})
+        st = RunSettings.from_dict({k: v for k, v in case.items()
+                                    if k.split(".")[0] not in PARAM_PREFIXES})
+        key = (tuple(sorted((k, v) for k, v in case.items()
+                            if k.split(".")[0] in PARAM_PREFIXES)),
+               str(st.trajectory), st.t_end, st.measure)
+        if key not in checked:
+            params = case_params(case)
+            check_run(st, params, _with_overrides(params, case, "plant"))
+            checked.add(key)
     except ValueError as err:
         raise SweepSpecError(f"case {i} {case}: {err}") from None
 
@@ -227,20 +239,53 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         for k, v in entry.items():
             _check_value(k, v)
         cases.append({**base, **entry})
+    cases = [canonical(case) for case in cases]
+    checked: set = set()
     for i, case in enumerate(cases):
-        _check_case(i, case)
+        _check_case(i, case, checked)
     return SweepSpec(tuple(cases), out, backend, workers, scheduler)
 
 
-def case_key(settings: dict) -> str:
-    """Stable hash of a case's settings (defaults filled in).
+_FLOAT_SETTINGS = {f.name for f in setting_fields() if "float" in str(f.type)}
+_INT_SETTINGS = {f.name for f in setting_fields() if str(f.type).startswith("int")}
+
+
+def canonical(settings: dict) -> dict:
+    """A case's sweep keys with each number in its field's type: ``load = 0`` is
+    ``load = 0.0`` and ``case = 1.0`` is ``case = 1`` (one case, one key).
 
     Parameters
     ----------
     settings : dict
         Sweep keys of one case.
     """
-    full = {**DEFAULTS, **settings}
+    out = {}
+    for k, v in settings.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            out[k] = v
+        elif k.split(".")[0] in PARAM_PREFIXES and "." in k:
+            group, name = _param_field(k)
+            default = getattr(getattr(ManipulatorParameters(), group), name)
+            out[k] = float(v) if isinstance(default, float) else v
+        elif k in _FLOAT_SETTINGS:
+            out[k] = float(v)
+        elif k in _INT_SETTINGS and float(v).is_integer():
+            out[k] = int(v)
+        else:
+            out[k] = v
+    return out
+
+
+def case_key(settings: dict) -> str:
+    """Stable hash of a case's settings (defaults filled in, numbers in their fields'
+    types: :func:`canonical`).
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of one case.
+    """
+    full = {**DEFAULTS, **canonical(settings)}
     return hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -609,16 +654,27 @@ class SweepSummary:
         Cases already finished before this run (done or failed).
     csv : Path
         The aggregated table.
+    failed_before : int
+        Of the skipped cases, those recorded as failed (``retry_failed`` reruns them).
+    first_error : str or None
+        The error of the first failed case of the table (this run's first), with the
+        case's settings.
     """
 
     done: int
     failed: int
     skipped: int
     csv: Path
+    failed_before: int = 0
+    first_error: str | None = None
 
     def __str__(self) -> str:
-        return (f"{self.done} done, {self.failed} failed, {self.skipped} skipped "
-                f"(already finished); table {self.csv}")
+        before = (f", {self.failed_before} of them failed (--retry-failed reruns them)"
+                  if self.failed_before else "")
+        text = (f"{self.done} done, {self.failed} failed, {self.skipped} skipped "
+                f"(already finished{before}); table {self.csv}")
+        return text if self.first_error is None else \
+            f"{text}\nfirst failure: {self.first_error}"
 
 
 def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = None,
@@ -662,14 +718,22 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         raise SweepSpecError(f"workers = {workers!r} must be an integer >= 1")
     scheduler = sp.scheduler if scheduler is None else scheduler
     cases_dir = sp.out / "cases"
-    cases_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        cases_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SweepSpecError(f"sweep.out = {str(sp.out)!r}: cannot create the results "
+                             f"folder ({err.strerror or err})") from None
     todo, skipped, older = [], 0, set()
+    failed_before, errors = 0, []  # errors: (first of this run?, case, error)
     current = versions()["lambda-exu"]
     for settings in sp.cases:
         key = case_key(settings)
         rec = _load_result(cases_dir / f"{key}.json", key)
         if rec is not None and not (retry_failed and rec["status"] == "failed"):
             skipped += 1
+            if rec["status"] == "failed":
+                failed_before += 1
+                errors.append((1, settings, rec.get("error")))
             made = rec.get("versions", {}).get("lambda-exu")
             if made != current:
                 older.add(str(made))
@@ -686,10 +750,15 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
 
     def record(key, settings, result):
         nonlocal done, failed
-        rec = {"key": key, "settings": settings, **result, "versions": versions()}
+        model = case_params(settings)
+        rec = {"key": key, "settings": settings, **result, "versions": versions(),
+               "params": model.to_dict(),
+               "plant_difference": case_plant(settings).difference(model)}
         write_text_atomic(cases_dir / f"{key}.json", json.dumps(rec, indent=1))
         done += result["status"] == "done"
         failed += result["status"] == "failed"
+        if result["status"] == "failed":
+            errors.append((0, settings, result.get("error")))
         bar.update(1)
 
     try:
@@ -715,7 +784,11 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
                                f"kept in {sp.out}; run the same command again to resume"
                                ) from None
     table = write_table(sp)
-    return SweepSummary(done, failed, skipped, table)
+    first = None
+    if errors:
+        _, case, error = min(errors, key=lambda e: e[0])  # this run's first, else earlier
+        first = f"{case}: {error}"
+    return SweepSummary(done, failed, skipped, table, failed_before, first)
 
 
 def write_table(sp: SweepSpec) -> Path:
