@@ -230,3 +230,17 @@ def test_stiffer_plant_comparison_without_a_failed_run():
     from lambda_exu.experiments.beyond import stiffer_sentence
 
     assert stiffer_sentence(None, 1.05) == "Stiffer plant: a run failed, no comparison."
+
+
+def test_figure_links_are_relative_to_the_report(tmp_path, monkeypatch):
+    """A relative output folder: the figures are written as out / name, relative to the
+    working directory, and the report beside them links them by name."""
+    from pathlib import Path
+
+    from lambda_exu.experiments.paper import figure_markdown
+
+    monkeypatch.chdir(tmp_path)
+    out = Path("repro")
+    for image in (out / "fig3.png", "fig3.png", (tmp_path / out / "fig3.png")):
+        assert figure_markdown(out, image, "c")[1] == "![c](fig3.png)", image
+    assert figure_markdown(tmp_path / out, "sub/f.png", "c")[1] == "![c](sub/f.png)"

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..exceptions import ParameterError
 from .. import plotting
 from ..controllers.closed_loop import Run, camera_error, error_metrics, run_closed_loop, \
     tracking_window
@@ -212,7 +213,7 @@ def reproduce(out: str | os.PathLike = "results/paper", quick: bool = False,
     seeds = DEFAULT_SEEDS[:1] if quick else DEFAULT_SEEDS
     workers = min(os.cpu_count() or 1, 4) if workers is None else int(workers)
     if workers < 1:
-        raise ValueError(f"workers = {workers!r}; allowed: >= 1")
+        raise ParameterError(f"workers = {workers!r}; allowed: >= 1")
     jobs = [(name, model) for name in TRAJECTORY_NAMES for model in ("elastic", "rigid")]
     # computed before the workers fork, so they inherit the feedforwards and the link
     for name, model in tqdm(jobs, desc="feedforward", disable=not progress):
@@ -460,11 +461,16 @@ def figure_markdown(out: Path, path: str | os.PathLike, caption: str) -> list[st
     out : path
         Folder of the report (links are relative to it).
     path : path
-        The image, relative to ``out`` or absolute inside it.
+        The image inside ``out``: absolute, relative to the working directory (as
+        ``out / name`` is for a relative ``out``) or relative to ``out``.
     caption : str
         Alt text and the italic caption under the image.
     """
-    rel = Path(os.path.relpath(Path(out) / path, out))  # an absolute path stays itself
+    folder, image = Path(out).absolute(), Path(path)
+    if not image.is_absolute():
+        here = image.absolute()
+        image = here if here.is_relative_to(folder) else folder / image
+    rel = Path(os.path.relpath(image, folder))
     return ["", f"![{caption}]({rel.as_posix()})", "", f"*{caption}*"]
 
 
