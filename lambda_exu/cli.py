@@ -282,6 +282,8 @@ def _cmd_simulate(args) -> int:
         if args.out:
             write_text_atomic(Path(args.out) / "score.json", json.dumps(
                 {"settings": settings.to_dict(), "score": out["score"],
+                 "params": run.meta["params"],
+                 "plant_difference": run.meta["plant_difference"],
                  "versions": run.meta["versions"]}, indent=2))
     if args.json:
         _print_json(out)
@@ -300,7 +302,8 @@ def _cmd_simulate(args) -> int:
         if len(runs) > 1:
             sc = out["score"]
             print(f"  mean over seeds {sc['seeds'][0]}-{sc['seeds'][-1]}: e_rms "
-                  f"{sc['e_rms']['mean'] * 1e3:.3f} mm (std {sc['e_rms']['std'] * 1e3:.3f}), "
+                  f"{sc['e_rms']['mean'] * 1e3:.3f} mm "
+                  f"(std {sc['e_rms']['std'] * 1e3:.3f}), "
                   f"e_max {sc['e_max']['mean'] * 1e3:.3f} mm (std "
                   f"{sc['e_max']['std'] * 1e3:.3f})")
         if m.get("estimate_e_rms") is not None:
@@ -383,7 +386,7 @@ def _cmd_robustness(args) -> int:
                   f"{sensitive.get(r['config'], '-')}")
         plots = ", ".join(str(p) for p in (res.box_png, res.tornado_png) if p is not None)
         print(f"{res.summary}; plots {plots}")
-    return 1 if res.summary.failed else 0
+    return 1 if res.summary.failed or res.summary.failed_before else 0
 
 
 def _cmd_reproduce(args) -> int:

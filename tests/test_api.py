@@ -269,6 +269,13 @@ def test_bad_input_is_a_lambda_exu_error(call):
         call(lx.ManipulatorParameters())
 
 
+def test_build_model_takes_numpy_and_boolean_loads():
+    p = lx.ManipulatorParameters()
+    assert lx.build_model(p, load=np.float32(0.25)).load_mass == pytest.approx(0.25)
+    assert lx.build_model(p, load=False).load_mass == 0.0
+    assert lx.build_model(p, load=True).load_mass == p.extra_load.mass
+
+
 def test_the_package_raises_no_bare_value_error():
     """Input checks raise ParameterError or a kind of it, which callers can tell from a
     bug's ValueError (the console script's own usage errors aside)."""

@@ -82,6 +82,7 @@ def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
     assert "(camera measure, seed 0)" in first
     score = json.loads((out / "score.json").read_text())
     assert score["score"]["seeds"] == [0, 1] and "lambda-exu" in score["versions"]
+    assert score["params"]["rails"]["stroke"] == 0.3 and score["plant_difference"] == {}
     e_max = score["score"]["e_max"]["mean"]
     assert mean.startswith("  mean over seeds 0-1:") and f"e_max {e_max * 1e3:.3f} mm" in mean
     run = json.loads((out / "run.json").read_text())

@@ -128,7 +128,6 @@ def test_case_key_is_stable_and_defaults_aware():
     assert case_key({"case": 1.0}) == case_key({"case": 1})
     assert case_key({"params.long_link.density": 2700}) == \
         case_key({"params.long_link.density": 2700.0})
-    assert parse_spec("[grid]\nload = [0, 0.1]").cases[0] == {"load": 0.0}
     spec = '[base]\ncurvature = "p"\n[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]'
     assert len(parse_spec(spec).cases) == 4
 
@@ -300,6 +299,33 @@ def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
     assert (s.done, s.failed, s.skipped) == (0, 1, 2)
 
 
+def test_cases_filed_under_the_old_keys_are_found(tmp_path):
+    """A folder of 0.6.1 filed ``load = 0`` under the hash of the integer; a rerun finds
+    that result, moves it to the key of 0.0 and computes nothing, and ``load = 0``
+    beside ``load = 0.0`` in one spec is one run."""
+    import hashlib
+
+    from lambda_exu.experiments.sweep import DEFAULTS
+
+    out = tmp_path / "old"
+    spec = {"sweep": {"out": str(out)}, "list": [{"seed": 1, "load": 0}]}
+    s = run_sweep(spec, progress=False, runner=_toy_runner, backend="serial")
+    assert s.done == 1
+    new_key = case_key({"seed": 1, "load": 0})
+    old_key = hashlib.sha256(json.dumps({**DEFAULTS, "seed": 1, "load": 0},
+                                        sort_keys=True).encode()).hexdigest()[:16]
+    assert old_key != new_key  # the integer hashed apart
+    rec = json.loads((out / "cases" / f"{new_key}.json").read_text())
+    (out / "cases" / f"{new_key}.json").rename(out / "cases" / f"{old_key}.json")
+    (out / "cases" / f"{old_key}.json").write_text(json.dumps({**rec, "key": old_key}))
+    s = run_sweep(spec, progress=False, runner=_toy_runner, backend="serial")
+    assert (s.done, s.skipped) == (0, 1)
+    assert [p.stem for p in (out / "cases").glob("*.json")] == [new_key]
+    both = {"sweep": {"out": str(tmp_path / "both")},
+            "list": [{"seed": 2, "load": 0}, {"seed": 2, "load": 0.0}]}
+    assert run_sweep(both, progress=False, runner=_toy_runner, backend="serial").done == 1
+
+
 def test_summary_names_the_first_failure_also_on_rerun(tmp_path, monkeypatch):
     """The summary says which case failed and why, this run's or a recorded one, and a
     rerun that skips a recorded failure still counts it (the console script exits 1:
@@ -466,3 +492,19 @@ def test_cases_of_one_parameter_set_stay_on_one_worker():
     g4, stolen = q.take(g3, {g2})  # nothing free: help with the 0.3 kg set
     assert g4 == g2 and stolen[0] == "k0.31"
     assert q.take(g2, {g4})[1][0] == "k0.32" and not q
+
+
+def test_a_sample_with_an_invalid_plant_is_recorded_as_failed(tmp_path):
+    """Robustness samples skip the parser (their plants are drawn): one that leaves a
+    parameter's range fails alone, recorded with its error, and the study goes on."""
+    from lambda_exu.experiments.sweep import SweepSpec, run_case
+
+    out = tmp_path / "r"
+    bad = {"case": 4, "trajectory": "line-2", "plant.extra_load.position": 1.029}
+    s = run_sweep(SweepSpec((bad, {"case": 4, "trajectory": "line-2"}), out),
+                  progress=False, runner=run_case)
+    assert (s.done, s.failed) == (1, 1)
+    assert "ExtraLoad.position = 1.029 is outside" in s.first_error
+    recs = [json.loads(p.read_text()) for p in (out / "cases").glob("*.json")]
+    done = [r for r in recs if r["status"] == "done"]
+    assert len(done) == 1 and done[0]["plant_difference"] == {}

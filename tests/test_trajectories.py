@@ -101,13 +101,18 @@ def test_custom_paths_get_names_of_their_own():
     flat = tr.ellipse((-0.65, -0.30), 0.15, 0.05, 2.0)
     assert flat.name == "ellipse-2-at--0.65_-0.3-0.15x0.05-phase3.14159"
     assert tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0, phase0=0.0).name != "ellipse-2"
+    # other rests: named apart, so the reference path with them is not refused
+    assert tr.line(*tr.REFERENCE_LINE, 2.0, t0=0.5, rest_after=2.0).name == \
+        "line-2-t0-0.5-rest-2"
 
 
 @pytest.mark.parametrize("make", [
     lambda: tr.line((-0.6, -0.5), (-0.70, -0.30), 0.5, name="line-0.5"),  # path
     lambda: tr.line(*tr.REFERENCE_LINE, 0.7, name="line-2"),  # duration
     lambda: tr.line(*tr.REFERENCE_LINE, 2.0, name="line-2", t0=0.5),  # timing
-    lambda: tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0, name="ellipse-2", phase0=0.0)])
+    lambda: tr.ellipse(*tr.REFERENCE_ELLIPSE, 2.0, name="ellipse-2", phase0=0.0),
+    # the kind sets the camera's frame rate
+    lambda: tr.Trajectory("ellipse-2", tr.ellipse_path(*tr.REFERENCE_ELLIPSE, np.pi), 2.0)])
 def test_a_reference_name_on_another_trajectory_is_refused(make):
     with pytest.raises(TrajectoryError, match="is a reference trajectory's"):
         make()
@@ -123,4 +128,5 @@ def test_grid_spacing_range():
         line.time_grid(1e-6)
     with pytest.raises(TrajectoryError, match="dt = inf s is outside"):
         line.time_grid(float("inf"))
+    assert line.time_grid(np.float32(1e-3)).size == 3001  # numpy numbers are numbers
     assert line.time_grid(1e-5).size == 300001

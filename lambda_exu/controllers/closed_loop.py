@@ -43,8 +43,8 @@ from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
            "MODEL_ONLY_FIELDS", "check_feedforward", "check_plant", "check_run",
-           "camera_error",
-           "camera_tail", "error_metrics", "tracking_window", "gauge_bridge"]
+           "camera_error", "camera_tail", "error_metrics", "tracking_window",
+           "gauge_bridge"]
 
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
@@ -471,7 +471,15 @@ class CascadePair:
 
 def camera_tail(params: ManipulatorParameters, traj: Trajectory) -> float:
     """Time a camera run must go on after the evaluation window [s]: one frame period
-    (where the frames fall depends on the camera clock) and half an exposure."""
+    (where the frames fall depends on the camera clock) and half an exposure.
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        Its ``camera`` (the plant's: the camera is part of the rig).
+    traj : Trajectory
+        Its ``kind`` selects the frame rate.
+    """
     cam = params.camera
     fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
     return 1.0 / fps + cam.exposure / 2
@@ -526,6 +534,11 @@ MODEL_ONLY_FIELDS = {
 def check_plant(params: ManipulatorParameters, plant: ManipulatorParameters) -> None:
     """Refuse a plant that differs from the model in :data:`MODEL_ONLY_FIELDS`.
 
+    Parameters
+    ----------
+    params, plant : ManipulatorParameters
+        Model and plant of a run.
+
     Raises
     ------
     ParameterError
@@ -544,7 +557,18 @@ def check_run(settings: RunSettings, params: ManipulatorParameters,
     """What :func:`run_closed_loop` refuses before computing anything: a plant that
     differs from the model where a run takes the model's value (:func:`check_plant`),
     and an end time before the evaluation window (or, with the camera, before its
-    last frame there). Returns the run's end time [s].
+    last frame there).
+
+    Parameters
+    ----------
+    settings : RunSettings
+    params, plant : ManipulatorParameters
+        Model and plant of the run.
+
+    Returns
+    -------
+    float
+        The run's end time [s].
 
     Raises
     ------
@@ -560,10 +584,11 @@ def check_run(settings: RunSettings, params: ManipulatorParameters,
                              f"allowed: t_end >= {window[1]:g} s")
     need = window[1] + camera_tail(plant, traj)
     if settings.measure != "ideal" and t_end < need:
+        # rounded up, so that the bound printed is one that passes
         raise ParameterError(f"t_end = {t_end:g} s with measure = {settings.measure!r}: "
                              f"the camera's last frame must come after the evaluation "
                              f"window's end {window[1]:g} s; allowed: t_end >= "
-                             f"{need:.4g} s")
+                             f"{math.ceil(need * 1e3) / 1e3:g} s")
     return t_end
 
 

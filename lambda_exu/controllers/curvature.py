@@ -130,8 +130,8 @@ def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
         The feedforward has no curvature trajectory (a rigid one): pass ``x_max``.
     """
     if ff.kappa is None or not np.any(ff.kappa):
-        raise ParameterError(f"the {ff.model} feedforward has no curvature trajectory, so the "
-                             "LQR's largest expected states are unknown: pass x_max")
+        raise ParameterError(f"the {ff.model} feedforward has no curvature trajectory, so "
+                             "the LQR's largest expected states are unknown: pass x_max")
     q = ff.kappa / np.interp(ff.s.sum(axis=1), mode.sums, mode.c_m)
     return float(np.abs(q).max()), float(np.abs(np.gradient(q, ff.t)).max())
 
@@ -254,8 +254,9 @@ class CurvatureController:
         w = 2 * math.pi * high_pass
         # the semi-implicit Euler of the filter is accurate for w h << 1
         if not (math.isfinite(high_pass) and high_pass > 0 and w * h <= 0.05):
-            raise ParameterError(f"high_pass = {high_pass!r} Hz; allowed: 0 < high_pass <= "
-                                 f"{0.05 / (2 * math.pi * h):.3g} Hz at the sample time {h} s")
+            raise ParameterError(f"high_pass = {high_pass!r} Hz; allowed: 0 < high_pass "
+                                 f"<= {0.05 / (2 * math.pi * h):.3g} Hz at the sample time "
+                                 f"{h} s")
         self.kind = kind
         self.Pcc = Pcc
         self.high_pass = high_pass

@@ -464,7 +464,8 @@ class EndEffectorEstimator:
             dt = t - self.t_prev
             if not dt > 0.0:
                 raise ParameterError(f"sample time t = {t!r} s is not after the previous "
-                                     f"sample's {self.t_prev!r} s; allowed: increasing times")
+                                     f"sample's {self.t_prev!r} s; allowed: increasing "
+                                     "times")
             if abs(dt - self.h) > 1e-6 * self.h:
                 # an interval other than h (a replay of irregular samples): a
                 # prediction over h would misplace a mover at 0.3 m/s by 0.15 mm

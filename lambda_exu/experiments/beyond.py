@@ -101,7 +101,17 @@ def paired_difference(a: list[float], b: list[float]) -> tuple[float, float]:
     """Mean and standard error of the seed-by-seed difference ``b - a``.
 
     The two runs of a seed share its camera clock and noise, so the difference of
-    their camera scores is a paired sample; the standard error is nan for one seed.
+    their camera scores is a paired sample.
+
+    Parameters
+    ----------
+    a, b : list of float
+        One value per seed, in the same seed order.
+
+    Returns
+    -------
+    (float, float)
+        Mean and standard error (nan for one seed) of ``b - a``.
     """
     d = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
     se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else float("nan")
@@ -252,7 +262,7 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
             "stiffness_factor": stiffness_factor}
 
 
-def stiffer_sentence(stiffer: dict | None, factor: float | None) -> str:
+def stiffer_sentence(stiffer: dict | None, factor: float) -> str:
     """The report's reading of the stiffer-plant rows: whether the camera resolves the
     difference EE feedback makes, beside the same difference in ideal E.
 
@@ -261,7 +271,7 @@ def stiffer_sentence(stiffer: dict | None, factor: float | None) -> str:
 
     Parameters
     ----------
-    stiffer, factor : dict or None, float or None
+    stiffer, factor : dict or None, float
         ``stiffer`` and ``stiffness_factor`` of :func:`beyond_the_paper`.
     """
     from scipy.stats import t as student
@@ -321,7 +331,7 @@ def beyond_section(result: dict) -> ReportSection:
                      f"{r['controller']} | {r['e_max'] * mm:.2f} | "
                      f"{r['end_overshoot'] * mm:.2f} | {back} | "
                      f"{r['ideal_e_max'] * mm:.3f} | {est} |")
-    lines += ["", stiffer_sentence(result.get("stiffer"), result.get("stiffness_factor"))]
+    lines += ["", stiffer_sentence(result["stiffer"], result["stiffness_factor"])]
     return ReportSection("Beyond the paper: end-effector feedback", tuple(lines),
                          ((result["figure"], "E error over time on the loaded line-0.5: "
                            "no curvature control, curvature P and LQR, end-effector "

@@ -52,6 +52,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions, write_csv_atomic, write_text_atomic
@@ -204,6 +205,10 @@ def _perturbation(name: str, entry: Any) -> Perturbation:
     elif name.startswith("plant."):
         _check_value(name, 0.0)  # a known plant.<group>.<field>
         fields = (name.removeprefix("plant."),)
+        if fields[0] in MODEL_ONLY_FIELDS:
+            raise SweepSpecError(f"perturb.{name}: a run takes {fields[0]} from the "
+                                 f"model ({MODEL_ONLY_FIELDS[fields[0]]}), not from "
+                                 "the plant; allowed: the other plant.<group>.<field>")
     else:
         raise SweepSpecError(f"unknown perturbation {name!r}; allowed: "
                              f"{sorted(PERTURBATIONS)} or 'plant.<group>.<field>'")

@@ -239,7 +239,6 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         for k, v in entry.items():
             _check_value(k, v)
         cases.append({**base, **entry})
-    cases = [canonical(case) for case in cases]
     checked: set = set()
     for i, case in enumerate(cases):
         _check_case(i, case, checked)
@@ -285,8 +284,28 @@ def case_key(settings: dict) -> str:
     settings : dict
         Sweep keys of one case.
     """
-    full = {**DEFAULTS, **canonical(settings)}
+    return _hash({**DEFAULTS, **canonical(settings)})
+
+
+def _hash(full: dict) -> str:
     return hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _finished(cases_dir: Path, settings: dict, key: str) -> dict | None:
+    """The case's finished result; one filed under the key its settings had before
+    keys took numbers in their fields' types (0.6.1: ``load = 0`` apart from ``0.0``)
+    is moved to its key now."""
+    path = cases_dir / f"{key}.json"
+    rec = _load_result(path, key)
+    old = _hash({**DEFAULTS, **settings})
+    if rec is not None or old == key:
+        return rec
+    rec = _load_result(cases_dir / f"{old}.json", old)
+    if rec is not None:
+        rec["key"] = key
+        write_text_atomic(path, json.dumps(rec, indent=1))
+        (cases_dir / f"{old}.json").unlink(missing_ok=True)
+    return rec
 
 
 def _with_overrides(params: ManipulatorParameters, settings: dict,
@@ -657,8 +676,8 @@ class SweepSummary:
     failed_before : int
         Of the skipped cases, those recorded as failed (``retry_failed`` reruns them).
     first_error : str or None
-        The error of the first failed case of the table (this run's first), with the
-        case's settings.
+        The first error of this run (in the order the cases finished), else the first
+        recorded one in the spec's order, with the case's settings.
     """
 
     done: int
@@ -724,11 +743,12 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         raise SweepSpecError(f"sweep.out = {str(sp.out)!r}: cannot create the results "
                              f"folder ({err.strerror or err})") from None
     todo, skipped, older = [], 0, set()
-    failed_before, errors = 0, []  # errors: (first of this run?, case, error)
+    failed_before, errors = 0, []  # errors: (recorded earlier?, case, error)
     current = versions()["lambda-exu"]
+    queued = set()
     for settings in sp.cases:
         key = case_key(settings)
-        rec = _load_result(cases_dir / f"{key}.json", key)
+        rec = _finished(cases_dir, settings, key)
         if rec is not None and not (retry_failed and rec["status"] == "failed"):
             skipped += 1
             if rec["status"] == "failed":
@@ -737,7 +757,8 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
             made = rec.get("versions", {}).get("lambda-exu")
             if made != current:
                 older.add(str(made))
-        else:
+        elif key not in queued:  # load = 0 and load = 0.0 in one spec: one run
+            queued.add(key)
             todo.append((key, settings))
     if older:
         # kept, as every finished case: a rerun must not throw work away, but the
@@ -750,10 +771,13 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
 
     def record(key, settings, result):
         nonlocal done, failed
-        model = case_params(settings)
-        rec = {"key": key, "settings": settings, **result, "versions": versions(),
-               "params": model.to_dict(),
-               "plant_difference": case_plant(settings).difference(model)}
+        rec = {"key": key, "settings": settings, **result, "versions": versions()}
+        try:
+            model = case_params(settings)
+            rec["params"] = model.to_dict()
+            rec["plant_difference"] = case_plant(settings).difference(model)
+        except ValueError:  # an invalid perturbed plant: the case failed on it
+            pass
         write_text_atomic(cases_dir / f"{key}.json", json.dumps(rec, indent=1))
         done += result["status"] == "done"
         failed += result["status"] == "failed"

@@ -9,6 +9,7 @@ time derivative and vectorised over time grids.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Callable
 
@@ -122,13 +123,14 @@ class Trajectory:
         if ref is not None:
             # a run, a cache entry or a report names its trajectory: a reference name
             # on another path or timing would pass for the reference
-            path, T = ref
-            same = (self.T, self.t0, self.rest_after) == (T, REST_BEFORE, REST_AFTER) \
+            path, T, kind = ref
+            same = (self.T, self.t0, self.rest_after, self.kind) == \
+                (T, REST_BEFORE, REST_AFTER, kind) \
                 and np.allclose(r, path(np.linspace(0, 1, 11))[0], rtol=0.0, atol=1e-12)
             if not same:
                 raise TrajectoryError(f"name {self.name!r} is a reference trajectory's, "
-                                      "and this path or timing differs from it; give "
-                                      "the trajectory another name")
+                                      "and this path, timing or kind differs from it; "
+                                      "give the trajectory another name")
 
     @property
     def window(self) -> tuple[float, float]:
@@ -150,7 +152,8 @@ class Trajectory:
             (fewer samples would miss the acceleration phases, and the feedforward
             would jump between rests).
         """
-        if not (isinstance(dt, (int, float)) and MIN_DT <= dt < math.inf):
+        if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool)
+                and MIN_DT <= dt < math.inf):
             raise TrajectoryError(f"dt = {dt!r} s is outside the allowed range "
                                   f"[{MIN_DT:g}, {self.T / MIN_MOTION_STEPS:g}] s for "
                                   f"{self.name!r}")
@@ -225,11 +228,18 @@ def line(start: ArrayLike, end: ArrayLike, T: float, name: str | None = None,
         if a.shape != (2,) or b.shape != (2,) \
                 or not np.array_equal(np.stack([a, b]), np.asarray(REFERENCE_LINE)):
             name += f"-from-{_point(start)}-to-{_point(end)}"
+        name += _timing(**kw)
     return Trajectory(name, line_path(start, end), T, kind="line", **kw)
 
 
 def _point(p: ArrayLike) -> str:
     return "_".join(f"{float(c):g}" for c in np.ravel(p))
+
+
+def _timing(t0: float = REST_BEFORE, rest_after: float = REST_AFTER) -> str:
+    """The default name's suffix for rests other than the reference's."""
+    return (f"-t0-{t0:g}" if t0 != REST_BEFORE else "") + \
+        (f"-rest-{rest_after:g}" if rest_after != REST_AFTER else "")
 
 
 def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
@@ -259,6 +269,7 @@ def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
         if c.shape != (2,) or not np.array_equal(c, ref_c) or \
                 (semi_x, semi_y, phase0) != (ref_x, ref_y, np.pi):
             name += f"-at-{_point(center)}-{semi_x:g}x{semi_y:g}-phase{phase0:g}"
+        name += _timing(**kw)
     return Trajectory(name, ellipse_path(center, semi_x, semi_y, phase0), T,
                       kind="ellipse", **kw)
 
@@ -266,11 +277,12 @@ def ellipse(center: ArrayLike, semi_x: float, semi_y: float, T: float,
 REFERENCE_LINE = ((-0.6, -0.5), (-0.75, -0.25))
 REFERENCE_ELLIPSE = ((-0.65, -0.30), 0.15, 0.10)
 
-#: reference name -> (path, T), which no other trajectory may carry
-_REFERENCES: dict[str, tuple[PathFn, float]] = {
-    "line-0.5": (line_path(*REFERENCE_LINE), 0.5),
-    "line-2": (line_path(*REFERENCE_LINE), 2.0),
-    "ellipse-2": (ellipse_path(*REFERENCE_ELLIPSE, np.pi), 2.0),
+#: reference name -> (path, T, kind), which no other trajectory may carry (the kind
+#: chooses the camera's frame rate)
+_REFERENCES: dict[str, tuple[PathFn, float, str]] = {
+    "line-0.5": (line_path(*REFERENCE_LINE), 0.5, "line"),
+    "line-2": (line_path(*REFERENCE_LINE), 2.0, "line"),
+    "ellipse-2": (ellipse_path(*REFERENCE_ELLIPSE, np.pi), 2.0, "ellipse"),
 }
 
 _NAMED: dict[str, Callable[[], Trajectory]] = {

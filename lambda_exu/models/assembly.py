@@ -29,6 +29,7 @@ that a Python callback sets once per step (zero-order hold, the controller hook)
 from __future__ import annotations
 
 import math
+import numbers
 import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -402,8 +403,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
     flexible : bool
         False replaces the long link by a rigid body with the FE mass properties.
     load : float or bool
-        Extra load mass at ``params.extra_load.position`` [kg]; True means
-        ``params.extra_load.mass``.
+        Extra load mass at ``params.extra_load.position`` [kg], 0 to 10; True means
+        ``params.extra_load.mass``, False none.
     method : str
         Reduction method passed to :func:`reduce_link` (ignored with ``reduced``).
     reduced : ReducedLink, optional
@@ -460,7 +461,8 @@ def build_model(params: ManipulatorParameters | None = None, *,
     if node_type not in ("planar", "3d"):
         raise ParameterError(f"node_type = {node_type!r}; allowed: 'planar', '3d'")
     if joint_markers not in ("centre", "section"):
-        raise ParameterError(f"joint_markers = {joint_markers!r}; allowed: 'centre', 'section'")
+        raise ParameterError(f"joint_markers = {joint_markers!r}; allowed: 'centre', "
+                             "'section'")
     if sample_grid is not None:
         if controller is None:
             raise ParameterError("sample_grid= applies to a controller= only")
@@ -471,11 +473,12 @@ def build_model(params: ManipulatorParameters | None = None, *,
     if friction_function not in ("symbolic", "python"):
         raise ParameterError(f"friction_function = {friction_function!r}; allowed: "
                              "'symbolic', 'python'")
-    load_mass = params.extra_load.mass if load is True else load
+    load_mass = params.extra_load.mass if load is True else 0.0 if load is False else load
+    if isinstance(load_mass, numbers.Real):  # numpy numbers too
+        load_mass = float(load_mass)
     # RunSettings.load's range
     check_range("build_model", "load", load_mass, 0.0, 10.0, low_open=False,
                 high_open=False)
-    load_mass = float(load_mass)
     if s0 is None:
         pose = kinematics.inverse(params, params.long_link.damping_pose)
         s0 = (float(pose.s1), float(pose.s2))

@@ -110,7 +110,8 @@ def gauge_operator(mesh: BeamMesh, x: float) -> sp.csr_matrix:
     xs = np.unique(mesh.nodes[:, 0])
     i = int(np.argmin(np.abs(xs - x)))
     if abs(xs[i] - x) > 1e-9 or i == 0 or i == xs.size - 1:
-        raise ParameterError(f"gauge position {x} m must be an interior cross-section of the mesh")
+        raise ParameterError(f"gauge position {x} m must be an interior cross-section of "
+                             "the mesh")
     h = xs[i + 1] - xs[i - 1]
     c = mesh.nodes[:, 1].max()
     row = np.zeros(mesh.n_dof)

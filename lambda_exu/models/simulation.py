@@ -64,9 +64,11 @@ def solver_settings(t_end: float, step: float = DEFAULT_STEP,
     if not step > 0:
         raise ParameterError(f"step = {step!r} s must be > 0")
     if not t_end > t_start:
-        raise ParameterError(f"t_end = {t_end!r} s must be greater than t_start = {t_start} s")
+        raise ParameterError(f"t_end = {t_end!r} s must be greater than t_start = "
+                             f"{t_start} s")
     if not 0.0 < newton_tolerance < 1.0:
-        raise ParameterError(f"newton_tolerance = {newton_tolerance!r}; allowed: 0 < tol < 1")
+        raise ParameterError(f"newton_tolerance = {newton_tolerance!r}; allowed: "
+                             "0 < tol < 1")
     if linear_solver not in LINEAR_SOLVERS:
         raise ParameterError(f"linear_solver = {linear_solver!r}; allowed: "
                              + ", ".join(repr(k) for k in LINEAR_SOLVERS))
