@@ -317,3 +317,20 @@ def test_other_trajectory_replays_too(params):
     e_el = path_error(replay(params, ff), ff).max()
     e_rig = path_error(replay(params, rigid), rigid).max()
     assert e_el <= 0.01 * e_rig  # the issue-4 acceptance, on a new path
+
+
+def test_feedforward_does_not_depend_on_the_blas_threads(params):
+    """The inversion runs with one BLAS thread whatever its caller's setting: with two,
+    OpenBLAS splits products differently and the currents moved by 2e-16, which the
+    rails' stick-slip grew to 0.2 mm of E in a loaded EE run (a cached feedforward of
+    the main process against a sweep worker's)."""
+    from threadpoolctl import threadpool_limits
+
+    from lambda_exu.inversion.elastic import elastic_feedforward
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        two = elastic_feedforward(params, "line-0.5")
+    with threadpool_limits(limits=1, user_api="blas"):
+        one = elastic_feedforward(params, "line-0.5")
+    np.testing.assert_array_equal(two.i, one.i)
+    np.testing.assert_array_equal(two.s, one.s)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from .._threads import one_blas_thread
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
 from .collocation import solve_collocation
@@ -630,6 +631,7 @@ class BVPReport:
         return dict(self.__dict__)
 
 
+@one_blas_thread
 def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | str,
                         dt: float = 1e-3, t_pre: float | None = None,
                         t_post: float | None = None, tol: float = 1e-8,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._threads import one_blas_thread
 from ..models import kinematics
 from ..models.fe import rigid_link_inertia
 from ..models.friction import stribeck
@@ -83,6 +84,7 @@ def check_current(params: ManipulatorParameters, i: np.ndarray, t: np.ndarray,
                               f"{t[k]:.4g} s exceeds the limit +-{lim:g} A (too fast)")
 
 
+@one_blas_thread
 def rigid_feedforward(params: ManipulatorParameters, trajectory: Trajectory | str,
                       dt: float = 1e-3, friction: bool = False) -> Feedforward:
     """Rigid feedforward of a trajectory on a uniform grid.
