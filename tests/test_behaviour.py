@@ -61,6 +61,9 @@ class _MoverStub:
     def current_curvature(self):
         return 0.0
 
+    def mover_positions_and_curvature(self):
+        return (*self.mover_positions(), 0.0)
+
 
 def _feedforward(t, s, v=None, i=None):
     z = np.zeros((t.size, 2))

@@ -161,3 +161,17 @@ def test_saved_files_follow_the_umask(tmp_path, example_run):
     finally:
         os.umask(old)
     assert npz.stat().st_mode & 0o777 == (tmp_path / "x.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_one_read_gives_the_separate_readings(params):
+    """A controller sample with the curvature reads the state once: the same numbers,
+    bit for bit, as the two separate reads (here mid-motion of a simulation)."""
+    import lambda_exu as lx
+
+    model = lx.build_model(params, load=0.4)
+    lx.integrate(model, 0.05)  # the link swings: nonzero curvature
+    s1, s2, kappa = model.mover_positions_and_curvature()
+    assert (s1, s2) == model.mover_positions() and kappa == model.current_curvature()
+    assert kappa != 0.0
+    rigid = lx.build_model(params, flexible=False)
+    assert rigid.mover_positions_and_curvature()[2] == 0.0

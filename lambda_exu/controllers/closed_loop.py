@@ -322,11 +322,11 @@ class CascadePair:
     The per-sample path is scalar Python on plain floats: the references, the current
     feedforward and the gain schedule are tabulated here as flat lists (no containers
     per sample, which would also wake the garbage collector), the state is read once
-    per sample (``model.mover_positions()``, the controller protocol of
+    per sample (``model.mover_positions()``, or with the curvature as well
+    ``model.mover_positions_and_curvature()``: the controller protocol of
     :func:`~lambda_exu.models.assembly.build_model`) and nothing is interpolated with
-    numpy. The ``curvature`` hook gets the sample index, the curvature
-    (``model.current_curvature()``), the mover references and s1 + s2 and returns
-    corrections of the references.
+    numpy. The ``curvature`` hook gets the sample index, the curvature, the mover
+    references and s1 + s2 and returns corrections of the references.
 
     Attributes
     ----------
@@ -347,6 +347,7 @@ class CascadePair:
                  ) -> None:
         self.curvature = curvature
         self.ee = ee
+        self._reads_curvature = curvature is not None or ee is not None
         schedule = gain_schedule(params)
         self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
@@ -405,12 +406,15 @@ class CascadePair:
         if x - sample > 1e-6:
             self.off_grid_samples += 1
         j = min(max(int(round((t - self.t_ff0) / self.dt_ff)), 0), self.n_ff - 1)
-        s1, s2 = model.mover_positions()
+        if self._reads_curvature:
+            s1, s2, kappa = model.mover_positions_and_curvature()
+        else:
+            s1, s2 = model.mover_positions()
         s_sum = s1 + s2
         r1, r2 = self._s1[j], self._s2[j]
         f1, f2 = self._i1[j], self._i2[j]
         if self.curvature is not None:
-            c1, c2 = self.curvature.update(j, model.current_curvature(), (r1, r2), s_sum)
+            c1, c2 = self.curvature.update(j, kappa, (r1, r2), s_sum)
             r1, r2 = r1 + c1, r2 + c2
             # the drives follow the corrections as position actuators: give them the
             # corrective acceleration as current feedforward too
@@ -422,7 +426,7 @@ class CascadePair:
             sensor = self.ee.accelerometer
             accel = None if sensor is None else \
                 sensor.measure(model.end_effector_acceleration(local=True))
-            c = self.ee.update(t, j, (s1, s2), model.current_curvature(), (r1, r2),
+            c = self.ee.update(t, j, (s1, s2), kappa, (r1, r2),
                                s_sum, self.held, accel, self.held_w)
             if c is None:
                 self.failure = f"{self.ee.failure}; stopped"

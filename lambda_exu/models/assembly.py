@@ -226,6 +226,16 @@ class Model:
         q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self.modal_indices]
         return float(q @ self.reduced.gauge_row)
 
+    def mover_positions_and_curvature(self) -> tuple[float, float, float]:
+        """:meth:`mover_positions` and :meth:`current_curvature` from one read of the
+        state, the same numbers (a sample of curvature control or of the end-effector
+        loop reads both; each read costs 10-15 us in a run, caches cold)."""
+        q = self.mbs.systemData.GetODE2Coordinates()
+        i1, i2 = self.mover_indices
+        kappa = 0.0 if self.reduced is None else \
+            float(np.asarray(q)[self.modal_indices] @ self.reduced.gauge_row)
+        return -float(q[i1]), float(q[i2]), kappa
+
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
         """Gauge curvature [1/m] from modal coordinates.
 
