@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import subprocess
 import sys
 import time
@@ -76,12 +77,16 @@ class _PreStepTimer:
 
 def interleaved_best(fns: dict, n: int) -> dict:
     """Best of ``n`` wall times per callable, the callables interleaved in each round
-    so that a drifting load of a shared machine hits them alike."""
+    so that a drifting load of a shared machine hits them alike, in a new order each
+    round (seeded): in a fixed order the plain run, always after the heaviest
+    variant, read slower than the run with curvature LQR in two series."""
     best = {k: float("inf") for k in fns}
+    order, rng = list(fns), random.Random(0)
     for _ in range(n):
-        for key, fn in fns.items():
+        rng.shuffle(order)
+        for key in order:
             t = time.perf_counter()
-            fn()
+            fns[key]()
             best[key] = min(best[key], time.perf_counter() - t)
     return best
 
