@@ -191,8 +191,7 @@ def test_sweep_spec_that_does_not_exist(tmp_path):
     one_line_error(r, 2, "sweep spec file", "nope.toml' does not exist")
 
 
-@pytest.mark.parametrize("field,value", [("drive", {"current_limit": 0.5}),
-                                         ("drive", {"sample_time": 2e-3}),
+@pytest.mark.parametrize("field,value", [("drive", {"sample_time": 2e-3}),
                                          ("drive", {"encoder_resolution": 5e-6}),
                                          ("friction", {"identified_fraction": 1.0}),
                                          ("extra_load", {"mass": 0.0})])

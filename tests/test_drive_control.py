@@ -160,3 +160,19 @@ def test_run_save_and_cli(tmp_path, capsys, runs):
                  "camera", "--seeds", "2", "--json"]) == 0
     m = json.loads(capsys.readouterr().out)
     assert m["settings"]["measure"] == "camera" and m["score"]["n"] == 2
+
+
+def test_a_weaker_plant_amplifier_clips_the_applied_current(params):
+    """A plant whose amplifier limit (0.5 A) is below the model's (15 A) and below the
+    0.7 A that line-0.5 needs: the controller commands beyond it, not knowing, and
+    the motors' force stays within the plant's limit (the current loop lags a clipped
+    command, so the mean current over a step never exceeds it)."""
+    weak = params.updated({"drive": {"current_limit": 0.5}})
+    run = run_closed_loop(case=1, trajectory="line-0.5", params=params, plant=weak)
+    nominal = run_closed_loop(case=1, trajectory="line-0.5", params=params)
+    assert np.abs(run.i).max() > 0.6  # the command: the controller's clip is 15 A
+    # the applied force, kF i with |i| <= 0.5 A (1e-9 N: round-off of the lag)
+    assert np.abs(run.result.F).max() <= weak.drive.force_constant * 0.5 + 1e-9
+    assert np.abs(nominal.result.F).max() > weak.drive.force_constant * 0.6
+    assert run.metrics.e_max > 10 * nominal.metrics.e_max
+    assert run.meta["plant_difference"] == {"drive.current_limit": [0.5, 15.0]}

@@ -68,8 +68,8 @@ def _read(path):
     ({"damping": {"relative": 0.1, "absolute": 1e-3}}, "needs exactly one of relative"),
     ({"friction": {"absolute": 1.0}}, "give 'relative', not 'absolute'"),
     ({"plant.rails.strok": {"relative": 0.1}}, "unknown parameter 'plant.rails.strok'"),
-    ({"plant.drive.current_limit": {"relative": 0.1}},
-     r"perturb.plant.drive.current_limit: a run takes drive.current_limit from the model"),
+    ({"plant.drive.sample_time": {"relative": 0.1}},
+     r"perturb.plant.drive.sample_time: a run takes drive.sample_time from the model"),
     ({}, r"no \[perturb\] entries"),
 ])
 def test_invalid_perturbations_rejected_in_one_line(perturb, match, tmp_path):

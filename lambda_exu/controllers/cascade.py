@@ -89,7 +89,9 @@ class DriveController:
         Conditional integration while saturated (off only for demonstrations).
     motor : Drive, optional
         The motor and amplifier as they are (the plant's): their force constant turns
-        the current into force and their current loop lags the command. Default
+        the current into force, their current loop lags the command and the
+        amplifier clips the command at its own current limit (the controller clips at
+        ``drive``'s and winds up beyond a lower one, as it would on the rig). Default
         ``drive``, the data the controller is designed with.
     """
 
@@ -99,6 +101,7 @@ class DriveController:
         self.anti_windup = anti_windup
         self.h = h
         self.limit = drive.current_limit
+        self.amplifier_limit = motor.current_limit
         self.kF = motor.force_constant
         self.q = drive.encoder_resolution if quantise else 0.0
         self.a = h / (VELOCITY_FILTER_TAU + h)
@@ -139,4 +142,6 @@ class DriveController:
             self.integral += self.h * e_v
             i_cmd = i_u
         self.i_cmd = i_cmd
+        if abs(i_cmd) > self.amplifier_limit:  # a plant amplifier weaker than the model's
+            i_cmd = math.copysign(self.amplifier_limit, i_cmd)
         return self.kF * self.current.step(i_cmd)

@@ -528,7 +528,6 @@ FEEDFORWARD_FIELDS = ("long_link.", "short_link.", "rails.", "end_effector.",
 #: that differs there would be recorded as a model error that was not simulated
 MODEL_ONLY_FIELDS = {
     "drive.sample_time": "the controllers' sample time (or RunSettings.step)",
-    "drive.current_limit": "the drive controller's current clip",
     "drive.encoder_resolution": "the drive controller's and the estimator's quantisation",
     "friction.identified_fraction": "how much of the friction the controllers know",
     "extra_load.mass": "the default of load=True; a run's load is RunSettings.load",
