@@ -275,3 +275,38 @@ def test_robust_to_the_link_damping(params, ff):
             for kw in ({}, {"feedback": "ee"})]
     # measured 0.34 of it; half still says the loop does its job on this plant
     assert runs[1].metrics.e_max < 0.5 * runs[0].metrics.e_max
+
+
+
+def test_the_estimator_gets_the_force_the_controller_believes(params, ff, monkeypatch):
+    """On a plant whose motors are 5 % weaker than the model's, the estimator's force
+    input is the model's force constant on the commands (what a rig's controller
+    knows), not the force the plant applies (before, the filter was handed the true
+    force and never saw this model error): the two differ by the ratio of the force
+    constants at every step (the same current loop)."""
+    from lambda_exu.controllers.cascade import DriveController
+    from lambda_exu.controllers.ee_feedback import EEFeedbackController
+
+    weak = params.updated({"drive": {"force_constant": 0.95 * params.drive.force_constant}})
+    steps, inputs = [], []
+    step, update = DriveController.step, EEFeedbackController.update
+
+    def recorded_step(drive, *args):
+        force = step(drive, *args)
+        steps.append((force, drive.believed_force))
+        return force
+
+    def recorded_update(ctrl, t, j, s, kappa, s_ff, s_sum, force, *rest):
+        inputs.append(force)
+        return update(ctrl, t, j, s, kappa, s_ff, s_sum, force, *rest)
+
+    monkeypatch.setattr(DriveController, "step", recorded_step)
+    monkeypatch.setattr(EEFeedbackController, "update", recorded_update)
+    run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=weak, feedforward=ff,
+                    feedback="ee", t_end=T_END)
+    applied, believed = (np.array(c).reshape(-1, 2) for c in zip(*steps))
+    moving = np.abs(applied) > 1e-3
+    # the same command through the same current loop: the ratio to round-off
+    np.testing.assert_allclose(believed[moving] / applied[moving], 1 / 0.95, rtol=1e-12)
+    inputs = np.array(inputs)  # a sample's input: the force of the step that ends then
+    np.testing.assert_array_equal(inputs[1:], believed[:len(inputs) - 1])

@@ -103,6 +103,11 @@ class DriveController:
         self.limit = drive.current_limit
         self.amplifier_limit = motor.current_limit
         self.kF = motor.force_constant
+        # the force the controller believes it applies (its drive data, the command):
+        # an estimator's input; the motor's own while the two are the same
+        self._believed = None if motor == drive else \
+            (drive.force_constant, CurrentLoop(drive.current_time_constant, h))
+        self.believed_force = 0.0
         self.q = drive.encoder_resolution if quantise else 0.0
         self.a = h / (VELOCITY_FILTER_TAU + h)
         self.current = CurrentLoop(motor.current_time_constant, h)
@@ -142,6 +147,12 @@ class DriveController:
             self.integral += self.h * e_v
             i_cmd = i_u
         self.i_cmd = i_cmd
+        if self._believed is not None:
+            kF, loop = self._believed
+            self.believed_force = kF * loop.step(i_cmd)
         if abs(i_cmd) > self.amplifier_limit:  # a plant amplifier weaker than the model's
             i_cmd = math.copysign(self.amplifier_limit, i_cmd)
-        return self.kF * self.current.step(i_cmd)
+        force = self.kF * self.current.step(i_cmd)
+        if self._believed is None:
+            self.believed_force = force
+        return force

@@ -386,6 +386,7 @@ class CascadePair:
         self.last_sample = -1
         self.off_grid_samples = 0
         self.held = (0.0, 0.0)
+        self.believed = (0.0, 0.0)
         self.held_w: tuple[float, float] | None = None
 
     @property
@@ -422,12 +423,14 @@ class CascadePair:
             f1 += self.mass_over_kF[0] * a[0]
             f2 += self.mass_over_kF[1] * a[1]
         if self.ee is not None:
-            # self.held: the forces of the step that ends now (the estimator's input)
+            # self.believed: the forces of the step that ends now as the controllers
+            # know them (the model's force constant and current loop on the commands;
+            # the plant's motors may differ), the estimator's input
             sensor = self.ee.accelerometer
             accel = None if sensor is None else \
                 sensor.measure(model.end_effector_acceleration(local=True))
             c = self.ee.update(t, j, (s1, s2), kappa, (r1, r2),
-                               s_sum, self.held, accel, self.held_w)
+                               s_sum, self.believed, accel, self.held_w)
             if c is None:
                 self.failure = f"{self.ee.failure}; stopped"
                 return None
@@ -459,6 +462,8 @@ class CascadePair:
         d1, d2 = self.drive
         self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
                      d2.step(s2, r2, f2, Pp2, self._Pv, Iv2))
+        if self.ee is not None:
+            self.believed = (d1.believed_force, d2.believed_force)
         for k, s, r in ((1, s1, r1), (2, s2, r2)):
             err = abs(s - r)
             if err > UNSTABLE_ERROR or abs(s) > self.stroke:
