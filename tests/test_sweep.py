@@ -508,3 +508,11 @@ def test_a_sample_with_an_invalid_plant_is_recorded_as_failed(tmp_path):
     recs = [json.loads(p.read_text()) for p in (out / "cases").glob("*.json")]
     done = [r for r in recs if r["status"] == "done"]
     assert len(done) == 1 and done[0]["plant_difference"] == {}
+
+
+def test_a_scheduler_without_the_dask_backend_is_said_to_be_ignored(tmp_path):
+    spec = {"sweep": {"out": str(tmp_path / "s"), "scheduler": "tcp://x:8786"},
+            "grid": {"seed": [0]}}
+    with pytest.warns(RuntimeWarning, match="scheduler 'tcp://x:8786' is ignored: it "
+                                            "applies to the dask backend, not 'serial'"):
+        run_sweep(spec, progress=False, runner=_toy_runner, backend="serial")

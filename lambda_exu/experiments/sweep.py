@@ -736,6 +736,9 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
     if not isinstance(workers, int) or workers < 1:
         raise SweepSpecError(f"workers = {workers!r} must be an integer >= 1")
     scheduler = sp.scheduler if scheduler is None else scheduler
+    if scheduler and backend != "dask":
+        warnings.warn(f"scheduler {scheduler!r} is ignored: it applies to the dask backend, "
+                      f"not {backend!r}", RuntimeWarning, stacklevel=2)
     cases_dir = sp.out / "cases"
     try:
         cases_dir.mkdir(parents=True, exist_ok=True)
