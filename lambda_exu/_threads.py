@@ -7,7 +7,9 @@ end-effector feedback. A feedforward cached by a process with two threads and on
 computed by a sweep worker with one would then make the same run differ. One thread
 costs the inversion nothing measurable (line-0.5: 0.91 against 0.93 s). A closed-loop
 run itself gives the same bits with one or two threads (its matrices are too small for
-OpenBLAS to split), so it is not limited.
+OpenBLAS to split), so it is not limited. The limit is process-wide: two inversions in
+threads of one process would restore each other's limit (the sweep's workers run one
+case at a time under a limit of one).
 """
 
 from __future__ import annotations

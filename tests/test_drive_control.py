@@ -176,3 +176,32 @@ def test_a_weaker_plant_amplifier_clips_the_applied_current(params):
     assert np.abs(nominal.result.F).max() > weak.drive.force_constant * 0.6
     assert run.metrics.e_max > 10 * nominal.metrics.e_max
     assert run.meta["plant_difference"] == {"drive.current_limit": [0.5, 15.0]}
+    # reported: the controller's own clip (15 A) is a different count
+    assert min(run.metrics.amplifier_clipped_steps) > 100
+    assert nominal.metrics.amplifier_clipped_steps == (0, 0)
+
+
+def test_believed_force_is_the_models_on_the_unclipped_command():
+    """The force a drive controller believes it applies: its own drive data (force
+    constant, current loop) on its command before a weaker amplifier clips it; the
+    applied force when the motor is the drive it was designed with (the same bits)."""
+    from lambda_exu.controllers.cascade import CurrentLoop, DriveController
+    from lambda_exu.models.parameters import Drive
+
+    model = Drive()
+    motor = Drive(force_constant=50.0, current_time_constant=2e-3, current_limit=1.0)
+    h = 1e-3
+    ctrl = DriveController(model, h, 0.0, quantise=False, motor=motor)
+    same = DriveController(model, h, 0.0, quantise=False)
+    model_loop, motor_loop = CurrentLoop(model.current_time_constant, h), \
+        CurrentLoop(motor.current_time_constant, h)
+    for k, r in enumerate((0.0, 1e-3, 5e-3, 5e-3, -2e-3)):  # commands beyond 1 A
+        applied = ctrl.step(0.0, r, 0.0, 100.0, 300.0, 0.0)
+        i = ctrl.i_cmd
+        assert ctrl.believed_force == pytest.approx(
+            model.force_constant * model_loop.step(i), rel=1e-15)
+        assert applied == pytest.approx(
+            motor.force_constant * motor_loop.step(max(-1.0, min(1.0, i))), rel=1e-15)
+        f = same.step(0.0, r, 0.0, 100.0, 300.0, 0.0)
+        assert same.believed_force == f  # bit for bit
+    assert abs(ctrl.i_cmd) > 1.0 and ctrl.amplifier_clipped_steps >= 3

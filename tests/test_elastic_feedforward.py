@@ -328,6 +328,13 @@ def test_feedforward_does_not_depend_on_the_blas_threads(params):
 
     from lambda_exu.inversion.elastic import elastic_feedforward
 
+    # only where the thread count changes the bits is there something to check
+    raw = {}
+    for n in (1, 2):
+        with threadpool_limits(limits=n, user_api="blas"):
+            raw[n] = elastic_feedforward.__wrapped__(params, "line-0.5").i
+    if np.array_equal(raw[1], raw[2]):
+        pytest.skip("this BLAS gives the same bits with one and two threads")
     with threadpool_limits(limits=2, user_api="blas"):
         two = elastic_feedforward(params, "line-0.5")
     with threadpool_limits(limits=1, user_api="blas"):

@@ -117,6 +117,7 @@ class DriveController:
         self.v_ref_hat = 0.0
         self.integral = 0.0
         self.saturated_steps = 0
+        self.amplifier_clipped_steps = 0
         self.i_cmd = 0.0
 
     def _measure(self, s: float) -> float:
@@ -151,6 +152,7 @@ class DriveController:
             kF, loop = self._believed
             self.believed_force = kF * loop.step(i_cmd)
         if abs(i_cmd) > self.amplifier_limit:  # a plant amplifier weaker than the model's
+            self.amplifier_clipped_steps += 1
             i_cmd = math.copysign(self.amplifier_limit, i_cmd)
         force = self.kF * self.current.step(i_cmd)
         if self._believed is None:

@@ -158,6 +158,10 @@ class RunMetrics:
         that would cross a sample time on it (``sample_grid`` of
         :func:`~lambda_exu.models.assembly.build_model`), so this is 0 unless a
         controller is driven outside :func:`run_closed_loop` [-].
+    amplifier_clipped_steps : (int, int)
+        Controller samples at which the plant's amplifier clipped the command at its
+        current limit, one below the model's (``saturated_steps`` counts the
+        controller's own clip; ``peak_current`` and ``Run.i`` are the commands) [-].
     """
 
     e_rms: float = _metric("m", "rms |E - E_d| over the window, as measured")
@@ -182,6 +186,8 @@ class RunMetrics:
     estimate_nees: float | None = _metric("-", "mean NEES of E over the motion", None)
     estimate_nis: float | None = _metric("-", "mean NIS over the motion", None)
     estimate_mass_end: float | None = _metric("kg", "estimated load at the end", None)
+    amplifier_clipped_steps: tuple[int, int] = _metric(
+        "-", "samples the plant's amplifier clipped below the command", (0, 0))
 
     @staticmethod
     def units() -> dict[str, str]:
@@ -352,7 +358,8 @@ class CascadePair:
         self.mass_over_kF = (schedule.nominal_mass / params.drive.force_constant).tolist()
         self.case = case
         self.h = h
-        # the plant's motors (force constant, current loop) under the model's controller
+        # the plant's motors (force constant, current loop, amplifier limit) under the
+        # model's controller
         self.drive = [DriveController(params.drive, h, float(ff.s[0, k]), quantise,
                                       anti_windup, motor) for k in range(2)]
         self.nominal = case.gains
@@ -844,6 +851,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         curvature_settled=bool(settled), kappa_max=float(np.abs(kappa).max()),
         max_correction=pair(np.abs(s_cc).max(axis=0)),
         clipped_corrections=clipped, off_grid_samples=int(ctrl.off_grid_samples),
+        amplifier_clipped_steps=tuple(d.amplifier_clipped_steps for d in ctrl.drive),
         **extra)
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
