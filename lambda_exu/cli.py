@@ -649,8 +649,9 @@ def main(argv: list[str] | None = None) -> int:
             stray = _stray_arguments(argv)
             if stray:
                 message = f"unrecognized arguments: {' '.join(stray)}; {message}"
-        misplaced = [o for o in GLOBAL_OPTIONS if o in argv[1:] and argv[0] != o
-                     and "unrecognized arguments" in message and o in message]
+        # argparse takes them before the command: unrecognised, they came after it
+        misplaced = [o for o in GLOBAL_OPTIONS if o in argv[1:] and o in message] \
+            if "unrecognized arguments" in message else []
         if misplaced:
             message += (f"; {misplaced[0]} goes before the command: lambda-exu "
                         f"{misplaced[0]} FILE <command> ...")

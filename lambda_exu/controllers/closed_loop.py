@@ -496,9 +496,13 @@ def camera_tail(params: ManipulatorParameters, traj: Trajectory) -> float:
     traj : Trajectory
         Its ``kind`` selects the frame rate.
     """
+    return 1.0 / _frame_rate(params, traj) + params.camera.exposure / 2
+
+
+def _frame_rate(params: ManipulatorParameters, traj: Trajectory) -> float:
+    """The camera's frames per second on this kind of trajectory (section 2.2)."""
     cam = params.camera
-    fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
-    return 1.0 / fps + cam.exposure / 2
+    return cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
 
 
 def camera_error(params: ManipulatorParameters, traj: Trajectory, res: SimulationResult,
@@ -510,19 +514,18 @@ def camera_error(params: ManipulatorParameters, traj: Trajectory, res: Simulatio
     2.2; against the desired path instead, a sluggish loop that starts late would be
     shifted by its whole lag); ``sync="fit"`` fits the clock over the motion's first
     20 mm instead (:func:`~lambda_exu.models.sensors.camera_measurement`)."""
-    cam = params.camera
-    fps = cam.fps_ellipse if traj.kind == "ellipse" else cam.fps_line
+    cam, fps = params.camera, _frame_rate(params, traj)
     cal = calibrate_camera(cam, REFERENCE_LINE, rng)
     meas = camera_measurement(cam, fps, res.t, res.marker1, res.marker2, cal,
                               traj.position(0.0), res.t, res.E, traj.window[0], rng,
                               clock_offset=float(rng.uniform(0.0, 1.0 / fps)),
                               sync=sync)
-    last = meas.t_frames[-1] - meas.offset
-    if last < tracking_window(traj)[1]:
+    last, end = meas.t_frames[-1] - meas.offset, tracking_window(traj)[1]
+    if last < end:
         # the synchronisation shifted the video's end into the window
         raise MeasurementError(f"the synchronised video ends at {last:.4g} s, inside the "
-                               f"evaluation window (to {tracking_window(traj)[1]:g} s): "
-                               "the run must last longer (t_end)")
+                               f"evaluation window (to {end:g} s): the run must last "
+                               "longer (t_end)")
     inside = (res.t >= meas.t_frames[0] - meas.offset) & (res.t <= last)
     e = np.full(res.t.size, np.nan)
     e[inside] = np.linalg.norm(meas.at(res.t[inside]) - E_desired[inside], axis=1)

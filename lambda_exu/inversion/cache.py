@@ -40,14 +40,13 @@ def cache_dir() -> Path:
 
 @lru_cache(maxsize=1)
 def _code_hash() -> str:
-    """Hash of the modules a feedforward depends on (the model, the inversion and the
-    BLAS thread limit it runs under)."""
+    """Hash of the modules a feedforward depends on (the model and the inversion)."""
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
-    paths = [p for sub in ("models", "inversion") for p in sorted((root / sub).glob("*.py"))]
-    for path in paths + [root / "_threads.py"]:
-        h.update(path.name.encode())
-        h.update(path.read_bytes())
+    for sub in ("models", "inversion"):
+        for path in sorted((root / sub).glob("*.py")):
+            h.update(path.name.encode())
+            h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+from threadpoolctl import threadpool_limits
 
-from .._threads import one_blas_thread
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions
 from .collocation import solve_collocation
@@ -631,7 +631,10 @@ class BVPReport:
         return dict(self.__dict__)
 
 
-@one_blas_thread
+# one BLAS thread: with two the elastic feedforward's currents move by 2e-16, which
+# the rails' stick-slip grows to 0.2 mm of E in a loaded EE run, so a cached
+# feedforward would depend on the process that computed it (see build_model)
+@threadpool_limits.wrap(limits=1)
 def elastic_feedforward(params: ManipulatorParameters, trajectory: Trajectory | str,
                         dt: float = 1e-3, t_pre: float | None = None,
                         t_post: float | None = None, tol: float = 1e-8,

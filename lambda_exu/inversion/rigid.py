@@ -11,8 +11,8 @@ dalpha_b/ds_k; everything is vectorised over the time grid.
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from .._threads import one_blas_thread
 from ..models import kinematics
 from ..models.fe import rigid_link_inertia
 from ..models.friction import stribeck
@@ -84,7 +84,9 @@ def check_current(params: ManipulatorParameters, i: np.ndarray, t: np.ndarray,
                               f"{t[k]:.4g} s exceeds the limit +-{lim:g} A (too fast)")
 
 
-@one_blas_thread
+# one BLAS thread, as elastic_feedforward: a cached feedforward's bits must not
+# depend on the process that computed it
+@threadpool_limits.wrap(limits=1)
 def rigid_feedforward(params: ManipulatorParameters, trajectory: Trajectory | str,
                       dt: float = 1e-3, friction: bool = False) -> Feedforward:
     """Rigid feedforward of a trajectory on a uniform grid.
