@@ -105,15 +105,13 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
     s1, s2, kappa, f1, f2 = 0.1 + 0.3 * q, -0.2 - 0.6 * q, 1e-4, 3.0, -2.0
     w1, w2 = (0.01, -2e-4) if at_velocity else (12.5, -7.25)
     acc = np.array([0.5, -0.25]) if est.accelerometer is not None else ekf._NO_READING
-    H = est.H if est.accelerometer is None else est.Hm
     out = []
     for fn in (ekf._filter_sample, python(ekf._filter_sample)):
         u = np.zeros(2)
-        out.append((*fn(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, H, est.R, u,
-                        est._friction, q, s1, s2, kappa, f1, f2, w1, w2, at_velocity,
-                        acc, est.acc_c, est.acc_D, predict, consider, est.layout.mass,
-                        est.JE, *est._chord[:3], est.dyn.geometry), u))
-    assert_same(out[0], out[1])
+        out.append((*filter_sample(fn, est, u, s1, s2, kappa, f1, f2, w1, w2, at_velocity,
+                                   acc, predict, consider), u))
+    for a, b in zip(out[0], out[1]):
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL)
     # by hand: the friction model's scalar form, Python's rounding
     scale = f.identified_fraction
     u = np.zeros(2)
@@ -123,13 +121,96 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
     y = [round(s1 / q) * q, round(s2 / q) * q, kappa]
     if est.accelerometer is not None:
         y += list(acc - (est.acc_c + est.acc_D @ u))
+    H = est.H if est.accelerometer is None else est.Hm
     ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, predict,
                              np.array(y), H, est.R, consider, est.layout.mass)
-    np.testing.assert_array_equal(out[0][-1], u)  # the same operations in the same order
-    assert_same(out[0][:5], ref)
-    # and E of the new estimate on the current chord
-    assert_same(out[0][5:8], ekf.end_effector_outputs(ref[0], ref[1], est.JE,
-                                                      *est._chord[:3], est.dyn.geometry))
+    x, P, r, nis, status, refresh, e_out, row, u_out = out[0]
+    np.testing.assert_array_equal(u_out, u)  # the same operations in the same order
+    assert_same((x, P, r, nis), ref[:4])
+    assert status == 0 and not refresh  # one sample after a refresh
+    # and E of the new estimate on the current chord, in place and in the log row
+    E, E_t, P_E = ekf.end_effector_outputs(ref[0], ref[1], est.JE, *est._chord[:3],
+                                           est.dyn.geometry)
+    assert_same((e_out[0:2], e_out[2:4], e_out[4:8].reshape(2, 2)), (E, E_t, P_E))
+    np.testing.assert_array_equal(row[1:9], e_out)
+    assert row[0] == 0.25 and row[9] == nis
+    np.testing.assert_array_equal(row[10:], x)
+
+
+def filter_sample(fn, est, u, s1, s2, kappa, f1, f2, w1, w2, at_velocity, acc, predict,
+                  consider, since=1, const=None, outlying=None):
+    """One ``_filter_sample`` at t = 0.25 s on copies of the estimator's state: the new
+    x, P, innovations, NIS, status, refresh flag, [E, E', cov E] and log row."""
+    H = est.H if est.accelerometer is None else est.Hm
+    x, P, r, e_out = est.x.copy(), est.P.copy(), np.zeros(H.shape[0]), est._out.copy()
+    outlying = np.zeros(H.shape[0], dtype=np.int64) if outlying is None else outlying
+    log = np.full((3, est._log.shape[1]), np.nan)
+    nis, status, refresh = fn(
+        x, P, r, outlying, e_out, log, 1, 0.25, since, est.Phi, est.GB, est.c,
+        est.Qd, H, est.R, u, est._const if const is None else const, est._ref, s1, s2,
+        kappa, f1, f2, w1, w2, at_velocity, acc, est.acc_c, est.acc_D, predict, consider,
+        est.JE, *est._chord[:3])
+    assert np.isnan(log[[0, 2]]).all()  # row 1 alone
+    return x, P, r, nis, status, refresh, e_out, log[1]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_filter_sample_counts_outliers_and_decides_the_refresh(estimator, compiled):
+    """The outlier counts: a channel beyond the bound for the hold time is reported
+    (the first in order), one within it resets its count; the refresh: not before
+    ``relinearise`` samples, then when the movers or E have moved, and after
+    ``relinearise_max`` samples anyway; E, E', cov E stay the last sample's for it."""
+    est = estimator
+    fn = ekf._filter_sample if compiled else python(ekf._filter_sample)
+    s1, s2 = float(est.x[0]), float(est.x[1])
+    acc = np.zeros(2) if est.accelerometer is not None else ekf._NO_READING
+    args = (s1, s2, float(est.H[2] @ est.x), 0.0, 0.0, 0.0, 0.0, False, acc, True, True)
+    const = est._const.copy()
+    const[2] = 0.0  # every innovation is outlying
+    hold = int(est._const[3])
+    m = est.R.shape[0]
+    outlying = np.full(m, hold - 2, dtype=np.int64)
+    status = filter_sample(fn, est, np.zeros(2), *args, const=const, outlying=outlying)[4]
+    assert status == 0 and (outlying == hold - 1).all()
+    status = filter_sample(fn, est, np.zeros(2), *args, const=const, outlying=outlying)[4]
+    assert status == 1 and (outlying == hold).all()
+    filter_sample(fn, est, np.zeros(2), *args, outlying=outlying)  # the default bound
+    assert (outlying == 0).all()
+    relin, relin_max = est.settings.relinearise, est.settings.relinearise_max
+    assert not filter_sample(fn, est, np.zeros(2), *args, since=relin - 1)[5]
+    # at the last refresh's pose and E: only the maximum interval refreshes
+    ref = est._ref.copy()
+    ny = est.layout.ny
+    est._ref[0:2], est._ref[2:4], est._ref[4:6] = est.x[0:2], est.x[ny:ny + 2], est.E
+    try:
+        assert not filter_sample(fn, est, np.zeros(2), *args, since=relin)[5]
+        out = filter_sample(fn, est, np.zeros(2), *args, since=relin_max)
+        assert out[5]
+        np.testing.assert_array_equal(out[6], est._out)  # left for the refresh
+        for i, d in ((0, 1.01 * ekf.REFRESH_MOTION), (2, 1.01 * ekf.REFRESH_RATE),
+                     (5, 1.01 * ekf.REFRESH_MOTION)):
+            est._ref[i] -= d
+            assert filter_sample(fn, est, np.zeros(2), *args, since=relin)[5], i
+            est._ref[i] += d
+    finally:
+        est._ref[:] = ref
+
+
+def test_estimator_log_grows(params, monkeypatch):
+    """More samples than the log's initial rows: the same estimates as in one block."""
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    h = params.drive.sample_time
+    logs = []
+    for rows in (ekf.LOG_ROWS, 7):
+        monkeypatch.setattr(ekf, "LOG_ROWS", rows)
+        est = ekf.EndEffectorEstimator(params, ff, h)
+        for k in range(40):
+            assert est.update(float(ff.t[k]), tuple(ff.s[k]), float(ff.kappa[k]),
+                              (float(ff.F[k, 0]), float(ff.F[k, 1])))
+        logs.append(est.result())
+    assert len(logs[1].t) == 40
+    for name in ("t", "E", "E_t", "P_E", "q_e", "mass", "bias", "nis"):
+        np.testing.assert_array_equal(getattr(logs[0], name), getattr(logs[1], name))
 
 
 def test_estimator_input_and_e_on_a_refresh(params):
@@ -305,14 +386,18 @@ def test_ee_sample_compiled_equals_python(controller, case):
     s_ff = (ctrl.stroke - 1e-6, -0.1) if case == "clip" else (0.0, -0.1)
     v_c0 = np.array([0.5 if case == "clip" else 1e-3, -1e-3])
     hold0 = np.array([case == "release", False])
+    E_d_all = ctrl.E_d.copy()
+    E_d_all[j] = E_d
     results = []
     for fn in (ee_feedback._ee_sample, python(ee_feedback._ee_sample)):
         state = [ctrl.x.copy(), np.array([1e-5, 2e-5]), v_c0.copy(), np.zeros(2),
                  np.zeros(2, dtype=np.int64), hold0.copy()]
-        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E,
-               float(np.hypot(*(E - E_d))), float(np.hypot(*E_t)), 1e-12 * np.eye(2),
-               E_d, ctrl.y_ff[j], *state, *s_ff, sum(s_ff), ctrl._at_rest[j],
-               case != "idle", ctrl._im)
+        log = np.full((3, 3), np.nan)
+        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E, E_t,
+               1e-12 * np.eye(2), E_d_all, ctrl.y_ff, j, *state, *s_ff, sum(s_ff),
+               ctrl._at_rest, case != "idle", ctrl._im, log, 1, 0.5)
+        assert np.isnan(log[[0, 2]]).all()
+        np.testing.assert_array_equal(log[1], [0.5, *c])
         results.append((np.array(c), *state))
     for a, b in zip(*results):
         # the LQR step's two products (BLAS in both, in another order): round-off
@@ -372,3 +457,24 @@ def test_kernels_inline_only_kernels_of_their_own_module():
                 other = vars(mod).get(ref)
                 if hasattr(other, "py_func"):
                     assert other.py_func.__module__ == mod.__name__, (name, ref)
+
+
+def test_compiled_hypot_is_pythons_bit_for_bit():
+    """The EE sample's norms: the compiled ``_hypot`` gives Python's ``math.hypot``
+    bits (the numbers a run without numba gives), which the C library's hypot of
+    numba does not always; over errors of nm to m, with zeros, subnormals, inf and
+    NaN."""
+    import math
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=20000) * 10.0 ** rng.uniform(-9, 0, 20000)
+    b = rng.normal(size=20000) * 10.0 ** rng.uniform(-9, 0, 20000)
+    pairs = list(zip(a.tolist(), b.tolist())) + [
+        (0.0, 0.0), (-0.0, 3e-3), (5e-324, 1e-320), (1e-310, -2e-309), (1e300, 1e300),
+        (math.inf, math.nan), (math.nan, 1.0)]
+    got = [ee_feedback._hypot(x, y) for x, y in pairs]
+    want = [math.hypot(x, y) for x, y in pairs]
+    assert got[:-1] == want[:-1] and math.isnan(got[-1])
+    if _jit.COMPILED:  # the C library's differs somewhere in these (else the test is moot)
+        import numba
+        libm = numba.njit(lambda x, y: math.hypot(x, y))
+        assert any(libm(x, y) != w for (x, y), w in zip(pairs[:20000], want))

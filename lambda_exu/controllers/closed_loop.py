@@ -838,8 +838,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     if ee is not None:
         estimate = ee.estimator.result()
         extra = estimation_metrics(estimate, t, res.E, traj.window)
-        if ee.log:
-            log = np.asarray(ee.log)
+        log = ee.log
+        if len(log):
             for k in range(2):
                 s_cc[:, k] += np.interp(t, log[:, 0], log[:, 1 + k])
             clipped = tuple(int(a + b) for a, b in zip(clipped, ee.clipped))

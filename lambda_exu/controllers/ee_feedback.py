@@ -71,9 +71,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import eigh
 
-from .._jit import kernel
+from .._jit import COMPILED, kernel
 from ..exceptions import ParameterError
-from ..estimation.filter import EndEffectorEstimator, EstimatorSettings
+from ..estimation.filter import LOG_ROWS, EndEffectorEstimator, EstimatorSettings
 from ..estimation.model import ConstrainedDynamics
 from ..inversion.feedforward import Feedforward
 from ..models import kinematics
@@ -439,7 +439,7 @@ class EEFeedbackController:
         # band's amplitude is left to the loop), while the movers rest after a motion
         self._hold_omega = (np.array(sch.loads),
                             2 * np.pi * np.array([mm.f_hz.min() for mm in sch.models]))
-        self._at_rest = rest_after_motion(ff.v).tolist()
+        self._at_rest = rest_after_motion(ff.v)
         # holding, and released once in this rest (the loop then stays on)
         self._hold = np.zeros(2, dtype=np.bool_)
         self._h = h
@@ -462,7 +462,13 @@ class EEFeedbackController:
             self._stroke, design.hold_band, design.release_band, design.integral_deadband,
             design.load_margin])
         self.failure: str | None = None
-        self.log: list[tuple[float, float, float, float]] = []
+        self._log = np.empty((LOG_ROWS, 3))  # t, s_c1, s_c2 per sample (grown)
+        self._n = 0
+
+    @property
+    def log(self) -> np.ndarray:
+        """Corrections per sample: rows [t [s], s_c1 [m], s_c2 [m]]."""
+        return self._log[:self._n]
 
     # read-only: the compiled sample takes them packed in ``_const`` at construction
     @property
@@ -510,20 +516,78 @@ class EEFeedbackController:
                           friction_velocity):
             self.failure = est.failure
             return None
-        # the norms of the E error and of E' here: numba's hypot is the C library's,
-        # which differs from Python's in the last bit (and stick-slip grows that)
-        (E0, E1), (d0, d1) = est.E.tolist(), self.E_d[j]
-        n = math.hypot(E0 - d0, E1 - d1)
-        n_t = math.hypot(*est.E_t.tolist())
+        k = self._n
+        if k == len(self._log):
+            self._log = np.concatenate([self._log, np.empty_like(self._log)])
         c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
-                            self._hold_omega[1], est.x, est.P, est.E, n, n_t, est.P_E,
-                            self.E_d[j], self.y_ff[j], self.x, self.s_c, self.v_c, self.a,
+                            self._hold_omega[1], est.x, est.P, est.E, est.E_t, est.P_E,
+                            self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,
                             self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
-                            float(s_sum), self._at_rest[j],
-                            bool(self.close_loop and t >= self._t_engage), self._im)
-        c1, c2 = float(c1), float(c2)  # plain floats for the drives, also in Python
-        self.log.append((t, c1, c2))
-        return c1, c2
+                            float(s_sum), self._at_rest,
+                            bool(self.close_loop and t >= self._t_engage), self._im,
+                            self._log, k, t)
+        self._n = k + 1
+        return float(c1), float(c2)  # plain floats for the drives, also in Python
+
+
+def _split(x):
+    """Dekker's split of x into a high part of 26 bits and the rest."""
+    t = x * 134217729.0  # 2^27 + 1
+    hi = t - (t - x)
+    return hi, x - hi
+
+
+def _square(x):
+    """x^2 as the exact sum hi + lo (Dekker's product)."""
+    hi, lo = _split(x)
+    p = hi * hi
+    q = hi * lo + lo * hi
+    z = p + q
+    return z, p - z + q + lo * lo
+
+
+def _hypot_python(a, b):
+    """sqrt(a^2 + b^2), operation by operation the algorithm of CPython 3.11's
+    ``math.hypot`` (``vector_norm`` in Modules/mathmodule.c: exact scaling, Dekker
+    squares, compensated sum, one differential correction), so that the compiled
+    sample gives the bits the Python one does; numba's ``math.hypot`` is the C
+    library's, which differs in the last bit, and the stick-slip at rest grows such
+    a difference to 0.2 mm of E with a load."""
+    x, y = abs(a), abs(b)
+    m = max(x, y)
+    if math.isinf(x) or math.isinf(y):
+        return math.inf
+    if math.isnan(x) or math.isnan(y):
+        return math.nan
+    if m == 0.0:
+        return m
+    unit = 1.0
+    if math.frexp(m)[1] < -1023:  # subnormal: scaled to normal numbers first
+        unit = 2.2250738585072014e-308
+        x, y, m = x / unit, y / unit, m / unit
+    scale = math.ldexp(1.0, -math.frexp(m)[1])
+    csum, frac1, frac2 = 1.0, 0.0, 0.0
+    for v in (x * scale, y * scale):
+        hi, lo = _square(v)
+        s = csum + hi
+        frac2 += (csum - s) + hi
+        csum = s
+        frac1 += lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi, lo = _square(h)
+    s = csum - hi
+    frac2 += (csum - s) - hi
+    csum = s
+    frac1 -= lo
+    h += (csum - 1.0 + (frac1 + frac2)) / (2.0 * h)
+    return unit * (h / scale)
+
+
+if COMPILED:
+    _split, _square = kernel(_split), kernel(_square)
+    _hypot = kernel(_hypot_python)
+else:  # the same numbers from the C implementation
+    _hypot = math.hypot
 
 
 @kernel
@@ -539,36 +603,38 @@ def _grid(const, s_sum, load):
 
 
 @kernel
-def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, n, n_t, P_E, E_d,
-               y_ff, x, s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active,
-               im):
-    """One sample of :meth:`EEFeedbackController.update` after the estimate (compiled
-    with the ``fast`` extra): the in-position hold, the scheduled LQR step, the double
-    integration into the corrections, their clipping at the stroke and the
-    conditional integration of the E error. Updates the feedback state x, the
-    corrections s_c, their rates v_c, the accelerations a, the clip counts and
-    hold = [holding, released once in this rest] in place and returns s_c as two
-    floats. ``const`` = [s0, 1/ds, last sum cell, load step, last load cell, kf, cf,
-    h, stroke bound, hold band, release band, integral deadband, load margin]; the
-    estimate (x_est, P_est, E, cov E) and the feedforward's E_d and [y, y'] at this
-    sample, with the norms n = |E - E_d| [m] and n_t = |E'| [m/s]; ``active``: the
-    loop engaged and closed."""
+def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, E_d, y_ff,
+               j, x, s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active, im,
+               log, k, t):
+    """Sample ``k`` at time ``t`` [s] of :meth:`EEFeedbackController.update` after the
+    estimate (compiled with the ``fast`` extra): the in-position hold, the scheduled
+    LQR step, the double integration into the corrections, their clipping at the
+    stroke and the conditional integration of the E error. Updates the feedback
+    state x, the corrections s_c, their rates v_c, the accelerations a, the clip
+    counts, hold = [holding, released once in this rest] and row k of ``log`` = [t,
+    s_c] in place and returns s_c as two floats. ``const`` = [s0, 1/ds, last sum
+    cell, load step, last load cell, kf, cf, h, stroke bound, hold band, release
+    band, integral deadband, load margin]; the estimate (x_est, P_est, E, E', cov
+    E); the feedforward's E_d, [y, y'] and ``at_rest`` at its sample ``j``;
+    ``active``: the loop engaged and closed."""
+    e0, e1 = E[0] - E_d[j, 0], E[1] - E_d[j, 1]
+    n, n_t = _hypot(e0, e1), _hypot(E_t[0], E_t[1])
+    rest = at_rest[j]
     h, stroke = const[7], const[8]
     hold_band, release_band, deadband = const[9], const[10], const[11]
-    e0, e1 = E[0] - E_d[0], E[1] - E_d[1]
     sigma = math.sqrt(max(P_E[0, 0] + P_E[1, 1], 0.0))
     if hold[0]:  # released when the motion resumes, or when E is out of position
         # beyond the release band and beyond 3 sigma of the estimate (which wanders
         # by that much at rest: the gauge's drift against the curvature)
-        hold[0] = at_rest and n <= max(release_band, 3.0 * sigma)
-        hold[1] = (not hold[0]) and at_rest
-    elif not at_rest:
+        hold[0] = rest and n <= max(release_band, 3.0 * sigma)
+        hold[1] = (not hold[0]) and rest
+    elif not rest:
         hold[1] = False
     if active and not hold[0]:
         load = x_est[im] + const[12] * math.sqrt(max(P_est[im, im], 0.0))
-        k, i, v, w = _grid(const, s_sum, load)
-        acc = _lqr_acceleration(table, k, i, v, w, x_est, y_ff, x, s_c, v_c, const[5],
-                                const[6])
+        kl, i, v, w = _grid(const, s_sum, load)
+        acc = _lqr_acceleration(table, kl, i, v, w, x_est, y_ff[j], x, s_c, v_c,
+                                const[5], const[6])
         is_clipped = False
         for ax in range(2):
             v_c[ax] += h * acc[ax]
@@ -587,11 +653,14 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, n, n_t, P_
             gain = h * (1.0 - band / n)
             x[6] += gain * e0
             x[7] += gain * e1
-        if (n < hold_band and at_rest and not hold[1]
+        if (n < hold_band and rest and not hold[1]
                 and n_t < hold_band * np.interp(load, hold_loads, hold_omega)):
             hold[0] = True  # the corrections stay where they are
             v_c[:] = 0.0
             a[:] = 0.0
+    log[k, 0] = t
+    log[k, 1] = s_c[0]
+    log[k, 2] = s_c[1]
     return s_c[0], s_c[1]
 
 

@@ -82,6 +82,10 @@ LOOP_TOLERANCE = 1e-8
 CHANNELS = ("encoder 1", "encoder 2", "gauge curvature", "accelerometer x",
             "accelerometer y")
 _NO_READING = np.zeros(0)  # the accelerometer reading of an estimator without one
+#: columns of the estimator's sample log: t, E, E', cov E (row by row), NIS, then x
+_LOG_OUT, _LOG_NIS, _LOG_X = slice(1, 9), 9, 10
+#: initial rows of the log (doubled when full): a 4 s run at 1 ms
+LOG_ROWS = 4096
 
 
 @dataclass(frozen=True)
@@ -315,18 +319,31 @@ class EndEffectorEstimator:
         moving = (np.abs(ff.a) > LEARN_FRACTION * np.abs(ff.a).max()).any(axis=1)
         self.t_learn = float(ff.t[np.argmax(moving)]) if moving.any() else math.inf
         self.k = 0
-        self._ny, self._im = ny, lay.mass  # the layout's properties, once
         self.u_prev = np.zeros(2)  # the input over the step that ended (in place)
         # the accelerometer's affine part (set by the linearisation with one)
         self.acc_c, self.acc_D = np.zeros(2), np.zeros((2, 2))
         self.bound = st.divergence_bound
         self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
-        self.outlying = [0] * len(R)
+        # the sample kernel's constants in one array: fewer arguments to pass (each
+        # costs the compiled call about 0.1 us)
+        self._const = np.r_[enc, lay.mass, self.bound, self.hold, st.relinearise,
+                            st.relinearise_max, self._friction, dyn.geometry]
         self.failure: str | None = None
-        self.E = dyn.end_effector(dyn.full_coordinates(x[None, :ny], self.alpha[None]))[0]
-        self.E_t = np.zeros(2)
+        # the kernel writes the estimate, E, E', cov E, the innovations and the
+        # outlier counts in place and logs each sample into a buffer: returning
+        # arrays from a compiled call costs about 1 us each
+        self._r = np.zeros(len(R))
+        self.outlying = np.zeros(len(R), dtype=np.int64)
+        self._out = np.zeros(8)
+        self.E, self.E_t = self._out[0:2], self._out[2:4]
+        self.P_E = self._out[4:8].reshape(2, 2)
+        self.E[:] = dyn.end_effector(dyn.full_coordinates(x[None, :ny],
+                                                          self.alpha[None]))[0]
         self.nis = 0.0
-        self.log: list[tuple] = []
+        self._log = np.empty((LOG_ROWS, _LOG_X + nx))
+        # the last refresh's mover positions and rates and E: what the next refresh
+        # is decided against
+        self._ref = np.zeros(6)
         self._chord = None  # the loop's chord data at the last refresh
         # the linearisation's fixed parts: the perturbed columns (y, y', m), the
         # kinematic and drift rows of A, the random walks and modal noise of Qc
@@ -368,9 +385,7 @@ class EndEffectorEstimator:
                 *args, NEWTON_STEPS, acc)
         self._chord = dyn.chord_data(z[0], T0, tuple(loop))
         self.alpha = z[0, 2:4].copy()
-        self.E_lin = self.E.copy()
-        self.y0 = x0[:ny].copy()
-        self.yd0 = x0[ny:ny + 2].copy()
+        self._ref[0:2], self._ref[2:4], self._ref[4:6] = x0[0:2], x0[ny:ny + 2], self.E
         self.k_lin = self.k
         A = self._A.copy()
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
@@ -452,7 +467,8 @@ class EndEffectorEstimator:
         bool
             False once the filter has diverged (``failure`` says where and why).
         """
-        predict = self.k > 0
+        k = self.k
+        predict = k > 0
         Phi, GB, c, Qd = self.Phi, self.GB, self.c, self.Qd
         at_velocity = friction_velocity is not None
         if predict:
@@ -480,53 +496,42 @@ class EndEffectorEstimator:
                 raise ParameterError(f"no accelerometer reading at t = {t!r} s; the "
                                      "estimator was built with an accelerometer")
             H, acc = self.Hm, np.array(accel, dtype=float)
+        if k == len(self._log):
+            self._log = np.concatenate([self._log, np.empty_like(self._log)])
+        G, g, ci, _ = self._chord
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior
-            G, g, ci, _ = self._chord
-            self.x, self.P, r, self.nis, r_max, E, E_t, P_E = _filter_sample(
-                self.x, self.P, Phi, GB, c, Qd, H, self.R, self.u_prev, self._friction,
-                self.enc, float(s[0]), float(s[1]), float(kappa), float(force[0]),
-                float(force[1]), float(w1), float(w2), at_velocity, acc,
-                self.acc_c, self.acc_D, predict, t < self.t_learn, self._im, self.JE,
-                G, g, ci, self.dyn.geometry)
+            nis, status, refresh = _filter_sample(
+                self.x, self.P, self._r, self.outlying, self._out, self._log, k, t,
+                k + 1 - self.k_lin, Phi, GB, c, Qd, H, self.R, self.u_prev, self._const,
+                self._ref, float(s[0]), float(s[1]), float(kappa), float(force[0]),
+                float(force[1]), float(w1), float(w2), at_velocity, acc, self.acc_c,
+                self.acc_D, predict, t < self.t_learn, self.JE, G, g, ci)
         except np.linalg.LinAlgError:
             # a numerical divergence: the loop stops as for the innovations below
             self._diverged(t, "the estimate is not finite" if not np.isfinite(self.x).all()
                            else "innovation covariance not positive definite")
             return False
-        bound = self.bound
-        if r_max > bound or any(self.outlying):
-            r = r.tolist()
-            for ch in range(len(r)):
-                self.outlying[ch] = self.outlying[ch] + 1 if abs(r[ch]) > bound else 0
-                if self.outlying[ch] >= self.hold:
-                    self._diverged(t, f"{self.channels[ch]} innovation beyond {bound:g} "
-                                      f"standard deviations for "
-                                      f"{self.hold * self.h * 1e3:.3g} ms (last "
-                                      f"{r[ch]:+.3g})")
-        if not math.isfinite(self.nis):
+        self.nis = nis
+        if status:
+            ch = status - 1
+            self._diverged(t, f"{self.channels[ch]} innovation beyond {self.bound:g} "
+                              f"standard deviations for {self.hold * self.h * 1e3:.3g} ms "
+                              f"(last {self._r[ch]:+.3g})")
+        if not math.isfinite(nis):
             # NaN compares false with every bound: caught here before it reaches the
             # corrections or a refresh
-            self._diverged(t, f"the estimate is not finite (NIS {self.nis})")
+            self._diverged(t, f"the estimate is not finite (NIS {nis})")
             return False
-        self.k += 1
+        self.k = k + 1
         self.t_prev = t
-        since = self.k - self.k_lin
-        if since >= self.settings.relinearise:
-            # the refresh decides on the last sample's E (self.E until below)
-            ny, x = self._ny, self.x
-            x0, x1, v0, v1 = x[0], x[1], x[ny], x[ny + 1]
-            y0, E0, E_lin = self.y0, self.E, self.E_lin
-            moved = (abs(x0 - y0[0]) + abs(x1 - y0[1]) > REFRESH_MOTION
-                     or abs(v0 - self.yd0[0]) + abs(v1 - self.yd0[1]) > REFRESH_RATE
-                     or abs(E0[0] - E_lin[0]) + abs(E0[1] - E_lin[1]) > REFRESH_MOTION)
-            if moved or since >= self.settings.relinearise_max:
-                self._linearise(self.u_prev)
-                G, g, ci, _ = self._chord  # E on the new linearisation's chord
-                E, E_t, P_E = end_effector_outputs(self.x, self.P, self.JE, G, g, ci,
-                                                   self.dyn.geometry)
-        self.E, self.E_t, self.P_E = E, E_t, P_E
-        self.log.append((t, E, E_t, P_E, self.x, self.nis))
+        if refresh:
+            self._linearise(self.u_prev)
+            G, g, ci, _ = self._chord  # E on the new linearisation's chord
+            self._out[0:2], self._out[2:4], self._out[4:8] = (
+                a.ravel() for a in end_effector_outputs(self.x, self.P, self.JE, G, g, ci,
+                                                        self.dyn.geometry))
+            self._log[k, _LOG_OUT] = self._out
         return self.failure is None
 
     def _diverged(self, t: float, why: str) -> None:
@@ -562,13 +567,16 @@ class EndEffectorEstimator:
         """The logged estimates as arrays."""
         lay, n = self.layout, self.n
         meta = {"settings": self.settings.__dict__.copy(), "channels": len(self.channels)}
-        if not self.log:
+        if not self.k:
             z = np.zeros(0)
             return EstimateLog(z, z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 2, 2),
                                z.reshape(0, n), z, z, z, meta)
-        t, E, E_t, PE, x, nis = (np.array(c) for c in zip(*self.log))
-        return EstimateLog(t, E, E_t, PE, x[:, 2:lay.ny], x[:, lay.mass], x[:, lay.bias],
-                           nis, meta)
+        log = self._log[:self.k]
+        x = log[:, _LOG_X:]
+        return EstimateLog(log[:, 0].copy(), log[:, 1:3].copy(), log[:, 3:5].copy(),
+                           log[:, 5:9].reshape(-1, 2, 2).copy(), x[:, 2:lay.ny].copy(),
+                           x[:, lay.mass].copy(), x[:, lay.bias].copy(),
+                           log[:, _LOG_NIS].copy(), meta)
 
 
 def _spd_solve_lapack(S: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -637,19 +645,31 @@ def end_effector_outputs(x, P, JE, G, g, ci, geometry):
 
 
 @kernel
-def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, f1, f2,
-                   w1, w2, at_velocity, acc, acc_c, acc_D, predict, consider, im, JE, G, g,
-                   ci, geometry):
-    """One sample of :meth:`EndEffectorEstimator.update` from the raw readings (compiled
-    with the ``fast`` extra): with ``predict`` the input u (in place) is the held
-    forces (f1, f2) [N] less the identified friction, with ``at_velocity`` at the
-    velocities (w1, w2) [m/s] (``friction`` = [Fc, Fs - Fc, vs, v_reg, dv, scale],
-    :func:`~lambda_exu.models.friction.stribeck_scalar`), else (w1, w2) are the
-    friction forces [N]; the encoders (s1, s2) [m] are quantised to ``enc``; an
-    accelerometer reading ``acc`` (2,) (empty without) enters less its affine part
-    acc_c + acc_D u. Then :func:`_kalman_sample`, whose results it returns followed
-    by E, E' and cov E of the new estimate (:func:`end_effector_outputs` with the
-    E Jacobian and chord data JE, G, g, ci of the current linearisation)."""
+def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, R, u,
+                   const, ref, s1, s2, kappa, f1, f2, w1, w2, at_velocity, acc, acc_c,
+                   acc_D, predict, consider, JE, G, g, ci):
+    """Sample ``k`` at time ``t`` of :meth:`EndEffectorEstimator.update` from the raw
+    readings (compiled with the ``fast`` extra); returns the NIS, the first channel
+    whose innovation has been outlying for the hold time plus one (0 for none) and
+    whether the linearisation is due for a refresh.
+
+    With ``predict`` the input u (in place) is the held forces (f1, f2) [N] less the
+    identified friction, with ``at_velocity`` at the velocities (w1, w2) [m/s]
+    (:func:`_friction_force`), else (w1, w2) are the friction forces [N]; the
+    encoders (s1, s2) [m] are quantised; an accelerometer reading ``acc`` (2,)
+    (empty without) enters less its affine part acc_c + acc_D u. Then
+    :func:`_kalman_sample` and :func:`end_effector_outputs` with the E Jacobian and
+    chord data JE, G, g, ci of the current linearisation. In place: x, P, the
+    normalised innovations r, the outlier counts, ``out`` = [E, E', cov E] (left at
+    the last sample's when a refresh is due: the refresh is decided on them and
+    recomputes them) and row k of ``log`` (``_LOG_OUT``, ``_LOG_NIS``, ``_LOG_X``).
+    ``const`` = [encoder resolution, mass index, divergence bound, hold samples,
+    relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
+    geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
+    refresh, ``since`` samples ago after this one. Nothing is written when the
+    innovation covariance is not positive definite (LinAlgError)."""
+    enc, im, bound, hold = const[0], int(const[1]), const[2], const[3]
+    friction, geometry = const[6:12], const[12:15]
     if predict:
         if at_velocity:
             w1 = _friction_force(friction, w1)
@@ -662,10 +682,37 @@ def _filter_sample(x, P, Phi, GB, c, Qd, H, R, u, friction, enc, s1, s2, kappa, 
     y[2] = kappa
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
-    x, P, r, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
-                                         consider, im)
-    E, E_t, P_E = end_effector_outputs(x, P, JE, G, g, ci, geometry)
-    return x, P, r, nis, r_max, E, E_t, P_E
+    xn, Pn, rn, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
+                                            consider, im)
+    E, E_t, P_E = end_effector_outputs(xn, Pn, JE, G, g, ci, geometry)
+    x[:] = xn
+    P[:, :] = Pn
+    status = 0
+    for ch in range(rn.size):
+        r[ch] = rn[ch]
+        outlying[ch] = outlying[ch] + 1 if abs(rn[ch]) > bound else 0
+        if status == 0 and outlying[ch] >= hold:
+            status = ch + 1
+    refresh = False
+    if since >= const[4] and math.isfinite(nis):
+        # on the last sample's E, as the refresh's own reference
+        ny = JE.shape[1]
+        refresh = (abs(xn[0] - ref[0]) + abs(xn[1] - ref[1]) > REFRESH_MOTION
+                   or abs(xn[ny] - ref[2]) + abs(xn[ny + 1] - ref[3]) > REFRESH_RATE
+                   or abs(out[0] - ref[4]) + abs(out[1] - ref[5]) > REFRESH_MOTION
+                   or since >= const[5])
+    row = log[k]
+    row[0] = t
+    row[1:3] = E
+    row[3:5] = E_t
+    row[5:9] = P_E.ravel()
+    row[9] = nis
+    row[10:] = xn
+    if not refresh:
+        out[0:2] = E
+        out[2:4] = E_t
+        out[4:8] = P_E.ravel()
+    return nis, status, refresh
 
 
 @kernel
