@@ -192,7 +192,6 @@ def test_sweep_spec_that_does_not_exist(tmp_path):
 
 
 @pytest.mark.parametrize("field,value", [("drive", {"sample_time": 2e-3}),
-                                         ("drive", {"encoder_resolution": 5e-6}),
                                          ("friction", {"identified_fraction": 1.0}),
                                          ("extra_load", {"mass": 0.0})])
 def test_plant_field_a_run_takes_from_the_model(tmp_path, field, value):

@@ -205,3 +205,56 @@ def test_believed_force_is_the_models_on_the_unclipped_command():
         f = same.step(0.0, r, 0.0, 100.0, 300.0, 0.0)
         assert same.believed_force == f  # bit for bit
     assert abs(ctrl.i_cmd) > 1.0 and ctrl.amplifier_clipped_steps >= 3
+
+
+class _Rig:
+    """Stands in for the Exudyn model: mover positions off the encoders' grids."""
+
+    def __init__(self, s):
+        self.s = s
+
+    def mover_positions_and_curvature(self):
+        return self.s[0], self.s[1], 0.0
+
+
+@pytest.mark.parametrize("plant_encoder", [None, 1e-5, "ideal"])
+def test_the_plants_encoders_are_what_the_drives_and_the_estimator_read(params,
+                                                                        plant_encoder):
+    """A plant encoder of 10 um under a model of 1 um: the drives and the end-effector
+    estimator read positions rounded to 10 um (the estimator, built for the rig's
+    readings, does not round them again to the model's 1 um); the model's own
+    encoder rounds to 1 um; without quantisation both take the true positions."""
+    from lambda_exu.controllers.ee_feedback import EEFeedbackController
+    from lambda_exu.inversion.cache import cached_feedforward
+    from lambda_exu.models.sensors import StrainGaugeBridge
+
+    h = params.drive.sample_time
+    ff = cached_feedforward(params, "line-0.5", "elastic", h)
+    plant = params if plant_encoder in (None, "ideal") else \
+        params.updated({"drive": {"encoder_resolution": plant_encoder}})
+    q = {None: 1e-6, "ideal": 0.0}.get(plant_encoder, plant_encoder)
+    ee = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge),
+                              quantise=False)
+    read = []
+    update = ee.update
+    ee.update = lambda t, j, s, *a: read.append(s) or update(t, j, s, *a)
+    ctrl = CascadePair(params, get_case(1), ff, h, quantise=plant_encoder != "ideal",
+                       motor=plant.drive, ee=ee)
+    for k, off in enumerate((3.7e-6, -6.2e-6, 1.24e-5, 4.9e-6)):
+        s = (float(ff.s[0, 0]) + off, float(ff.s[0, 1]) - 2 * off)
+        ctrl(_Rig(s), float(ff.t[k]))
+        want = s if q == 0 else tuple(round(x / q) * q for x in s)
+        assert read[-1] == want
+        assert (ctrl.drive[0].s_prev, ctrl.drive[1].s_prev) == want
+    # the estimator given a reading rounds it no further, and rounds a raw position
+    # to the same reading as the encoder
+    est = ee.estimator
+    assert est._const[0] == 0.0
+    if q == 1e-6:
+        from lambda_exu.estimation.filter import EndEffectorEstimator
+        rounding = EndEffectorEstimator(params, ff, h)
+        raw = EndEffectorEstimator(params, ff, h, quantise=False)
+        s = (float(ff.s[0, 0]) + 3.7e-6, float(ff.s[0, 1]) - 7.4e-6)
+        rounding.update(0.0, s, 0.0, (0.0, 0.0))
+        raw.update(0.0, tuple(round(x / q) * q for x in s), 0.0, (0.0, 0.0))
+        np.testing.assert_array_equal(rounding.x, raw.x)

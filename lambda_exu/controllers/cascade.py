@@ -84,14 +84,15 @@ class DriveController:
     s0 : float
         Initial position [m] (the drive starts at rest there).
     quantise : bool
-        Apply the encoder resolution.
+        Apply the encoder's resolution (the motor's: the encoder is the plant's).
     anti_windup : bool
         Conditional integration while saturated (off only for demonstrations).
     motor : Drive, optional
-        The motor and amplifier as they are (the plant's): their force constant turns
-        the current into force, their current loop lags the command and the
-        amplifier clips the command at its own current limit (the controller clips at
-        ``drive``'s and winds up beyond a lower one, as it would on the rig). Default
+        The motor, amplifier and encoder as they are (the plant's): their force
+        constant turns the current into force, their current loop lags the command,
+        the amplifier clips the command at its own current limit (the controller
+        clips at ``drive``'s and winds up beyond a lower one, as it would on the rig)
+        and the encoder quantises the position with its own resolution. Default
         ``drive``, the data the controller is designed with.
     """
 
@@ -108,10 +109,10 @@ class DriveController:
         self._believed = None if motor == drive else \
             (drive.force_constant, CurrentLoop(drive.current_time_constant, h))
         self.believed_force = 0.0
-        self.q = drive.encoder_resolution if quantise else 0.0
+        self.q = motor.encoder_resolution if quantise else 0.0
         self.a = h / (VELOCITY_FILTER_TAU + h)
         self.current = CurrentLoop(motor.current_time_constant, h)
-        self.s_prev = self._measure(s0)
+        self.s_prev = self.measure(s0)
         self.v_hat = 0.0
         self.r_prev = s0
         self.v_ref_hat = 0.0
@@ -120,7 +121,9 @@ class DriveController:
         self.amplifier_clipped_steps = 0
         self.i_cmd = 0.0
 
-    def _measure(self, s: float) -> float:
+    def measure(self, s: float) -> float:
+        """The encoder's reading of position ``s`` [m]: rounded to its resolution
+        (``s`` itself without quantisation); a reading is its own reading."""
         return round(s / self.q) * self.q if self.q > 0 else s
 
     def update(self, s: float, s_ref: float, i_ff: float, gains: CascadeGains) -> float:
@@ -132,7 +135,7 @@ class DriveController:
         """:meth:`update` with the gains as plain floats (the per-sample hot path):
         position s, reference s_ref [m], current feedforward i_ff [A], gains Pp [1/s],
         Pv [A s/m], Iv [A/m]; returns the mover force over the next step [N]."""
-        sm = self._measure(s)
+        sm = self.measure(s)
         self.v_hat += self.a * ((sm - self.s_prev) / self.h - self.v_hat)
         self.s_prev = sm
         self.v_ref_hat += self.a * ((s_ref - self.r_prev) / self.h - self.v_ref_hat)

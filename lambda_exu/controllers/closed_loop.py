@@ -436,7 +436,9 @@ class CascadePair:
             sensor = self.ee.accelerometer
             accel = None if sensor is None else \
                 sensor.measure(model.end_effector_acceleration(local=True))
-            c = self.ee.update(t, j, (s1, s2), kappa, (r1, r2),
+            # the encoders' readings (the plant's resolution), as the drives read them
+            d1, d2 = self.drive
+            c = self.ee.update(t, j, (d1.measure(s1), d2.measure(s2)), kappa, (r1, r2),
                                s_sum, self.believed, accel, self.held_w)
             if c is None:
                 self.failure = f"{self.ee.failure}; stopped"
@@ -543,7 +545,6 @@ FEEDFORWARD_FIELDS = ("long_link.", "short_link.", "rails.", "end_effector.",
 #: that differs there would be recorded as a model error that was not simulated
 MODEL_ONLY_FIELDS = {
     "drive.sample_time": "the controllers' sample time (or RunSettings.step)",
-    "drive.encoder_resolution": "the drive controller's and the estimator's quantisation",
     "friction.identified_fraction": "how much of the friction the controllers know",
     "extra_load.mass": "the default of load=True; a run's load is RunSettings.load",
 }
@@ -785,7 +786,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                                   EEFeedbackDesign() if ee_design is None else ee_design,
                                   EstimatorSettings() if estimator is None else estimator,
                                   close_loop=st.feedback == "ee",
-                                  accelerometer=accelerometer)
+                                  accelerometer=accelerometer, quantise=False)
     ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
                        motor=plant.drive, ee=ee)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),

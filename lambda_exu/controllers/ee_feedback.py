@@ -403,13 +403,18 @@ class EEFeedbackController:
     accelerometer : AccelerometerSensor, optional
         An accelerometer at E (the plant's sensor chain): the estimator takes its
         readings and assumes its data sheet.
+    quantise : bool
+        The estimator rounds the mover positions :meth:`update` is given to the
+        model's encoder resolution; False when they are the encoders' readings
+        already (the closed loop's: the plant's encoders) or ideal.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float, bridge,
                  design: EEFeedbackDesign = EEFeedbackDesign(),
                  estimator: EstimatorSettings = EstimatorSettings(),
                  close_loop: bool = True, initial_offset: np.ndarray | None = None,
-                 accelerometer: AccelerometerSensor | None = None) -> None:
+                 accelerometer: AccelerometerSensor | None = None,
+                 quantise: bool = True) -> None:
         self.schedule = sch = ee_schedule(params, design)
         m = sch.model
         ds = np.diff(m.sums)
@@ -429,7 +434,7 @@ class EEFeedbackController:
         self.accelerometer = accelerometer
         self.estimator = EndEffectorEstimator(
             params, ff, h, estimator, initial_offset,
-            None if accelerometer is None else accelerometer.acc)
+            None if accelerometer is None else accelerometer.acc, quantise)
         self._im = self.estimator.layout.mass
         self.close_loop = close_loop
         self._t_engage = self.estimator.t_learn if design.engage_at_motion else -math.inf

@@ -93,7 +93,9 @@ class RunSettings:
     friction : bool
         Rail friction in the plant.
     quantise : bool
-        Encoder quantisation of the mover positions.
+        Encoder quantisation of the mover positions (the plant's encoders, whose
+        readings the drives and the end-effector estimator take; False: both take
+        the true positions).
     flexible : bool
         Flexible (default) or rigid plant.
     anti_windup : bool

@@ -236,12 +236,20 @@ class EndEffectorEstimator:
     settings : EstimatorSettings
     initial_offset : ndarray, optional
         Added to the initial elastic coordinates (tests of convergence).
+    accelerometer : Accelerometer, optional
+        Data sheet of an accelerometer at E whose readings :meth:`update` takes.
+    quantise : bool
+        Round the mover positions given to :meth:`update` to the encoder resolution
+        (``params.drive.encoder_resolution``); False takes them as they are: readings
+        of the rig's encoders (whatever their resolution, which the filter's noise
+        model still takes as ``params``') or ideal positions.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float,
                  settings: EstimatorSettings = EstimatorSettings(),
                  initial_offset: np.ndarray | None = None,
-                 accelerometer: Accelerometer | None = None) -> None:
+                 accelerometer: Accelerometer | None = None,
+                 quantise: bool = True) -> None:
         if not (math.isfinite(h) and h > 0):
             raise ParameterError(f"sample time h = {h!r} s must be finite and > 0")
         self.settings = st = settings
@@ -326,7 +334,7 @@ class EndEffectorEstimator:
         self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
         # the sample kernel's constants in one array: fewer arguments to pass (each
         # costs the compiled call about 0.1 us)
-        self._const = np.r_[enc, lay.mass, self.bound, self.hold, st.relinearise,
+        self._const = np.r_[enc if quantise else 0.0, lay.mass, self.bound, self.hold, st.relinearise,
                             st.relinearise_max, self._friction, dyn.geometry]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
@@ -446,7 +454,8 @@ class EndEffectorEstimator:
         t : float
             Sample time [s].
         s : (float, float)
-            Mover positions [m] (quantised here with the encoder resolution).
+            Mover positions [m] (quantised here with the encoder resolution, unless
+            built with ``quantise=False``).
         kappa : float
             Measured gauge curvature [1/m] (the calibrated bridge signal).
         force : (float, float)
@@ -656,14 +665,14 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     With ``predict`` the input u (in place) is the held forces (f1, f2) [N] less the
     identified friction, with ``at_velocity`` at the velocities (w1, w2) [m/s]
     (:func:`_friction_force`), else (w1, w2) are the friction forces [N]; the
-    encoders (s1, s2) [m] are quantised; an accelerometer reading ``acc`` (2,)
+    encoders (s1, s2) [m] are quantised (not with a zero resolution); an accelerometer reading ``acc`` (2,)
     (empty without) enters less its affine part acc_c + acc_D u. Then
     :func:`_kalman_sample` and :func:`end_effector_outputs` with the E Jacobian and
     chord data JE, G, g, ci of the current linearisation. In place: x, P, the
     normalised innovations r, the outlier counts, ``out`` = [E, E', cov E] (left at
     the last sample's when a refresh is due: the refresh is decided on them and
     recomputes them) and row k of ``log`` (``_LOG_OUT``, ``_LOG_NIS``, ``_LOG_X``).
-    ``const`` = [encoder resolution, mass index, divergence bound, hold samples,
+    ``const`` = [encoder resolution (0: no quantisation), mass index, divergence bound, hold samples,
     relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
     geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
     refresh, ``since`` samples ago after this one. Nothing is written when the
@@ -677,8 +686,11 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
         u[0] = f1 - w1
         u[1] = f2 - w2
     y = np.empty(3 + acc.size)
-    y[0] = np.rint(s1 / enc) * enc
-    y[1] = np.rint(s2 / enc) * enc
+    if enc > 0.0:
+        s1 = np.rint(s1 / enc) * enc
+        s2 = np.rint(s2 / enc) * enc
+    y[0] = s1
+    y[1] = s2
     y[2] = kappa
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
