@@ -80,7 +80,8 @@ def test_gains_can_be_scheduled_at_the_load_upper_bound(params, ff):
     # at the margin's load (from the first sample's state), not at the estimate's
     from lambda_exu.controllers import ee_feedback as eef
     s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
-    ctrl.update(0.0, 0, s0, 0.0, s0, sum(s0), (0.0, 0.0))
+    # encoder readings a few micrometres off the feedforward: a deviation to correct
+    ctrl.update(0.0, 0, (s0[0] + 3e-6, s0[1] - 2e-6), 0.0, s0, sum(s0), (0.0, 0.0))
 
     def step_at(load):
         return eef._lqr_acceleration(ctrl._table, *eef._grid(ctrl._const, sum(s0), load),
@@ -310,3 +311,37 @@ def test_the_estimator_gets_the_force_the_controller_believes(params, ff, monkey
     np.testing.assert_allclose(believed[moving] / applied[moving], 1 / 0.95, rtol=1e-12)
     inputs = np.array(inputs)  # a sample's input: the force of the step that ends then
     np.testing.assert_array_equal(inputs[1:], believed[:len(inputs) - 1])
+
+
+def test_logs_grow_beyond_their_first_rows(params, ff, unloaded, monkeypatch):
+    """The estimator's and the EE controller's sample logs from 7 and 5 rows, doubled
+    as the run goes: the same run, bit for bit, as from one block."""
+    from lambda_exu.controllers import ee_feedback
+    from lambda_exu.estimation import filter as ekf
+
+    monkeypatch.setattr(ekf, "LOG_ROWS", 7)
+    monkeypatch.setattr(ee_feedback, "LOG_ROWS", 5)
+    run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
+                          feedback="ee", seed=0, t_end=T_END)
+    ref = unloaded[0]
+    np.testing.assert_array_equal(run.s_cc, ref.s_cc)
+    np.testing.assert_array_equal(run.result.E, ref.result.E)
+    for name in ("t", "E", "P_E", "q_e", "mass", "nis"):
+        np.testing.assert_array_equal(getattr(run.estimate, name),
+                                      getattr(ref.estimate, name))
+
+
+def test_the_cascade_refuses_an_estimator_that_rounds_the_readings_again(params, ff):
+    """The cascade hands the EE controller the encoders' readings: one built to round
+    positions itself would round a plant encoder's readings to the model's grid."""
+    from lambda_exu.controllers.cases import get_case
+    from lambda_exu.controllers.closed_loop import CascadePair
+    from lambda_exu.controllers.ee_feedback import EEFeedbackController
+    from lambda_exu.exceptions import ParameterError
+    from lambda_exu.models.sensors import StrainGaugeBridge
+
+    h = params.drive.sample_time
+    ee = EEFeedbackController(params, ff, h, StrainGaugeBridge(params.gauge),
+                              quantise=True)
+    with pytest.raises(ParameterError, match="quantise=False"):
+        CascadePair(params, get_case(1), ff, h, ee=ee)

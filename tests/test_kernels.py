@@ -138,11 +138,13 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
 
 
 def filter_sample(fn, est, u, s1, s2, kappa, f1, f2, w1, w2, at_velocity, acc, predict,
-                  consider, since=1, const=None, outlying=None):
-    """One ``_filter_sample`` at t = 0.25 s on copies of the estimator's state: the new
+                  consider, since=1, const=None, outlying=None, out=None):
+    """One ``_filter_sample`` at t = 0.25 s on copies of the estimator's state (and
+    of ``out``, the last sample's [E, E', cov E], default the estimator's): the new
     x, P, innovations, NIS, status, refresh flag, [E, E', cov E] and log row."""
     H = est.H if est.accelerometer is None else est.Hm
-    x, P, r, e_out = est.x.copy(), est.P.copy(), np.zeros(H.shape[0]), est._out.copy()
+    x, P, r = est.x.copy(), est.P.copy(), np.zeros(H.shape[0])
+    e_out = (est._out if out is None else out).copy()
     outlying = np.zeros(H.shape[0], dtype=np.int64) if outlying is None else outlying
     log = np.full((3, est._log.shape[1]), np.nan)
     nis, status, refresh = fn(
@@ -187,11 +189,21 @@ def test_filter_sample_counts_outliers_and_decides_the_refresh(estimator, compil
         out = filter_sample(fn, est, np.zeros(2), *args, since=relin_max)
         assert out[5]
         np.testing.assert_array_equal(out[6], est._out)  # left for the refresh
-        for i, d in ((0, 1.01 * ekf.REFRESH_MOTION), (2, 1.01 * ekf.REFRESH_RATE),
-                     (5, 1.01 * ekf.REFRESH_MOTION)):
+        for i, d in enumerate(1.01 * np.array([ekf.REFRESH_MOTION] * 2
+                                              + [ekf.REFRESH_RATE] * 2
+                                              + [ekf.REFRESH_MOTION] * 2)):
             est._ref[i] -= d
             assert filter_sample(fn, est, np.zeros(2), *args, since=relin)[5], i
             est._ref[i] += d
+        # the decision is on the last sample's E (``out``), not on the new one: E moved
+        # by 1 mm since the last refresh, but not since the sample before
+        moved = est._out.copy()
+        moved[0] += 1e-3
+        est._ref[4:6] = moved[0:2]
+        out = filter_sample(fn, est, np.zeros(2), *args, since=relin, out=moved)
+        assert not out[5] and abs(out[6][0] - est._out[0]) < 1e-6  # the new E
+        est._ref[4:6] = est._out[0:2]
+        assert filter_sample(fn, est, np.zeros(2), *args, since=relin, out=moved)[5]
     finally:
         est._ref[:] = ref
 
@@ -224,7 +236,7 @@ def test_estimator_input_and_e_on_a_refresh(params):
     est = ekf.EndEffectorEstimator(params, ff, h)
     u_ff = stribeck(params.friction, ff.v, params.friction.identified_fraction)
     j0 = int(np.argmax(np.abs(ff.v).max(axis=1) > 0.1))  # in the motion
-    refreshed = 0
+    refreshed = []
     for k in range(j0 + 60):  # the movers on the feedforward, its forces
         force = (float(ff.F[k, 0]), float(ff.F[k, 1]))
         k_lin = est.k_lin
@@ -233,12 +245,14 @@ def test_estimator_input_and_e_on_a_refresh(params):
             continue
         np.testing.assert_array_equal(est.u_prev, np.subtract(force, u_ff[k - 1]))
         if est.k_lin != k_lin:  # refreshed at this sample
-            refreshed += 1
+            refreshed.append(k)
             out = ekf.end_effector_outputs(est.x, est.P, est.JE, *est._chord[:3],
                                            est.dyn.geometry)
             for a, b in zip((est.E, est.E_t, est.P_E), out):
                 np.testing.assert_array_equal(a, b)
-    assert refreshed >= 2
+    # in the motion every ``relinearise`` samples, exactly
+    assert len(refreshed) >= 4
+    assert set(np.diff(refreshed)) == {est.settings.relinearise}
     est.x[est.layout.mass] = np.nan
     assert not est.update(float(ff.t[j0 + 60]), tuple(ff.s[j0 + 60]), 0.0, (0.0, 0.0))
     assert "the estimate is not finite" in est.failure
@@ -393,9 +407,10 @@ def test_ee_sample_compiled_equals_python(controller, case):
         state = [ctrl.x.copy(), np.array([1e-5, 2e-5]), v_c0.copy(), np.zeros(2),
                  np.zeros(2, dtype=np.int64), hold0.copy()]
         log = np.full((3, 3), np.nan)
-        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, E, E_t,
-               1e-12 * np.eye(2), E_d_all, ctrl.y_ff, j, *state, *s_ff, sum(s_ff),
-               ctrl._at_rest, case != "idle", ctrl._im, log, 1, 0.5)
+        out = np.r_[E, E_t, (1e-12 * np.eye(2)).ravel()]  # the estimator's [E, E', cov E]
+        c = fn(ctrl._table, ctrl._const, *ctrl._hold_omega, x_est, est.P, out, E_d_all,
+               ctrl.y_ff, j, *state, *s_ff, sum(s_ff), ctrl._at_rest, case != "idle",
+               ctrl._im, log, 1, 0.5)
         assert np.isnan(log[[0, 2]]).all()
         np.testing.assert_array_equal(log[1], [0.5, *c])
         results.append((np.array(c), *state))
@@ -471,10 +486,35 @@ def test_compiled_hypot_is_pythons_bit_for_bit():
     pairs = list(zip(a.tolist(), b.tolist())) + [
         (0.0, 0.0), (-0.0, 3e-3), (5e-324, 1e-320), (1e-310, -2e-309), (1e300, 1e300),
         (math.inf, math.nan), (math.nan, 1.0)]
-    got = [ee_feedback._hypot(x, y) for x, y in pairs]
     want = [math.hypot(x, y) for x, y in pairs]
-    assert got[:-1] == want[:-1] and math.isnan(got[-1])
-    if _jit.COMPILED:  # the C library's differs somewhere in these (else the test is moot)
+    if _jit.COMPILED:
         import numba
+        # what a compiled kernel calls by the name (a kernel itself, or whatever it
+        # is bound to: math.hypot there would be the C library's)
+        hypot = numba.njit(lambda x, y: ee_feedback._hypot(x, y))
         libm = numba.njit(lambda x, y: math.hypot(x, y))
+        # the C library's differs somewhere in these (else the test is moot)
         assert any(libm(x, y) != w for (x, y), w in zip(pairs[:20000], want))
+    else:
+        hypot = ee_feedback._hypot
+    got = [hypot(x, y) for x, y in pairs]
+    assert got[:-1] == want[:-1] and math.isnan(got[-1])
+
+
+def test_a_failed_update_leaves_the_estimator_as_it_was(params):
+    """An innovation covariance that is not positive definite (LinAlgError in the
+    sample): the update reports the divergence and changes nothing, neither the
+    estimate nor E nor the log."""
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    h = params.drive.sample_time
+    est = ekf.EndEffectorEstimator(params, ff, h)
+    for k in range(5):
+        assert est.update(k * h, tuple(ff.s[0]), 0.0, (0.0, 0.0))
+    before = (est.x.copy(), est.P.copy(), est._out.copy(), est._log[:6].copy(), est.k)
+    est.R = -np.eye(3)
+    assert not est.update(5 * h, tuple(ff.s[0]), 0.0, (0.0, 0.0))
+    assert "innovation covariance not positive definite" in est.failure
+    after = (est.x, est.P, est._out, est._log[:6], est.k)
+    for a, b in zip(before, after):
+        np.testing.assert_array_equal(a, b)
+    assert len(est.result().t) == 5

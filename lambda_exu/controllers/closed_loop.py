@@ -351,6 +351,11 @@ class CascadePair:
                  anti_windup: bool = True, curvature: CurvatureController | None = None,
                  motor: Drive | None = None, ee: EEFeedbackController | None = None
                  ) -> None:
+        if ee is not None and ee.quantise:
+            raise ParameterError("the EE controller's estimator rounds the positions it "
+                                 "is given (quantise=True), but the cascade hands it the "
+                                 "encoders' readings; allowed: an EEFeedbackController "
+                                 "built with quantise=False")
         self.curvature = curvature
         self.ee = ee
         self._reads_curvature = curvature is not None or ee is not None
@@ -786,7 +791,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
                                   EEFeedbackDesign() if ee_design is None else ee_design,
                                   EstimatorSettings() if estimator is None else estimator,
                                   close_loop=st.feedback == "ee",
-                                  accelerometer=accelerometer, quantise=False)
+                                  accelerometer=accelerometer)
     ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
                        motor=plant.drive, ee=ee)
     model = build_model(plant, s0=(float(ff.s[0, 0]), float(ff.s[0, 1])),

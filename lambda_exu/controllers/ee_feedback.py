@@ -405,8 +405,9 @@ class EEFeedbackController:
         readings and assumes its data sheet.
     quantise : bool
         The estimator rounds the mover positions :meth:`update` is given to the
-        model's encoder resolution; False when they are the encoders' readings
-        already (the closed loop's: the plant's encoders) or ideal.
+        model's encoder resolution. Default False: they are the encoders' readings
+        (what :class:`~lambda_exu.controllers.closed_loop.CascadePair` hands over,
+        the plant's encoders) or ideal positions.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float, bridge,
@@ -414,7 +415,7 @@ class EEFeedbackController:
                  estimator: EstimatorSettings = EstimatorSettings(),
                  close_loop: bool = True, initial_offset: np.ndarray | None = None,
                  accelerometer: AccelerometerSensor | None = None,
-                 quantise: bool = True) -> None:
+                 quantise: bool = False) -> None:
         self.schedule = sch = ee_schedule(params, design)
         m = sch.model
         ds = np.diff(m.sums)
@@ -472,8 +473,14 @@ class EEFeedbackController:
 
     @property
     def log(self) -> np.ndarray:
-        """Corrections per sample: rows [t [s], s_c1 [m], s_c2 [m]]."""
-        return self._log[:self._n]
+        """Corrections per sample: rows [t [s], s_c1 [m], s_c2 [m]] (a copy)."""
+        return self._log[:self._n].copy()
+
+    @property
+    def quantise(self) -> bool:
+        """Whether the estimator rounds the positions it is given to the model's
+        encoder resolution (else they are readings already)."""
+        return bool(self.estimator._const[0] > 0.0)
 
     # read-only: the compiled sample takes them packed in ``_const`` at construction
     @property
@@ -525,7 +532,7 @@ class EEFeedbackController:
         if k == len(self._log):
             self._log = np.concatenate([self._log, np.empty_like(self._log)])
         c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
-                            self._hold_omega[1], est.x, est.P, est.E, est.E_t, est.P_E,
+                            self._hold_omega[1], est.x, est.P, est._out,
                             self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,
                             self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
                             float(s_sum), self._at_rest,
@@ -608,9 +615,9 @@ def _grid(const, s_sum, load):
 
 
 @kernel
-def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, E_d, y_ff,
-               j, x, s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active, im,
-               log, k, t):
+def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, out, E_d, y_ff, j, x,
+               s_c, v_c, a, clipped, hold, s_ff1, s_ff2, s_sum, at_rest, active, im, log,
+               k, t):
     """Sample ``k`` at time ``t`` [s] of :meth:`EEFeedbackController.update` after the
     estimate (compiled with the ``fast`` extra): the in-position hold, the scheduled
     LQR step, the double integration into the corrections, their clipping at the
@@ -619,15 +626,15 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, E, E_t, P_E, 
     counts, hold = [holding, released once in this rest] and row k of ``log`` = [t,
     s_c] in place and returns s_c as two floats. ``const`` = [s0, 1/ds, last sum
     cell, load step, last load cell, kf, cf, h, stroke bound, hold band, release
-    band, integral deadband, load margin]; the estimate (x_est, P_est, E, E', cov
-    E); the feedforward's E_d, [y, y'] and ``at_rest`` at its sample ``j``;
-    ``active``: the loop engaged and closed."""
-    e0, e1 = E[0] - E_d[j, 0], E[1] - E_d[j, 1]
-    n, n_t = _hypot(e0, e1), _hypot(E_t[0], E_t[1])
+    band, integral deadband, load margin]; the estimate (x_est, P_est and ``out`` =
+    [E, E', cov E row by row] of the estimator); the feedforward's E_d, [y, y'] and
+    ``at_rest`` at its sample ``j``; ``active``: the loop engaged and closed."""
+    e0, e1 = out[0] - E_d[j, 0], out[1] - E_d[j, 1]
+    n, n_t = _hypot(e0, e1), _hypot(out[2], out[3])
     rest = at_rest[j]
     h, stroke = const[7], const[8]
     hold_band, release_band, deadband = const[9], const[10], const[11]
-    sigma = math.sqrt(max(P_E[0, 0] + P_E[1, 1], 0.0))
+    sigma = math.sqrt(max(out[4] + out[7], 0.0))
     if hold[0]:  # released when the motion resumes, or when E is out of position
         # beyond the release band and beyond 3 sigma of the estimate (which wanders
         # by that much at rest: the gauge's drift against the curvature)

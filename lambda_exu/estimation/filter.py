@@ -287,7 +287,7 @@ class EndEffectorEstimator:
             R += [acc_var, acc_var]
         self.R = np.diag(R)
         self.channels = CHANNELS[:len(R)]
-        self.enc = enc
+        self._enc = enc
         drift = abs(g.drift_rate) / volts_per_kappa
         bias_walk = st.bias_walk
         # prior: s known from the encoders at rest; E from q within initial_E_std
@@ -330,12 +330,12 @@ class EndEffectorEstimator:
         self.u_prev = np.zeros(2)  # the input over the step that ended (in place)
         # the accelerometer's affine part (set by the linearisation with one)
         self.acc_c, self.acc_D = np.zeros(2), np.zeros((2, 2))
-        self.bound = st.divergence_bound
-        self.hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
-        # the sample kernel's constants in one array: fewer arguments to pass (each
-        # costs the compiled call about 0.1 us)
-        self._const = np.r_[enc if quantise else 0.0, lay.mass, self.bound, self.hold, st.relinearise,
-                            st.relinearise_max, self._friction, dyn.geometry]
+        # the sample kernel's constants in one array (fewer arguments to pass: each
+        # costs the compiled call about 0.1 us); read-only properties below
+        hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
+        self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
+                            st.relinearise, st.relinearise_max, self._friction,
+                            dyn.geometry]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -343,10 +343,8 @@ class EndEffectorEstimator:
         self._r = np.zeros(len(R))
         self.outlying = np.zeros(len(R), dtype=np.int64)
         self._out = np.zeros(8)
-        self.E, self.E_t = self._out[0:2], self._out[2:4]
-        self.P_E = self._out[4:8].reshape(2, 2)
-        self.E[:] = dyn.end_effector(dyn.full_coordinates(x[None, :ny],
-                                                          self.alpha[None]))[0]
+        self._out[0:2] = dyn.end_effector(dyn.full_coordinates(x[None, :ny],
+                                                               self.alpha[None]))[0]
         self.nis = 0.0
         self._log = np.empty((LOG_ROWS, _LOG_X + nx))
         # the last refresh's mover positions and rates and E: what the next refresh
@@ -362,6 +360,37 @@ class EndEffectorEstimator:
         self._Qc = np.diag(self.q_walk)
         self._Qc[ny + 2:2 * ny, ny + 2:2 * ny] += np.eye(n) * st.modal_noise**2
         self._linearise(np.zeros(2))
+
+    # read-only: the compiled sample takes them from ``_const`` and ``_out``
+    @property
+    def enc(self) -> float:
+        """Encoder resolution the noise model assumes (the model's) [m]."""
+        return self._enc
+
+    @property
+    def bound(self) -> float:
+        """Normalised innovation beyond which a sample is outlying [-]."""
+        return float(self._const[2])
+
+    @property
+    def hold(self) -> int:
+        """Outlying samples in a row that mark the filter as diverged."""
+        return int(self._const[3])
+
+    @property
+    def E(self) -> np.ndarray:
+        """E of the last sample [m] (a copy)."""
+        return self._out[0:2].copy()
+
+    @property
+    def E_t(self) -> np.ndarray:
+        """E' of the last sample [m/s] (a copy)."""
+        return self._out[2:4].copy()
+
+    @property
+    def P_E(self) -> np.ndarray:
+        """Covariance of E at the last sample [m^2] (a copy)."""
+        return self._out[4:8].reshape(2, 2).copy()
 
     # -- model ------------------------------------------------------------------------
     def _linearise(self, u0: np.ndarray) -> None:
@@ -393,7 +422,8 @@ class EndEffectorEstimator:
                 *args, NEWTON_STEPS, acc)
         self._chord = dyn.chord_data(z[0], T0, tuple(loop))
         self.alpha = z[0, 2:4].copy()
-        self._ref[0:2], self._ref[2:4], self._ref[4:6] = x0[0:2], x0[ny:ny + 2], self.E
+        self._ref[0:2], self._ref[2:4], self._ref[4:6] = x0[0:2], x0[ny:ny + 2], \
+            self._out[0:2]
         self.k_lin = self.k
         A = self._A.copy()
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
@@ -671,7 +701,8 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     chord data JE, G, g, ci of the current linearisation. In place: x, P, the
     normalised innovations r, the outlier counts, ``out`` = [E, E', cov E] (left at
     the last sample's when a refresh is due: the refresh is decided on them and
-    recomputes them) and row k of ``log`` (``_LOG_OUT``, ``_LOG_NIS``, ``_LOG_X``).
+    recomputes them) and row k of ``log`` (``_LOG_OUT``, ``_LOG_NIS``, ``_LOG_X``);
+    with a NIS that is not finite only x, P, r and the counts.
     ``const`` = [encoder resolution (0: no quantisation), mass index, divergence bound, hold samples,
     relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
     geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
@@ -705,8 +736,10 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
         outlying[ch] = outlying[ch] + 1 if abs(rn[ch]) > bound else 0
         if status == 0 and outlying[ch] >= hold:
             status = ch + 1
+    if not math.isfinite(nis):  # a divergence: E, the log and the refresh as they were
+        return nis, status, False
     refresh = False
-    if since >= const[4] and math.isfinite(nis):
+    if since >= const[4]:
         # on the last sample's E, as the refresh's own reference
         ny = JE.shape[1]
         refresh = (abs(xn[0] - ref[0]) + abs(xn[1] - ref[1]) > REFRESH_MOTION
