@@ -173,5 +173,11 @@ def test_one_read_gives_the_separate_readings(params):
     s1, s2, kappa = model.mover_positions_and_curvature()
     assert (s1, s2) == model.mover_positions() and kappa == model.current_curvature()
     assert kappa != 0.0
+    # the modal coordinates' view gives the curvature of their indexed copy, bit for
+    # bit (the same dot product)
+    assert isinstance(model.modal_selection, slice)
+    q = np.asarray(model.mbs.systemData.GetODE2Coordinates())
+    assert kappa == float(q[model.modal_indices] @ model.reduced.gauge_row)
+    np.testing.assert_array_equal(q[model.modal_selection], q[model.modal_indices])
     rigid = lx.build_model(params, flexible=False)
     assert rigid.mover_positions_and_curvature()[2] == 0.0

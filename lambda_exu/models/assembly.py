@@ -111,6 +111,10 @@ class Model:
     """Global ODE2 indices of the drive coordinates (x of each mover)."""
     modal_indices: np.ndarray | None = None
     """Global ODE2 indices of the elastic coordinates (None for a rigid link)."""
+    modal_selection: slice | np.ndarray | None = None
+    """``modal_indices`` as a slice where they are contiguous (they are: one node's
+    coordinates): a view, whose curvature costs a controller sample 0.9 us instead of
+    3.3 us for the indexed copy and the matrix product."""
     mover_force_values: tuple = ()
     """``exudyn.symbolic.Real`` values of the mover loads (force actuation), set by
     :meth:`set_mover_forces`."""
@@ -223,8 +227,8 @@ class Model:
         """Gauge curvature of the current state [1/m] (0 for a rigid link)."""
         if self.reduced is None:
             return 0.0
-        q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self.modal_indices]
-        return float(q @ self.reduced.gauge_row)
+        q = np.asarray(self.mbs.systemData.GetODE2Coordinates())[self.modal_selection]
+        return float(q.dot(self.reduced.gauge_row))
 
     def mover_positions_and_curvature(self) -> tuple[float, float, float]:
         """:meth:`mover_positions` and :meth:`current_curvature` from one read of the
@@ -233,7 +237,7 @@ class Model:
         q = self.mbs.systemData.GetODE2Coordinates()
         i1, i2 = self.mover_indices
         kappa = 0.0 if self.reduced is None else \
-            float(np.asarray(q)[self.modal_indices] @ self.reduced.gauge_row)
+            float(np.asarray(q)[self.modal_selection].dot(self.reduced.gauge_row))
         return -float(q[i1]), float(q[i2]), kappa
 
     def curvature(self, q_modal: np.ndarray) -> np.ndarray:
@@ -706,7 +710,10 @@ def build_model(params: ManipulatorParameters | None = None, *,
     sd = mbs.systemData
     model.mover_indices = tuple(int(sd.GetNodeLTGODE2(n)[0]) for n in mover_nodes)
     if modal_node is not None:
-        model.modal_indices = np.asarray(sd.GetNodeLTGODE2(modal_node))
+        idx = model.modal_indices = np.asarray(sd.GetNodeLTGODE2(modal_node))
+        first = int(idx[0])
+        model.modal_selection = (slice(first, first + idx.size) if np.array_equal(
+            idx, np.arange(first, first + idx.size)) else idx)
     return model
 
 
