@@ -25,6 +25,10 @@ follows the code and hardly the machine's load (the whole-run ratios scatter by
 EE run less the plain run's: the replay's cost plus the cascade's share and what
 the integration between two samples costs the controller in caches.
 
+``*_paired_ratio_median`` (and ``_iqr``, the quartiles): the ratio to the plain run
+within each round, over the rounds; steadier than the ratio of the bests when the
+machine slows down for a while.
+
 Run:  taskset -c 0 python benchmarks/bench_ee_feedback.py [N]
 """
 
@@ -37,6 +41,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from lambda_exu import _jit
 from lambda_exu.controllers import closed_loop
@@ -75,11 +81,12 @@ class _PreStepTimer:
         closed_loop.CascadePair.__call__ = self._call
 
 
-def interleaved_best(fns: dict, n: int) -> dict:
+def interleaved_best(fns: dict, n: int, rounds: dict | None = None) -> dict:
     """Best of ``n`` wall times per callable, the callables interleaved in each round
     so that a drifting load of a shared machine hits them alike, in a new order each
     round (seeded): in a fixed order the plain run, always after the heaviest
-    variant, read slower than the run with curvature LQR in two series."""
+    variant, read slower than the run with curvature LQR in two series. ``rounds``,
+    if given, receives every round's times per callable."""
     best = {k: float("inf") for k in fns}
     order, rng = list(fns), random.Random(0)
     for _ in range(n):
@@ -87,8 +94,20 @@ def interleaved_best(fns: dict, n: int) -> dict:
         for key in order:
             t = time.perf_counter()
             fns[key]()
-            best[key] = min(best[key], time.perf_counter() - t)
+            dt = time.perf_counter() - t
+            best[key] = min(best[key], dt)
+            if rounds is not None:
+                rounds.setdefault(key, []).append(dt)
     return best
+
+
+def paired_ratios(rounds: dict, key: str) -> tuple[float, float, float]:
+    """Quartiles and median of the round-by-round ratio of ``key``'s time to the plain
+    run's: a slow moment of the machine that spoils one run's best (the best of ten
+    plain runs read 0.57 s in an hour when it took 0.41-0.45 s at other times) moves
+    the ratio of the bests but hardly the median of the rounds' ratios."""
+    r = np.array(rounds[key]) / np.array(rounds["plain"])
+    return tuple(float(v) for v in np.percentile(r, [25, 50, 75]))
 
 
 def replay_cost(params, ff, run, n: int) -> float:
@@ -139,10 +158,15 @@ def measure(n: int, variants: bool = True) -> dict:
             fns["ee_relinearise_5"] = lambda run=run: run(
                 feedback="ee", estimator=EstimatorSettings(relinearise=5))
         tag = f"{load:g}kg"
-        for key, val in interleaved_best(fns, n).items():
+        rounds: dict = {}
+        for key, val in interleaved_best(fns, n, rounds).items():
             out[f"{tag}_{key}_s"] = val
         for key in fns:
             out[f"{tag}_{key}_ratio"] = out[f"{tag}_{key}_s"] / out[f"{tag}_plain_s"]
+            if key != "plain":
+                q1, med, q3 = paired_ratios(rounds, key)
+                out[f"{tag}_{key}_paired_ratio_median"] = med
+                out[f"{tag}_{key}_paired_ratio_iqr"] = f"{q1:.3f}-{q3:.3f}"
         for key, kw in (("plain", {}), ("ee", {"feedback": "ee"})):
             with _PreStepTimer() as timer:
                 t = time.perf_counter()
