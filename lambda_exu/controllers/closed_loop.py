@@ -424,6 +424,7 @@ class CascadePair:
         else:
             s1, s2 = model.mover_positions()
         s_sum = s1 + s2
+        d1, d2 = self.drive
         r1, r2 = self._s1[j], self._s2[j]
         f1, f2 = self._i1[j], self._i2[j]
         if self.curvature is not None:
@@ -442,7 +443,6 @@ class CascadePair:
             accel = None if sensor is None else \
                 sensor.measure(model.end_effector_acceleration(local=True))
             # the encoders' readings (the plant's resolution), as the drives read them
-            d1, d2 = self.drive
             c = self.ee.update(t, j, (d1.measure(s1), d2.measure(s2)), kappa, (r1, r2),
                                s_sum, self.believed, accel, self.held_w)
             if c is None:
@@ -473,7 +473,6 @@ class CascadePair:
             if self.ee is not None:
                 self.held_w = (w1, w2)  # the estimator's input of the next sample
         Pp1, Iv1, Pp2, Iv2 = self._both(s_sum)
-        d1, d2 = self.drive
         self.held = (d1.step(s1, r1, f1, Pp1, self._Pv, Iv1),
                      d2.step(s2, r2, f2, Pp2, self._Pv, Iv2))
         if self.ee is not None:

@@ -73,7 +73,8 @@ from scipy.linalg import eigh
 
 from .._jit import COMPILED, kernel
 from ..exceptions import ParameterError
-from ..estimation.filter import LOG_ROWS, EndEffectorEstimator, EstimatorSettings
+from ..estimation.filter import (LOG_ROWS, EndEffectorEstimator, EstimatorSettings,
+                                 log_with_row)
 from ..estimation.model import ConstrainedDynamics
 from ..inversion.feedforward import Feedforward
 from ..models import kinematics
@@ -529,8 +530,7 @@ class EEFeedbackController:
             self.failure = est.failure
             return None
         k = self._n
-        if k == len(self._log):
-            self._log = np.concatenate([self._log, np.empty_like(self._log)])
+        self._log = log_with_row(self._log, k)
         c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
                             self._hold_omega[1], est.x, est.P, est._out,
                             self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,

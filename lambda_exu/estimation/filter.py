@@ -88,6 +88,12 @@ _LOG_OUT, _LOG_NIS, _LOG_X = slice(1, 9), 9, 10
 LOG_ROWS = 4096
 
 
+def log_with_row(log: np.ndarray, k: int) -> np.ndarray:
+    """``log``, or a copy twice as long when it has no row ``k`` (a sample log that
+    grows as the run goes)."""
+    return log if k < len(log) else np.concatenate([log, np.empty_like(log)])
+
+
 @dataclass(frozen=True)
 class EstimatorSettings:
     """Noise model and options of :class:`EndEffectorEstimator` (SI units).
@@ -317,8 +323,8 @@ class EndEffectorEstimator:
         # desired velocity, per feedforward sample (numpy's exp and tanh, which differ
         # from the scalar ones in the last bit)
         f = params.friction
-        self._friction = np.array([f.coulomb, f.static - f.coulomb, f.stribeck_velocity,
-                                   f.regularisation, f.viscous, f.identified_fraction])
+        friction = [f.coulomb, f.static - f.coulomb, f.stribeck_velocity, f.regularisation,
+                    f.viscous, f.identified_fraction]
         self._u_friction = stribeck(f, ff.v, f.identified_fraction).tolist()
         self.ff_t0, self.ff_dt, self.n_ff = float(ff.t[0]), float(ff.t[1] - ff.t[0]), \
             ff.t.size
@@ -334,7 +340,7 @@ class EndEffectorEstimator:
         # costs the compiled call about 0.1 us); read-only properties below
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
-                            st.relinearise, st.relinearise_max, self._friction,
+                            st.relinearise, st.relinearise_max, friction,
                             dyn.geometry]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
@@ -535,8 +541,7 @@ class EndEffectorEstimator:
                 raise ParameterError(f"no accelerometer reading at t = {t!r} s; the "
                                      "estimator was built with an accelerometer")
             H, acc = self.Hm, np.array(accel, dtype=float)
-        if k == len(self._log):
-            self._log = np.concatenate([self._log, np.empty_like(self._log)])
+        self._log = log_with_row(self._log, k)
         G, g, ci, _ = self._chord
         try:
             # before the motion a Schmidt ("consider") update: the mass keeps its prior
