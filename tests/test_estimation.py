@@ -79,12 +79,27 @@ def test_accelerometer_reading_is_the_second_derivative_of_E(params, ff):
 def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     """An accelerometer at E (the switch, default data sheet) on the unloaded run:
     the estimate's rms error during the motion falls below half of the encoders' and
-    gauge's alone (measured 0.0070 against 0.024 mm), consistently (mean NEES 0.8)."""
+    gauge's alone (measured 0.0064 against 0.024 mm), consistently (mean NEES 0.7)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           feedback="observe", accelerometer=True)
     assert run.estimate.meta["channels"] == 5
     assert run.metrics.estimate_e_rms < 0.5 * unloaded.metrics.estimate_e_rms
     assert run.metrics.estimate_nees < 2.0  # chi-square mean of 2 dof when consistent
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_accelerometer_estimate_is_consistent_with_the_load(params, ff, seed):
+    """With an accelerometer and the unknown 0.4 kg load (EE feedback): the reading
+    learns the mass within some 50 ms, and the filter stays consistent over the
+    motion (mean NEES 2.1 and 1.9 in seeds 0 and 2) because a mass that moved 0.01
+    kg refreshes the linearisation and a clipped mass takes its correlated states
+    along; without either the mean NEES was 4.4 and 10.3. The bound 3: consistent
+    is 2 (a chi-square mean of 2 dof), and the error is correlated over the
+    motion's 0.5 s, so one run's mean scatters by a third."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, load=0.4, params=params,
+                          feedforward=ff, feedback="ee", accelerometer=True, seed=seed)
+    assert run.metrics.estimate_nees < 3.0
+    assert run.metrics.estimate_e_rms < 17e-6  # 13 and 8 um (without both 20 and 27)
 
 
 def test_accelerometer_needs_the_estimator():

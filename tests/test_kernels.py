@@ -123,7 +123,8 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
         y += list(acc - (est.acc_c + est.acc_D @ u))
     H = est.H if est.accelerometer is None else est.Hm
     ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, predict,
-                             np.array(y), H, est.R, consider, est.layout.mass)
+                             np.array(y), H, est.R, consider, est.layout.mass,
+                             est._const[15] > 0.0)
     x, P, r, nis, status, refresh, e_out, row, u_out = out[0]
     np.testing.assert_array_equal(u_out, u)  # the same operations in the same order
     assert_same((x, P, r, nis), ref[:4])
@@ -256,6 +257,62 @@ def test_estimator_input_and_e_on_a_refresh(params):
     est.x[est.layout.mass] = np.nan
     assert not est.update(float(ff.t[j0 + 60]), tuple(ff.s[j0 + 60]), 0.0, (0.0, 0.0))
     assert "the estimate is not finite" in est.failure
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_clipped_mass_projects_the_whole_estimate(compiled):
+    """An update that pulls the mass below zero: without ``project`` the mass alone is
+    set to 0; with it the whole estimate is the closest point with m = 0 in the metric
+    of the updated covariance (checked against the KKT system of that least-squares
+    problem, not the formula the kernel uses)."""
+    fn = ekf._kalman_sample if compiled else python(ekf._kalman_sample)
+    rng = np.random.default_rng(3)
+    L = rng.standard_normal((5, 5))
+    P = L @ L.T + 0.1 * np.eye(5)
+    P[0, 2] = P[2, 0] = 0.9 * np.sqrt(P[0, 0] * P[2, 2])  # the mass follows state 0
+    x = np.array([0.0, 0.1, 0.01, -0.2, 0.3])
+    H, R, y = np.eye(5)[:1], np.array([[1e-4]]), np.array([-1.0])
+    eye, zero = np.eye(5), np.zeros(5)
+    args = (x, P, eye, np.zeros((5, 2)), zero, zero, np.zeros(2), False, y, H, R, False, 2)
+    S = P[0, 0] + R[0, 0]
+    K = P[:, 0] / S
+    x_free = x + K * (y[0] - x[0])  # the unconstrained update
+    P_post = P - np.outer(K, P[0])
+    assert x_free[2] < 0.0
+    clipped = fn(*args)[0]
+    np.testing.assert_allclose(np.delete(clipped, 2), np.delete(x_free, 2), rtol=1e-12)
+    assert clipped[2] == 0.0
+    kkt = np.block([[np.linalg.inv(P_post), eye[:, 2:3]], [eye[2:3], np.zeros((1, 1))]])
+    z = np.linalg.solve(kkt, np.r_[np.linalg.inv(P_post) @ x_free, 0.0])[:5]
+    projected = fn(*args, True)[0]
+    assert projected[2] == 0.0
+    # a 5 x 5 covariance of condition ~1e2 inverted for the KKT check: 1e-10 relative
+    np.testing.assert_allclose(projected, z, rtol=1e-10, atol=1e-12)
+    assert np.abs(projected - clipped).max() > 1e-3  # the other states moved with it
+
+
+@pytest.mark.parametrize("accelerometer", [False, True])
+def test_a_moving_mass_refreshes_the_linearisation_with_an_accelerometer(
+        params, accelerometer):
+    """With an accelerometer a mass estimate MASS_REFRESH off the last refresh's
+    refreshes at once (the reading learns the mass in tens of ms, the expansion about
+    the old mass then bends the estimate); less does not, nor does it without one."""
+    from lambda_exu.models.parameters import Accelerometer
+    ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
+    h = params.drive.sample_time
+    est = ekf.EndEffectorEstimator(params, ff, h,
+                                   accelerometer=Accelerometer() if accelerometer else None)
+    s0 = (float(ff.s[0, 0]), float(ff.s[0, 1]))
+    reading = (0.0, 0.0) if accelerometer else None
+    k = 0
+    while k < 3 or est.k_lin != est.k:  # up to a refresh
+        assert est.update(k * h, s0, 1e-4, (0.0, 0.0), reading)
+        k += 1
+    for shift, refreshes in ((0.5, False), (1.5, accelerometer)):
+        est._m_ref = float(est.x[est.layout.mass]) - shift * ekf.MASS_REFRESH
+        assert est.update(k * h, s0, 1e-4, (0.0, 0.0), reading)
+        k += 1
+        assert (est.k_lin == est.k) == refreshes, shift
 
 
 def test_kalman_sample_rejects_an_indefinite_innovation_covariance(estimator):

@@ -31,7 +31,8 @@ on the loop constraint) costs about as much as several controller samples of the
 closed loop, so it is refreshed every ``relinearise`` samples at the current estimate
 while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since the last
 refresh) or E moves (``REFRESH_MOTION``), at least every ``relinearise_max``
-samples otherwise, and the prediction
+samples otherwise (with an accelerometer also at once when the load mass estimate
+has moved by ``MASS_REFRESH``: the reading learns it within tens of ms), and the prediction
 between refreshes uses the first-order expansion around it (an EKF with the
 Jacobians held over a few milliseconds; the error of the expansion is second order in
 the state's change over that time). E is evaluated from the nonlinear
@@ -72,6 +73,15 @@ LEARN_FRACTION = 0.01
 #: the pose terms change over millimetres, the convective ones with the velocities
 REFRESH_MOTION = 2e-4
 REFRESH_RATE = 1e-2
+#: with an accelerometer, a change of the load mass estimate [kg] since the last
+#: refresh that refreshes the linearisation at once: the reading learns the mass
+#: within some 50 ms of the motion's start, up to 0.05 kg between two refreshes, and
+#: the prediction's expansion about the old mass (bilinear in m and the
+#: accelerations) bent the elastic coordinates by 20 um of E that the filter did not
+#: believe (line-0.5 with 0.4 kg: mean NEES 4.1-10 over seeds 0-2, 1.2-2.1 with it).
+#: Without an accelerometer the mass moves slowly; there the trigger refreshed 40 %
+#: more often for the same estimates, so it is off
+MASS_REFRESH = 0.01
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
 #: resolution, the Jacobians at a point that far off the loop are off by 1e-8
@@ -339,9 +349,14 @@ class EndEffectorEstimator:
         # the sample kernel's constants in one array (fewer arguments to pass: each
         # costs the compiled call about 0.1 us); read-only properties below
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
+        # the last entry: project the whole estimate when the mass is clipped at zero
+        # (with an accelerometer; without one the mass alone is clipped, as before
+        # 0.7.3: there the projection lowered the estimate's rms error by about 1 um
+        # unloaded and 0.2 um with 0.4 kg, line-0.5 seeds 0-2, and would change every
+        # run the documentation quotes)
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
-                            dyn.geometry]
+                            dyn.geometry, float(accelerometer is not None)]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -431,6 +446,7 @@ class EndEffectorEstimator:
         self._ref[0:2], self._ref[2:4], self._ref[4:6] = x0[0:2], x0[ny:ny + 2], \
             self._out[0:2]
         self.k_lin = self.k
+        self._m_ref = float(x0[lay.mass])  # the mass of the refresh (MASS_REFRESH)
         A = self._A.copy()
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
         # the load is learnt from the link's response only: the movers' own equations
@@ -569,6 +585,9 @@ class EndEffectorEstimator:
             return False
         self.k = k + 1
         self.t_prev = t
+        if (not refresh and self.accelerometer is not None
+                and abs(self.x[self.layout.mass] - self._m_ref) > MASS_REFRESH):
+            refresh = True
         if refresh:
             self._linearise(self.u_prev)
             G, g, ci, _ = self._chord  # E on the new linearisation's chord
@@ -710,7 +729,8 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     with a NIS that is not finite only x, P, r and the counts.
     ``const`` = [encoder resolution (0: no quantisation), mass index, divergence bound, hold samples,
     relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
-    geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
+    geometry (3: c1, c2, b), project (1: nonzero projects a clipped mass, see
+    :func:`_kalman_sample`)]; ``ref`` = mover positions, rates and E at the last
     refresh, ``since`` samples ago after this one. Nothing is written when the
     innovation covariance is not positive definite (LinAlgError)."""
     enc, im, bound, hold = const[0], int(const[1]), const[2], const[3]
@@ -731,7 +751,7 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
     xn, Pn, rn, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
-                                            consider, im)
+                                            consider, im, const[15] > 0.0)
     E, E_t, P_E = end_effector_outputs(xn, Pn, JE, G, g, ci, geometry)
     x[:] = xn
     P[:, :] = Pn
@@ -774,12 +794,14 @@ def _friction_force(friction, v):
 
 
 @kernel
-def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
+def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im,
+                   project=False):
     """One filter sample (compiled with the ``fast`` extra): the prediction (when
     ``predict``) x+ = Phi x + GB u + c, P+ = Phi P Phi^T + Qd, and the exact update
     with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
     x[im] keeps its prior (a Schmidt update; the Joseph form stays exact for that
-    suboptimal gain). Returns the new x and P (new arrays), the normalised
+    suboptimal gain). A negative mass is set to zero, with ``project`` together
+    with the states correlated with it. Returns the new x and P (new arrays), the normalised
     innovations, the NIS and the largest |normalised innovation|; raises LinAlgError
     when the innovation covariance is not positive definite."""
     if predict:
@@ -803,8 +825,14 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     x = x + K @ nu
     # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
     # link than the model's pulled it below zero, and far below zero the loaded
-    # mass matrix loses definiteness and the prediction diverges)
+    # mass matrix loses definiteness and the prediction diverges). With ``project``
+    # the whole estimate moves onto m = 0 in the metric of P^-1 (the states the
+    # update corrected with the mass follow it back): clipping the mass alone kept
+    # their share of a negative mass's correction, with an accelerometer 10-20 um
+    # of E on an unloaded run that the filter did not believe
     if x[im] < 0.0:
+        if project and P[im, im] > 0.0:
+            x = x - P[:, im] * (x[im] / P[im, im])
         x[im] = 0.0
     # the symmetric part: the asymmetric round-off of the update grows sevenfold per
     # sample through the stiff coordinates' transition
