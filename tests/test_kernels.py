@@ -268,8 +268,8 @@ def test_a_clipped_mass_projects_the_whole_estimate(compiled):
     fn = ekf._kalman_sample if compiled else python(ekf._kalman_sample)
     rng = np.random.default_rng(3)
     L = rng.standard_normal((5, 5))
+    L[2] = 0.9 * L[0] + 0.44 * L[2]  # the mass correlated with state 0
     P = L @ L.T + 0.1 * np.eye(5)
-    P[0, 2] = P[2, 0] = 0.9 * np.sqrt(P[0, 0] * P[2, 2])  # the mass follows state 0
     x = np.array([0.0, 0.1, 0.01, -0.2, 0.3])
     H, R, y = np.eye(5)[:1], np.array([[1e-4]]), np.array([-1.0])
     eye, zero = np.eye(5), np.zeros(5)
@@ -278,7 +278,7 @@ def test_a_clipped_mass_projects_the_whole_estimate(compiled):
     K = P[:, 0] / S
     x_free = x + K * (y[0] - x[0])  # the unconstrained update
     P_post = P - np.outer(K, P[0])
-    assert x_free[2] < 0.0
+    assert x_free[2] < 0.0 and np.linalg.eigvalsh(P_post).min() > 0.0  # a metric
     clipped = fn(*args)[0]
     np.testing.assert_allclose(np.delete(clipped, 2), np.delete(x_free, 2), rtol=1e-12)
     assert clipped[2] == 0.0
@@ -286,7 +286,8 @@ def test_a_clipped_mass_projects_the_whole_estimate(compiled):
     z = np.linalg.solve(kkt, np.r_[np.linalg.inv(P_post) @ x_free, 0.0])[:5]
     projected = fn(*args, True)[0]
     assert projected[2] == 0.0
-    # a 5 x 5 covariance of condition ~1e2 inverted for the KKT check: 1e-10 relative
+    # the updated covariance (condition number 2e5) inverted for the KKT check: 3e-15
+    # apart measured, 1e-10 leaves room for its round-off
     np.testing.assert_allclose(projected, z, rtol=1e-10, atol=1e-12)
     assert np.abs(projected - clipped).max() > 1e-3  # the other states moved with it
 

@@ -80,7 +80,10 @@ REFRESH_RATE = 1e-2
 #: accelerations) bent the elastic coordinates by 20 um of E that the filter did not
 #: believe (line-0.5 with 0.4 kg: mean NEES 4.1-10 over seeds 0-2, 1.2-2.1 with it).
 #: Without an accelerometer the mass moves slowly; there the trigger refreshed 40 %
-#: more often for the same estimates, so it is off
+#: more often for the same estimates, so it is off. Each of the two accelerometer
+#: changes (this and the projection in :func:`_kalman_sample`) costs a little where
+#: the other one does the work (seed 2 unloaded: NEES 0.68 with the projection
+#: alone, 1.31 with both; seed 0 with 0.4 kg: 1.95 with the trigger alone, 2.12)
 MASS_REFRESH = 0.01
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
@@ -829,7 +832,10 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im,
     # the whole estimate moves onto m = 0 in the metric of P^-1 (the states the
     # update corrected with the mass follow it back): clipping the mass alone kept
     # their share of a negative mass's correction, with an accelerometer 10-20 um
-    # of E on an unloaded run that the filter did not believe
+    # of E on an unloaded run that the filter did not believe. P stays as it is (the
+    # estimate alone is projected, so the mass keeps its variance to learn from);
+    # during the Schmidt update the mass cannot go negative (K[im] = 0, its prior
+    # is not negative and its transition is the identity)
     if x[im] < 0.0:
         if project and P[im, im] > 0.0:
             x = x - P[:, im] * (x[im] / P[im, im])
