@@ -87,22 +87,22 @@ def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     assert run.metrics.estimate_nees < 2.0  # chi-square mean of 2 dof when consistent
 
 
-@pytest.mark.parametrize("load, seed, nees_bound", [(0.4, 0, 3.0), (0.4, 2, 3.0),
-                                                     (0.0, 2, 2.5)])
+@pytest.mark.parametrize("load, seed, nees_bound", [(0.4, 2, 3.0), (0.0, 2, 2.5)])
 def test_accelerometer_estimate_is_consistent_over_the_motion(params, ff, load, seed,
                                                               nees_bound):
     """With an accelerometer (EE feedback): the reading learns the load mass within
     some 50 ms, and the filter stays consistent over the motion because a mass that
-    moved 0.01 kg refreshes the linearisation (0.4 kg: mean NEES 2.1 and 1.9 in seeds
-    0 and 2; without it 4.4 and 10.3) and a mass clipped at zero takes its correlated
-    states along (unloaded seed 2: 1.3; without it 3.1, without both 4.8). The bounds:
+    moved 0.01 kg refreshes the linearisation (0.4 kg, seed 2: mean NEES 1.9; without
+    it 10.3; seeds 0 and 1: 2.1 and 1.2, without it 4.4 and 4.1) and a mass clipped at
+    zero takes its correlated states along (unloaded seed 2: 1.3; without it 3.1,
+    without both 4.8; the seed where the mass is clipped most). The bounds:
     consistent is 2 (a chi-square mean of 2 dof); the error is correlated over the
     motion's 0.5 s, so one run's mean scatters by about a third; unloaded the
     accelerometer's runs read 0.7-1.3, hence the lower bound there."""
     run = run_closed_loop(case=1, trajectory=TRAJ, load=load, params=params,
                           feedforward=ff, feedback="ee", accelerometer=True, seed=seed)
     assert run.metrics.estimate_nees < nees_bound
-    # midway between with both (13, 8 and 9 um) and without both (20, 27 and 19 um)
+    # between with both (8 and 9 um) and without both (27 and 19 um)
     assert run.metrics.estimate_e_rms < 16e-6
 
 

@@ -45,7 +45,7 @@ def sample_args(est, consider, dt=None):
     y = H @ est.x + 1e-6 * np.arange(1, H.shape[0] + 1)
     Phi, GB, c, Qd = (est.Phi, est.GB, est.c, est.Qd) if dt is None else est._transition(dt)
     return (est.x, est.P, Phi, GB, c, Qd, np.array([1.5, -0.5]), True, y, H, est.R,
-            consider, est.layout.mass)
+            consider, est.layout.mass, est._const[15] > 0.0)
 
 
 def assert_same(a, b):
@@ -66,7 +66,7 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     np.testing.assert_allclose(P, P.T, rtol=0, atol=0)  # symmetrised exactly
     assert r_max == pytest.approx(np.abs(r).max()) and nis > 0
     # the textbook Kalman filter, written out with an explicit inverse
-    x0, P0, Phi, GB, c, Qd, u, _, y, H, R, _, im = args
+    x0, P0, Phi, GB, c, Qd, u, _, y, H, R, _, im, project = args
     xp, Pp = Phi @ x0 + GB @ u + c, Phi @ P0 @ Phi.T + Qd
     S = H @ Pp @ H.T + R
     K = Pp @ H.T @ np.linalg.inv(S)
@@ -78,7 +78,10 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     # the explicit inverse of S (cond up to 1e8 with the accelerometer) against a
     # solve: 1e-9 relative covers it
     x_ref = xp + K @ nu
-    x_ref[im] = max(x_ref[im], 0.0)  # a load is never negative: the projection
+    if x_ref[im] < 0.0:  # a load is never negative: the projection
+        if project:  # with an accelerometer, of the whole estimate
+            x_ref -= P_ref[:, im] * x_ref[im] / P_ref[im, im]
+        x_ref[im] = 0.0
     np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-15)
     # relative to sqrt(P_ii P_jj): the entries span 1e-15..1 (stiff coordinates and
     # the mass); the two forms differ by round-off, 4e-15 measured
@@ -279,7 +282,7 @@ def test_a_clipped_mass_projects_the_whole_estimate(compiled):
     x_free = x + K * (y[0] - x[0])  # the unconstrained update
     P_post = P - np.outer(K, P[0])
     assert x_free[2] < 0.0 and np.linalg.eigvalsh(P_post).min() > 0.0  # a metric
-    clipped = fn(*args)[0]
+    clipped = fn(*args, False)[0]
     np.testing.assert_allclose(np.delete(clipped, 2), np.delete(x_free, 2), rtol=1e-12)
     assert clipped[2] == 0.0
     kkt = np.block([[np.linalg.inv(P_post), eye[:, 2:3]], [eye[2:3], np.zeros((1, 1))]])

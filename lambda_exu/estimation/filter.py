@@ -797,8 +797,7 @@ def _friction_force(friction, v):
 
 
 @kernel
-def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im,
-                   project=False):
+def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im, project):
     """One filter sample (compiled with the ``fast`` extra): the prediction (when
     ``predict``) x+ = Phi x + GB u + c, P+ = Phi P Phi^T + Qd, and the exact update
     with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
