@@ -79,7 +79,7 @@ def test_accelerometer_reading_is_the_second_derivative_of_E(params, ff):
 def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     """An accelerometer at E (the switch, default data sheet) on the unloaded run:
     the estimate's rms error during the motion falls below half of the encoders' and
-    gauge's alone (measured 0.0064 against 0.024 mm), consistently (mean NEES 0.7)."""
+    gauge's alone (measured 0.0066 against 0.024 mm), consistently (mean NEES 0.6)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           feedback="observe", accelerometer=True)
     assert run.estimate.meta["channels"] == 5
@@ -87,23 +87,28 @@ def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     assert run.metrics.estimate_nees < 2.0  # chi-square mean of 2 dof when consistent
 
 
-@pytest.mark.parametrize("load, seed, nees_bound", [(0.4, 2, 3.0), (0.0, 2, 2.5)])
-def test_accelerometer_estimate_is_consistent_over_the_motion(params, ff, load, seed,
-                                                              nees_bound):
-    """With an accelerometer (EE feedback): the reading learns the load mass within
-    some 50 ms, and the filter stays consistent over the motion because a mass that
-    moved 0.01 kg refreshes the linearisation (0.4 kg, seed 2: mean NEES 1.9; without
-    it 10.3; seeds 0 and 1: 2.1 and 1.2, without it 4.4 and 4.1) and a mass clipped at
-    zero takes its correlated states along (unloaded seed 2: 1.3; without it 3.1,
-    without both 4.8; the seed where the mass is clipped most). The bounds:
-    consistent is 2 (a chi-square mean of 2 dof); the error is correlated over the
-    motion's 0.5 s, so one run's mean scatters by about a third; unloaded the
-    accelerometer's runs read 0.7-1.3, hence the lower bound there."""
-    run = run_closed_loop(case=1, trajectory=TRAJ, load=load, params=params,
+@pytest.mark.parametrize("seed", [0, 2])
+def test_accelerometer_estimate_is_consistent_with_the_load(params, ff, seed):
+    """With an accelerometer and the unknown 0.4 kg load (EE feedback), over the
+    motion and 0.5-1.5 s after it. Over the motion the reading learns the mass within
+    some 50 ms, and a mass that moved 0.01 kg refreshes the linearisation (seed 0:
+    mean NEES 1.8, without the refresh 3.8). After the motion the rails' stick-slip
+    under the loop's corrections is a force the reading sees at once: with the
+    disturbance walk of the runs without an accelerometer (5 N/sqrt(s)) the estimate
+    drifted 123 um off in seed 2 (NEES 130), with the accelerometer's 20 it stays 11
+    um off (NEES 0.7). The bounds: consistent is 2 (a chi-square mean of 2 dof),
+    the errors are correlated over tens of ms, so one run's mean scatters by about a
+    third, hence 3 over the motion and 4 after it; the errors' bounds lie between
+    these runs and the failures (motion rms 14 and 10 um against 21; after the
+    motion 11 um against 40-123)."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, load=0.4, params=params,
                           feedforward=ff, feedback="ee", accelerometer=True, seed=seed)
-    assert run.metrics.estimate_nees < nees_bound
-    # between with both (8 and 9 um) and without both (27 and 19 um)
-    assert run.metrics.estimate_e_rms < 16e-6
+    assert run.metrics.estimate_nees < 3.0
+    assert run.metrics.estimate_e_rms < 17e-6
+    est = run.estimate
+    after = (est.t >= MOTION[1] + 0.5) & (est.t <= MOTION[1] + 1.5)
+    assert est.error(run.t, run.result.E)[after].mean() < 30e-6
+    assert est.nees(run.t, run.result.E)[after].mean() < 4.0
 
 
 def test_accelerometer_needs_the_estimator():

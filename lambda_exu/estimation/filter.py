@@ -78,12 +78,10 @@ REFRESH_RATE = 1e-2
 #: within some 50 ms of the motion's start, up to 0.05 kg between two refreshes, and
 #: the prediction's expansion about the old mass (bilinear in m and the
 #: accelerations) bent the elastic coordinates by 20 um of E that the filter did not
-#: believe (line-0.5 with 0.4 kg: mean NEES 4.1-10 over seeds 0-2, 1.2-2.1 with it).
-#: Without an accelerometer the mass moves slowly; there the trigger refreshed 40 %
-#: more often for the same estimates, so it is off. Each of the two accelerometer
-#: changes (this and the projection in :func:`_kalman_sample`) costs a little where
-#: the other one does the work (seed 2 unloaded: NEES 0.68 with the projection
-#: alone, 1.31 with both; seed 0 with 0.4 kg: 1.95 with the trigger alone, 2.12)
+#: believe (line-0.5 with 0.4 kg, seed 0: mean NEES 3.8 over the motion, 1.8 with
+#: it; seeds 0-2 at the accelerometer's disturbance walk). Without an accelerometer
+#: the mass moves slowly; there the trigger refreshed 40 % more often for the same
+#: estimates, so it is off
 MASS_REFRESH = 0.01
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
@@ -139,6 +137,15 @@ class EstimatorSettings:
         [1/(s^2 sqrt(Hz))].
     disturbance_walk : float
         Random walk of the mover disturbances d [N/sqrt(s)].
+    accelerometer_disturbance_walk : float
+        The same with an accelerometer, instead of ``disturbance_walk`` [N/sqrt(s)].
+        The reading sees at once the force steps of the rails' stick-slip under the
+        loop's corrections after a motion, which a walk of 5 cannot follow: the
+        estimate then drifted 0.06-0.28 mm off on average 0.5-1.5 s after a loaded
+        line-0.5 (mean NEES 30-880, 0.2-0.6 kg, seeds 0-2, EE feedback); at 20 it
+        stays 5-30 um off (NEES 0.4-2.4) and the loaded mean NEES over the motion
+        is 0.8-2.8 against 0.9-15 (50 and 100 read alike at 0 and 0.4 kg; without
+        an accelerometer a faster walk does not help).
     mass_walk : float
         Random walk of the load mass [kg/sqrt(s)].
     bias_walk : float
@@ -165,6 +172,7 @@ class EstimatorSettings:
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
     disturbance_walk: float = 5.0
+    accelerometer_disturbance_walk: float = 20.0
     mass_walk: float = 0.02
     bias_walk: float = 3e-5
     mass_prior: float = 0.5
@@ -185,7 +193,7 @@ class EstimatorSettings:
                                  f"{self.relinearise}..1000 samples (>= relinearise)")
         o = "EstimatorSettings"
         for name in ("load_force_noise", "mover_force_noise", "modal_noise",
-                     "disturbance_walk", "mass_walk"):
+                     "disturbance_walk", "accelerometer_disturbance_walk", "mass_walk"):
             check_range(o, name, getattr(self, name), low_open=False)
         for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time",
                      "bias_walk"):
@@ -328,7 +336,8 @@ class EndEffectorEstimator:
         self.q_walk = np.zeros(nx)
         self.q_walk[lay.bias_rate] = bias_walk**2
         self.q_walk[lay.mass] = st.mass_walk**2
-        self.q_walk[lay.dist] = st.disturbance_walk**2
+        self.q_walk[lay.dist] = (st.disturbance_walk if accelerometer is None
+                                 else st.accelerometer_disturbance_walk)**2
         if accelerometer is not None:
             self.q_walk[lay.acc_bias] = accelerometer.bias_walk**2
         # the filter's input is the commanded force less the identified friction: at
@@ -356,7 +365,7 @@ class EndEffectorEstimator:
         # (with an accelerometer; without one the mass alone is clipped, as before
         # 0.7.3: there the projection lowered the estimate's rms error by about 1 um
         # unloaded and 0.2 um with 0.4 kg, line-0.5 seeds 0-2, and would change every
-        # run the documentation quotes)
+        # run the documentation quotes; with one, unloaded seed 2, 5.8 against 8.7 um)
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
                             dyn.geometry, float(accelerometer is not None)]
@@ -830,8 +839,8 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im, proj
     # mass matrix loses definiteness and the prediction diverges). With ``project``
     # the whole estimate moves onto m = 0 in the metric of P^-1 (the states the
     # update corrected with the mass follow it back): clipping the mass alone kept
-    # their share of a negative mass's correction, with an accelerometer 10-20 um
-    # of E on an unloaded run that the filter did not believe. P stays as it is (the
+    # their share of a negative mass's correction (with an accelerometer, unloaded
+    # seed 2: 8.7 um rms of E over the motion against 5.8). P stays as it is (the
     # estimate alone is projected, so the mass keeps its variance to learn from);
     # during the Schmidt update the mass cannot go negative (K[im] = 0, its prior
     # is not negative and its transition is the identity)
