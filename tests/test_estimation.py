@@ -258,7 +258,8 @@ def test_divergence_stops_the_closed_loop(params, ff):
 
 @pytest.mark.parametrize("kw, match", [
     ({"relinearise": 0}, "relinearise"), ({"mass_prior": -1.0}, "mass_prior"),
-    ({"bias_walk": float("nan")}, "bias_walk")])
+    ({"bias_walk": float("nan")}, "bias_walk"),
+    ({"accelerometer_disturbance_walk": -1.0}, "accelerometer_disturbance_walk")])
 def test_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         EstimatorSettings(**kw)
