@@ -79,7 +79,7 @@ def test_accelerometer_reading_is_the_second_derivative_of_E(params, ff):
 def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     """An accelerometer at E (the switch, default data sheet) on the unloaded run:
     the estimate's rms error during the motion falls below half of the encoders' and
-    gauge's alone (measured 0.0066 against 0.024 mm), consistently (mean NEES 0.6)."""
+    gauge's alone (measured 0.0083 against 0.024 mm), consistently (mean NEES 0.8)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           feedback="observe", accelerometer=True)
     assert run.estimate.meta["channels"] == 5
@@ -92,15 +92,15 @@ def test_accelerometer_estimate_is_consistent_with_the_load(params, ff, seed):
     """With an accelerometer and the unknown 0.4 kg load (EE feedback), over the
     motion and 0.5-1.5 s after it. Over the motion the reading learns the mass within
     some 50 ms, and a mass that moved 0.01 kg refreshes the linearisation (seed 0:
-    mean NEES 1.8, without the refresh 3.8). After the motion the rails' stick-slip
+    mean NEES 1.5, without the refresh 3.8). After the motion the rails' stick-slip
     under the loop's corrections is a force the reading sees at once: with the
     disturbance walk of the runs without an accelerometer (5 N/sqrt(s)) the estimate
-    drifted 123 um off in seed 2 (NEES 130), with the accelerometer's 20 it stays 11
-    um off (NEES 0.7). The bounds: consistent is 2 (a chi-square mean of 2 dof),
+    drifted 123 um off in seed 2 (NEES 130), with the accelerometer's 20 it stays 8
+    um off (NEES 0.6). The bounds: consistent is 2 (a chi-square mean of 2 dof),
     the errors are correlated over tens of ms, so one run's mean scatters by about a
     third, hence 3 over the motion and 4 after it; the errors' bounds lie between
-    these runs and the failures (motion rms 14 and 10 um against 21; after the
-    motion 11 um against 40-123)."""
+    these runs and the failures (motion rms 13 and 9 um against 21; after the
+    motion 11 and 8 um against 40-123)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, load=0.4, params=params,
                           feedforward=ff, feedback="ee", accelerometer=True, seed=seed)
     assert run.metrics.estimate_nees < 3.0
@@ -109,6 +109,23 @@ def test_accelerometer_estimate_is_consistent_with_the_load(params, ff, seed):
     after = (est.t >= MOTION[1] + 0.5) & (est.t <= MOTION[1] + 1.5)
     assert est.error(run.t, run.result.E)[after].mean() < 30e-6
     assert est.nees(run.t, run.result.E)[after].mean() < 4.0
+
+
+def test_accelerometer_on_a_stiffer_link(params, ff):
+    """A 5 % stiffer link, unloaded, with an accelerometer: the filter reads the
+    stiffness error as a negative load mass, clipped at zero. It is overconfident
+    there (mean NEES 13 over the motion, 1.7 without the accelerometer; the
+    estimate 39 um rms off) but does not run away: moving the states correlated with
+    the mass onto m = 0 as well read 109-130 (0.7.3's first version). The bound 40
+    lies between the two."""
+    import dataclasses
+    link = params.long_link
+    stiff = dataclasses.replace(params, long_link=dataclasses.replace(
+        link, youngs_modulus=1.05 * link.youngs_modulus))
+    run = run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
+                          feedforward=ff, feedback="ee", accelerometer=True)
+    assert run.metrics.estimate_nees < 40.0
+    assert run.metrics.estimate_e_rms < 80e-6  # 39 um, with the projection 123 um
 
 
 def test_accelerometer_needs_the_estimator():

@@ -45,7 +45,7 @@ def sample_args(est, consider, dt=None):
     y = H @ est.x + 1e-6 * np.arange(1, H.shape[0] + 1)
     Phi, GB, c, Qd = (est.Phi, est.GB, est.c, est.Qd) if dt is None else est._transition(dt)
     return (est.x, est.P, Phi, GB, c, Qd, np.array([1.5, -0.5]), True, y, H, est.R,
-            consider, est.layout.mass, est._const[15] > 0.0)
+            consider, est.layout.mass)
 
 
 def assert_same(a, b):
@@ -66,7 +66,7 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     np.testing.assert_allclose(P, P.T, rtol=0, atol=0)  # symmetrised exactly
     assert r_max == pytest.approx(np.abs(r).max()) and nis > 0
     # the textbook Kalman filter, written out with an explicit inverse
-    x0, P0, Phi, GB, c, Qd, u, _, y, H, R, _, im, project = args
+    x0, P0, Phi, GB, c, Qd, u, _, y, H, R, _, im = args
     xp, Pp = Phi @ x0 + GB @ u + c, Phi @ P0 @ Phi.T + Qd
     S = H @ Pp @ H.T + R
     K = Pp @ H.T @ np.linalg.inv(S)
@@ -78,10 +78,7 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     # the explicit inverse of S (cond up to 1e8 with the accelerometer) against a
     # solve: 1e-9 relative covers it
     x_ref = xp + K @ nu
-    if x_ref[im] < 0.0:  # a load is never negative: the projection
-        if project:  # with an accelerometer, of the whole estimate
-            x_ref -= P_ref[:, im] * x_ref[im] / P_ref[im, im]
-        x_ref[im] = 0.0
+    x_ref[im] = max(x_ref[im], 0.0)  # a load is never negative: the projection
     np.testing.assert_allclose(x, x_ref, rtol=1e-9, atol=1e-15)
     # relative to sqrt(P_ii P_jj): the entries span 1e-15..1 (stiff coordinates and
     # the mass); the two forms differ by round-off, 4e-15 measured
@@ -126,8 +123,7 @@ def test_filter_sample_is_the_kalman_sample_of_the_raw_readings(estimator, param
         y += list(acc - (est.acc_c + est.acc_D @ u))
     H = est.H if est.accelerometer is None else est.Hm
     ref = ekf._kalman_sample(est.x, est.P, est.Phi, est.GB, est.c, est.Qd, u, predict,
-                             np.array(y), H, est.R, consider, est.layout.mass,
-                             est._const[15] > 0.0)
+                             np.array(y), H, est.R, consider, est.layout.mass)
     x, P, r, nis, status, refresh, e_out, row, u_out = out[0]
     np.testing.assert_array_equal(u_out, u)  # the same operations in the same order
     assert_same((x, P, r, nis), ref[:4])
@@ -260,39 +256,6 @@ def test_estimator_input_and_e_on_a_refresh(params):
     est.x[est.layout.mass] = np.nan
     assert not est.update(float(ff.t[j0 + 60]), tuple(ff.s[j0 + 60]), 0.0, (0.0, 0.0))
     assert "the estimate is not finite" in est.failure
-
-
-@pytest.mark.parametrize("compiled", [True, False])
-def test_a_clipped_mass_projects_the_whole_estimate(compiled):
-    """An update that pulls the mass below zero: without ``project`` the mass alone is
-    set to 0; with it the whole estimate is the closest point with m = 0 in the metric
-    of the updated covariance (checked against the KKT system of that least-squares
-    problem, not the formula the kernel uses)."""
-    fn = ekf._kalman_sample if compiled else python(ekf._kalman_sample)
-    rng = np.random.default_rng(3)
-    L = rng.standard_normal((5, 5))
-    L[2] = 0.9 * L[0] + 0.44 * L[2]  # the mass correlated with state 0
-    P = L @ L.T + 0.1 * np.eye(5)
-    x = np.array([0.0, 0.1, 0.01, -0.2, 0.3])
-    H, R, y = np.eye(5)[:1], np.array([[1e-4]]), np.array([-1.0])
-    eye, zero = np.eye(5), np.zeros(5)
-    args = (x, P, eye, np.zeros((5, 2)), zero, zero, np.zeros(2), False, y, H, R, False, 2)
-    S = P[0, 0] + R[0, 0]
-    K = P[:, 0] / S
-    x_free = x + K * (y[0] - x[0])  # the unconstrained update
-    P_post = P - np.outer(K, P[0])
-    assert x_free[2] < 0.0 and np.linalg.eigvalsh(P_post).min() > 0.0  # a metric
-    clipped = fn(*args, False)[0]
-    np.testing.assert_allclose(np.delete(clipped, 2), np.delete(x_free, 2), rtol=1e-12)
-    assert clipped[2] == 0.0
-    kkt = np.block([[np.linalg.inv(P_post), eye[:, 2:3]], [eye[2:3], np.zeros((1, 1))]])
-    z = np.linalg.solve(kkt, np.r_[np.linalg.inv(P_post) @ x_free, 0.0])[:5]
-    projected = fn(*args, True)[0]
-    assert projected[2] == 0.0
-    # the updated covariance (condition number 2e5) inverted for the KKT check: 3e-15
-    # apart measured, 1e-10 leaves room for its round-off
-    np.testing.assert_allclose(projected, z, rtol=1e-10, atol=1e-12)
-    assert np.abs(projected - clipped).max() > 1e-3  # the other states moved with it
 
 
 @pytest.mark.parametrize("accelerometer", [False, True])

@@ -78,7 +78,7 @@ REFRESH_RATE = 1e-2
 #: within some 50 ms of the motion's start, up to 0.05 kg between two refreshes, and
 #: the prediction's expansion about the old mass (bilinear in m and the
 #: accelerations) bent the elastic coordinates by 20 um of E that the filter did not
-#: believe (line-0.5 with 0.4 kg, seed 0: mean NEES 3.8 over the motion, 1.8 with
+#: believe (line-0.5 with 0.4 kg, seed 0: mean NEES 3.8 over the motion, 1.5 with
 #: it; seeds 0-2 at the accelerometer's disturbance walk). Without an accelerometer
 #: the mass moves slowly; there the trigger refreshed 40 % more often for the same
 #: estimates, so it is off
@@ -143,8 +143,8 @@ class EstimatorSettings:
         loop's corrections after a motion, which a walk of 5 cannot follow: the
         estimate then drifted 0.06-0.28 mm off on average 0.5-1.5 s after a loaded
         line-0.5 (mean NEES 30-880, 0.2-0.6 kg, seeds 0-2, EE feedback); at 20 it
-        stays 5-30 um off (NEES 0.4-2.4) and the loaded mean NEES over the motion
-        is 0.8-2.8 against 0.9-15 (50 and 100 read alike at 0 and 0.4 kg; without
+        stays 4-26 um off (NEES 0.5-1.9) and the loaded mean NEES over the motion
+        is 0.9-2.5 against 0.9-15 (50 and 100 read alike at 0 and 0.4 kg; without
         an accelerometer a faster walk does not help).
     mass_walk : float
         Random walk of the load mass [kg/sqrt(s)].
@@ -361,14 +361,9 @@ class EndEffectorEstimator:
         # the sample kernel's constants in one array (fewer arguments to pass: each
         # costs the compiled call about 0.1 us); read-only properties below
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
-        # the last entry: project the whole estimate when the mass is clipped at zero
-        # (with an accelerometer; without one the mass alone is clipped, as before
-        # 0.7.3: there the projection lowered the estimate's rms error by about 1 um
-        # unloaded and 0.2 um with 0.4 kg, line-0.5 seeds 0-2, and would change every
-        # run the documentation quotes; with one, unloaded seed 2, 5.8 against 8.7 um)
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
-                            dyn.geometry, float(accelerometer is not None)]
+                            dyn.geometry]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -741,8 +736,7 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     with a NIS that is not finite only x, P, r and the counts.
     ``const`` = [encoder resolution (0: no quantisation), mass index, divergence bound, hold samples,
     relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
-    geometry (3: c1, c2, b), project (1: nonzero projects a clipped mass, see
-    :func:`_kalman_sample`)]; ``ref`` = mover positions, rates and E at the last
+    geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
     refresh, ``since`` samples ago after this one. Nothing is written when the
     innovation covariance is not positive definite (LinAlgError)."""
     enc, im, bound, hold = const[0], int(const[1]), const[2], const[3]
@@ -763,7 +757,7 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
     xn, Pn, rn, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
-                                            consider, im, const[15] > 0.0)
+                                            consider, im)
     E, E_t, P_E = end_effector_outputs(xn, Pn, JE, G, g, ci, geometry)
     x[:] = xn
     P[:, :] = Pn
@@ -806,13 +800,12 @@ def _friction_force(friction, v):
 
 
 @kernel
-def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im, project):
+def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     """One filter sample (compiled with the ``fast`` extra): the prediction (when
     ``predict``) x+ = Phi x + GB u + c, P+ = Phi P Phi^T + Qd, and the exact update
     with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
     x[im] keeps its prior (a Schmidt update; the Joseph form stays exact for that
-    suboptimal gain). A negative mass is set to zero, with ``project`` together
-    with the states correlated with it. Returns the new x and P (new arrays), the normalised
+    suboptimal gain). Returns the new x and P (new arrays), the normalised
     innovations, the NIS and the largest |normalised innovation|; raises LinAlgError
     when the innovation covariance is not positive definite."""
     if predict:
@@ -836,17 +829,12 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im, proj
     x = x + K @ nu
     # a load is never negative: the estimate is projected onto m >= 0 (a stiffer
     # link than the model's pulled it below zero, and far below zero the loaded
-    # mass matrix loses definiteness and the prediction diverges). With ``project``
-    # the whole estimate moves onto m = 0 in the metric of P^-1 (the states the
-    # update corrected with the mass follow it back): clipping the mass alone kept
-    # their share of a negative mass's correction (with an accelerometer, unloaded
-    # seed 2: 8.7 um rms of E over the motion against 5.8). P stays as it is (the
-    # estimate alone is projected, so the mass keeps its variance to learn from);
-    # during the Schmidt update the mass cannot go negative (K[im] = 0, its prior
-    # is not negative and its transition is the identity)
+    # mass matrix loses definiteness and the prediction diverges). The mass alone:
+    # moving the states correlated with it onto m = 0 as well (the closest point in
+    # the metric of P^-1) pulled the elastic coordinates off on a 5 % stiffer link,
+    # which the filter reads as a negative mass (unloaded, with an accelerometer:
+    # mean NEES 109 over the motion against 8.5)
     if x[im] < 0.0:
-        if project and P[im, im] > 0.0:
-            x = x - P[:, im] * (x[im] / P[im, im])
         x[im] = 0.0
     # the symmetric part: the asymmetric round-off of the update grows sevenfold per
     # sample through the stiff coordinates' transition
