@@ -32,8 +32,8 @@ closed loop, so it is refreshed every ``relinearise`` samples at the current est
 while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since the last
 refresh) or E moves (``REFRESH_MOTION``), at least every ``relinearise_max``
 samples otherwise (with an accelerometer also at once when the load mass estimate
-has moved by ``MASS_REFRESH``: the reading learns it within tens of ms), and the prediction
-between refreshes uses the first-order expansion around it (an EKF with the
+has moved by ``MASS_REFRESH``: the reading learns it within tens of ms), and the
+prediction between refreshes uses the first-order expansion around it (an EKF with the
 Jacobians held over a few milliseconds; the error of the expansion is second order in
 the state's change over that time). E is evaluated from the nonlinear
 kinematics at every sample (angles from their linear prediction and one chord-Newton
@@ -833,7 +833,7 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     # moving the states correlated with it onto m = 0 as well (the closest point in
     # the metric of P^-1) pulled the elastic coordinates off on a 5 % stiffer link,
     # which the filter reads as a negative mass (unloaded, with an accelerometer:
-    # mean NEES 109 over the motion against 8.5)
+    # mean NEES 109 over the motion against 13)
     if x[im] < 0.0:
         x[im] = 0.0
     # the symmetric part: the asymmetric round-off of the update grows sevenfold per
