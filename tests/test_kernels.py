@@ -263,7 +263,8 @@ def test_a_moving_mass_refreshes_the_linearisation_with_an_accelerometer(
         params, accelerometer):
     """With an accelerometer a mass estimate MASS_REFRESH off the last refresh's
     refreshes at once (the reading learns the mass in tens of ms, the expansion about
-    the old mass then bends the estimate); less does not, nor does it without one."""
+    the old mass then bends the estimate), up or down; less does not, nor does it
+    without one. The mover disturbances walk at the accelerometer's own rate."""
     from lambda_exu.models.parameters import Accelerometer
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)
     h = params.drive.sample_time
@@ -275,7 +276,10 @@ def test_a_moving_mass_refreshes_the_linearisation_with_an_accelerometer(
     while k < 3 or est.k_lin != est.k:  # up to a refresh
         assert est.update(k * h, s0, 1e-4, (0.0, 0.0), reading)
         k += 1
-    for shift, refreshes in ((0.5, False), (1.5, accelerometer)):
+    walk = (est.settings.accelerometer_disturbance_walk if accelerometer
+            else est.settings.disturbance_walk)
+    np.testing.assert_array_equal(est.q_walk[est.layout.dist], walk**2)
+    for shift, refreshes in ((0.5, False), (1.5, accelerometer), (-1.5, accelerometer)):
         est._m_ref = float(est.x[est.layout.mass]) - shift * ekf.MASS_REFRESH
         assert est.update(k * h, s0, 1e-4, (0.0, 0.0), reading)
         k += 1

@@ -78,10 +78,11 @@ REFRESH_RATE = 1e-2
 #: within some 50 ms of the motion's start, up to 0.05 kg between two refreshes, and
 #: the prediction's expansion about the old mass (bilinear in m and the
 #: accelerations) bent the elastic coordinates by 20 um of E that the filter did not
-#: believe (line-0.5 with 0.4 kg, seed 0: mean NEES 3.8 over the motion, 1.5 with
-#: it; seeds 0-2 at the accelerometer's disturbance walk). Without an accelerometer
-#: the mass moves slowly; there the trigger refreshed 40 % more often for the same
-#: estimates, so it is off
+#: believe (line-0.5 with 0.4 kg at the accelerometer's disturbance walk, seed 0:
+#: mean NEES over the motion 3.8 and 21 um rms without it, 1.5 and 13 um with it; the
+#: price in seeds 1 and 2, which did without: 1.0 and 1.4 against 1.6 and 1.2, 10 and
+#: 9 um against 8 and 6). Without an accelerometer the mass moves slowly; there the
+#: trigger refreshed 40 % more often for the same estimates, so it is off
 MASS_REFRESH = 0.01
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
@@ -136,14 +137,15 @@ class EstimatorSettings:
         White acceleration on every elastic coordinate (unmodelled higher dynamics)
         [1/(s^2 sqrt(Hz))].
     disturbance_walk : float
-        Random walk of the mover disturbances d [N/sqrt(s)].
+        Random walk of the mover disturbances d [N/sqrt(s)] (without an
+        accelerometer).
     accelerometer_disturbance_walk : float
         The same with an accelerometer, instead of ``disturbance_walk`` [N/sqrt(s)].
         The reading sees at once the force steps of the rails' stick-slip under the
         loop's corrections after a motion, which a walk of 5 cannot follow: the
         estimate then drifted 0.06-0.28 mm off on average 0.5-1.5 s after a loaded
         line-0.5 (mean NEES 30-880, 0.2-0.6 kg, seeds 0-2, EE feedback); at 20 it
-        stays 4-26 um off (NEES 0.5-1.9) and the loaded mean NEES over the motion
+        stays 6-26 um off (NEES 0.5-1.9) and the loaded mean NEES over the motion
         is 0.9-2.5 against 0.9-15 (50 and 100 read alike at 0 and 0.4 kg; without
         an accelerometer a faster walk does not help).
     mass_walk : float
