@@ -280,7 +280,7 @@ def test_a_moving_mass_refreshes_the_linearisation_with_an_accelerometer(
             else est.settings.disturbance_walk)
     np.testing.assert_array_equal(est.q_walk[est.layout.dist], walk**2)
     for shift, refreshes in ((0.5, False), (1.5, accelerometer), (-1.5, accelerometer)):
-        est._m_ref = float(est.x[est.layout.mass]) - shift * ekf.MASS_REFRESH
+        est._ref[6] = est.x[est.layout.mass] - shift * ekf.MASS_REFRESH
         assert est.update(k * h, s0, 1e-4, (0.0, 0.0), reading)
         k += 1
         assert (est.k_lin == est.k) == refreshes, shift

@@ -365,7 +365,8 @@ class EndEffectorEstimator:
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
-                            dyn.geometry]
+                            dyn.geometry,
+                            MASS_REFRESH if accelerometer is not None else math.inf]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -377,9 +378,9 @@ class EndEffectorEstimator:
                                                                self.alpha[None]))[0]
         self.nis = 0.0
         self._log = np.empty((LOG_ROWS, _LOG_X + nx))
-        # the last refresh's mover positions and rates and E: what the next refresh
-        # is decided against
-        self._ref = np.zeros(6)
+        # the last refresh's mover positions and rates, E and load mass: what the next
+        # refresh is decided against
+        self._ref = np.zeros(7)
         self._chord = None  # the loop's chord data at the last refresh
         # the linearisation's fixed parts: the perturbed columns (y, y', m), the
         # kinematic and drift rows of A, the random walks and modal noise of Qc
@@ -454,8 +455,8 @@ class EndEffectorEstimator:
         self.alpha = z[0, 2:4].copy()
         self._ref[0:2], self._ref[2:4], self._ref[4:6] = x0[0:2], x0[ny:ny + 2], \
             self._out[0:2]
+        self._ref[6] = x0[lay.mass]
         self.k_lin = self.k
-        self._m_ref = float(x0[lay.mass])  # the mass of the refresh (MASS_REFRESH)
         A = self._A.copy()
         A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
         # the load is learnt from the link's response only: the movers' own equations
@@ -594,9 +595,6 @@ class EndEffectorEstimator:
             return False
         self.k = k + 1
         self.t_prev = t
-        if (not refresh and self.accelerometer is not None
-                and abs(self.x[self.layout.mass] - self._m_ref) > MASS_REFRESH):
-            refresh = True
         if refresh:
             self._linearise(self.u_prev)
             G, g, ci, _ = self._chord  # E on the new linearisation's chord
@@ -728,18 +726,21 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     With ``predict`` the input u (in place) is the held forces (f1, f2) [N] less the
     identified friction, with ``at_velocity`` at the velocities (w1, w2) [m/s]
     (:func:`_friction_force`), else (w1, w2) are the friction forces [N]; the
-    encoders (s1, s2) [m] are quantised (not with a zero resolution); an accelerometer reading ``acc`` (2,)
-    (empty without) enters less its affine part acc_c + acc_D u. Then
+    encoders (s1, s2) [m] are quantised (not with a zero resolution); an
+    accelerometer reading ``acc`` (2,) (empty without) enters less its affine part
+    acc_c + acc_D u. Then
     :func:`_kalman_sample` and :func:`end_effector_outputs` with the E Jacobian and
     chord data JE, G, g, ci of the current linearisation. In place: x, P, the
     normalised innovations r, the outlier counts, ``out`` = [E, E', cov E] (left at
     the last sample's when a refresh is due: the refresh is decided on them and
     recomputes them) and row k of ``log`` (``_LOG_OUT``, ``_LOG_NIS``, ``_LOG_X``);
     with a NIS that is not finite only x, P, r and the counts.
-    ``const`` = [encoder resolution (0: no quantisation), mass index, divergence bound, hold samples,
-    relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs, v_reg, dv, scale),
-    geometry (3: c1, c2, b)]; ``ref`` = mover positions, rates and E at the last
-    refresh, ``since`` samples ago after this one. Nothing is written when the
+    ``const`` = [encoder resolution (0: no quantisation), mass index, divergence
+    bound, hold samples, relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs,
+    v_reg, dv, scale), geometry (3: c1, c2, b), the load mass change that refreshes
+    at once (``MASS_REFRESH`` with an accelerometer, else inf)]; ``ref`` = mover
+    positions, rates, E and the load mass at the last refresh, ``since`` samples ago
+    after this one. Nothing is written when the
     innovation covariance is not positive definite (LinAlgError)."""
     enc, im, bound, hold = const[0], int(const[1]), const[2], const[3]
     friction, geometry = const[6:12], const[12:15]
@@ -771,8 +772,8 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
             status = ch + 1
     if not math.isfinite(nis):  # a divergence: E, the log and the refresh as they were
         return nis, status, False
-    refresh = False
-    if since >= const[4]:
+    refresh = abs(xn[im] - ref[6]) > const[15]  # at once, whatever ``since``
+    if not refresh and since >= const[4]:
         # on the last sample's E, as the refresh's own reference
         ny = JE.shape[1]
         refresh = (abs(xn[0] - ref[0]) + abs(xn[1] - ref[1]) > REFRESH_MOTION
