@@ -345,3 +345,23 @@ def test_the_cascade_refuses_an_estimator_that_rounds_the_readings_again(params,
                               quantise=True)
     with pytest.raises(ParameterError, match="quantise=False"):
         CascadePair(params, get_case(1), ff, h, ee=ee)
+
+
+def test_example_script_runs_and_the_loop_wins(tmp_path):
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "examples" / "ee_feedback_unknown_load.py"
+    r = subprocess.run([sys.executable, str(script), "0.4"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    rows = {m[1]: float(m[2]) for m in
+            re.finditer(r"^\| 0\.4 \| ([\w -]+?) \| ([\d.]+) \|", r.stdout, re.M)}
+    assert set(rows) == {"no curvature control", "curvature LQR",
+                         "end-effector feedback"}, r.stdout
+    # 11 against 27 and 33 mm (seed 0): each row is the run its label names
+    assert rows["end-effector feedback"] < 0.5 * rows["curvature LQR"]
+    assert rows["curvature LQR"] < rows["no curvature control"]
+    assert (tmp_path / "results" / "ee_feedback.png").stat().st_size > 10_000
