@@ -409,6 +409,23 @@ class EEFeedbackController:
         model's encoder resolution. Default False: they are the encoders' readings
         (what :class:`~lambda_exu.controllers.closed_loop.CascadePair` hands over,
         the plant's encoders) or ideal positions.
+
+    Attributes
+    ----------
+    estimator : EndEffectorEstimator
+    x : ndarray, shape (8,)
+        Feedback state of the design model (module docstring).
+    s_c, v_c, a : ndarray, shape (2,)
+        Corrections of the mover references at the last sample [m], their rates
+        [m/s] and accelerations [m/s^2].
+    clipped : ndarray of int, shape (2,)
+        Samples at which a correction was clipped at the stroke, per mover.
+    failure : str or None
+        Why the loop stopped (the estimator diverged), with the time and the signal.
+
+    The arrays are written in place by every sample (the compiled sample updates
+    them without allocating): copy one to keep a sample's value. :attr:`log`
+    holds the corrections' history.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float, bridge,

@@ -272,6 +272,23 @@ class EndEffectorEstimator:
         (``params.drive.encoder_resolution``); False takes them as they are: readings
         of the rig's encoders (whatever their resolution, which the filter's noise
         model still takes as ``params``') or ideal positions.
+
+    Attributes
+    ----------
+    x : ndarray, shape (nx,)
+        State estimate (:class:`StateLayout`: y, y', gauge offset and drift, load
+        mass, mover force disturbances, with an accelerometer its bias).
+    P : ndarray, shape (nx, nx)
+        Its covariance.
+    u_prev : ndarray, shape (2,)
+        Mover forces over the step that ended at the last sample [N], less the
+        identified friction where the drives compensated it.
+    failure : str or None
+        Why the filter stopped (diverged), with the time and the signal.
+
+    The arrays are written in place by every sample (the compiled sample updates
+    them without allocating): copy one to keep a sample's value. :meth:`result`
+    returns the history.
     """
 
     def __init__(self, params: ManipulatorParameters, ff: Feedforward, h: float,
