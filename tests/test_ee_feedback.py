@@ -347,20 +347,24 @@ def test_the_cascade_refuses_an_estimator_that_rounds_the_readings_again(params,
         CascadePair(params, get_case(1), ff, h, ee=ee)
 
 
-def test_example_script_runs_and_the_loop_wins(tmp_path):
+
+def test_example_script_runs_and_the_loop_wins(tmp_path, monkeypatch, capsys):
     import re
-    import subprocess
+    import runpy
     import sys
     from pathlib import Path
 
+    # in this process: the module's runs have the design tables cached (a fresh
+    # interpreter took 13 s, of it 10 s for imports and designs)
     script = Path(__file__).parents[1] / "examples" / "ee_feedback_unknown_load.py"
-    r = subprocess.run([sys.executable, str(script), "0.4"], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [str(script), "0.4"])
+    runpy.run_path(str(script), run_name="__main__")
+    out = capsys.readouterr().out
     rows = {m[1]: float(m[2]) for m in
-            re.finditer(r"^\| 0\.4 \| ([\w -]+?) \| ([\d.]+) \|", r.stdout, re.M)}
+            re.finditer(r"^\| 0\.4 \| ([\w -]+?) \| ([\d.]+) \|", out, re.M)}
     assert set(rows) == {"no curvature control", "curvature LQR",
-                         "end-effector feedback"}, r.stdout
+                         "end-effector feedback"}, out
     # 11 against 27 and 33 mm (seed 0): each row is the run its label names
     assert rows["end-effector feedback"] < 0.5 * rows["curvature LQR"]
     assert rows["curvature LQR"] < rows["no curvature control"]
