@@ -9,7 +9,8 @@ the load mass; the loop corrects the mover references from the estimated E error
 Ideal E measurement, seed 0.
 
 Prints a Markdown table and writes ``results/ee_feedback.png``: the E error of the
-three runs at the heaviest load, and the estimate's error against its 3-sigma bound.
+three runs at the heaviest load, the estimate's error and its NEES (whether the
+filter's covariance is consistent with the error it makes).
 
 Run:  python examples/ee_feedback_unknown_load.py [load ...]
       (loads in kg, default 0.2 0.4; about 10 s a load once the kernels are compiled)
@@ -46,13 +47,15 @@ for load in LOADS:
         print(f"| {load:g} | {label} | {m.e_max * 1e3:.2f} | "
               f"{m.end_overshoot * 1e3:.2f} | " + (est if est != "-" else "- | - | -")
               + " |")
-print("\nNEES: normalised estimation error squared of E, 2 when the covariance is "
-      "consistent (chi-square, 2 degrees of freedom)")
+print("\nideal E measurement, seed 0 (the README's table: the camera, mean of three "
+      "seeds); estimate rms over the motion; NEES: normalised estimation error "
+      "squared of E, 2 when the covariance is consistent (chi-square, 2 degrees of "
+      "freedom)")
 
 heaviest = max(LOADS)
 t0, t1 = lx.get_trajectory(TRAJECTORY).window  # the motion
-fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-for a in (ax, bx):
+fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+for a in (ax, bx, cx):
     a.axvspan(t0, t1, color="0.92")
 for label in CONTROL:
     run = runs[heaviest, label]
@@ -62,17 +65,18 @@ ax.set_title(f"{TRAJECTORY}, unknown {heaviest:g} kg load")
 ax.legend()
 run = runs[heaviest, "end-effector feedback"]
 est = run.estimate
-err = est.error(run.t, run.result.E)
-# 3 sigma of the covariance's larger principal axis
-sigma = np.sqrt(np.linalg.eigvalsh(est.P_E)[:, -1])
-bx.plot(est.t, err * 1e6, label="|E_est - E|")
-bx.plot(est.t, 3 * sigma * 1e6, "--", label="3 sigma (larger axis)")
-# the filter starts from the model's rest pose with a wide covariance: leave out its
-# first 0.1 s from the scale
-bx.set_ylim(0, 1.2 * 3e6 * sigma[est.t > est.t[0] + 0.1].max())
-bx.set_xlabel("t [s] (shaded: the motion)")
-bx.set_ylabel("[um]")
-bx.legend()
+E_true = run.result.E  # the plant's E, which the filter never sees
+bx.plot(est.t, est.error(run.t, E_true) * 1e6)
+bx.set_ylabel("|E_est - E| [um]")
+bx.set_title("end-effector feedback: the estimate's error and its consistency")
+# the NEES over 0.1 s windows: 2 on average where the covariance is consistent
+win = 100
+nees = np.convolve(est.nees(run.t, E_true), np.ones(win) / win, mode="valid")
+cx.plot(est.t[win - 1:], nees, label="NEES of E, mean over 0.1 s")
+cx.axhline(2.0, color="k", ls="--", lw=1, label="2: consistent")
+cx.set_ylim(0, 6)
+cx.set_xlabel("t [s] (shaded: the motion)")
+cx.legend()
 out = Path("results") / "ee_feedback.png"
 out.parent.mkdir(parents=True, exist_ok=True)
 fig.tight_layout()

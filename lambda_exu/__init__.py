@@ -14,8 +14,9 @@ Building blocks: parameters (:class:`ManipulatorParameters`), trajectories
 (:func:`get_trajectory`, :func:`line`, :func:`ellipse`), the Exudyn model
 (:func:`build_model`, :func:`integrate`, :func:`linearize`), feedforward
 (:func:`rigid_feedforward`, :func:`elastic_feedforward`, :func:`zero_dynamics`,
-:func:`replay`), the closed loop (:class:`RunSettings`, :func:`run_closed_loop`), studies
-(:func:`run_sweep`, :func:`reproduce`) and the exceptions (:class:`LambdaExuError` and
+:func:`replay`), the closed loop (:class:`RunSettings`, :func:`run_closed_loop`; the
+end-effector loop's :class:`EEFeedbackDesign`, :class:`EstimatorSettings` and
+:class:`EstimateLog`), studies (:func:`run_sweep`, :func:`reproduce`) and the exceptions (:class:`LambdaExuError` and
 its subclasses).
 """
 
@@ -38,8 +39,10 @@ from .exceptions import (ControlError, FeedforwardMismatch, InversionError,
 _LAZY_MODULES = {
     "controllers.cases": ("CASES", "ControlCase"),
     "controllers.closed_loop": ("Run", "RunMetrics", "run_closed_loop"),
+    "controllers.ee_feedback": ("EEFeedbackDesign",),
     "controllers.settings": ("RunSettings",),
     "controllers.tuning": ("LqrMatch", "match_lqr_corrections"),
+    "estimation.filter": ("EstimatorSettings", "EstimateLog"),
     "experiments.paper": ("reproduce",),
     "experiments.robustness": ("RobustnessResult", "parse_robustness", "run_robustness"),
     "experiments.sweep": ("run_sweep",),
@@ -90,6 +93,8 @@ __all__ = [
     # closed loop
     "RunSettings", "run_closed_loop", "Run", "RunMetrics", "ControlCase", "CASES",
     "match_lqr_corrections", "LqrMatch",
+    # end-effector feedback: its settings and the estimate's log
+    "EEFeedbackDesign", "EstimatorSettings", "EstimateLog",
     # studies
     "run_sweep", "run_robustness", "parse_robustness", "RobustnessResult", "reproduce",
     # exceptions

@@ -288,22 +288,27 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     r = run.result
     title = run_title(run.meta)
-    paths = [plot_paths({"simulated E": run}, f"{title}: E path vs desired",
+    # the run on one line, the plot on the next: a loaded, controlled run's title
+    # is wider than the figure
+    paths = [plot_paths({"simulated E": run}, f"{title}\nE path vs desired",
                         out / "path.png")]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     ax.plot(r.t, run.e * 1e3)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|E - E_d| [mm]")
-    ax.set_title(f"{title}: end-effector error")
+    ax.set_title(f"{title}\nend-effector error")
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out / "error.png"))
     fig, ax = plt.subplots(figsize=(6, 3.4))
-    me = run.mover_error * 1e6
-    ax.plot(r.t, me[:, 0], label="mover 1")
-    ax.plot(r.t, me[:, 1], label="mover 2")
+    # um for the cascade's errors, mm where corrections move the movers off the
+    # feedforward
+    me = run.mover_error
+    scale, unit = (1e3, "mm") if np.abs(me).max() > 1e-3 else (1e6, "um")
+    ax.plot(r.t, me[:, 0] * scale, label="mover 1")
+    ax.plot(r.t, me[:, 1] * scale, label="mover 2")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("s - s_ff [um]")
-    ax.set_title(f"{title}: mover errors against the feedforward")
+    ax.set_ylabel(f"s - s_ff [{unit}]")
+    ax.set_title(f"{title}\nmover errors against the feedforward")
     ax.legend()
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out / "mover_error.png"))

@@ -10,6 +10,7 @@ from lambda_exu.inversion.cache import cached_feedforward
 from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
                                    EstimatorSettings)
 from lambda_exu.estimation.filter import chord_end_effector
+from lambda_exu.exceptions import ParameterError
 from lambda_exu.models.sensors import StrainGaugeBridge
 
 TRAJ = "line-0.5"
@@ -286,3 +287,16 @@ def test_feedback_choice_is_validated():
         run_closed_loop(case=1, trajectory=TRAJ, feedback="x", t_end=0.01)
     with pytest.raises(ValueError, match="replaces curvature control"):
         run_closed_loop(case=1, trajectory=TRAJ, feedback="ee", curvature="p", t_end=0.01)
+
+
+def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
+    """The true E is interpolated onto the estimate's samples: a shorter record would
+    be extrapolated (the end values held) into silently wrong errors."""
+    est, t, E = unloaded.estimate, unloaded.t, unloaded.result.E
+    assert np.all(np.isfinite(est.nees(t, E))) and est.error(t, E).size == est.t.size
+    for f in (est.nees, est.error):
+        with pytest.raises(ParameterError, match="does not span the estimate's samples"):
+            f(t[:10], E[:10])
+        with pytest.raises(ParameterError, match=r"true E of shape \(3001, 2\) at times "
+                                                 r"of shape \(2996,\)"):
+            f(t[:-5], E)

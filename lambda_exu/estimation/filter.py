@@ -221,8 +221,11 @@ class EstimateLog:
     mass, bias : ndarray, shape (n,)
         Estimated load mass [kg] and gauge offset [1/m].
     nis : ndarray, shape (n,)
-        Normalised innovation squared (chi-square with 3 degrees of freedom when the
-        filter is consistent, 5 with the accelerometer).
+        Normalised innovation squared: chi-square with 3 degrees of freedom (5 with
+        the accelerometer) if the noise model were exact. The encoders' noise is
+        taken twice the quantisation's (``EstimatorSettings.encoder_std``: not white
+        at rest), so a consistent run's mean is lower, about 0.6 (1.5 with the
+        accelerometer); the NEES of E is the consistency measure.
     """
 
     t: np.ndarray
@@ -236,17 +239,45 @@ class EstimateLog:
     meta: dict = field(default_factory=dict)
 
     def nees(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
-        """Normalised estimation error squared of E against the true E sampled at
-        ``t`` (interpolated onto the log's samples); chi-square with 2 degrees of
-        freedom when consistent."""
-        Et = np.column_stack([np.interp(self.t, t, E_true[:, k]) for k in range(2)])
-        err = self.E - Et
+        """Normalised estimation error squared of E at the log's samples: chi-square
+        with 2 degrees of freedom when the covariance is consistent.
+
+        Parameters
+        ----------
+        t : ndarray, shape (n,)
+            Times of the true E [s]; they must span the log's samples (the true E
+            is interpolated onto them), e.g. ``run.t``.
+        E_true : ndarray, shape (n, 2)
+            True E [m], e.g. ``run.result.E``.
+        """
+        err = self.E - self._true_at_samples(t, E_true)
         return np.einsum("ni,ni->n", err, np.linalg.solve(self.P_E, err[..., None])[..., 0])
 
     def error(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
-        """|E_est - E_true| at the log's samples [m]."""
-        Et = np.column_stack([np.interp(self.t, t, E_true[:, k]) for k in range(2)])
-        return np.linalg.norm(self.E - Et, axis=1)
+        """|E_est - E_true| at the log's samples [m].
+
+        Parameters
+        ----------
+        t : ndarray, shape (n,)
+            Times of the true E [s], spanning the log's samples (:meth:`nees`).
+        E_true : ndarray, shape (n, 2)
+            True E [m].
+        """
+        return np.linalg.norm(self.E - self._true_at_samples(t, E_true), axis=1)
+
+    def _true_at_samples(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
+        t, E_true = np.asarray(t, dtype=float), np.asarray(E_true, dtype=float)
+        if t.ndim != 1 or E_true.shape != (t.size, 2):
+            raise ParameterError(f"true E of shape {E_true.shape} at times of shape "
+                                 f"{t.shape}; allowed: E (n, 2) [m] at n times [s]")
+        if self.t.size and not (t.size and t[0] <= self.t[0] + 1e-9
+                                and t[-1] >= self.t[-1] - 1e-9):
+            span = f"{t[0]:.6g}..{t[-1]:.6g} s" if t.size else "no time"
+            raise ParameterError(f"true E over {span} does not span the estimate's "
+                                 f"samples {self.t[0]:.6g}..{self.t[-1]:.6g} s (it would "
+                                 "be extrapolated); allowed: times that span them, e.g. "
+                                 "run.t with run.result.E")
+        return np.column_stack([np.interp(self.t, t, E_true[:, k]) for k in range(2)])
 
 
 class EndEffectorEstimator:
