@@ -307,8 +307,9 @@ def _cmd_simulate(args) -> int:
                   f"e_max {sc['e_max']['mean'] * 1e3:.3f} mm (std "
                   f"{sc['e_max']['std'] * 1e3:.3f})")
         if m.get("estimate_e_rms") is not None:
-            print(f"  estimate of E: rms error {m['estimate_e_rms'] * 1e3:.4f} mm, mean "
-                  f"NEES {m['estimate_nees']:.2f}, load learnt "
+            print(f"  estimate of E{seed} over the motion: rms error "
+                  f"{m['estimate_e_rms'] * 1e3:.4f} mm, mean NEES "
+                  f"{m['estimate_nees']:.2f} (2 if consistent); load learnt "
                   f"{m['estimate_mass_end']:.3f} kg")
     return 0
 

@@ -87,3 +87,13 @@ def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
     assert mean.startswith("  mean over seeds 0-1:") and f"e_max {e_max * 1e3:.3f} mm" in mean
     run = json.loads((out / "run.json").read_text())
     assert e_max != pytest.approx(run["metrics"]["e_max"])  # the mean, not seed 0's
+
+
+def test_simulate_with_the_estimator_names_the_estimate_s_seed(capsys):
+    """The estimate's line is the first seed's (the mean is of the scores only) and
+    says what a consistent NEES reads."""
+    assert main(["simulate", "--feedback", "observe", "--seeds", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    est = [ln for ln in lines if ln.startswith("  estimate of E")]
+    assert len(est) == 1 and est[0].startswith("  estimate of E, seed 0 over the motion:")
+    assert "(2 if consistent)" in est[0]

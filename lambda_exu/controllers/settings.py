@@ -62,7 +62,9 @@ class RunSettings:
         Reference trajectory by name (``line-0.5``, ``line-2``, ``ellipse-2``) or object.
     load : float
         Extra load mass in the plant at ``plant.extra_load.position`` [kg], unknown to
-        the model (feedforward and controllers).
+        the model (feedforward and controllers). End-effector feedback is designed
+        for loads up to 0.8 kg and its estimate is consistent up to about 0.7 kg
+        (docs/ee-feedback.md, "Measured behaviour").
     measure : {"ideal", "camera", "camera-fit"}
         How E is measured for e_rms / e_max: exactly, with the emulated camera
         synchronised by the paper's 2 mm rule, or with the camera's clock fitted over
