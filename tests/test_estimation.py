@@ -300,3 +300,15 @@ def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
         with pytest.raises(ParameterError, match=r"true E of shape \(3001, 2\) at times "
                                                  r"of shape \(2996,\)"):
             f(t[:-5], E)
+
+
+def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params, ff):
+    """0.8 kg, beyond the issue's loads: every 10 samples the estimate is inconsistent
+    (mean NEES 168, seed 0), every 5 it is not (docs/ee-feedback.md)."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, load=0.8, params=params, feedforward=ff,
+                          feedback="ee", estimator=EstimatorSettings(relinearise=5))
+    m = run.metrics
+    # chi-square with 2 degrees of freedom has mean 2; measured 1.2-1.6 over seeds 0-2
+    assert m.estimate_nees < 3.0
+    assert m.estimate_e_rms < 50e-6  # 22-25 um measured, 68 um every 10 samples
+    assert m.estimate_mass_end == pytest.approx(0.8, abs=0.02)  # 0.804-0.805 measured
