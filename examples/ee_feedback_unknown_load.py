@@ -21,11 +21,11 @@ from pathlib import Path
 
 import matplotlib
 
-matplotlib.use("Agg")  # noqa: E402  (a script that writes files, no window)
-import matplotlib.pyplot as plt
-import numpy as np
+matplotlib.use("Agg")  # a script that writes files, no window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
-import lambda_exu as lx
+import lambda_exu as lx  # noqa: E402
 
 TRAJECTORY = "line-0.5"
 LOADS = [float(a) for a in sys.argv[1:]] or [0.2, 0.4]
@@ -38,21 +38,25 @@ print("|---|---|---|---|---|---|---|")
 runs = {}
 for load in LOADS:
     for label, kw in CONTROL.items():
-        run = lx.run_closed_loop(case=1, trajectory=TRAJECTORY, load=load, **kw)
+        try:
+            run = lx.run_closed_loop(case=1, trajectory=TRAJECTORY, load=load, **kw)
+        except lx.ControlError as err:  # e.g. the estimator diverged (1 kg and more)
+            print(f"| {load:g} | {label} | {err} | | | | |")
+            continue
         runs[load, label] = run
         m = run.metrics
-        est = ("-" if m.estimate_e_rms is None else
+        est = ("- | - | -" if m.estimate_nees is None else
                f"{m.estimate_e_rms * 1e6:.0f} | {m.estimate_nees:.1f} | "
                f"{m.estimate_mass_end:.2f}")
         print(f"| {load:g} | {label} | {m.e_max * 1e3:.2f} | "
-              f"{m.end_overshoot * 1e3:.2f} | " + (est if est != "-" else "- | - | -")
-              + " |")
+              f"{m.end_overshoot * 1e3:.2f} | {est} |")
 print("\nideal E measurement, seed 0 (the README's table: the camera, mean of three "
       "seeds); estimate rms over the motion; NEES: normalised estimation error "
       "squared of E, 2 when the covariance is consistent (chi-square, 2 degrees of "
       "freedom)")
 
-heaviest = max(LOADS)
+# the heaviest load whose three runs all ran
+heaviest = max(load for load in LOADS if all((load, c) in runs for c in CONTROL))
 t0, t1 = lx.get_trajectory(TRAJECTORY).window  # the motion
 fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
 for a in (ax, bx, cx):
@@ -70,11 +74,11 @@ bx.plot(est.t, est.error(run.t, E_true) * 1e6)
 bx.set_ylabel("|E_est - E| [um]")
 bx.set_title("end-effector feedback: the estimate's error and its consistency")
 # the NEES over 0.1 s windows: 2 on average where the covariance is consistent
-win = 100
+win = max(1, round(0.1 / float(np.median(np.diff(est.t)))))  # samples in 0.1 s
 nees = np.convolve(est.nees(run.t, E_true), np.ones(win) / win, mode="valid")
 cx.plot(est.t[win - 1:], nees, label="NEES of E, mean over 0.1 s")
 cx.axhline(2.0, color="k", ls="--", lw=1, label="2: consistent")
-cx.set_ylim(0, 6)
+cx.set_ylim(0, max(6.0, 1.1 * nees[est.t[win - 1:] > est.t[0] + 0.1].max()))
 cx.set_xlabel("t [s] (shaded: the motion)")
 cx.legend()
 out = Path("results") / "ee_feedback.png"

@@ -14,10 +14,10 @@ Building blocks: parameters (:class:`ManipulatorParameters`), trajectories
 (:func:`get_trajectory`, :func:`line`, :func:`ellipse`), the Exudyn model
 (:func:`build_model`, :func:`integrate`, :func:`linearize`), feedforward
 (:func:`rigid_feedforward`, :func:`elastic_feedforward`, :func:`zero_dynamics`,
-:func:`replay`), the closed loop (:class:`RunSettings`, :func:`run_closed_loop`; the
-end-effector loop's :class:`EEFeedbackDesign`, :class:`EstimatorSettings` and
-:class:`EstimateLog`), studies (:func:`run_sweep`, :func:`reproduce`) and the exceptions (:class:`LambdaExuError` and
-its subclasses).
+:func:`replay`), the closed loop (:class:`RunSettings`, :func:`run_closed_loop`;
+the end-effector loop's :class:`EEFeedbackDesign`, :class:`EstimatorSettings` and
+:class:`EstimateLog`), studies (:func:`run_sweep`, :func:`reproduce`) and the
+exceptions (:class:`LambdaExuError` and its subclasses).
 """
 
 from importlib.metadata import PackageNotFoundError, version

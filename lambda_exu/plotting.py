@@ -300,10 +300,10 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out / "error.png"))
     fig, ax = plt.subplots(figsize=(6, 3.4))
-    # um for the cascade's errors, mm where corrections move the movers off the
-    # feedforward
+    # um for errors the cascade leaves, mm beyond 1 mm (corrections of curvature or
+    # end-effector feedback move the movers that far off the feedforward)
     me = run.mover_error
-    scale, unit = (1e3, "mm") if np.abs(me).max() > 1e-3 else (1e6, "um")
+    scale, unit = (1e3, "mm") if np.nanmax(np.abs(me)) > 1e-3 else (1e6, "um")
     ax.plot(r.t, me[:, 0] * scale, label="mover 1")
     ax.plot(r.t, me[:, 1] * scale, label="mover 2")
     ax.set_xlabel("t [s]")

@@ -347,8 +347,10 @@ def test_the_cascade_refuses_an_estimator_that_rounds_the_readings_again(params,
         CascadePair(params, get_case(1), ff, h, ee=ee)
 
 
-
 def test_example_script_runs_and_the_loop_wins(tmp_path, monkeypatch, capsys):
+    """examples/ee_feedback_unknown_load.py at 0.4 kg: each table row is the run its
+    label names, the estimate's columns are the estimator's, and the figure has its
+    three panels."""
     import re
     import runpy
     import sys
@@ -359,13 +361,27 @@ def test_example_script_runs_and_the_loop_wins(tmp_path, monkeypatch, capsys):
     script = Path(__file__).parents[1] / "examples" / "ee_feedback_unknown_load.py"
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", [str(script), "0.4"])
-    runpy.run_path(str(script), run_name="__main__")
+    g = runpy.run_path(str(script), run_name="__main__")
     out = capsys.readouterr().out
-    rows = {m[1]: float(m[2]) for m in
-            re.finditer(r"^\| 0\.4 \| ([\w -]+?) \| ([\d.]+) \|", out, re.M)}
+    rows = {m[1]: m[2].split(" | ") for m in
+            re.finditer(r"^\| 0\.4 \| ([\w -]+?) \| (.+) \|$", out, re.M)}
     assert set(rows) == {"no curvature control", "curvature LQR",
                          "end-effector feedback"}, out
+    e_max = {k: float(v[0]) for k, v in rows.items()}
     # 11 against 27 and 33 mm (seed 0): each row is the run its label names
-    assert rows["end-effector feedback"] < 0.5 * rows["curvature LQR"]
-    assert rows["curvature LQR"] < rows["no curvature control"]
-    assert (tmp_path / "results" / "ee_feedback.png").stat().st_size > 10_000
+    assert e_max["end-effector feedback"] < 0.5 * e_max["curvature LQR"]
+    assert e_max["curvature LQR"] < e_max["no curvature control"]
+    assert rows["curvature LQR"][2:] == ["-", "-", "-"]  # no estimator there
+    rms, nees, mass = map(float, rows["end-effector feedback"][2:])
+    assert 10 < rms < 50  # [um]: 24 measured, the estimator's 23-25 um at every load
+    assert 0.5 < nees < 3.0  # 1.3 measured; 2 if consistent
+    assert mass == pytest.approx(0.4, abs=0.02)  # 0.40 measured
+    assert (tmp_path / "results" / "ee_feedback.png").is_file()
+    # the figure's panels hold what they say: the three runs' errors, the estimate's
+    # error (tens of um) and its NEES against 2
+    ax, bx, cx = g["ax"], g["bx"], g["cx"]
+    assert [ln.get_label() for ln in ax.lines] == list(rows)
+    err = bx.lines[0].get_ydata()
+    assert err.size > 2000 and 10 < np.sqrt(np.mean(err**2)) < 60  # [um], as above
+    nees = cx.lines[0].get_ydata()
+    assert nees.size > 2000 and 0.5 < np.mean(nees) < 3.0  # as above

@@ -291,15 +291,20 @@ def test_feedback_choice_is_validated():
 
 def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
     """The true E is interpolated onto the estimate's samples: a shorter record would
-    be extrapolated (the end values held) into silently wrong errors."""
+    be extrapolated (the end values held), and times out of order read wrongly, into
+    silently wrong errors."""
     est, t, E = unloaded.estimate, unloaded.t, unloaded.result.E
     assert np.all(np.isfinite(est.nees(t, E))) and est.error(t, E).size == est.t.size
+    swapped = t.copy()
+    swapped[[100, 101]] = swapped[[101, 100]]
     for f in (est.nees, est.error):
         with pytest.raises(ParameterError, match="does not span the estimate's samples"):
             f(t[:10], E[:10])
-        with pytest.raises(ParameterError, match=r"true E of shape \(3001, 2\) at times "
-                                                 r"of shape \(2996,\)"):
+        with pytest.raises(ParameterError, match=rf"true E of shape \({t.size}, 2\) at "
+                                                 rf"times of shape \({t.size - 5},\)"):
             f(t[:-5], E)
+        with pytest.raises(ParameterError, match="not finite and non-decreasing"):
+            f(swapped, E)
 
 
 def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params, ff):

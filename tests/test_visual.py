@@ -261,3 +261,27 @@ def test_run_plot_titles_say_what_was_run():
     plain = {"case": 4, "trajectory": "line-0.5", "plant_difference": {},
              "settings": {"load": 0.0, "curvature": "p", "measure": "ideal"}}
     assert run_title(plain) == "case 4, line-0.5, curvature p"
+
+
+def test_run_plot_mover_errors_in_um_or_mm(monkeypatch, tmp_path):
+    """The cascade's errors read in um; beyond 1 mm (corrections move the movers off
+    the feedforward) in mm, the label saying which."""
+    from types import SimpleNamespace
+
+    figs = []
+    monkeypatch.setattr(plotting, "plot_paths", lambda *a, **k: None)
+    monkeypatch.setattr(plotting, "_save",
+                        lambda fig, path, tight=True: figs.append(fig) or path)
+    t = np.linspace(0.0, 1.0, 11)
+    meta = {"case": 1, "trajectory": "line-0.5", "settings": {}}
+    for peak, unit, shown in ((50e-6, "um", 50.0), (6e-3, "mm", 6.0)):
+        me = np.zeros((11, 2))
+        me[5, 1] = peak
+        run = SimpleNamespace(result=SimpleNamespace(t=t), e=np.zeros(11),
+                              mover_error=me, meta=meta)
+        plotting.plot_run(run, tmp_path)
+        ax = figs[-1].axes[0]
+        assert ax.get_ylabel() == f"s - s_ff [{unit}]"
+        assert ax.lines[1].get_ydata().max() == pytest.approx(shown)
+    for fig in figs:
+        plt.close(fig)

@@ -85,7 +85,8 @@ def estimation_metrics(est: EstimateLog, t: np.ndarray, E: np.ndarray,
                        motion: tuple[float, float]) -> dict:
     """Estimation error |E_est - E| during the motion (rms, max) [m] and the mean
     normalised errors over the motion: NEES of E (2 if consistent) and NIS of the
-    innovations (3), and the load mass estimated at the end [kg].
+    innovations (about 0.6 in a consistent run, :class:`EstimateLog`), and the load
+    mass estimated at the end [kg].
 
     Parameters
     ----------
@@ -149,7 +150,9 @@ class RunMetrics:
         (None without an estimator, ``feedback`` "off").
     estimate_nees, estimate_nis : float or None
         Mean normalised estimation error of E (2 if the covariance is consistent) and
-        mean normalised innovation (3) over the motion [-].
+        mean normalised innovation squared over the motion (about 0.6 in a consistent
+        run, 1.5 with the accelerometer: the encoders' noise model is wider than
+        their quantisation, :class:`~lambda_exu.estimation.EstimateLog`) [-].
     estimate_mass_end : float or None
         Load mass the estimator found by the end of the run [kg].
     off_grid_samples : int

@@ -413,13 +413,14 @@ class EEFeedbackController:
     Attributes
     ----------
     estimator : EndEffectorEstimator
+        The filter whose estimate the loop feeds back.
     x : ndarray, shape (8,)
         Feedback state of the design model (module docstring).
     s_c, v_c, a : ndarray, shape (2,)
         Corrections of the mover references at the last sample [m], their rates
         [m/s] and accelerations [m/s^2].
     clipped : ndarray of int, shape (2,)
-        Samples at which a correction was clipped at the stroke, per mover.
+        Number of samples at which a correction was clipped at the stroke, per mover.
     failure : str or None
         Why the loop stopped (the estimator diverged), with the time and the signal.
 

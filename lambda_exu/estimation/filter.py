@@ -270,8 +270,14 @@ class EstimateLog:
         if t.ndim != 1 or E_true.shape != (t.size, 2):
             raise ParameterError(f"true E of shape {E_true.shape} at times of shape "
                                  f"{t.shape}; allowed: E (n, 2) [m] at n times [s]")
-        if self.t.size and not (t.size and t[0] <= self.t[0] + 1e-9
-                                and t[-1] >= self.t[-1] - 1e-9):
+        if not (np.all(np.isfinite(t)) and np.all(np.diff(t) >= 0.0)):
+            raise ParameterError("times of the true E are not finite and non-decreasing "
+                                 "(np.interp would read them out of order); allowed: "
+                                 "increasing times, e.g. run.t")
+        if not self.t.size:
+            return np.zeros((0, 2))
+        # 1e-9 s: the log's times are sums of the step and end a few ulps off the grid
+        if not (t.size and t[0] <= self.t[0] + 1e-9 and t[-1] >= self.t[-1] - 1e-9):
             span = f"{t[0]:.6g}..{t[-1]:.6g} s" if t.size else "no time"
             raise ParameterError(f"true E over {span} does not span the estimate's "
                                  f"samples {self.t[0]:.6g}..{self.t[-1]:.6g} s (it would "
