@@ -276,7 +276,8 @@ def test_divergence_stops_the_closed_loop(params, ff):
 @pytest.mark.parametrize("kw, match", [
     ({"relinearise": 0}, "relinearise"), ({"mass_prior": -1.0}, "mass_prior"),
     ({"bias_walk": float("nan")}, "bias_walk"),
-    ({"accelerometer_disturbance_walk": -1.0}, "accelerometer_disturbance_walk")])
+    ({"accelerometer_disturbance_walk": -1.0}, "accelerometer_disturbance_walk"),
+    ({"refresh_nis": 0.0}, r"refresh_nis = 0.0 is outside the allowed range \(0, inf\]")])
 def test_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         EstimatorSettings(**kw)
@@ -317,3 +318,17 @@ def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params
     assert m.estimate_nees < 3.0
     assert m.estimate_e_rms < 50e-6  # 22-25 um measured, 68 um every 10 samples
     assert m.estimate_mass_end == pytest.approx(0.8, abs=0.02)  # 0.804-0.805 measured
+
+
+def test_an_innovation_triggered_refresh_keeps_a_swinging_heavy_load_observed(params, ff):
+    """Observing 0.6 kg that swings freely after the motion, the filter diverges
+    there with the default refreshes (0.4-0.5 s after the motion, every seed); with
+    ``refresh_nis`` the innovations refresh a stale linearisation in time."""
+    run = run_closed_loop(case=1, trajectory=TRAJ, load=0.6, params=params, feedforward=ff,
+                          feedback="observe", estimator=EstimatorSettings(refresh_nis=2.0))
+    est = run.estimate
+    after = est.t >= 1.5
+    # not consistent yet (8.5 measured over 1.5-3 s, seed 0), but bounded: the
+    # default stops the run at 1.97 s with the gauge's innovation beyond 6 sigma
+    assert est.nees(run.t, run.result.E)[after].mean() < 15.0
+    assert est.error(run.t, run.result.E)[after].max() < 0.5e-3  # [m] 0.2 mm measured

@@ -125,6 +125,18 @@ class EstimatorSettings:
         stale Jacobians of a vibrating 0.4 kg load raised the mean NEES to 51 at 50
         samples); with it, line-0.5's mean NEES is 1.2-1.5 with and without the
         load, observing and with EE feedback, at 50 as at 5.
+    refresh_nis : float
+        NIS per measurement channel beyond which the linearisation is refreshed at
+        once as well (at most every other sample: a refresh shows in the next
+        sample's innovations); inf (default): off. A stale linearisation raises the
+        innovations before the estimate is far off: at 2 (a NIS of 6 with the
+        encoders and the gauge, whose consistent mean is about 0.6) an observed
+        freely swinging load stays consistent (line-0.5, 0.4 kg, seed 0: mean NEES
+        4.8 and 1.4 at 2-2.5 and 3.25-4 s against 48 and 8.3) and 0.6 kg no longer
+        diverges; with the loop the mean NEES over the motion with 0.8 kg is 5
+        instead of 168 and 1.0 kg no longer diverges, while 0-0.6 kg take 0-3 more
+        refreshes. Off by default because it changes the loaded runs
+        (docs/ee-feedback.md, "Measured behaviour").
     load_force_noise : float
         White force at the load point covering model errors of the link (the load's
         inertia before m is learnt, stiffness, damping) [N/sqrt(Hz)]. At 0.02 the
@@ -170,6 +182,7 @@ class EstimatorSettings:
 
     relinearise: int = 10
     relinearise_max: int = 50
+    refresh_nis: float = math.inf
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
@@ -200,6 +213,7 @@ class EstimatorSettings:
         for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time",
                      "bias_walk"):
             check_range(o, name, getattr(self, name))
+        check_range(o, "refresh_nis", self.refresh_nis, high_open=False)
         if self.encoder_std is not None:
             check_range(o, "encoder_std", self.encoder_std)
 
@@ -420,7 +434,8 @@ class EndEffectorEstimator:
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
                             dyn.geometry,
-                            MASS_REFRESH if accelerometer is not None else math.inf]
+                            MASS_REFRESH if accelerometer is not None else math.inf,
+                            st.refresh_nis * len(R)]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -792,7 +807,8 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     ``const`` = [encoder resolution (0: no quantisation), mass index, divergence
     bound, hold samples, relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs,
     v_reg, dv, scale), geometry (3: c1, c2, b), the load mass change that refreshes
-    at once (``MASS_REFRESH`` with an accelerometer, else inf)]; ``ref`` = mover
+    at once (``MASS_REFRESH`` with an accelerometer, else inf), the NIS that refreshes
+    at once (``EstimatorSettings.refresh_nis`` times the channels)]; ``ref`` = mover
     positions, rates, E and the load mass at the last refresh, ``since`` samples ago
     after this one. Nothing is written when the
     innovation covariance is not positive definite (LinAlgError)."""
@@ -826,7 +842,9 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
             status = ch + 1
     if not math.isfinite(nis):  # a divergence: E, the log and the refresh as they were
         return nis, status, False
-    refresh = abs(xn[im] - ref[6]) > const[15]  # at once, whatever ``since``
+    # at once, whatever ``since``: the load estimate moved, or the innovations say
+    # the linearisation is stale (not right after a refresh: it shows a sample later)
+    refresh = abs(xn[im] - ref[6]) > const[15] or (nis > const[16] and since >= 2)
     if not refresh and since >= const[4]:
         # on the last sample's E, as the refresh's own reference
         ny = JE.shape[1]
