@@ -92,7 +92,9 @@ def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
 def test_simulate_with_the_estimator_names_the_estimate_s_seed(capsys):
     """The estimate's line is the first seed's (the mean is of the scores only) and
     says what a consistent NEES reads."""
-    assert main(["simulate", "--feedback", "observe", "--seeds", "2"]) == 0
+    # to the evaluation window's end: the text is what is tested
+    assert main(["simulate", "--feedback", "observe", "--seeds", "2",
+                 "--t-end", "2"]) == 0
     lines = capsys.readouterr().out.splitlines()
     est = [ln for ln in lines if ln.startswith("  estimate of E")]
     assert len(est) == 1 and est[0].startswith("  estimate of E, seed 0 over the motion:")
