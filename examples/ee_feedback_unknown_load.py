@@ -56,7 +56,10 @@ print("\nideal E measurement, seed 0 (the README's table: the camera, mean of th
       "freedom)")
 
 # the heaviest load whose three runs all ran
-heaviest = max(load for load in LOADS if all((load, c) in runs for c in CONTROL))
+complete = [load for load in LOADS if all((load, c) in runs for c in CONTROL)]
+if not complete:
+    sys.exit("no load ran all three controls: nothing to plot")
+heaviest = max(complete)
 t0, t1 = lx.get_trajectory(TRAJECTORY).window  # the motion
 fig, (ax, bx, cx) = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
 for a in (ax, bx, cx):

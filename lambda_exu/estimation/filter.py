@@ -32,7 +32,8 @@ closed loop, so it is refreshed every ``relinearise`` samples at the current est
 while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since the last
 refresh) or E moves (``REFRESH_MOTION``), at least every ``relinearise_max``
 samples otherwise (with an accelerometer also at once when the load mass estimate
-has moved by ``MASS_REFRESH``: the reading learns it within tens of ms), and the
+has moved by ``MASS_REFRESH``: the reading learns it within tens of ms; with
+``EstimatorSettings.refresh_nis`` also when a sample's NIS says it is stale), and the
 prediction between refreshes uses the first-order expansion around it (an EKF with the
 Jacobians held over a few milliseconds; the error of the expansion is second order in
 the state's change over that time). E is evaluated from the nonlinear
@@ -130,10 +131,10 @@ class EstimatorSettings:
         once as well (at most every other sample: a refresh shows in the next
         sample's innovations); inf (default): off. A stale linearisation raises the
         innovations before the estimate is far off: at 2 (a NIS of 6 with the
-        encoders and the gauge, whose consistent mean is about 0.6) an observed
-        freely swinging load stays consistent (line-0.5, 0.4 kg, seed 0: mean NEES
-        4.8 and 1.4 at 2-2.5 and 3.25-4 s against 48 and 8.3) and 0.6 kg no longer
-        diverges; with the loop the mean NEES over the motion with 0.8 kg is 5
+        encoders and the gauge, whose consistent mean is about 0.6) the estimate of
+        an observed freely swinging load stays bounded (line-0.5, 0.4 kg, seed 0:
+        mean NEES 4.8 and 1.4 at 2-2.5 and 3.25-4 s against 48 and 8.3) and 0.6 kg
+        no longer diverges; with the loop the mean NEES over the motion with 0.8 kg is 5
         instead of 168 and 1.0 kg no longer diverges, while 0-0.6 kg take 0-3 more
         refreshes. Off by default because it changes the loaded runs
         (docs/ee-feedback.md, "Measured behaviour").
