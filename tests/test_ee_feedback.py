@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from lambda_exu.controllers.closed_loop import run_closed_loop
 from lambda_exu.inversion.cache import cached_feedforward
@@ -34,6 +35,21 @@ def runs(params, ff):
             out[load, label] = run_closed_loop(case=1, trajectory=TRAJ, load=load, params=params,
                                         feedforward=ff, t_end=T_END, **kw)
     return out
+
+
+def test_the_loops_estimate_is_consistent_through_and_after_the_motion(runs):
+    """With the loop holding E the loaded estimate stays consistent in the 0.5 s after
+    the motion too, where an observed load swings freely (test_estimation.py): share
+    beyond the chi-square(2) 99 % quantile and mean NEES as there."""
+    q99 = chi2.ppf(0.99, 2)
+    for load in (0.2, 0.4):
+        run = runs[load, "ee"]
+        est = run.estimate
+        w = (est.t >= 1.0) & (est.t <= 2.0)  # the motion 1-1.5 s and 0.5 s after it
+        nees = est.nees(run.t, run.result.E)[w]
+        # no sample beyond it measured (seeds 0-2), mean 1.2-1.3 at 0.4 kg
+        assert np.mean(nees > q99) < 0.05
+        assert 1.0 <= nees.mean() <= 4.0
 
 
 def test_design_model_first_mode_matches_curvature_design(params):
@@ -185,7 +201,7 @@ def test_stiffer_plant(params, ff):
     camera's fitted clock over three seeds (0.66 against 0.95 mm over this 2.1 s run;
     seed by seed it does not always hold: seed 4 reads 0.84 against 0.71. The paper's
     2 mm rule adds a synchronisation error that reverses the mean, 1.38 against
-    1.24; over 30 seeds of the 3 s run it reads -0.03 +- 0.21 mm at 95 %, not resolved,
+    1.24; over 30 seeds of the 3 s run it reads -0.02 +- 0.21 mm at 95 %, not resolved,
     while the fitted clock reads -0.19 +- 0.06 mm)."""
     stiff = stiffer_plant(params, 1.05)
     e_max = {}

@@ -165,19 +165,27 @@ def test_estimate_with_unknown_load(loaded):
 
 
 def test_covariance_is_consistent(loaded, unloaded):
-    """NEES of E over the motion and the following 0.5 s (the vibration after the stop):
-    the share of samples beyond the chi-square(2) 99 % quantile stays below 5 % (1 %
-    if consistent; overconfidence shows as heavy tails), and the mean NEES is within a
-    factor 2 of its expectation 2 (a factor 1.4 on the standard deviation; the errors
-    are correlated over tens of ms, so the window holds only some 20-50 independent
-    samples and a chi-square test on the mean of 1500 would be meaningless)."""
+    """NEES of E over the motion, and unloaded the following 0.5 s as well (the
+    vibration after the stop): the share of samples beyond the chi-square(2) 99 %
+    quantile stays below 5 % (1 % if consistent; overconfidence shows as heavy tails),
+    and the mean NEES is within a factor 2 of its expectation 2 (a factor 1.4 on the
+    standard deviation; the errors are correlated over tens of ms, so the window holds
+    only some 20-50 independent samples and a chi-square test on the mean of 1500
+    would be meaningless). An observed 0.4 kg that swings freely after the motion is
+    overconfident (docs/ee-feedback.md); there the refresh on the innovations keeps it
+    bounded (with the loop closed it is consistent: test_ee_feedback.py)."""
     q99 = chi2.ppf(0.99, 2)
-    for run in (loaded, unloaded):
+    for run, end in ((loaded, MOTION[1]), (unloaded, MOTION[1] + 0.5)):
         est = run.estimate
-        w = (est.t >= MOTION[0]) & (est.t <= MOTION[1] + 0.5)
+        w = (est.t >= MOTION[0]) & (est.t <= end)
         nees = est.nees(run.t, run.result.E)[w]
+        # 0-1.2 % measured over seeds 0-2 and both loads
         assert np.mean(nees > q99) < 0.05
         assert 1.0 <= nees.mean() <= 4.0
+    est = loaded.estimate
+    swing = (est.t >= MOTION[1] + 0.5) & (est.t < MOTION[1] + 1.0)
+    # 3.2-4.8 measured over seeds 0-2; 45-51 on the periodic refreshes alone
+    assert est.nees(loaded.t, loaded.result.E)[swing].mean() < 10.0
 
 
 def test_converges_from_5mm(params, ff, loaded):
@@ -310,7 +318,8 @@ def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
 
 def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params, ff):
     """0.8 kg, beyond the issue's loads: every 10 samples the estimate is inconsistent
-    (mean NEES 168, seed 0), every 5 it is not (docs/ee-feedback.md)."""
+    (mean NEES 5, seed 0; 168 without the innovation trigger), every 5 it is not
+    (docs/ee-feedback.md)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, load=0.8, params=params, feedforward=ff,
                           feedback="ee", estimator=EstimatorSettings(relinearise=5))
     m = run.metrics
@@ -322,13 +331,24 @@ def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params
 
 def test_an_innovation_triggered_refresh_keeps_a_swinging_heavy_load_observed(params, ff):
     """Observing 0.6 kg that swings freely after the motion, the filter diverges
-    there with the default refreshes (0.4-0.5 s after the motion, every seed); with
-    ``refresh_nis`` the innovations refresh a stale linearisation in time."""
+    there on the periodic refreshes alone (``refresh_nis=inf``: 0.4-0.5 s after the
+    motion, every seed); the default ``refresh_nis`` refreshes a stale linearisation
+    in time on the innovations."""
     run = run_closed_loop(case=1, trajectory=TRAJ, load=0.6, params=params, feedforward=ff,
-                          feedback="observe", estimator=EstimatorSettings(refresh_nis=2.0))
+                          feedback="observe")
     est = run.estimate
     after = est.t >= 1.5
-    # not consistent yet (8.5 measured over 1.5-3 s, seed 0), but bounded: the
-    # default stops the run at 1.97 s with the gauge's innovation beyond 6 sigma
+    # not consistent yet (8.5 measured over 1.5-3 s, seed 0), but bounded: without
+    # the trigger the run stops at 1.97 s with the gauge's innovation beyond 6 sigma
     assert est.nees(run.t, run.result.E)[after].mean() < 15.0
     assert est.error(run.t, run.result.E)[after].max() < 0.5e-3  # [m] 0.2 mm measured
+
+
+def test_the_refresh_trigger_is_off_with_an_accelerometer_by_default():
+    """The accelerometer's innovations follow the rails' stick-slip, which a refresh
+    does not mend (docs/ee-feedback.md); a value given is used with one as well, on
+    the encoders' and the gauge's NIS (test_kernels.py checks that share)."""
+    from lambda_exu.estimation.filter import REFRESH_NIS
+    assert EstimatorSettings().refresh_bound(False) == REFRESH_NIS
+    assert EstimatorSettings().refresh_bound(True) == np.inf
+    assert EstimatorSettings(refresh_nis=3.0).refresh_bound(True) == 3.0

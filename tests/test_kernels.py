@@ -62,7 +62,7 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     # and the Python source with the solve it uses without numba (LAPACK's dposv)
     monkeypatch.setattr(ekf, "_spd_solve", ekf._spd_solve_lapack)
     assert_same(out, python(ekf._kalman_sample)(*args))
-    x, P, r, nis, r_max = out
+    x, P, r, nis, nis_ref, r_max = out
     np.testing.assert_allclose(P, P.T, rtol=0, atol=0)  # symmetrised exactly
     assert r_max == pytest.approx(np.abs(r).max()) and nis > 0
     # the textbook Kalman filter, written out with an explicit inverse
@@ -85,6 +85,7 @@ def test_kalman_sample_compiled_equals_python(estimator, consider, dt, monkeypat
     scale = np.sqrt(np.outer(np.diag(P_ref), np.diag(P_ref)))
     assert (np.abs(P - P_ref) <= 1e-10 * scale).all()
     assert nis == pytest.approx(nu @ np.linalg.solve(S, nu), rel=1e-9)  # as x
+    assert nis_ref == pytest.approx(nu[:3] @ np.linalg.solve(S[:3, :3], nu[:3]), rel=1e-9)
     np.testing.assert_allclose(r, nu / np.sqrt(np.diag(S)), rtol=1e-12)  # round-off
     if consider:  # the mass stays where the prediction put it
         assert x[im] == xp[im]

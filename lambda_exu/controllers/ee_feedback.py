@@ -163,7 +163,7 @@ class EEFeedbackDesign:
         without the hold, line-0.5 without load settles after the motion into an 8
         Hz limit cycle of 0.25 mm peak-to-peak corrections, E 0.046 mm off on
         average from 0.5 s after the motion (case 1 alone 0.022 mm) and e_max 0.088
-        mm, set there (ideal E, three seeds). With 50 um: 0.026 mm and 0.061 mm,
+        mm, set there (ideal E, three seeds). With 50 um: 0.025 mm and 0.058 mm,
         Newton iterations 10.7k instead of 17.5k (case 1 alone 10.7k). The price: E
         may rest anywhere within the release bound; unloaded ellipse-2 ends 0.063 mm
         off instead of 0.005 (three seeds). 0 never holds.

@@ -33,7 +33,8 @@ while the movers move (more than ``REFRESH_MOTION`` or ``REFRESH_RATE`` since th
 refresh) or E moves (``REFRESH_MOTION``), at least every ``relinearise_max``
 samples otherwise (with an accelerometer also at once when the load mass estimate
 has moved by ``MASS_REFRESH``: the reading learns it within tens of ms; with
-``EstimatorSettings.refresh_nis`` also when a sample's NIS says it is stale), and the
+``EstimatorSettings.refresh_nis``, by default without an accelerometer, also when a
+sample's NIS says it is stale), and the
 prediction between refreshes uses the first-order expansion around it (an EKF with the
 Jacobians held over a few milliseconds; the error of the expansion is second order in
 the state's change over that time). E is evaluated from the nonlinear
@@ -85,6 +86,10 @@ REFRESH_RATE = 1e-2
 #: 9 um against 8 and 6). Without an accelerometer the mass moves slowly; there the
 #: trigger refreshed 40 % more often for the same estimates, so it is off
 MASS_REFRESH = 0.01
+#: ``EstimatorSettings.refresh_nis`` by default without an accelerometer [-]. Line-0.5,
+#: seed 0, mean NEES over the motion with 0.8 / 1.0 kg: 1 2.5 / 12 for 13 % more
+#: refreshes with 0.4 kg (145 against 128), 2 5.0 / 21, 3 3.6 / 43, 5 11 / 29
+REFRESH_NIS = 2.0
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
 #: resolution, the Jacobians at a point that far off the loop are off by 1e-8
@@ -126,18 +131,24 @@ class EstimatorSettings:
         stale Jacobians of a vibrating 0.4 kg load raised the mean NEES to 51 at 50
         samples); with it, line-0.5's mean NEES is 1.2-1.5 with and without the
         load, observing and with EE feedback, at 50 as at 5.
-    refresh_nis : float
-        NIS per measurement channel beyond which the linearisation is refreshed at
-        once as well (at most every other sample: a refresh shows in the next
-        sample's innovations); inf (default): off. A stale linearisation raises the
-        innovations before the estimate is far off: at 2 (a NIS of 6 with the
-        encoders and the gauge, whose consistent mean is about 0.6) the estimate of
-        an observed freely swinging load stays bounded (line-0.5, 0.4 kg, seed 0:
-        mean NEES 4.8 and 1.4 at 2-2.5 and 3.25-4 s against 48 and 8.3) and 0.6 kg
-        no longer diverges; with the loop the mean NEES over the motion with 0.8 kg is 5
-        instead of 168 and 1.0 kg no longer diverges, while 0-0.6 kg take 0-3 more
-        refreshes. Off by default because it changes the loaded runs
-        (docs/ee-feedback.md, "Measured behaviour").
+    refresh_nis : float, optional
+        NIS per encoder and gauge channel beyond which the linearisation is
+        refreshed at once as well (at most every other sample: a refresh shows in
+        the next sample's innovations); inf: off. Default (None): 2 (a NIS of 6,
+        whose consistent mean is about 0.6), off with an accelerometer. A stale
+        linearisation raises the innovations before the estimate is far off: at 2
+        the estimate of an observed freely swinging load stays bounded (line-0.5,
+        seed 0, mean NEES at 2-2.5 and 3.25-4 s: 0.4 kg 4.8 and 1.4 against 48 and
+        8.3 without it; 0.6 kg no longer diverges), and with the loop the mean NEES
+        over the motion with 0.8 kg is 5 instead of 168 and 1.0 kg no longer
+        diverges, for 0-4 more refreshes a run at 0-0.6 kg. The accelerometer's
+        innovations follow the rails' stick-slip force steps after a motion, which
+        a refresh does not mend, so the trigger leaves them out; on with one, it
+        mends heavy loads as well (0.8 kg: NEES 5.4 against 11.8; 1.0 kg no longer
+        diverges; an observed 0.6 kg reads 16-33 over 1.5-4 s against 50-450, seed
+        0) but leaves some nominal runs' estimates
+        18-29 um off after the motion instead of 3-15 um (0.4 and 0.6 kg, line-2;
+        docs/ee-feedback.md, "Measured behaviour").
     load_force_noise : float
         White force at the load point covering model errors of the link (the load's
         inertia before m is learnt, stiffness, damping) [N/sqrt(Hz)]. At 0.02 the
@@ -183,7 +194,7 @@ class EstimatorSettings:
 
     relinearise: int = 10
     relinearise_max: int = 50
-    refresh_nis: float = math.inf
+    refresh_nis: float | None = None
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
@@ -214,9 +225,22 @@ class EstimatorSettings:
         for name in ("mass_prior", "initial_E_std", "divergence_bound", "divergence_time",
                      "bias_walk"):
             check_range(o, name, getattr(self, name))
-        check_range(o, "refresh_nis", self.refresh_nis, high_open=False)
+        if self.refresh_nis is not None:
+            check_range(o, "refresh_nis", self.refresh_nis, high_open=False)
         if self.encoder_std is not None:
             check_range(o, "encoder_std", self.encoder_std)
+
+    def refresh_bound(self, accelerometer: bool) -> float:
+        """``refresh_nis`` in effect, its default resolved [-].
+
+        Parameters
+        ----------
+        accelerometer : bool
+            Whether the estimator reads an accelerometer (the default is off then).
+        """
+        if self.refresh_nis is not None:
+            return self.refresh_nis
+        return math.inf if accelerometer else REFRESH_NIS
 
 
 @dataclass
@@ -436,7 +460,7 @@ class EndEffectorEstimator:
                             st.relinearise, st.relinearise_max, friction,
                             dyn.geometry,
                             MASS_REFRESH if accelerometer is not None else math.inf,
-                            st.refresh_nis * len(R)]
+                            st.refresh_bound(accelerometer is not None) * 3]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -809,7 +833,8 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     bound, hold samples, relinearise, relinearise_max, friction (6: Fc, Fs - Fc, vs,
     v_reg, dv, scale), geometry (3: c1, c2, b), the load mass change that refreshes
     at once (``MASS_REFRESH`` with an accelerometer, else inf), the NIS that refreshes
-    at once (``EstimatorSettings.refresh_nis`` times the channels)]; ``ref`` = mover
+    at once (``EstimatorSettings.refresh_nis`` times 3, read on the encoders' and the
+    gauge's NIS)]; ``ref`` = mover
     positions, rates, E and the load mass at the last refresh, ``since`` samples ago
     after this one. Nothing is written when the
     innovation covariance is not positive definite (LinAlgError)."""
@@ -830,7 +855,7 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     y[2] = kappa
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
-    xn, Pn, rn, nis, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
+    xn, Pn, rn, nis, nis_ref, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
                                             consider, im)
     E, E_t, P_E = end_effector_outputs(xn, Pn, JE, G, g, ci, geometry)
     x[:] = xn
@@ -845,7 +870,7 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
         return nis, status, False
     # at once, whatever ``since``: the load estimate moved, or the innovations say
     # the linearisation is stale (not right after a refresh: it shows a sample later)
-    refresh = abs(xn[im] - ref[6]) > const[15] or (nis > const[16] and since >= 2)
+    refresh = abs(xn[im] - ref[6]) > const[15] or (nis_ref > const[16] and since >= 2)
     if not refresh and since >= const[4]:
         # on the last sample's E, as the refresh's own reference
         ny = JE.shape[1]
@@ -882,7 +907,8 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
     with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
     x[im] keeps its prior (a Schmidt update; the Joseph form stays exact for that
     suboptimal gain). Returns the new x and P (new arrays), the normalised
-    innovations, the NIS and the largest |normalised innovation|; raises LinAlgError
+    innovations, the NIS, the NIS of the first three channels (the encoders and the
+    gauge) and the largest |normalised innovation|; raises LinAlgError
     when the innovation covariance is not positive definite."""
     if predict:
         x = Phi @ x + GB @ u + c
@@ -921,4 +947,9 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
         r[i] = nu[i] / math.sqrt(S[i, i])
         nis += nu[i] * sol[i, nx]
         r_max = max(r_max, abs(r[i]))
-    return x, P, r, nis, r_max
+    nis_ref = nis
+    if m > 3:
+        # the encoders' and the gauge's share alone, which the refresh trigger reads
+        w = _spd_solve(np.ascontiguousarray(S[:3, :3]), nu[:3].reshape(3, 1))
+        nis_ref = nu[0] * w[0, 0] + nu[1] * w[1, 0] + nu[2] * w[2, 0]
+    return x, P, r, nis, nis_ref, r_max

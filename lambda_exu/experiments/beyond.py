@@ -11,7 +11,7 @@ time (ideal measurement, first seed) and a CSV table; the rows are returned for 
 report section. On the stiffer plant the section also says whether the camera resolves
 the difference EE feedback makes, from the seed-by-seed differences (the camera's
 synchronisation by the paper's 2 mm rule scatters its e_max by more than the 0.09 mm
-the loop gains there in ideal E: -0.03 +- 0.21 mm over 30 seeds, 95 % confidence).
+the loop gains there in ideal E: -0.02 +- 0.21 mm over 30 seeds, 95 % confidence).
 """
 
 from __future__ import annotations
