@@ -220,7 +220,7 @@ def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
     (corrections 0.25-0.27 mm peak to peak, E 0.046 mm off on average, e_max 0.088
     mm; case 1 alone 0.022 and 0.087 mm). With it the corrections stop in every seed
     (with a release bound of twice the band seed 0 was released by the movers' creep
-    and cycled again): E 0.026 mm off on average, e_max 0.061 mm. The bounds sit
+    and cycled again): E 0.025 mm off on average, e_max 0.058 mm. The bounds sit
     halfway between the measured values."""
     runs = {band: [run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                                    feedback="ee", seed=seed, t_end=3.0,

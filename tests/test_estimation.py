@@ -83,6 +83,7 @@ def test_accelerometer_sharpens_the_unloaded_estimate(params, ff, unloaded):
     gauge's alone (measured 0.0083 against 0.024 mm), consistently (mean NEES 0.8)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, params=params, feedforward=ff,
                           feedback="observe", accelerometer=True)
+    assert run.estimate.meta["refresh_nis"] == np.inf  # off with an accelerometer
     assert run.estimate.meta["channels"] == 5
     assert run.metrics.estimate_e_rms < 0.5 * unloaded.metrics.estimate_e_rms
     assert run.metrics.estimate_nees < 2.0  # chi-square mean of 2 dof when consistent
@@ -317,16 +318,16 @@ def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
 
 
 def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params, ff):
-    """0.8 kg, beyond the issue's loads: every 10 samples the estimate is inconsistent
-    (mean NEES 5, seed 0; 168 without the innovation trigger), every 5 it is not
-    (docs/ee-feedback.md)."""
+    """0.8 kg, beyond the issue's loads: refreshed every 5 samples the estimate is
+    consistent in every seed; every 10 it is overconfident in seed 0 (mean NEES 5.0;
+    1.7-1.8 in seeds 1-2, 168 without the innovation trigger; docs/ee-feedback.md)."""
     run = run_closed_loop(case=1, trajectory=TRAJ, load=0.8, params=params, feedforward=ff,
                           feedback="ee", estimator=EstimatorSettings(relinearise=5))
     m = run.metrics
-    # chi-square with 2 degrees of freedom has mean 2; measured 1.2-1.6 over seeds 0-2
+    # chi-square with 2 degrees of freedom has mean 2; measured 1.2-1.5 over seeds 0-2
     assert m.estimate_nees < 3.0
-    assert m.estimate_e_rms < 50e-6  # 22-25 um measured, 68 um every 10 samples
-    assert m.estimate_mass_end == pytest.approx(0.8, abs=0.02)  # 0.804-0.805 measured
+    assert m.estimate_e_rms < 50e-6  # 22-25 um measured (26 every 10 samples, seed 0)
+    assert m.estimate_mass_end == pytest.approx(0.8, abs=0.02)  # 0.803-0.804 measured
 
 
 def test_an_innovation_triggered_refresh_keeps_a_swinging_heavy_load_observed(params, ff):
@@ -344,11 +345,12 @@ def test_an_innovation_triggered_refresh_keeps_a_swinging_heavy_load_observed(pa
     assert est.error(run.t, run.result.E)[after].max() < 0.5e-3  # [m] 0.2 mm measured
 
 
-def test_the_refresh_trigger_is_off_with_an_accelerometer_by_default():
+def test_the_refresh_trigger_is_off_with_an_accelerometer_by_default(unloaded):
     """The accelerometer's innovations follow the rails' stick-slip, which a refresh
     does not mend (docs/ee-feedback.md); a value given is used with one as well, on
     the encoders' and the gauge's NIS (test_kernels.py checks that share)."""
     from lambda_exu.estimation.filter import REFRESH_NIS
+    assert unloaded.estimate.meta["refresh_nis"] == REFRESH_NIS
     assert EstimatorSettings().refresh_bound(False) == REFRESH_NIS
     assert EstimatorSettings().refresh_bound(True) == np.inf
     assert EstimatorSettings(refresh_nis=3.0).refresh_bound(True) == 3.0

@@ -209,6 +209,40 @@ def test_filter_sample_counts_outliers_and_decides_the_refresh(estimator, compil
         est._ref[:] = ref
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_filter_sample_refreshes_on_the_encoders_and_the_gauges_innovations(estimator,
+                                                                           compiled):
+    """``refresh_nis``: a gauge innovation far beyond its standard deviation refreshes
+    at once, but not on the sample right after a refresh; an accelerometer's own
+    innovations do not count (and by default the trigger is off with one)."""
+    est = estimator
+    fn = ekf._filter_sample if compiled else python(ekf._filter_sample)
+    acc = est.accelerometer is not None
+    assert est._const[16] == (np.inf if acc else 3 * ekf.REFRESH_NIS)
+    H = est.Hm if acc else est.H
+    S = H @ est.P @ H.T + est.R
+    kappa0 = float(est.H[2] @ est.x)
+    # the reading that makes the accelerometer's innovation zero (no prediction: u = 0)
+    acc0 = est.acc_c + est.Hm[3:] @ est.x if acc else ekf._NO_READING
+    const = est._const.copy()
+    const[15] = np.inf  # no refresh on the mass (with an accelerometer)
+    const[16] = 3 * 2.0
+
+    def refresh(kappa, reading, since):
+        out = filter_sample(fn, est, np.zeros(2), float(est.x[0]), float(est.x[1]), kappa,
+                            0.0, 0.0, 0.0, 0.0, False, reading, False, False,
+                            since=since, const=const)
+        return out[3], out[5]
+
+    far = kappa0 + 10.0 * np.sqrt(S[2, 2])  # a NIS of about 100
+    assert refresh(far, acc0, 2) == (pytest.approx(100.0, rel=0.2), True)
+    assert not refresh(far, acc0, 1)[1]  # a refresh shows a sample later
+    assert not refresh(kappa0, acc0, 2)[1]
+    if acc:
+        nis, fired = refresh(kappa0, acc0 + 10.0 * np.sqrt(np.diag(S)[3:]), 2)
+        assert nis > 100.0 and not fired
+
+
 def test_estimator_log_grows(params, monkeypatch):
     """More samples than the log's initial rows: the same estimates as in one block."""
     ff = cached_feedforward(params, "line-0.5", "elastic", params.drive.sample_time)

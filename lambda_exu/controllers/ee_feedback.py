@@ -190,7 +190,7 @@ class EEFeedbackDesign:
     with and without 0.4 kg (ideal E). The stability under the damping error set
     ``E_error``: at 0.5 mm (e_max at 0.4 kg 7.7 instead of 11.0 mm) the loop went
     unstable at twice the model's damping; 1 mm holds over 0.5-2 times (three
-    seeds; at three times with 0.4 kg two seeds of three diverge). ``modal_rate``
+    seeds; at three times with 0.4 kg one seed of three diverges). ``modal_rate``
     0.15 m/s lowers the end overshoot at 0.1 kg to that of no feedback (1.40 mm,
     ideal E; 0.05 m/s: 2.0 mm).
     """

@@ -152,9 +152,11 @@ class EstimatorSettings:
     load_force_noise : float
         White force at the load point covering model errors of the link (the load's
         inertia before m is learnt, stiffness, damping) [N/sqrt(Hz)]. At 0.02 the
-        mean NEES of E over line-0.5's motion and the 0.5 s after it is 1.4-1.6 with
-        and without the 0.4 kg load, observing and with EE feedback (2 if
-        consistent; 0.05: 0.94-1.2, conservative).
+        mean NEES of E over line-0.5's motion is 1.1-1.5 with and without the 0.4 kg
+        load, observing and with EE feedback, and with EE feedback 1.3-1.6 over the
+        0.5 s after it as well (2 if consistent; seeds 0-2; 0.05: 0.94-1.2,
+        conservative, measured before 0.8.0). An observed load that swings freely
+        after the motion is overconfident there (docs/ee-feedback.md).
     mover_force_noise : float
         White force on the movers [N/sqrt(Hz)].
     modal_noise : float
@@ -265,6 +267,9 @@ class EstimateLog:
         taken twice the quantisation's (``EstimatorSettings.encoder_std``: not white
         at rest), so a consistent run's mean is lower, about 0.6 (1.5 with the
         accelerometer); the NEES of E is the consistency measure.
+    meta : dict
+        ``settings`` (the ``EstimatorSettings`` fields), ``channels`` (3, or 5 with
+        the accelerometer) and ``refresh_nis`` in effect, its default resolved.
     """
 
     t: np.ndarray
@@ -361,6 +366,8 @@ class EndEffectorEstimator:
         identified friction where the drives compensated it.
     failure : str or None
         Why the filter stopped (diverged), with the time and the signal.
+    refresh_nis : float
+        ``EstimatorSettings.refresh_nis`` in effect (its default resolved) [-].
 
     The arrays are written in place by every sample (the compiled sample updates
     them without allocating): copy one to keep a sample's value. :meth:`result`
@@ -456,11 +463,12 @@ class EndEffectorEstimator:
         # the sample kernel's constants in one array (fewer arguments to pass: each
         # costs the compiled call about 0.1 us); read-only properties below
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
+        self.refresh_nis = st.refresh_bound(accelerometer is not None)
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
                             st.relinearise, st.relinearise_max, friction,
                             dyn.geometry,
                             MASS_REFRESH if accelerometer is not None else math.inf,
-                            st.refresh_bound(accelerometer is not None) * 3]
+                            self.refresh_nis * 3]
         self.failure: str | None = None
         # the kernel writes the estimate, E, E', cov E, the innovations and the
         # outlier counts in place and logs each sample into a buffer: returning
@@ -730,7 +738,8 @@ class EndEffectorEstimator:
     def result(self) -> EstimateLog:
         """The logged estimates as arrays."""
         lay, n = self.layout, self.n
-        meta = {"settings": self.settings.__dict__.copy(), "channels": len(self.channels)}
+        meta = {"settings": self.settings.__dict__.copy(), "channels": len(self.channels),
+                "refresh_nis": self.refresh_nis}
         if not self.k:
             z = np.zeros(0)
             return EstimateLog(z, z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 2, 2),
