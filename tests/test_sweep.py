@@ -112,6 +112,15 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
     ({"base": {"case": 1}}, "neither a \\[grid\\] nor"),
     ({"sweep": {"backend": "mpi"}, "grid": {"load": [0.0]}}, "backend = 'mpi'"),
     ({"grid": {"load": [0.0]}, "extra": {}}, "unknown section"),
+    ({"grid": {"estimator.refresh_ni": [2.0]}}, "unknown parameter 'estimator.refresh_ni'"),
+    ({"base": {"feedback": "ee"}, "grid": {"estimator.refresh_nis": [0.0]}},
+     r"EstimatorSettings.refresh_nis = 0.0 is outside the allowed range \(0, inf\]"),
+    ({"base": {"feedback": "ee"}, "grid": {"ee_design.E_error": ["1 mm"]}},
+     "ee_design.E_error = '1 mm' must be a number"),
+    ({"grid": {"estimator.refresh_nis": [2.0]}},
+     "estimator= applies to feedback = 'ee' or 'observe' only, not 'off'"),
+    ({"base": {"feedback": "observe"}, "grid": {"ee_design.E_error": [5e-4]}},
+     "ee_design= applies to feedback = 'ee' only, not 'observe'"),
 ])
 def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
     spec.setdefault("sweep", {})["out"] = str(tmp_path / "never")
@@ -130,6 +139,38 @@ def test_case_key_is_stable_and_defaults_aware():
         case_key({"params.long_link.density": 2700.0})
     spec = '[base]\ncurvature = "p"\n[grid]\nload = [0.0, 0.1]\nPcc = [1.0, 2.0]'
     assert len(parse_spec(spec).cases) == 4
+    assert case_key({"feedback": "ee", "estimator.refresh_nis": 2}) == \
+        case_key({"feedback": "ee", "estimator.refresh_nis": 2.0})
+    assert case_key({"feedback": "ee", "estimator.refresh_nis": 2.0}) != \
+        case_key({"feedback": "ee"})
+
+
+def test_loop_design_keys_reach_the_run(monkeypatch):
+    """'estimator.<field>' and 'ee_design.<field>' build the run's EstimatorSettings
+    and EEFeedbackDesign (the other fields at their defaults); without such keys the
+    run gets neither and uses its own defaults."""
+    from lambda_exu import EEFeedbackDesign, EstimatorSettings
+    from lambda_exu.controllers import closed_loop
+    from lambda_exu.experiments import sweep
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake(st, **kw):
+        seen.append(kw)
+        raise Stop
+
+    monkeypatch.setattr(closed_loop, "run_closed_loop", fake)
+    case = {"feedback": "ee", "estimator.refresh_nis": float("inf"),
+            "estimator.relinearise": 5, "ee_design.E_error": 5e-4}
+    for settings in (case, {"feedback": "ee"}):
+        with pytest.raises(Stop):
+            sweep.run_case(settings)
+    assert seen[0]["estimator"] == EstimatorSettings(refresh_nis=float("inf"), relinearise=5)
+    assert seen[0]["ee_design"] == EEFeedbackDesign(E_error=5e-4)
+    assert "estimator" not in seen[1] and "ee_design" not in seen[1]
 
 
 def test_example_spec_parses(tmp_path, monkeypatch):
@@ -137,6 +178,16 @@ def test_example_spec_parses(tmp_path, monkeypatch):
     sp = parse_spec(ROOT / "examples" / "sweep_load_and_gain.toml")
     assert len(sp.cases) == 16 and sp.backend == "processes"
     assert sp.out == ROOT / "results" / "sweeps" / "load_and_gain"
+
+
+def test_estimator_refresh_example_compares_the_trigger_over_heavy_loads(tmp_path,
+                                                                         monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    sp = parse_spec(ROOT / "examples" / "sweep_estimator_refresh.toml")
+    runs = {(c["load"], c["estimator.refresh_nis"], c["seed"]) for c in sp.cases}
+    assert runs == {(m, r, s) for m in (0.6, 0.8, 1.0) for r in (float("inf"), 2.0)
+                    for s in range(3)}
+    assert {c["feedback"] for c in sp.cases} == {"ee"}
 
 
 def test_stiffer_plant_seeds_example_pairs_every_seed(tmp_path, monkeypatch):

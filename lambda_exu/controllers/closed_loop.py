@@ -42,7 +42,8 @@ from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
-           "MODEL_ONLY_FIELDS", "check_feedforward", "check_plant", "check_run",
+           "LOOP_DESIGNS", "MODEL_ONLY_FIELDS", "check_feedforward", "check_loop_designs",
+           "check_plant", "check_run",
            "camera_error", "camera_tail", "error_metrics", "tracking_window",
            "gauge_bridge"]
 
@@ -699,6 +700,38 @@ def gauge_bridge(params: ManipulatorParameters, plant: ManipulatorParameters, se
                              assumed=params.gauge)
 
 
+#: the end-effector loop's settings objects (keywords of :func:`run_closed_loop`) and
+#: the ``feedback`` they apply to
+LOOP_DESIGNS = {"ee_design": ("ee",), "estimator": ("ee", "observe")}
+
+
+def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None = None,
+                       estimator: EstimatorSettings | None = None) -> None:
+    """Refuse an end-effector design or estimator settings given for a run whose
+    ``feedback`` does not use them (:data:`LOOP_DESIGNS`).
+
+    Parameters
+    ----------
+    settings : RunSettings
+        The run.
+    ee_design : EEFeedbackDesign, optional
+        Given design.
+    estimator : EstimatorSettings, optional
+        Given estimator settings.
+
+    Raises
+    ------
+    ParameterError
+        Naming the keyword and the feedback it applies to.
+    """
+    for name, value in (("ee_design", ee_design), ("estimator", estimator)):
+        applies = LOOP_DESIGNS[name]
+        if value is not None and settings.feedback not in applies:
+            raise ParameterError(f"{name}= applies to feedback = "
+                                 f"{' or '.join(repr(a) for a in applies)} only, not "
+                                 f"{settings.feedback!r}")
+
+
 def run_closed_loop(settings: RunSettings | None = None, /, *,
                     params: ManipulatorParameters | None = None,
                     plant: ManipulatorParameters | None = None,
@@ -760,12 +793,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise TypeError(f"{name} must be ManipulatorParameters, not "
                             f"{type(value).__name__}")
     st = settings
-    for name, value, applies in (("ee_design", ee_design, ("ee",)),
-                                 ("estimator", estimator, ("ee", "observe"))):
-        if value is not None and st.feedback not in applies:
-            raise ParameterError(f"{name}= applies to feedback = "
-                                 f"{' or '.join(repr(a) for a in applies)} only, not "
-                                 f"{st.feedback!r}")
+    check_loop_designs(st, ee_design, estimator)
     t_end = check_run(st, params, plant)
     case = get_case(st.case)
     traj = get_trajectory(st.trajectory)

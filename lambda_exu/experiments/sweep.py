@@ -56,7 +56,9 @@ from typing import Any
 
 from tqdm import tqdm
 
+from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
+from ..estimation.filter import EstimatorSettings
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import SweepInterrupted, SweepSpecError
 from ..storage import versions, write_csv_atomic, write_text_atomic
@@ -71,10 +73,14 @@ BACKENDS = ("serial", "processes", "dask")
 SCHEDULER_TIMEOUT = 10
 #: prefixes of physical-parameter keys: the model (and plant), or the plant alone
 PARAM_PREFIXES = ("params", "plant")
+#: prefixes of the end-effector loop's keys, 'ee_design.<field>' and
+#: 'estimator.<field>': the keyword arguments of run_closed_loop they build
+DESIGN_PREFIXES = {"ee_design": EEFeedbackDesign, "estimator": EstimatorSettings}
 
 __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
            "SweepSpec", "SweepSpecError", "SweepSummary", "canonical", "case_key",
-           "case_params", "case_plant", "parse_spec", "read_spec", "run_case", "run_sweep",
+           "case_designs", "case_params", "case_plant", "parse_spec", "read_spec",
+           "run_case", "run_sweep",
            "write_table"]
 
 
@@ -103,7 +109,34 @@ def _param_field(name: str) -> tuple[str, str]:
     return parts[1], parts[2]
 
 
+def _design_field(name: str) -> tuple[str, dataclasses.Field]:
+    parts = name.split(".")
+    if len(parts) != 2:
+        raise SweepSpecError(f"unknown parameter {name!r}; the end-effector loop's are "
+                             f"'ee_design.<field>' or 'estimator.<field>'")
+    fields = {f.name: f for f in dataclasses.fields(DESIGN_PREFIXES[parts[0]])}
+    if parts[1] not in fields:
+        raise SweepSpecError(f"unknown parameter {name!r}; fields of {parts[0]!r}: "
+                             f"{sorted(fields)}")
+    return parts[0], fields[parts[1]]
+
+
+def _is_setting(name: str) -> bool:
+    """A RunSettings key, not a physical parameter or a loop design's field."""
+    head = name.split(".")[0]
+    return not ("." in name and (head in PARAM_PREFIXES or head in DESIGN_PREFIXES))
+
+
 def _check_value(name: str, value: Any) -> None:
+    if name.split(".")[0] in DESIGN_PREFIXES and "." in name:
+        prefix, f = _design_field(name)
+        if not isinstance(value, (int, float)):
+            raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
+        try:
+            DESIGN_PREFIXES[prefix](**{f.name: value})
+        except ValueError as err:
+            raise SweepSpecError(str(err)) from None
+        return
     if name.split(".")[0] in PARAM_PREFIXES and "." in name:
         _param_field(name)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
@@ -111,7 +144,8 @@ def _check_value(name: str, value: Any) -> None:
         return
     if name not in SETTINGS:
         raise SweepSpecError(f"unknown parameter {name!r}; allowed: {sorted(SETTINGS)} "
-                             "or 'params.<group>.<field>', 'plant.<group>.<field>'")
+                             "or 'params.<group>.<field>', 'plant.<group>.<field>', "
+                             "'ee_design.<field>', 'estimator.<field>'")
     try:
         check_setting(name, value)
     except ValueError as err:
@@ -123,11 +157,11 @@ def _check_case(i: int, case: dict, checked: set) -> None:
     other, parameter values out of range, what a run refuses up front
     (:func:`~lambda_exu.controllers.closed_loop.check_run`, once per distinct
     parameters, trajectory, end time and measurement in ``checked``)."""
-    from ..controllers.closed_loop import check_run
+    from ..controllers.closed_loop import check_loop_designs, check_run
 
     try:
-        st = RunSettings.from_dict({k: v for k, v in case.items()
-                                    if k.split(".")[0] not in PARAM_PREFIXES})
+        st = RunSettings.from_dict({k: v for k, v in case.items() if _is_setting(k)})
+        check_loop_designs(st, **case_designs(case))
         key = (tuple(sorted((k, v) for k, v in case.items()
                             if k.split(".")[0] in PARAM_PREFIXES)),
                str(st.trajectory), st.t_end, st.measure)
@@ -266,6 +300,9 @@ def canonical(settings: dict) -> dict:
             group, name = _param_field(k)
             default = getattr(getattr(ManipulatorParameters(), group), name)
             out[k] = float(v) if isinstance(default, float) else v
+        elif k.split(".")[0] in DESIGN_PREFIXES and "." in k:
+            kind = str(_design_field(k)[1].type)
+            out[k] = float(v) if "float" in kind else v
         elif k in _FLOAT_SETTINGS:
             out[k] = float(v)
         elif k in _INT_SETTINGS and float(v).is_integer():
@@ -323,6 +360,25 @@ def _with_overrides(params: ManipulatorParameters, settings: dict,
     return ManipulatorParameters.from_dict(base)
 
 
+def case_designs(settings: dict) -> dict:
+    """The case's end-effector loop settings as keyword arguments of
+    :func:`~lambda_exu.controllers.closed_loop.run_closed_loop`: ``ee_design`` and
+    ``estimator`` from its 'ee_design.<field>' and 'estimator.<field>' values, the
+    defaults for the others (only those given; none without such keys).
+
+    Parameters
+    ----------
+    settings : dict
+        Sweep keys of one case.
+    """
+    fields: dict[str, dict] = {}
+    for k, v in settings.items():
+        if k.split(".")[0] in DESIGN_PREFIXES and "." in k:
+            prefix, f = _design_field(k)
+            fields.setdefault(prefix, {})[f.name] = v
+    return {prefix: DESIGN_PREFIXES[prefix](**vals) for prefix, vals in fields.items()}
+
+
 def case_params(settings: dict) -> ManipulatorParameters:
     """The case's model: reference parameters with its 'params.<group>.<field>' values.
 
@@ -373,8 +429,7 @@ def run_case(settings: dict) -> dict:
 
     params = case_params(settings)
     plant = _with_overrides(params, settings, "plant")
-    st = RunSettings.from_dict({k: v for k, v in settings.items()
-                                if k.split(".")[0] not in PARAM_PREFIXES})
+    st = RunSettings.from_dict({k: v for k, v in settings.items() if _is_setting(k)})
     ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward, st.step)
     if st.curvature == "lqr" and st.x_max is None and ff.kappa is None:
         # a rigid feedforward has no curvature to take Bryson's scales from: the LQR is
@@ -384,7 +439,8 @@ def run_case(settings: dict) -> dict:
         st = st.replace(x_max=state_maxima(
             design_mode(params), cached_feedforward(params, st.trajectory, "elastic",
                                                     st.step)))
-    run = run_closed_loop(st, params=params, plant=plant, feedforward=ff)
+    run = run_closed_loop(st, params=params, plant=plant, feedforward=ff,
+                          **case_designs(settings))
     out = run.metrics.flat()
     return out
 
