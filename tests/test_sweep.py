@@ -118,9 +118,9 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
     ({"base": {"feedback": "ee"}, "grid": {"ee_design.E_error": ["1 mm"]}},
      "ee_design.E_error = '1 mm' must be a number"),
     ({"grid": {"estimator.refresh_nis": [2.0]}},
-     "estimator= applies to feedback = 'ee' or 'observe' only, not 'off'"),
+     "'estimator.<field>' applies to feedback = 'ee' or 'observe' only, not 'off'"),
     ({"base": {"feedback": "observe"}, "grid": {"ee_design.E_error": [5e-4]}},
-     "ee_design= applies to feedback = 'ee' only, not 'observe'"),
+     "'ee_design.<field>' applies to feedback = 'ee' only, not 'observe'"),
 ])
 def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
     spec.setdefault("sweep", {})["out"] = str(tmp_path / "never")

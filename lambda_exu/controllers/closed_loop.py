@@ -706,7 +706,8 @@ LOOP_DESIGNS = {"ee_design": ("ee",), "estimator": ("ee", "observe")}
 
 
 def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None = None,
-                       estimator: EstimatorSettings | None = None) -> None:
+                       estimator: EstimatorSettings | None = None,
+                       form: str = "{}=") -> None:
     """Refuse an end-effector design or estimator settings given for a run whose
     ``feedback`` does not use them (:data:`LOOP_DESIGNS`).
 
@@ -718,6 +719,9 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
         Given design.
     estimator : EstimatorSettings, optional
         Given estimator settings.
+    form : str
+        How the error names them (a format of "ee_design" or "estimator"; a sweep's
+        keys: ``"'{}.<field>'"``).
 
     Raises
     ------
@@ -727,7 +731,7 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
     for name, value in (("ee_design", ee_design), ("estimator", estimator)):
         applies = LOOP_DESIGNS[name]
         if value is not None and settings.feedback not in applies:
-            raise ParameterError(f"{name}= applies to feedback = "
+            raise ParameterError(f"{form.format(name)} applies to feedback = "
                                  f"{' or '.join(repr(a) for a in applies)} only, not "
                                  f"{settings.feedback!r}")
 

@@ -161,7 +161,7 @@ def _check_case(i: int, case: dict, checked: set) -> None:
 
     try:
         st = RunSettings.from_dict({k: v for k, v in case.items() if _is_setting(k)})
-        check_loop_designs(st, **case_designs(case))
+        check_loop_designs(st, **case_designs(case), form="'{}.<field>'")
         key = (tuple(sorted((k, v) for k, v in case.items()
                             if k.split(".")[0] in PARAM_PREFIXES)),
                str(st.trajectory), st.t_end, st.measure)
