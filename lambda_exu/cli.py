@@ -297,7 +297,8 @@ def _cmd_simulate(args) -> int:
         seed = f", seed {s.seed}" if len(runs) > 1 else ""
         print(f"case {s.case}, {run.meta['trajectory']}, load {s.load:g} kg "
               f"({', '.join(on)}{seed}): e_rms "
-              f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm; mover e_rms "
+              f"{m['e_rms'] * 1e3:.3f} mm, e_max {m['e_max'] * 1e3:.3f} mm, end overshoot "
+              f"{m['end_overshoot'] * 1e3:.3f} mm; mover e_rms "
               f"{m['mover_e_rms'][0] * 1e6:.1f} / {m['mover_e_rms'][1] * 1e6:.1f} um")
         if len(runs) > 1:
             sc = out["score"]
@@ -305,7 +306,8 @@ def _cmd_simulate(args) -> int:
                   f"{sc['e_rms']['mean'] * 1e3:.3f} mm "
                   f"(std {sc['e_rms']['std'] * 1e3:.3f}), "
                   f"e_max {sc['e_max']['mean'] * 1e3:.3f} mm (std "
-                  f"{sc['e_max']['std'] * 1e3:.3f})")
+                  f"{sc['e_max']['std'] * 1e3:.3f}), end overshoot "
+                  f"{sc['end_overshoot']['mean'] * 1e3:.3f} mm")
         if m.get("estimate_e_rms") is not None:
             print(f"  estimate of E{seed} over the motion: rms error "
                   f"{m['estimate_e_rms'] * 1e3:.4f} mm, mean NEES "

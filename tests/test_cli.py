@@ -72,6 +72,10 @@ def test_demo_writes_results(tmp_path):
     assert e[1] < 0.1 * e[4]  # the headline: elastic feedforward beats rigid
 
 
+def run_overshoot(out):
+    return json.loads((out / "run.json").read_text())["metrics"]["end_overshoot"]
+
+
 def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
     """With --seeds the text names the first run's seed and gives the mean over the
     seeds, and --out writes the score beside the first run."""
@@ -85,6 +89,9 @@ def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
     assert score["params"]["rails"]["stroke"] == 0.3 and score["plant_difference"] == {}
     e_max = score["score"]["e_max"]["mean"]
     assert mean.startswith("  mean over seeds 0-1:") and f"e_max {e_max * 1e3:.3f} mm" in mean
+    over = score["score"]["end_overshoot"]["mean"]
+    assert f"end overshoot {over * 1e3:.3f} mm" in mean  # the README tables quote it
+    assert f"end overshoot {run_overshoot(out) * 1e3:.3f} mm" in first
     run = json.loads((out / "run.json").read_text())
     assert e_max != pytest.approx(run["metrics"]["e_max"])  # the mean, not seed 0's
 

@@ -13,11 +13,19 @@ __all__ = ['DEFAULT_SEEDS', 'score', 'scored_runs']
 #: runs per reported figure (paper: "each bar represents the average of three
 #: measurements")
 DEFAULT_SEEDS = (0, 1, 2)
-_KEYS = ("e_rms", "e_max", "mover_e_rms", "mover_e_max", "peak_current")
+_KEYS = ("e_rms", "e_max", "end_overshoot", "ideal_e_rms", "ideal_e_max", "mover_e_rms",
+         "mover_e_max", "peak_current")
 
 
 def score(runs: list[Run]) -> dict:
-    """Mean, standard deviation, min and max over runs of each metric.
+    """Mean, standard deviation, min and max over runs of each metric: the measured
+    and ideal e_rms and e_max, the end overshoot, the movers' errors and the peak
+    currents (SI units), with ``n`` and the runs' ``seeds``.
+
+    Parameters
+    ----------
+    runs : list of Run
+        Runs of one configuration (usually one per seed).
 
     Raises
     ------
