@@ -68,6 +68,9 @@ def test_demo_writes_results(tmp_path):
     summary = json.loads(r.stdout)
     for name in summary["files"]:
         assert (tmp_path / "res" / name).stat().st_size > 100
+    written = {str(p.relative_to(tmp_path / "res")) for p in (tmp_path / "res").rglob("*")
+               if p.is_file()}
+    assert set(summary["files"]) == written - {"demo.json"}  # every file it wrote
     e = {row["case"]: row["e_max"] for row in summary["rows"]}
     assert e[1] < 0.1 * e[4]  # the headline: elastic feedforward beats rigid
 

@@ -127,7 +127,8 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
             for c, r in runs.items()]
     write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": name, "rows": rows,
-               "files": ["demo_paths.png", "demo_table.csv", "demo_case1/run.npz",
-                         "demo_case4/run.npz"]}
+               "files": ["demo_paths.png", "demo_table.csv"]
+               + sorted(f"demo_case{c}/{p.name}" for c in runs
+                        for p in (out / f"demo_case{c}").iterdir())}
     write_text_atomic(out / "demo.json", json.dumps(summary, indent=2))
     return summary
