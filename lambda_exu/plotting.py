@@ -276,29 +276,32 @@ def run_title(meta: dict) -> str:
     return ", ".join(parts)
 
 
-def plot_run(run, out_dir: str | Path) -> list[Path]:
+def plot_run(run, out_dir: str | Path | None = None) -> list:
     """E path vs desired, E error over time and mover errors of a closed-loop run.
 
     Parameters
     ----------
     run : Run
-    out_dir : path
-        Folder for ``path.png``, ``error.png`` and ``mover_error.png``.
+    out_dir : path, optional
+        Folder for ``path.png``, ``error.png`` and ``mover_error.png`` (their paths
+        are returned); None returns the three open figures.
     """
-    out = Path(out_dir)
+    def where(name):
+        return None if out_dir is None else Path(out_dir) / name
+
     r = run.result
     title = run_title(run.meta)
     # the run on one line, the plot on the next: a loaded, controlled run's title
     # is wider than the figure
     paths = [plot_paths({"simulated E": run}, f"{title}\nE path vs desired",
-                        out / "path.png")]
+                        where("path.png"))]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     ax.plot(r.t, run.e * 1e3)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|E - E_d| [mm]")
     ax.set_title(f"{title}\nend-effector error")
     ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, out / "error.png"))
+    paths.append(_save(fig, where("error.png")))
     fig, ax = plt.subplots(figsize=(6, 3.4))
     # um for errors the cascade leaves, mm beyond 1 mm (corrections of curvature or
     # end-effector feedback move the movers that far off the feedforward)
@@ -311,7 +314,7 @@ def plot_run(run, out_dir: str | Path) -> list[Path]:
     ax.set_title(f"{title}\nmover errors against the feedforward")
     ax.legend()
     ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, out / "mover_error.png"))
+    paths.append(_save(fig, where("mover_error.png")))
     return paths
 
 

@@ -285,3 +285,19 @@ def test_run_plot_mover_errors_in_um_or_mm(monkeypatch, tmp_path):
         assert ax.lines[1].get_ydata().max() == pytest.approx(shown)
     for fig in figs:
         plt.close(fig)
+
+
+def test_run_plot_writes_pngs_or_returns_the_figures(run, tmp_path):
+    """With a folder the three PNGs and their paths; without, the open figures and
+    nothing written (a notebook's use)."""
+    paths = run.plot(tmp_path / "run")
+    assert [p.name for p in paths] == ["path.png", "error.png", "mover_error.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+    figs = run.plot()
+    try:
+        assert all(isinstance(f, plt.Figure) for f in figs) and len(figs) == 3
+        assert figs[1].axes[0].get_ylabel() == "|E - E_d| [mm]"
+    finally:
+        for f in figs:
+            plt.close(f)
+    assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(["run", *(p.name for p in paths)])

@@ -297,18 +297,19 @@ class Run:
             self.plot(out)
         return out
 
-    def plot(self, out_dir: str | os.PathLike) -> list[Path]:
-        """Path, tracking error and mover errors as PNGs in ``out_dir`` (``path.png``,
-        ``error.png``, ``mover_error.png``).
+    def plot(self, out_dir: str | os.PathLike | None = None) -> list:
+        """Path, tracking error and mover errors: PNGs in ``out_dir`` (``path.png``,
+        ``error.png``, ``mover_error.png``; their paths are returned), or without it
+        the three open matplotlib figures (for a notebook or ``plt.show()``).
 
         Parameters
         ----------
-        out_dir : path
+        out_dir : path, optional
             Folder, created if missing.
         """
         from ..plotting import plot_run
 
-        return plot_run(self, Path(out_dir))
+        return plot_run(self, out_dir)
 
     def animate(self, path: str | os.PathLike, **kw) -> Path:
         """Animate this run (mechanism, bent link, E trace, |E - E_d|).
