@@ -31,12 +31,12 @@ _LOG_FLOOR_MM = 1e-3
 
 
 def _save(fig, path: str | Path | None, tight: bool = True):
+    if tight:
+        fig.tight_layout()
     if path is None:
         return fig
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if tight:
-        fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
@@ -276,6 +276,10 @@ def run_title(meta: dict) -> str:
     return ", ".join(parts)
 
 
+#: the PNGs of :func:`plot_run`
+RUN_PLOTS = ("path.png", "error.png", "mover_error.png")
+
+
 def plot_run(run, out_dir: str | Path | None = None) -> list:
     """E path vs desired, E error over time and mover errors of a closed-loop run.
 
@@ -294,14 +298,14 @@ def plot_run(run, out_dir: str | Path | None = None) -> list:
     # the run on one line, the plot on the next: a loaded, controlled run's title
     # is wider than the figure
     paths = [plot_paths({"simulated E": run}, f"{title}\nE path vs desired",
-                        where("path.png"))]
+                        where(RUN_PLOTS[0]))]
     fig, ax = plt.subplots(figsize=(6, 3.4))
     ax.plot(r.t, run.e * 1e3)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|E - E_d| [mm]")
     ax.set_title(f"{title}\nend-effector error")
     ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, where("error.png")))
+    paths.append(_save(fig, where(RUN_PLOTS[1])))
     fig, ax = plt.subplots(figsize=(6, 3.4))
     # um for errors the cascade leaves, mm beyond 1 mm (corrections of curvature or
     # end-effector feedback move the movers that far off the feedforward)
@@ -314,7 +318,7 @@ def plot_run(run, out_dir: str | Path | None = None) -> list:
     ax.set_title(f"{title}\nmover errors against the feedforward")
     ax.legend()
     ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, where("mover_error.png")))
+    paths.append(_save(fig, where(RUN_PLOTS[2])))
     return paths
 
 

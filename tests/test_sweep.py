@@ -145,6 +145,18 @@ def test_case_key_is_stable_and_defaults_aware():
         case_key({"feedback": "ee"})
 
 
+def test_loop_design_fields_checked_together_are_checked_with_the_case():
+    """Some fields are valid only together (release_band >= hold_band, relinearise <=
+    relinearise_max): a case that sets both passes, one that sets one of them alone
+    is refused, naming the case."""
+    both = {"feedback": "ee", "ee_design.hold_band": 2e-4, "ee_design.release_band": 3e-4,
+            "estimator.relinearise": 5, "estimator.relinearise_max": 8}
+    assert len(parse_spec({"list": [both]}).cases) == 1
+    with pytest.raises(SweepSpecError, match=r"case 0 .*release_band = 0.00015 m is below "
+                                             r"hold_band = 0.0002 m"):
+        parse_spec({"list": [{"feedback": "ee", "ee_design.hold_band": 2e-4}]})
+
+
 def test_loop_design_keys_reach_the_run(monkeypatch):
     """'estimator.<field>' and 'ee_design.<field>' build the run's EstimatorSettings
     and EEFeedbackDesign (the other fields at their defaults); without such keys the

@@ -47,6 +47,8 @@ __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError"
            "camera_error", "camera_tail", "error_metrics", "tracking_window",
            "gauge_bridge"]
 
+#: the files of :meth:`Run.save` besides the PNGs of :meth:`Run.plot`
+RUN_FILES = ("run.npz", "run.json")
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
 #: the evaluation window ends this long after the motion [s] (docs/parameters.md)
@@ -291,8 +293,8 @@ class Run:
                            "P_E": est.P_E, "q_e_est": est.q_e, "mass_est": est.mass,
                            "bias_est": est.bias, "nis": est.nis})
         meta = dict(self.meta, metrics=self.metrics.to_dict())
-        save_npz_atomic(out / "run.npz", arrays, meta)
-        write_text_atomic(out / "run.json", json.dumps(meta, indent=2))
+        save_npz_atomic(out / RUN_FILES[0], arrays, meta)
+        write_text_atomic(out / RUN_FILES[1], json.dumps(meta, indent=2))
         if plots:
             self.plot(out)
         return out

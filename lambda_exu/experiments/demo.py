@@ -89,7 +89,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     progress : bool
         Print each step and its wall time on stdout.
     """
-    from ..controllers.closed_loop import run_closed_loop
+    from ..controllers.closed_loop import RUN_FILES, run_closed_loop
     from ..inversion.cache import cache_path, cached_feedforward
     from ..storage import write_csv_atomic, write_text_atomic
 
@@ -128,7 +128,6 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     write_csv_atomic(out / "demo_table.csv", rows)
     summary = {"trajectory": name, "rows": rows,
                "files": ["demo_paths.png", "demo_table.csv"]
-               + sorted(f"demo_case{c}/{p.name}" for c in runs
-                        for p in (out / f"demo_case{c}").iterdir())}
+               + [f"demo_case{c}/{name}" for c in runs for name in RUN_FILES + plots.RUN_PLOTS]}
     write_text_atomic(out / "demo.json", json.dumps(summary, indent=2))
     return summary

@@ -129,13 +129,11 @@ def _is_setting(name: str) -> bool:
 
 def _check_value(name: str, value: Any) -> None:
     if name.split(".")[0] in DESIGN_PREFIXES and "." in name:
-        prefix, f = _design_field(name)
+        # the range with the case's other fields of the same object (some are checked
+        # together, release_band >= hold_band): _check_case builds them whole
+        _design_field(name)
         if not isinstance(value, (int, float)):
             raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
-        try:
-            DESIGN_PREFIXES[prefix](**{f.name: value})
-        except ValueError as err:
-            raise SweepSpecError(str(err)) from None
         return
     if name.split(".")[0] in PARAM_PREFIXES and "." in name:
         _param_field(name)
@@ -413,8 +411,11 @@ def run_case(settings: dict) -> dict:
     Parameters
     ----------
     settings : dict
-        Sweep keys (:data:`SETTINGS`, ``params.*``, ``plant.*``); missing ones take
-        the defaults of :class:`~lambda_exu.controllers.settings.RunSettings`.
+        Sweep keys (:data:`SETTINGS`, ``params.*``, ``plant.*``, ``estimator.*``,
+        ``ee_design.*``); missing ones take the defaults of
+        :class:`~lambda_exu.controllers.settings.RunSettings`,
+        :class:`~lambda_exu.estimation.filter.EstimatorSettings` and
+        :class:`~lambda_exu.controllers.ee_feedback.EEFeedbackDesign`.
 
     Returns
     -------
