@@ -141,8 +141,11 @@ def test_case_key_is_stable_and_defaults_aware():
     assert len(parse_spec(spec).cases) == 4
     assert case_key({"feedback": "ee", "estimator.refresh_nis": 2}) == \
         case_key({"feedback": "ee", "estimator.refresh_nis": 2.0})
+    # None (the default) means 2 without an accelerometer but off with one: not alike
     assert case_key({"feedback": "ee", "estimator.refresh_nis": 2.0}) != \
         case_key({"feedback": "ee"})
+    assert case_key({"feedback": "ee", "estimator.relinearise": 10}) == \
+        case_key({"feedback": "ee"})  # the field's default, as if not given
 
 
 def test_loop_design_fields_checked_together_are_checked_with_the_case():

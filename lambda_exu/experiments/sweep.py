@@ -312,14 +312,19 @@ def canonical(settings: dict) -> dict:
 
 def case_key(settings: dict) -> str:
     """Stable hash of a case's settings (defaults filled in, numbers in their fields'
-    types: :func:`canonical`).
+    types: :func:`canonical`; a loop design's field at its default is left out, as if
+    not given).
 
     Parameters
     ----------
     settings : dict
         Sweep keys of one case.
     """
-    return _hash({**DEFAULTS, **canonical(settings)})
+    full = {**DEFAULTS, **canonical(settings)}
+    for k in [k for k in full if not _is_setting(k) and k.split(".")[0] in DESIGN_PREFIXES]:
+        if full[k] == _design_field(k)[1].default:
+            del full[k]
+    return _hash(full)
 
 
 def _hash(full: dict) -> str:
