@@ -63,9 +63,9 @@ class RunSettings:
     load : float
         Extra load mass in the plant at ``plant.extra_load.position`` [kg], unknown to
         the model (feedforward and controllers). End-effector feedback is designed
-        for loads up to 0.8 kg, and its estimate is consistent up to about that
-        (mean NEES over the motion 1.5-3.8 at 0.7 kg, 1.7-5.0 at 0.8 kg, 7.8-16 at
-        0.9 kg; docs/ee-feedback.md, "Measured behaviour").
+        for loads up to 0.8 kg, and its estimate is consistent to 0.7 kg (mean NEES
+        over the motion 1.5-3.8; 1.7-5.0 at 0.8 kg, 7.8-16 at 0.9 kg;
+        docs/ee-feedback.md, "Measured behaviour").
     measure : {"ideal", "camera", "camera-fit"}
         How E is measured for e_rms / e_max: exactly, with the emulated camera
         synchronised by the paper's 2 mm rule, or with the camera's clock fitted over
