@@ -241,6 +241,39 @@ def _run_settings(args):
     return RunSettings(**given)
 
 
+def _loop_designs(args, settings) -> dict:
+    """``ee_design`` and ``estimator`` keywords from ``--ee-design`` / ``--estimator``
+    FIELD=VALUE options (values as in a sweep spec's TOML: 2.0, inf, 5, true),
+    checked as a sweep checks its 'ee_design.<field>' / 'estimator.<field>' keys."""
+    import tomllib
+
+    from .controllers.closed_loop import check_loop_designs
+    from .experiments.sweep import _check_value, case_designs
+
+    keys = {}
+    for prefix, option, given in (("ee_design", "--ee-design", args.ee_design),
+                                  ("estimator", "--estimator", args.estimator)):
+        for item in given or ():
+            name, sep, text = item.partition("=")
+            try:
+                value = tomllib.loads(f"v = {text.strip()}")["v"] if sep else None
+            except tomllib.TOMLDecodeError:
+                value = None
+            if value is None:
+                raise ParameterError(f"{option} {item!r}: expected FIELD=VALUE with a "
+                                     "number, inf or true/false")
+            key = f"{prefix}.{name.strip()}"
+            try:
+                _check_value(key, value)
+            except LambdaExuError as err:
+                raise ParameterError(f"{option}: {err}") from None
+            keys[key] = value
+    designs = case_designs(keys)
+    check_loop_designs(settings, **designs,
+                       names={"ee_design": "--ee-design", "estimator": "--estimator"})
+    return designs
+
+
 def _cmd_simulate(args) -> int:
     from .controllers.closed_loop import run_closed_loop
     from .experiments.scoring import score
@@ -251,6 +284,7 @@ def _cmd_simulate(args) -> int:
     if args.out:
         _writable_dir(args.out, "--out")
     settings = _run_settings(args)
+    designs = _loop_designs(args, settings)
     match = None
     if args.match_p:
         if settings.curvature != "lqr":
@@ -267,14 +301,16 @@ def _cmd_simulate(args) -> int:
         match = match_lqr_corrections(params, settings.trajectory, settings.load,
                                       settings.Pcc, plant=plant, **tune)
         settings = settings.replace(aggressiveness=match.aggressiveness)
-    runs = [run_closed_loop(settings, params=params, plant=plant,
-                            seed=settings.seed + k) for k in range(args.seeds)]
+    runs = [run_closed_loop(settings, params=params, plant=plant, seed=settings.seed + k,
+                            **designs) for k in range(args.seeds)]
     run = runs[0]
     if args.out:
         run.save(args.out)
     m = run.metrics.to_dict()
     out = {"settings": settings.to_dict(), "metrics": m,
            "plant_difference": run.meta["plant_difference"], "out": args.out}
+    for name, value in designs.items():
+        out[name] = dataclasses.asdict(value)
     if match is not None:
         out["lqr_match"] = dataclasses.asdict(match)
     if len(runs) > 1:
@@ -282,6 +318,7 @@ def _cmd_simulate(args) -> int:
         if args.out:
             write_text_atomic(Path(args.out) / "score.json", json.dumps(
                 {"settings": settings.to_dict(), "score": out["score"],
+                 **{name: out[name] for name in designs},
                  "params": run.meta["params"],
                  "plant_difference": run.meta["plant_difference"],
                  "versions": run.meta["versions"]}, indent=2))
@@ -551,6 +588,10 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     c.add_argument("--match-p", action="store_true",
                    help="tune the LQR so that its largest mover correction equals the "
                         "P controller's on this run (the paper's rule; about 5 extra runs)")
+    for option, what in (("--estimator", "EstimatorSettings (feedback ee or observe)"),
+                         ("--ee-design", "EEFeedbackDesign (feedback ee)")):
+        c.add_argument(option, action="append", metavar="FIELD=VALUE",
+                       help=f"a field of {what}, e.g. refresh_nis=inf; repeatable")
     c.add_argument("--seeds", type=_positive_int, default=1,
                    help="runs with noise seeds seed..seed+N-1 (the paper reports means "
                         "of 3); the text shows the first seed's run and the mean")

@@ -99,6 +99,18 @@ def test_simulate_with_seeds_shows_and_writes_the_mean(tmp_path, capsys):
     assert e_max != pytest.approx(run["metrics"]["e_max"])  # the mean, not seed 0's
 
 
+def test_simulate_hands_the_estimator_options_to_the_run(capsys):
+    """--estimator FIELD=VALUE reaches the run: 0.8 kg on the periodic refreshes alone
+    is overconfident (mean NEES 168 over the motion; 5.0 with the default trigger),
+    and the JSON echoes the settings used."""
+    assert main(["simulate", "--feedback", "ee", "--load", "0.8", "--t-end", "2",
+                 "--estimator", "refresh_nis=inf", "--estimator", "mass_prior=0.5",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimator"]["refresh_nis"] == float("inf")
+    assert out["metrics"]["estimate_nees"] > 50.0
+
+
 def test_simulate_with_the_estimator_names_the_estimate_s_seed(capsys):
     """The estimate's line is the first seed's (the mean is of the scores only) and
     says what a consistent NEES reads."""

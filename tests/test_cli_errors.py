@@ -127,6 +127,16 @@ def test_unwritable_out_is_refused_before_computing(files):
     (["zero-dynamics", "--point", "nan", "0"], ["point = (nan, 0.0) must be E's position"]),
     (["simulate", "--plant", "p.json"],
      ["unrecognized arguments: --plant p.json", "--plant goes before the command"]),
+    (["simulate", "--estimator", "refresh_nis=2"],
+     ["--estimator applies to feedback = 'ee' or 'observe' only, not 'off'"]),
+    (["simulate", "--feedback", "observe", "--ee-design", "E_error=5e-4"],
+     ["--ee-design applies to feedback = 'ee' only, not 'observe'"]),
+    (["simulate", "--feedback", "ee", "--estimator", "refresh_ni=2"],
+     ["--estimator: unknown parameter 'estimator.refresh_ni'"]),
+    (["simulate", "--feedback", "ee", "--estimator", "refresh_nis"],
+     ["--estimator 'refresh_nis': expected FIELD=VALUE"]),
+    (["simulate", "--feedback", "ee", "--estimator", "refresh_nis=-1"],
+     ["EstimatorSettings.refresh_nis = -1 is outside the allowed range (0, inf]"]),
 ])
 def test_bad_options(tmp_path, args, fragments):
     one_line_error(run_cli(*args, cwd=tmp_path), 2, *fragments)

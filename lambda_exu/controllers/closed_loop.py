@@ -710,7 +710,7 @@ LOOP_DESIGNS = {"ee_design": ("ee",), "estimator": ("ee", "observe")}
 
 def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None = None,
                        estimator: EstimatorSettings | None = None,
-                       form: str = "{}=") -> None:
+                       names: dict[str, str] | None = None) -> None:
     """Refuse an end-effector design or estimator settings given for a run whose
     ``feedback`` does not use them (:data:`LOOP_DESIGNS`).
 
@@ -722,9 +722,9 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
         Given design.
     estimator : EstimatorSettings, optional
         Given estimator settings.
-    form : str
-        How the error names them (a format of "ee_design" or "estimator"; a sweep's
-        keys: ``"'{}.<field>'"``).
+    names : dict, optional
+        How the error names them, by "ee_design" and "estimator" (default the
+        keywords, ``ee_design=``; a sweep names its keys, the CLI its options).
 
     Raises
     ------
@@ -734,7 +734,8 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
     for name, value in (("ee_design", ee_design), ("estimator", estimator)):
         applies = LOOP_DESIGNS[name]
         if value is not None and settings.feedback not in applies:
-            raise ParameterError(f"{form.format(name)} applies to feedback = "
+            what = f"{name}=" if names is None else names[name]
+            raise ParameterError(f"{what} applies to feedback = "
                                  f"{' or '.join(repr(a) for a in applies)} only, not "
                                  f"{settings.feedback!r}")
 

@@ -159,7 +159,8 @@ def _check_case(i: int, case: dict, checked: set) -> None:
 
     try:
         st = RunSettings.from_dict({k: v for k, v in case.items() if _is_setting(k)})
-        check_loop_designs(st, **case_designs(case), form="'{}.<field>'")
+        check_loop_designs(st, **case_designs(case),
+                           names={p: f"'{p}.<field>'" for p in DESIGN_PREFIXES})
         key = (tuple(sorted((k, v) for k, v in case.items()
                             if k.split(".")[0] in PARAM_PREFIXES)),
                str(st.trajectory), st.t_end, st.measure)
