@@ -37,6 +37,20 @@ def runs(params, ff):
     return out
 
 
+def test_a_run_records_the_loops_settings(runs):
+    """run.meta (and so run.json) holds the estimator's settings and the design an EE
+    run used; a run without the loop has neither."""
+    import dataclasses
+
+    from lambda_exu import EstimatorSettings
+
+    meta = runs[0.4, "ee"].meta
+    assert meta["ee_design"] == dataclasses.asdict(EEFeedbackDesign())
+    assert meta["estimator"] == dataclasses.asdict(EstimatorSettings())
+    assert "ee_design" not in runs[0.4, "lqr"].meta
+    assert "estimator" not in runs[0.4, "lqr"].meta
+
+
 def test_the_loops_estimate_is_consistent_through_and_after_the_motion(runs):
     """With the loop holding E the loaded estimate stays consistent in the 0.5 s after
     the motion too, where an observed load swings freely (test_estimation.py): share

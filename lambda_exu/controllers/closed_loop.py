@@ -239,7 +239,9 @@ class Run:
     settings : RunSettings
         What was run.
     meta : dict
-        Settings, model and plant parameters and their difference, gains, versions.
+        Settings, model and plant parameters and their difference, gains, versions;
+        with the estimator its ``EstimatorSettings`` (``estimator``) and with EE
+        feedback its ``EEFeedbackDesign`` (``ee_design``) as dicts.
     s_cc : ndarray, shape (n, 2)
         Corrections of the mover references by curvature control or end-effector
         feedback [m] (zeros without).
@@ -817,6 +819,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         cc = CurvatureController(params, st.curvature, ff, bridge, h, st.Pcc,
                                  st.aggressiveness, st.high_pass, st.x_max)
     ee = None
+    ee_design = EEFeedbackDesign() if ee_design is None else ee_design
+    estimator = EstimatorSettings() if estimator is None else estimator
     if st.feedback != "off":
         # the curvature controller's noise stream; a second bridge's when both run
         ee_bridge = gauge_bridge(params, plant, st.seed, 1 if cc is None else 2, h)
@@ -825,9 +829,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             # its own noise stream: the bridges' stay as they are without it
             accelerometer = AccelerometerSensor(Accelerometer(), np.random.default_rng(
                 [st.seed, 3]), h)
-        ee = EEFeedbackController(params, ff, h, ee_bridge,
-                                  EEFeedbackDesign() if ee_design is None else ee_design,
-                                  EstimatorSettings() if estimator is None else estimator,
+        ee = EEFeedbackController(params, ff, h, ee_bridge, ee_design, estimator,
                                   close_loop=st.feedback == "ee",
                                   accelerometer=accelerometer)
     ctrl = CascadePair(params, case, ff, h, st.quantise, st.anti_windup, cc,
@@ -909,4 +911,9 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             "gains": dataclasses.asdict(case.gains), "params": params.to_dict(),
             "plant": plant.to_dict(), "plant_difference": plant.difference(params),
             "versions": versions()}
+    # the loop's settings beside the run's: a saved run says what it ran with
+    if st.feedback != "off":
+        meta["estimator"] = dataclasses.asdict(estimator)
+    if st.feedback == "ee":
+        meta["ee_design"] = dataclasses.asdict(ee_design)
     return Run(res, ff, E_d, e, s_ff, i, metrics, st, meta, s_cc, estimate)
