@@ -121,21 +121,30 @@ def _design_field(name: str) -> tuple[str, dataclasses.Field]:
     return parts[0], fields[parts[1]]
 
 
+def _is_param_key(name: str) -> bool:
+    """A physical parameter's key, 'params.<group>.<field>' or 'plant.<group>.<field>'."""
+    return "." in name and name.split(".")[0] in PARAM_PREFIXES
+
+
+def _is_design_key(name: str) -> bool:
+    """A loop design's key, 'ee_design.<field>' or 'estimator.<field>'."""
+    return "." in name and name.split(".")[0] in DESIGN_PREFIXES
+
+
 def _is_setting(name: str) -> bool:
     """A RunSettings key, not a physical parameter or a loop design's field."""
-    head = name.split(".")[0]
-    return not ("." in name and (head in PARAM_PREFIXES or head in DESIGN_PREFIXES))
+    return not (_is_param_key(name) or _is_design_key(name))
 
 
 def _check_value(name: str, value: Any) -> None:
-    if name.split(".")[0] in DESIGN_PREFIXES and "." in name:
+    if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
         _design_field(name)
         if not isinstance(value, (int, float)):
             raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
         return
-    if name.split(".")[0] in PARAM_PREFIXES and "." in name:
+    if _is_param_key(name):
         _param_field(name)
         if not isinstance(value, (int, float)) or isinstance(value, bool):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
@@ -162,7 +171,7 @@ def _check_case(i: int, case: dict, checked: set) -> None:
         check_loop_designs(st, **case_designs(case),
                            names={p: f"'{p}.<field>'" for p in DESIGN_PREFIXES})
         key = (tuple(sorted((k, v) for k, v in case.items()
-                            if k.split(".")[0] in PARAM_PREFIXES)),
+                            if _is_param_key(k))),
                str(st.trajectory), st.t_end, st.measure)
         if key not in checked:
             params = case_params(case)
@@ -295,11 +304,11 @@ def canonical(settings: dict) -> dict:
     for k, v in settings.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             out[k] = v
-        elif k.split(".")[0] in PARAM_PREFIXES and "." in k:
+        elif _is_param_key(k):
             group, name = _param_field(k)
             default = getattr(getattr(ManipulatorParameters(), group), name)
             out[k] = float(v) if isinstance(default, float) else v
-        elif k.split(".")[0] in DESIGN_PREFIXES and "." in k:
+        elif _is_design_key(k):
             kind = str(_design_field(k)[1].type)
             out[k] = float(v) if "float" in kind else v
         elif k in _FLOAT_SETTINGS:
@@ -322,7 +331,7 @@ def case_key(settings: dict) -> str:
         Sweep keys of one case.
     """
     full = {**DEFAULTS, **canonical(settings)}
-    for k in [k for k in full if not _is_setting(k) and k.split(".")[0] in DESIGN_PREFIXES]:
+    for k in [k for k in full if _is_design_key(k)]:
         if full[k] == _design_field(k)[1].default:
             del full[k]
     return _hash(full)
@@ -377,7 +386,7 @@ def case_designs(settings: dict) -> dict:
     """
     fields: dict[str, dict] = {}
     for k, v in settings.items():
-        if k.split(".")[0] in DESIGN_PREFIXES and "." in k:
+        if _is_design_key(k):
             prefix, f = _design_field(k)
             fields.setdefault(prefix, {})[f.name] = v
     return {prefix: DESIGN_PREFIXES[prefix](**vals) for prefix, vals in fields.items()}
@@ -531,7 +540,7 @@ def _physical_group(settings: dict) -> str:
     """Cases with the same physical parameters share a worker: its caches (reduced
     link, damping, design tables) are per parameter set."""
     return json.dumps({k: v for k, v in settings.items()
-                       if k.split(".")[0] in PARAM_PREFIXES and "." in k}, sort_keys=True)
+                       if _is_param_key(k)}, sort_keys=True)
 
 
 class _GroupQueue:
