@@ -864,8 +864,9 @@ def _filter_sample(x, P, r, outlying, out, log, k, t, since, Phi, GB, c, Qd, H, 
     y[2] = kappa
     if acc.size:
         y[3:] = acc - (acc_c + acc_D @ u)
+    # the encoders' and the gauge's own NIS only where the trigger reads it
     xn, Pn, rn, nis, nis_ref, r_max = _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R,
-                                            consider, im)
+                                                     consider, im, const[16] < math.inf)
     E, E_t, P_E = end_effector_outputs(xn, Pn, JE, G, g, ci, geometry)
     x[:] = xn
     P[:, :] = Pn
@@ -910,14 +911,15 @@ def _friction_force(friction, v):
 
 
 @kernel
-def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
+def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im, split=True):
     """One filter sample (compiled with the ``fast`` extra): the prediction (when
     ``predict``) x+ = Phi x + GB u + c, P+ = Phi P Phi^T + Qd, and the exact update
     with the linear measurement y = H x + v, cov(v) = R. With ``consider`` the mass
     x[im] keeps its prior (a Schmidt update; the Joseph form stays exact for that
     suboptimal gain). Returns the new x and P (new arrays), the normalised
     innovations, the NIS, the NIS of the first three channels (the encoders and the
-    gauge) and the largest |normalised innovation|; raises LinAlgError
+    gauge; with ``split`` False the whole NIS, saving a solve) and the largest
+    |normalised innovation|; raises LinAlgError
     when the innovation covariance is not positive definite."""
     if predict:
         x = Phi @ x + GB @ u + c
@@ -957,7 +959,7 @@ def _kalman_sample(x, P, Phi, GB, c, Qd, u, predict, y, H, R, consider, im):
         nis += nu[i] * sol[i, nx]
         r_max = max(r_max, abs(r[i]))
     nis_ref = nis
-    if m > 3:
+    if split and m > 3:
         # the encoders' and the gauge's share alone, which the refresh trigger reads
         w = _spd_solve(np.ascontiguousarray(S[:3, :3]), nu[:3].reshape(3, 1))
         nis_ref = nu[0] * w[0, 0] + nu[1] * w[1, 0] + nu[2] * w[2, 0]
