@@ -380,6 +380,56 @@ def test_linearisation_batch_equals_the_batched_model(params, steps, monkeypatch
     assert both[0][-1] is None and both[1][-1] is None  # no accelerometer readings
 
 
+def test_linearisation_batch_and_expansion_compiled_equal_python_and_their_definition(
+        estimator):
+    """The refresh's two assembly kernels: the perturbed batch and the first-order
+    expansion x' = A x + Baug u + f built from its y''."""
+    est, lay = estimator, estimator.layout
+    ny, x0, idx, u0 = lay.ny, estimator.x, estimator._idx, np.array([1.5, -0.5])
+    G, g = est._chord[0][4:6], est._chord[1][4:6]
+    batch = ekf._perturbed_states(x0, idx, u0, G, g)
+    assert_same(batch, python(ekf._perturbed_states)(x0, idx, u0, G, g))
+    y, yd, alpha, u, m, eps = batch
+    X = np.c_[y, yd]
+    dx = X[1:] - X[0]
+    dx_m = m[1:] - m[0]
+    # one coordinate per row, by 1e-7 of it (the elastic ones at least 1e-10, the
+    # rest 1e-7); the perturbed value's round-off: 1e-16 of |x| against 1e-7 |x|
+    want = 1e-7 * np.maximum(np.r_[1.0, 1.0, np.full(ny - 2, 1e-3), np.ones(ny + 1)],
+                             np.abs(x0[idx]))
+    np.testing.assert_allclose(eps, want, rtol=1e-15)
+    step = np.zeros((idx.size, idx.size))
+    step[:, :2 * ny], step[:, 2 * ny] = dx, dx_m
+    np.testing.assert_allclose(step, np.diag(eps), rtol=1e-8, atol=0)
+    np.testing.assert_array_equal(X[0], x0[:2 * ny])
+    np.testing.assert_array_equal(u, u0 + np.r_[x0[lay.dist]][None].repeat(idx.size + 1, 0))
+    np.testing.assert_allclose(alpha, y @ G.T + g, rtol=1e-15)
+    ydd, sens, *_ = est.dyn.linearisation_terms(y, yd, alpha, u, m, 1)
+    args = (est._A, est._Qc, x0, u0, ydd, sens, eps, idx, est._noise, est.h)
+    out = ekf._expansion(*args)
+    assert_same(out, python(ekf._expansion)(*args))
+    A, Baug, f, Qc = out[:4]
+    # the expansion reproduces the model at x0, u0: x' = [y', y'', b', 0, ...]
+    F0 = np.zeros(lay.nx)
+    F0[:ny], F0[ny:2 * ny], F0[lay.bias] = x0[ny:2 * ny], ydd[0], x0[lay.bias_rate]
+    np.testing.assert_allclose(A @ x0 + Baug @ u0 + f, F0, rtol=1e-9,
+                               atol=1e-9 * np.abs(F0).max())  # cancellation in f
+    # its columns: the forward differences, the load's on the link's rows only
+    cols = ((ydd[1:] - ydd[0]) / eps[:, None]).T
+    cols[0:2, -1] = 0.0
+    np.testing.assert_array_equal(A[ny:2 * ny, idx], cols)
+    np.testing.assert_array_equal(A[ny:2 * ny, lay.dist], sens[:, :2])
+    np.testing.assert_array_equal(Baug[ny:2 * ny], sens[:, :2])
+    # white forces on the movers and the load through their input sensitivities
+    st = est.settings
+    Bu, BL = sens[:, :2], sens[:, 2:4]
+    Q = est._Qc.copy()
+    Q[ny:2 * ny, ny:2 * ny] += (st.mover_force_noise**2 * Bu @ Bu.T
+                                + st.load_force_noise**2 * BL @ BL.T)
+    np.testing.assert_allclose(Qc, Q, rtol=1e-15, atol=0)
+    assert_same(out[4:], ekf._trapezoidal_step(A, Baug, f, Qc, est.h))
+
+
 def test_trapezoidal_step_compiled_equals_python(estimator):
     args = (*estimator._expansion, 0.7e-3)
     out = ekf._trapezoidal_step(*args)

@@ -45,7 +45,8 @@ Update: the measurement is linear in x (s, and kappa = gauge . q_e + b), so the
 Kalman update is exact; the gain comes from a linear solve with the innovation
 covariance. Prediction, update, E, the linearisation's model evaluations and its
 trapezoidal step run in kernels that numba compiles with the ``fast`` extra
-(:mod:`lambda_exu._jit`; a refresh then costs 0.4 ms instead of 1.1). A channel whose
+(:mod:`lambda_exu._jit`), and so does the assembly of a refresh's expansion: a refresh
+then costs 0.17 ms instead of 1.05 (one core, best of five). A channel whose
 normalised innovation stays beyond ``divergence_bound`` for ``divergence_time`` marks
 the filter as diverged (the closed loop stops).
 """
@@ -492,6 +493,8 @@ class EndEffectorEstimator:
         self._A[lay.bias, lay.bias_rate] = 1.0
         self._Qc = np.diag(self.q_walk)
         self._Qc[ny + 2:2 * ny, ny + 2:2 * ny] += np.eye(n) * st.modal_noise**2
+        # process noise: white forces through the model's input sensitivities
+        self._noise = np.array([st.mover_force_noise**2, st.load_force_noise**2])
         self._linearise(np.zeros(2))
 
     # read-only: the compiled sample takes them from ``_const`` and ``_out``
@@ -530,27 +533,20 @@ class EndEffectorEstimator:
         """Jacobians of the nonlinear model at the current estimate, vectorised over
         the forward-difference perturbations, and the trapezoidal step matrices."""
         lay, dyn, x0 = self.layout, self.dyn, self.x
-        ny, nx = lay.ny, lay.nx
-        idx = self._idx
-        X = np.repeat(x0[None], idx.size + 1, 0)
-        eps = 1e-7 * np.maximum(1.0, np.abs(x0[idx]))
-        eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
-        X[1 + np.arange(idx.size), idx] += eps
-        u = u0[None] + X[:, lay.dist]
+        ny = lay.ny
         chord = self._chord
         if chord is None:
-            alpha, steps = np.repeat(self.alpha[None], idx.size + 1, 0), NEWTON_STEPS
+            G, g, steps = np.zeros((2, ny)), self.alpha, NEWTON_STEPS
         else:
             # the angles' linear prediction from the last refresh is within about
             # |y - y0|^2 / L^2 (5e-6 rad for the 1.5 mm of five samples at 0.3 m/s), so
             # one Newton step leaves 1e-11 (checked below: the base state's residual)
-            G, g = chord[0][4:6], chord[1][4:6]
-            alpha, steps = X[:, :ny] @ G.T + g, 1
+            G, g, steps = chord[0][4:6], chord[1][4:6], 1
+        *args, eps = _perturbed_states(x0, self._idx, u0, G, g)
         acc = self.accelerometer is not None
-        args = X[:, :ny], X[:, ny:2 * ny], alpha, u, X[:, lay.mass]
         ydd, sens, z, T0, self.JE, *loop, am = dyn.linearisation_terms(*args, steps, acc)
         if loop[1] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
-            args = args[0], args[1], z[:, 2:4], u, args[4]
+            args[2] = z[:, 2:4]
             ydd, sens, z, T0, self.JE, *loop, am = dyn.linearisation_terms(
                 *args, NEWTON_STEPS, acc)
         self._chord = dyn.chord_data(z[0], T0, tuple(loop))
@@ -559,34 +555,16 @@ class EndEffectorEstimator:
             self._out[0:2]
         self._ref[6] = x0[lay.mass]
         self.k_lin = self.k
-        A = self._A.copy()
-        A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps[:, None]).T
-        # the load is learnt from the link's response only: the movers' own equations
-        # hold the rail friction, which the identified model misses by 10 % and more at
-        # rest (stiction), and through them the mass would be fitted to friction
-        A[ny:ny + 2, lay.mass] = 0.0
-        Bu = sens[:, 0:2]
-        A[ny:2 * ny, lay.dist] = Bu
-        F0 = np.zeros(nx)
-        F0[0:ny] = x0[ny:2 * ny]
-        F0[ny:2 * ny] = ydd[0]
-        F0[lay.bias] = x0[lay.bias_rate]
-        Baug = np.zeros((nx, 2))
-        Baug[ny:2 * ny] = Bu
-        # process noise: white forces through the model's input sensitivities
-        st = self.settings
-        BL = sens[:, 2:4]
-        Qc = self._Qc.copy()
-        Qc[ny:2 * ny, ny:2 * ny] += (st.mover_force_noise**2 * Bu @ Bu.T
-                                     + st.load_force_noise**2 * BL @ BL.T)
-        self._expansion = (A, Baug, F0 - A @ x0 - Baug @ u0, Qc)
-        self.Phi, self.GB, self.c, self.Qd = self._transition(self.h)
+        A, Baug, f, Qc, self.Phi, self.GB, self.c, self.Qd = _expansion(
+            self._A, self._Qc, x0, u0, ydd, sens, eps, self._idx, self._noise, self.h)
+        self._expansion = (A, Baug, f, Qc)
         if acc:
             # the accelerometer's reading, first order about x0, u0 as the prediction:
             # forward differences over the same batch, the inputs through the
             # reading's input sensitivity R^T J_E dy''/du
-            Ha = np.zeros((2, nx))
-            Ha[:, idx] = ((am[1:] - am[0]) / eps[:, None]).T
+            Bu = sens[:, 0:2]
+            Ha = np.zeros((2, lay.nx))
+            Ha[:, self._idx] = ((am[1:] - am[0]) / eps[:, None]).T
             phi = float(dyn.sensor_angle(z[0]))
             c, s = math.cos(phi), math.sin(phi)
             RJ = np.array([[c, s], [-s, c]]) @ self.JE  # E'' per y'' in sensor axes
@@ -778,6 +756,60 @@ def _trapezoidal_step(A, Baug, f, Qc, dt):
     nx = A.shape[0]
     Gam = np.linalg.solve(np.eye(nx) - 0.5 * dt * A, dt * np.eye(nx))
     return np.eye(nx) + Gam @ A, Gam @ Baug, Gam @ f, Gam @ Qc @ Gam.T / dt
+
+
+@kernel
+def _perturbed_states(x0, idx, u0, G, g):
+    """The forward-difference batch of :meth:`EndEffectorEstimator._linearise`
+    (compiled with the ``fast`` extra), the states x0 and x0 + eps_i e_idx[i] (the
+    base state first) as the arguments of
+    :meth:`~lambda_exu.estimation.model.ConstrainedDynamics.linearisation_terms`: y,
+    y', the angles' guess G y + g, the mover forces u0 + d and the load mass of each;
+    then the steps eps (relative 1e-7, the elastic coordinates at least 1e-10 and
+    the rest 1e-7)."""
+    ny = G.shape[1]
+    nb, d0 = idx.size + 1, 2 * ny + 3
+    X = np.empty((nb, x0.size))
+    X[:] = x0
+    eps = 1e-7 * np.maximum(1.0, np.abs(x0[idx]))
+    eps[2:ny] = 1e-7 * np.maximum(1e-3, np.abs(x0[2:ny]))
+    for i in range(idx.size):
+        X[1 + i, idx[i]] += eps[i]
+    u = u0 + X[:, d0:d0 + 2]
+    y = np.ascontiguousarray(X[:, :ny])
+    return (y, np.ascontiguousarray(X[:, ny:2 * ny]), y @ G.T + g, u,
+            np.ascontiguousarray(X[:, 2 * ny + 2]), eps)
+
+
+@kernel
+def _expansion(A0, Qc0, x0, u0, ydd, sens, eps, idx, noise, h):
+    """The first-order expansion x' = A x + Baug u + f, its process noise Qc and its
+    trapezoidal step over ``h`` (:func:`_trapezoidal_step`) from the batch's y''
+    (base state first), input sensitivities and steps (compiled with the ``fast``
+    extra). A0 and Qc0 hold the fixed parts; ``noise`` = the mover and load force
+    noise intensities [N^2 s]. The load is learnt from the link's response only:
+    the movers' own equations hold the rail friction, which the identified model
+    misses by 10 % and more at rest (stiction), and through them the mass would be
+    fitted to friction."""
+    nx, ny = x0.size, ydd.shape[1]
+    im, d0 = 2 * ny + 2, 2 * ny + 3
+    A = A0.copy()
+    A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps.reshape(-1, 1)).T
+    A[ny, im] = A[ny + 1, im] = 0.0
+    Bu = np.ascontiguousarray(sens[:, 0:2])
+    BL = np.ascontiguousarray(sens[:, 2:4])
+    A[ny:2 * ny, d0:d0 + 2] = Bu
+    F0 = np.zeros(nx)
+    F0[0:ny] = x0[ny:2 * ny]
+    F0[ny:2 * ny] = ydd[0]
+    F0[2 * ny] = x0[2 * ny + 1]
+    Baug = np.zeros((nx, 2))
+    Baug[ny:2 * ny] = Bu
+    Qc = Qc0.copy()
+    Qc[ny:2 * ny, ny:2 * ny] += noise[0] * Bu @ Bu.T + noise[1] * BL @ BL.T
+    f = F0 - A @ x0 - Baug @ u0
+    Phi, GB, c, Qd = _trapezoidal_step(A, Baug, f, Qc, h)
+    return A, Baug, f, Qc, Phi, GB, c, Qd
 
 
 @kernel

@@ -129,6 +129,13 @@ class ConstrainedDynamics:
              sl.mass * hb, sl.mass * hb**2 + sl.inertia, pm.J0, *self.geometry],
             pm.s0, pm.S, pm.J1, pm.J2, pm.G0, pm.G1, pm.Mqq, pm.Kqq, pm.Dqq, pm.xJ,
             pm.PhiJ, pm.xE, pm.PhiE, self.xL, self.PhiL))
+        # the rows of :meth:`chord_data`'s G and g that do not depend on the point
+        ny = self.layout.ny
+        self._chord_G = np.zeros((8, ny))
+        self._chord_G[0:2, 2:] = pm.PhiJ
+        self._chord_G[2:4, 2:] = pm.PhiE
+        self._chord_G[6, 0] = self._chord_G[7, 1] = 1.0
+        self._chord_g = np.concatenate([pm.xJ, pm.xE, np.zeros(4)])
 
     # -- kinematics --------------------------------------------------------------------
     def full_coordinates(self, y: np.ndarray, alpha: np.ndarray,
@@ -202,16 +209,11 @@ class ConstrainedDynamics:
         (the angles' linear prediction alpha + T_alpha (y - y0)), and the inverse of the
         constraint Jacobian's angle columns at z (its first row: the step of alpha1),
         and the loop residual at z [m]; ``loop``: that row and residual, if known."""
-        pm = self.pm
-        ny = self.layout.ny
         T_alpha = T[2:4, :]
-        y0 = z[self.iy]
-        G = np.zeros((8, ny))
-        G[0:2, 2:] = pm.PhiJ
-        G[2:4, 2:] = pm.PhiE
+        G = self._chord_G.copy()
         G[4:6] = T_alpha
-        G[6, 0] = G[7, 1] = 1.0
-        g = np.concatenate([pm.xJ, pm.xE, z[2:4] - T_alpha @ y0, np.zeros(2)])
+        g = self._chord_g.copy()
+        g[4:6] = z[2:4] - T_alpha @ z[self.iy]
         if loop is None:
             r, C_alpha = self.loop_and_jacobian(z)
             loop = np.linalg.inv(C_alpha)[0].copy(), float(np.abs(r).max())
