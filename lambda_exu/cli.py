@@ -248,7 +248,7 @@ def _loop_designs(args, settings) -> dict:
     import tomllib
 
     from .controllers.closed_loop import check_loop_designs
-    from .experiments.sweep import _check_value, case_designs
+    from .experiments.sweep import case_designs, check_key
 
     keys = {}
     for prefix, option, given in (("ee_design", "--ee-design", args.ee_design),
@@ -264,7 +264,7 @@ def _loop_designs(args, settings) -> dict:
                                      "number, inf or true/false")
             key = f"{prefix}.{name.strip()}"
             try:
-                _check_value(key, value)
+                check_key(key, value)
             except LambdaExuError as err:
                 raise ParameterError(f"{option}: {err}") from None
             keys[key] = value

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from lambda_exu.cli import main as cli_main
-from lambda_exu.experiments.sweep import SweepSpecError, case_key, parse_spec, run_sweep
+from lambda_exu.experiments.sweep import (SweepSpecError, case_key, check_key, parse_spec,
+                                         run_sweep)
 from lambda_exu.storage import versions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,6 +128,29 @@ def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
     with pytest.raises(SweepSpecError, match=match):
         run_sweep(spec, progress=False)
     assert not (tmp_path / "never").exists()
+
+
+@pytest.mark.parametrize("name, value, match", [
+    ("load", -0.1, r"load = -0.1 kg is outside the allowed range \[0, 10\]"),
+    ("load", "heavy", "load = 'heavy' must be a number, not str"),
+    ("params.rails.strok", 0.2, "unknown parameter 'params.rails.strok'; fields of 'rails'"),
+    ("plant.long_link.youngs_modulus", "stiff", "must be a number"),
+    ("estimator.refresh_ni", 2.0, "unknown parameter 'estimator.refresh_ni'; fields of"),
+    ("ee_design.E_error", "1 mm", "ee_design.E_error = '1 mm' must be a number"),
+    ("lod", 0.1, "unknown parameter 'lod'; allowed: .*'ee_design.<field>'"),
+])
+def test_check_key_names_the_key_and_what_is_allowed(name, value, match):
+    """The public one-key check the CLI and robustness specs share with the sweep."""
+    with pytest.raises(SweepSpecError, match=match):
+        check_key(name, value)
+
+
+@pytest.mark.parametrize("name, value", [
+    ("load", 0.4), ("params.rails.stroke", 0.2), ("plant.long_link.youngs_modulus", 7e10),
+    ("estimator.refresh_nis", float("inf")), ("ee_design.E_error", 5e-4),
+    ("feedback", "ee")])
+def test_check_key_passes_what_a_sweep_takes(name, value):
+    check_key(name, value)
 
 
 def test_case_key_is_stable_and_defaults_aware():

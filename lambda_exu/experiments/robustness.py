@@ -56,8 +56,8 @@ from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
 from ..storage import versions, write_csv_atomic, write_text_atomic
-from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSummary, _check_value, case_key,
-                    case_params, parse_spec, read_spec, run_case, run_sweep)
+from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSummary, case_key, case_params,
+                    check_key, parse_spec, read_spec, run_case, run_sweep)
 
 __all__ = ["DISTRIBUTIONS", "METRICS", "PERTURBATIONS", "Perturbation",
            "RobustnessResult", "RobustnessSpec", "draw", "parse_robustness",
@@ -203,7 +203,7 @@ def _perturbation(name: str, entry: Any) -> Perturbation:
     if name in PERTURBATIONS:
         fields = PERTURBATIONS[name]
     elif name.startswith("plant."):
-        _check_value(name, 0.0)  # a known plant.<group>.<field>
+        check_key(name, 0.0)  # a known plant.<group>.<field>
         fields = (name.removeprefix("plant."),)
         if fields[0] in MODEL_ONLY_FIELDS:
             raise SweepSpecError(f"perturb.{name}: a run takes {fields[0]} from the "

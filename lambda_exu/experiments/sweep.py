@@ -79,6 +79,7 @@ DESIGN_PREFIXES = {"ee_design": EEFeedbackDesign, "estimator": EstimatorSettings
 
 __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
            "SweepSpec", "SweepSpecError", "SweepSummary", "canonical", "case_key",
+           "check_key",
            "case_designs", "case_params", "case_plant", "parse_spec", "read_spec",
            "run_case", "run_sweep",
            "write_table"]
@@ -136,7 +137,29 @@ def _is_setting(name: str) -> bool:
     return not (_is_param_key(name) or _is_design_key(name))
 
 
-def _check_value(name: str, value: Any) -> None:
+def check_key(name: str, value: Any) -> None:
+    """Check one sweep key and its value on their own: a :class:`RunSettings` field
+    (its type and range), a physical parameter ``'params.<group>.<field>'`` or
+    ``'plant.<group>.<field>'`` (a known field, a number) or an end-effector loop's
+    ``'ee_design.<field>'`` or ``'estimator.<field>'`` (a known field, a number or a
+    boolean).
+
+    What holds only together with a case's other keys (fields of one object checked
+    against each other, settings that do not apply to each other, what a run refuses
+    up front) :func:`parse_spec` checks per case.
+
+    Parameters
+    ----------
+    name : str
+        The key as in a spec's ``[base]``, ``[grid]`` or ``[[list]]``.
+    value : Any
+        Its value as TOML gives it.
+
+    Raises
+    ------
+    SweepSpecError
+        Naming the key and, for an unknown one, the allowed keys.
+    """
     if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
@@ -259,7 +282,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
                              "backend, workers, scheduler")
     base = dict(spec.get("base", {}))
     for k, v in base.items():
-        _check_value(k, v)
+        check_key(k, v)
     grid = spec.get("grid", {})
     lists = spec.get("list", [])
     if not grid and not lists:
@@ -271,7 +294,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
                 raise SweepSpecError(f"grid entry {k!r} must be a non-empty list, got "
                                      f"{vals!r}")
             for v in vals:
-                _check_value(k, v)
+                check_key(k, v)
         keys = list(grid)
         for combo in itertools.product(*(grid[k] for k in keys)):
             cases.append({**base, **dict(zip(keys, combo))})
@@ -279,7 +302,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         if not isinstance(entry, dict) or not entry:
             raise SweepSpecError(f"list entry {i} must be a non-empty table")
         for k, v in entry.items():
-            _check_value(k, v)
+            check_key(k, v)
         cases.append({**base, **entry})
     checked: set = set()
     for i, case in enumerate(cases):
