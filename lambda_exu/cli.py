@@ -20,6 +20,7 @@ from pathlib import Path
 from .exceptions import (InversionError, LambdaExuError, ParameterError,
                          SweepInterrupted)
 from .models.parameters import ManipulatorParameters
+from .storage import from_json, to_json, write_text_atomic
 
 __all__ = ["main", "build_parser", "EXIT_CODES"]
 
@@ -82,7 +83,7 @@ def _read_json(path: str, option: str) -> dict:
         raise InputError(f"cannot read {option} file {path!r}: "
                          f"{err.strerror or err}") from None
     try:
-        return json.loads(text)
+        return from_json(text)
     except json.JSONDecodeError as err:
         raise InputError(f"{option} file {path!r} is not valid JSON: {err}") from None
 
@@ -129,7 +130,7 @@ def _writable_file(path: str | None, option: str) -> None:
 
 
 def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=None))
+    print(to_json(obj, indent=None))
 
 
 # -- commands ----------------------------------------------------------------------------
@@ -277,7 +278,6 @@ def _loop_designs(args, settings) -> dict:
 def _cmd_simulate(args) -> int:
     from .controllers.closed_loop import run_closed_loop
     from .experiments.scoring import score
-    from .storage import write_text_atomic
 
     params = _params(args)
     plant = _plant(args, params)
@@ -316,7 +316,7 @@ def _cmd_simulate(args) -> int:
     if len(runs) > 1:
         out["score"] = score(runs)
         if args.out:
-            write_text_atomic(Path(args.out) / "score.json", json.dumps(
+            write_text_atomic(Path(args.out) / "score.json", to_json(
                 {"settings": settings.to_dict(), "score": out["score"],
                  **{name: out[name] for name in designs},
                  "params": run.meta["params"],

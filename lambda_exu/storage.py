@@ -1,14 +1,67 @@
-"""Atomic result files: arrays plus a JSON ``meta`` record in one ``.npz``."""
+"""Atomic result files: arrays plus a JSON ``meta`` record in one ``.npz``, and
+strict JSON for every record the toolkit writes."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import threading
 from pathlib import Path
 
 __all__ = ['save_npz_atomic', 'load_npz', 'write_text_atomic', 'write_csv_atomic',
-           'versions']
+           'versions', 'to_json', 'from_json']
+
+#: what :func:`to_json` writes for the floats JSON has no literal for
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+
+def _strict(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):  # numpy's float64 as well
+        return "nan" if obj != obj else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict(v) for v in obj]
+    return obj
+
+
+def _numbers(obj):
+    if isinstance(obj, str):
+        return _NON_FINITE.get(obj, obj)
+    if isinstance(obj, dict):
+        return {k: _numbers(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_numbers(v) for v in obj]
+    return obj
+
+
+def to_json(obj, **kwargs) -> str:
+    """Strict JSON text (RFC 8259) of ``obj``: a float that is not finite is written
+    as the string ``"inf"``, ``"-inf"`` or ``"nan"``, since Python's own ``Infinity``
+    and ``NaN`` are not JSON and jq, JavaScript and most other readers refuse them.
+
+    Parameters
+    ----------
+    obj
+        Dicts, lists, tuples, strings, numbers, booleans and None.
+    **kwargs
+        Passed to :func:`json.dumps` (``indent``, ``default``, ...).
+    """
+    return json.dumps(_strict(obj), allow_nan=False, **kwargs)
+
+
+def from_json(text: str):
+    """Inverse of :func:`to_json`: the strings ``"inf"``, ``"-inf"`` and ``"nan"``
+    are read as floats (no record of the toolkit has such a string value otherwise);
+    the ``Infinity`` and ``NaN`` of files written before 0.8.1 are read as well.
+
+    Raises
+    ------
+    json.JSONDecodeError
+        Text that is not JSON.
+    """
+    return _numbers(json.loads(text))
 
 
 def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
@@ -23,7 +76,7 @@ def save_npz_atomic(path: str | os.PathLike, arrays: dict, meta: dict) -> Path:
     tmp = path.with_name(f"{path.name}.tmp{os.getpid()}-{threading.get_ident()}")
     try:
         with open(tmp, "wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+            np.savez(f, meta=np.array(to_json(meta)), **arrays)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -52,7 +105,7 @@ def load_npz(path: str | os.PathLike) -> tuple[dict, dict]:
     try:
         with np.load(path) as data:
             arrays = {k: data[k] for k in data.files if k != "meta"}
-            meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+            meta = from_json(str(data["meta"])) if "meta" in data.files else {}
     except (EOFError, zipfile.BadZipFile, ValueError) as err:
         # ValueError: pickled objects (refused), a bad array header or bad JSON
         why = str(err).splitlines()[0] if str(err) else type(err).__name__

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from lambda_exu.cli import main
+from lambda_exu.storage import from_json
 
 
 def run_cli(*args, cwd=None):
@@ -106,8 +107,11 @@ def test_simulate_hands_the_estimator_options_to_the_run(capsys):
     assert main(["simulate", "--feedback", "ee", "--load", "0.8", "--t-end", "2",
                  "--estimator", "refresh_nis=inf", "--estimator", "mass_prior=0.5",
                  "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["estimator"]["refresh_nis"] == float("inf")
+    text = capsys.readouterr().out
+    # strict JSON, which jq and JavaScript read: inf as a string
+    out = json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the JSON"))
+    assert out["estimator"]["refresh_nis"] == "inf"
+    assert from_json(text)["estimator"]["refresh_nis"] == float("inf")
     assert out["metrics"]["estimate_nees"] > 50.0
 
 

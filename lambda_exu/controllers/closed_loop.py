@@ -13,7 +13,6 @@ both, and their difference, are recorded in the run's metadata.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ from ..models.parameters import Accelerometer, Drive, ManipulatorParameters
 from ..models.sensors import (AccelerometerSensor, StrainGaugeBridge, calibrate_camera,
                               camera_measurement)
 from ..models.simulation import SimulationResult, integrate
-from ..storage import save_npz_atomic, versions, write_text_atomic
+from ..storage import save_npz_atomic, to_json, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from ..estimation.filter import EstimateLog, EstimatorSettings
@@ -296,7 +295,7 @@ class Run:
                            "bias_est": est.bias, "nis": est.nis})
         meta = dict(self.meta, metrics=self.metrics.to_dict())
         save_npz_atomic(out / RUN_FILES[0], arrays, meta)
-        write_text_atomic(out / RUN_FILES[1], json.dumps(meta, indent=2))
+        write_text_atomic(out / RUN_FILES[1], to_json(meta, indent=2))
         if plots:
             self.plot(out)
         return out

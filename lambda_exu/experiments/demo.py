@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -91,7 +90,7 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     """
     from ..controllers.closed_loop import RUN_FILES, run_closed_loop
     from ..inversion.cache import cache_path, cached_feedforward
-    from ..storage import write_csv_atomic, write_text_atomic
+    from ..storage import to_json, write_csv_atomic, write_text_atomic
 
     def step(what, fn):
         if progress:
@@ -129,5 +128,5 @@ def run_demo(out_dir: str | Path = "results", params: ManipulatorParameters | No
     summary = {"trajectory": name, "rows": rows,
                "files": ["demo_paths.png", "demo_table.csv"]
                + [f"demo_case{c}/{name}" for c in runs for name in RUN_FILES + plots.RUN_PLOTS]}
-    write_text_atomic(out / "demo.json", json.dumps(summary, indent=2))
+    write_text_atomic(out / "demo.json", to_json(summary, indent=2))
     return summary

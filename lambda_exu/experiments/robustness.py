@@ -55,7 +55,7 @@ import numpy as np
 from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
-from ..storage import versions, write_csv_atomic, write_text_atomic
+from ..storage import from_json, to_json, versions, write_csv_atomic, write_text_atomic
 from .sweep import (BACKENDS, DEFAULTS, SweepSpec, SweepSummary, case_key, case_params,
                     check_key, parse_spec, read_spec, run_case, run_sweep)
 
@@ -484,7 +484,7 @@ def _read_rows(sp: SweepSpec) -> list[dict]:
     for settings in sp.cases:
         key = case_key(settings)
         try:
-            rec = json.loads((sp.out / "cases" / f"{key}.json").read_text())
+            rec = from_json((sp.out / "cases" / f"{key}.json").read_text())
         except (OSError, json.JSONDecodeError):
             continue
         if rec.get("key") != key or rec.get("status") not in ("done", "failed"):
@@ -639,5 +639,5 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
     result = RobustnessResult(summary, samples_csv, pct_csv, torn_csv,
                               rs.out / "summary.json", box, tor, pct, torn)
     info["most_sensitive"] = result.most_sensitive()
-    write_text_atomic(result.summary_json, json.dumps(info, indent=1, default=str))
+    write_text_atomic(result.summary_json, to_json(info, indent=1, default=str))
     return result

@@ -61,7 +61,7 @@ from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..estimation.filter import EstimatorSettings
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import SweepInterrupted, SweepSpecError
-from ..storage import versions, write_csv_atomic, write_text_atomic
+from ..storage import from_json, to_json, versions, write_csv_atomic, write_text_atomic
 
 #: sweep keys besides the physical parameters: the fields of RunSettings, the one
 #: declaration of a run's settings (their types, choices, ranges and defaults)
@@ -361,6 +361,7 @@ def case_key(settings: dict) -> str:
 
 
 def _hash(full: dict) -> str:
+    # json.dumps, not to_json: the keys of results written before stay what they were
     return hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -376,7 +377,7 @@ def _finished(cases_dir: Path, settings: dict, key: str) -> dict | None:
     rec = _load_result(cases_dir / f"{old}.json", old)
     if rec is not None:
         rec["key"] = key
-        write_text_atomic(path, json.dumps(rec, indent=1))
+        write_text_atomic(path, to_json(rec, indent=1))
         (cases_dir / f"{old}.json").unlink(missing_ok=True)
     return rec
 
@@ -487,7 +488,7 @@ def run_case(settings: dict) -> dict:
 def _load_result(path: Path, key: str) -> dict | None:
     """A finished result, or None when missing, partial, corrupt or of another case."""
     try:
-        rec = json.loads(path.read_text())
+        rec = from_json(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
     if not isinstance(rec, dict) or rec.get("key") != key or rec.get("status") not in (
@@ -876,7 +877,7 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
             rec["plant_difference"] = case_plant(settings).difference(model)
         except ValueError:  # an invalid perturbed plant: the case failed on it
             pass
-        write_text_atomic(cases_dir / f"{key}.json", json.dumps(rec, indent=1))
+        write_text_atomic(cases_dir / f"{key}.json", to_json(rec, indent=1))
         done += result["status"] == "done"
         failed += result["status"] == "failed"
         if result["status"] == "failed":

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..exceptions import ParameterError
+from ..storage import from_json, to_json
 
 __all__ = ['LongLink', 'ShortLink', 'Rails', 'EndEffector', 'ExtraLoad', 'StrainGauge',
            'Accelerometer', 'Camera', 'Drive', 'Friction', 'Reduction',
@@ -588,9 +589,11 @@ class ManipulatorParameters:
         Parameters
         ----------
         **kwargs
-            Passed to :func:`json.dumps` (e.g. ``indent``).
+            Passed to :func:`json.dumps` (e.g. ``indent``); JSON as
+            :func:`~lambda_exu.storage.to_json` writes it (strict: a value that is not
+            finite as a string).
         """
-        return json.dumps(self.to_dict(), **kwargs)
+        return to_json(self.to_dict(), **kwargs)
 
     @classmethod
     def from_json(cls, text: str) -> "ManipulatorParameters":
@@ -607,7 +610,7 @@ class ManipulatorParameters:
             Text that is not JSON, or what :meth:`from_dict` refuses.
         """
         try:
-            data = json.loads(text)
+            data = from_json(text)
         except json.JSONDecodeError as err:
             hint = "" if str(text).lstrip().startswith(("{", "[")) else \
                 " (from_json takes JSON text; for a file pass Path(name).read_text())"
