@@ -19,6 +19,11 @@ _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
 def _strict(obj):
     if isinstance(obj, float) and not math.isfinite(obj):  # numpy's float64 as well
         return "nan" if obj != obj else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, str) and obj in _NON_FINITE:
+        from .exceptions import ParameterError
+
+        raise ParameterError(f"the string {obj!r} in a record would be read back as a "
+                             "float; allowed: any other string (e.g. a trajectory name)")
     if isinstance(obj, dict):
         return {k: _strict(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -47,13 +52,19 @@ def to_json(obj, **kwargs) -> str:
         Dicts, lists, tuples, strings, numbers, booleans and None.
     **kwargs
         Passed to :func:`json.dumps` (``indent``, ``default``, ...).
+
+    Raises
+    ------
+    ParameterError
+        A string value ``"inf"``, ``"-inf"`` or ``"nan"``, which :func:`from_json`
+        would read back as a float.
     """
     return json.dumps(_strict(obj), allow_nan=False, **kwargs)
 
 
 def from_json(text: str):
     """Inverse of :func:`to_json`: the strings ``"inf"``, ``"-inf"`` and ``"nan"``
-    are read as floats (no record of the toolkit has such a string value otherwise);
+    are read as floats (:func:`to_json` refuses them as strings);
     the ``Infinity`` and ``NaN`` of files written before 0.8.1 are read as well.
 
     Raises

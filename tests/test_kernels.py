@@ -397,13 +397,18 @@ def test_linearisation_batch_and_expansion_compiled_equal_python_and_their_defin
     # rest 1e-7); the perturbed value's round-off: 1e-16 of |x| against 1e-7 |x|
     want = 1e-7 * np.maximum(np.r_[1.0, 1.0, np.full(ny - 2, 1e-3), np.ones(ny + 1)],
                              np.abs(x0[idx]))
-    np.testing.assert_allclose(eps, want, rtol=1e-15)
+    np.testing.assert_array_equal(eps, want)  # the same operations elementwise
     step = np.zeros((idx.size, idx.size))
     step[:, :2 * ny], step[:, 2 * ny] = dx, dx_m
     np.testing.assert_allclose(step, np.diag(eps), rtol=1e-8, atol=0)
     np.testing.assert_array_equal(X[0], x0[:2 * ny])
+    assert m[0] == x0[lay.mass]
     np.testing.assert_array_equal(u, u0 + np.r_[x0[lay.dist]][None].repeat(idx.size + 1, 0))
+    # the angles' linear prediction; rtol: two BLAS builds may round its sums apart
     np.testing.assert_allclose(alpha, y @ G.T + g, rtol=1e-15)
+    # before the first refresh (no chord yet) the angles are the estimator's own
+    first = ekf._perturbed_states(x0, idx, u0, np.zeros_like(G), est.alpha)
+    np.testing.assert_array_equal(first[2], np.repeat(est.alpha[None], idx.size + 1, 0))
     ydd, sens, *_ = est.dyn.linearisation_terms(y, yd, alpha, u, m, 1)
     args = (est._A, est._Qc, x0, u0, ydd, sens, eps, idx, est._noise, est.h)
     out = ekf._expansion(*args)
@@ -420,12 +425,21 @@ def test_linearisation_batch_and_expansion_compiled_equal_python_and_their_defin
     np.testing.assert_array_equal(A[ny:2 * ny, idx], cols)
     np.testing.assert_array_equal(A[ny:2 * ny, lay.dist], sens[:, :2])
     np.testing.assert_array_equal(Baug[ny:2 * ny], sens[:, :2])
+    # and the rest as the estimator's fixed parts (kinematic and drift rows: x' = y',
+    # b' the bias rate) and zeros
+    link = np.zeros(A.shape, dtype=bool)
+    link[ny:2 * ny, idx], link[ny:2 * ny, lay.dist] = True, True
+    np.testing.assert_array_equal(A[~link], est._A[~link])
+    np.testing.assert_array_equal(A[0:ny, ny:2 * ny], np.eye(ny))
+    assert A[lay.bias, lay.bias_rate] == 1.0
+    assert not Baug[:ny].any() and not Baug[2 * ny:].any()
     # white forces on the movers and the load through their input sensitivities
     st = est.settings
     Bu, BL = sens[:, :2], sens[:, 2:4]
     Q = est._Qc.copy()
     Q[ny:2 * ny, ny:2 * ny] += (st.mover_force_noise**2 * Bu @ Bu.T
                                 + st.load_force_noise**2 * BL @ BL.T)
+    # rtol: two BLAS builds may round the outer products' two-term sums apart
     np.testing.assert_allclose(Qc, Q, rtol=1e-15, atol=0)
     assert_same(out[4:], ekf._trapezoidal_step(A, Baug, f, Qc, est.h))
 

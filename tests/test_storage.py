@@ -31,6 +31,9 @@ def test_non_finite_floats_are_strings_and_read_back():
     assert from_json('{"a": Infinity, "b": NaN}')["a"] == math.inf
     with pytest.raises(json.JSONDecodeError):
         from_json("{'a': 1}")
+    # a string that would come back as a float is refused, not silently turned
+    with pytest.raises(ValueError, match="the string 'nan' in a record would be read back"):
+        to_json({"trajectory": "nan"})
 
 
 def test_npz_meta_and_parameters_round_trip(tmp_path):
