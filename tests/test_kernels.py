@@ -387,8 +387,9 @@ def test_linearisation_batch_and_expansion_compiled_equal_python_and_their_defin
     est, lay = estimator, estimator.layout
     ny, x0, idx, u0 = lay.ny, estimator.x, estimator._idx, np.array([1.5, -0.5])
     G, g = est._chord[0][4:6], est._chord[1][4:6]
-    batch = ekf._perturbed_states(x0, idx, u0, G, g)
-    assert_same(batch, python(ekf._perturbed_states)(x0, idx, u0, G, g))
+    slots = est._slots
+    batch = ekf._perturbed_states(x0, idx, slots, u0, G, g)
+    assert_same(batch, python(ekf._perturbed_states)(x0, idx, slots, u0, G, g))
     y, yd, alpha, u, m, eps = batch
     X = np.c_[y, yd]
     dx = X[1:] - X[0]
@@ -407,10 +408,10 @@ def test_linearisation_batch_and_expansion_compiled_equal_python_and_their_defin
     # the angles' linear prediction; rtol: two BLAS builds may round its sums apart
     np.testing.assert_allclose(alpha, y @ G.T + g, rtol=1e-15)
     # before the first refresh (no chord yet) the angles are the estimator's own
-    first = ekf._perturbed_states(x0, idx, u0, np.zeros_like(G), est.alpha)
+    first = ekf._perturbed_states(x0, idx, slots, u0, np.zeros_like(G), est.alpha)
     np.testing.assert_array_equal(first[2], np.repeat(est.alpha[None], idx.size + 1, 0))
     ydd, sens, *_ = est.dyn.linearisation_terms(y, yd, alpha, u, m, 1)
-    args = (est._A, est._Qc, x0, u0, ydd, sens, eps, idx, est._noise, est.h)
+    args = (est._A, est._Qc, x0, u0, ydd, sens, eps, idx, slots, est._noise, est.h)
     out = ekf._expansion(*args)
     assert_same(out, python(ekf._expansion)(*args))
     A, Baug, f, Qc = out[:4]

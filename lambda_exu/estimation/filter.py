@@ -488,6 +488,7 @@ class EndEffectorEstimator:
         # the linearisation's fixed parts: the perturbed columns (y, y', m), the
         # kinematic and drift rows of A, the random walks and modal noise of Qc
         self._idx = np.r_[0:2 * ny, lay.mass]
+        self._slots = np.array([lay.bias, lay.bias_rate, lay.mass, lay.dist.start])
         self._A = np.zeros((nx, nx))
         self._A[0:ny, ny:2 * ny] = np.eye(ny)
         self._A[lay.bias, lay.bias_rate] = 1.0
@@ -542,7 +543,7 @@ class EndEffectorEstimator:
             # |y - y0|^2 / L^2 (5e-6 rad for the 1.5 mm of five samples at 0.3 m/s), so
             # one Newton step leaves 1e-11 (checked below: the base state's residual)
             G, g, steps = chord[0][4:6], chord[1][4:6], 1
-        *args, eps = _perturbed_states(x0, self._idx, u0, G, g)
+        *args, eps = _perturbed_states(x0, self._idx, self._slots, u0, G, g)
         acc = self.accelerometer is not None
         ydd, sens, z, T0, self.JE, *loop, am = dyn.linearisation_terms(*args, steps, acc)
         if loop[1] > LOOP_TOLERANCE and steps < NEWTON_STEPS:  # a jump of the estimate
@@ -556,7 +557,8 @@ class EndEffectorEstimator:
         self._ref[6] = x0[lay.mass]
         self.k_lin = self.k
         A, Baug, f, Qc, self.Phi, self.GB, self.c, self.Qd = _expansion(
-            self._A, self._Qc, x0, u0, ydd, sens, eps, self._idx, self._noise, self.h)
+            self._A, self._Qc, x0, u0, ydd, sens, eps, self._idx, self._slots, self._noise,
+            self.h)
         self._expansion = (A, Baug, f, Qc)
         if acc:
             # the accelerometer's reading, first order about x0, u0 as the prediction:
@@ -759,16 +761,17 @@ def _trapezoidal_step(A, Baug, f, Qc, dt):
 
 
 @kernel
-def _perturbed_states(x0, idx, u0, G, g):
+def _perturbed_states(x0, idx, slots, u0, G, g):
     """The forward-difference batch of :meth:`EndEffectorEstimator._linearise`
     (compiled with the ``fast`` extra), the states x0 and x0 + eps_i e_idx[i] (the
     base state first) as the arguments of
     :meth:`~lambda_exu.estimation.model.ConstrainedDynamics.linearisation_terms`: y,
     y', the angles' guess G y + g, the mover forces u0 + d and the load mass of each;
     then the steps eps (relative 1e-7, the elastic coordinates at least 1e-10 and
-    the rest 1e-7)."""
+    the rest 1e-7). ``slots``: the state's bias, bias rate, load mass and first
+    disturbance indices (:class:`~lambda_exu.estimation.model.StateLayout`)."""
     ny = G.shape[1]
-    nb, d0 = idx.size + 1, 2 * ny + 3
+    nb, im, d0 = idx.size + 1, slots[2], slots[3]
     X = np.empty((nb, x0.size))
     X[:] = x0
     eps = 1e-7 * np.maximum(1.0, np.abs(x0[idx]))
@@ -778,21 +781,22 @@ def _perturbed_states(x0, idx, u0, G, g):
     u = u0 + X[:, d0:d0 + 2]
     y = np.ascontiguousarray(X[:, :ny])
     return (y, np.ascontiguousarray(X[:, ny:2 * ny]), y @ G.T + g, u,
-            np.ascontiguousarray(X[:, 2 * ny + 2]), eps)
+            np.ascontiguousarray(X[:, im]), eps)
 
 
 @kernel
-def _expansion(A0, Qc0, x0, u0, ydd, sens, eps, idx, noise, h):
+def _expansion(A0, Qc0, x0, u0, ydd, sens, eps, idx, slots, noise, h):
     """The first-order expansion x' = A x + Baug u + f, its process noise Qc and its
     trapezoidal step over ``h`` (:func:`_trapezoidal_step`) from the batch's y''
     (base state first), input sensitivities and steps (compiled with the ``fast``
-    extra). A0 and Qc0 hold the fixed parts; ``noise`` = the mover and load force
-    noise intensities [N^2 s]. The load is learnt from the link's response only:
+    extra). A0 and Qc0 hold the fixed parts; ``slots`` as for
+    :func:`_perturbed_states`; ``noise`` = the mover and load force noise intensities
+    [N^2 s]. The load is learnt from the link's response only:
     the movers' own equations hold the rail friction, which the identified model
     misses by 10 % and more at rest (stiction), and through them the mass would be
     fitted to friction."""
     nx, ny = x0.size, ydd.shape[1]
-    im, d0 = 2 * ny + 2, 2 * ny + 3
+    bias, rate, im, d0 = slots[0], slots[1], slots[2], slots[3]
     A = A0.copy()
     A[ny:2 * ny, idx] = ((ydd[1:] - ydd[0]) / eps.reshape(-1, 1)).T
     A[ny, im] = A[ny + 1, im] = 0.0
@@ -802,7 +806,7 @@ def _expansion(A0, Qc0, x0, u0, ydd, sens, eps, idx, noise, h):
     F0 = np.zeros(nx)
     F0[0:ny] = x0[ny:2 * ny]
     F0[ny:2 * ny] = ydd[0]
-    F0[2 * ny] = x0[2 * ny + 1]
+    F0[bias] = x0[rate]
     Baug = np.zeros((nx, 2))
     Baug[ny:2 * ny] = Bu
     Qc = Qc0.copy()
