@@ -354,3 +354,30 @@ def test_the_refresh_trigger_is_off_with_an_accelerometer_by_default(unloaded):
     assert EstimatorSettings().refresh_bound(False) == REFRESH_NIS
     assert EstimatorSettings().refresh_bound(True) == np.inf
     assert EstimatorSettings(refresh_nis=3.0).refresh_bound(True) == 3.0
+
+
+def test_the_refreshes_keep_their_time_at_another_sample_time(unloaded):
+    """relinearise and relinearise_max default to 10 and 50 ms of the sample time,
+    not to 10 and 50 samples: at a 2 ms controller sample ten samples let the
+    linearisation go 20 ms stale and the loaded estimate read a mean NEES of 6.7 over
+    the motion (seed 0; 3.1-5.0 in seeds 1-2), at 10 ms 1.6-1.9."""
+    assert unloaded.estimate.meta["relinearise"] == 10  # the drives' 1 ms
+    assert unloaded.estimate.meta["relinearise_max"] == 50
+    st = EstimatorSettings()
+    assert st.refresh_samples(2e-3) == (5, 25) and st.refresh_samples(0.5e-3) == (20, 100)
+    assert st.refresh_samples(0.03) == (1, 2)  # at least one sample
+    assert EstimatorSettings(relinearise=7).refresh_samples(2e-3) == (7, 25)
+    with pytest.raises(ParameterError, match=r"relinearise = 30 samples exceeds "
+                                             r"relinearise_max = 25 samples at the sample "
+                                             r"time 0.002 s"):
+        EstimatorSettings(relinearise=30).refresh_samples(2e-3)
+    for kw in ({"relinearise": True}, {"relinearise_max": 0},
+               {"relinearise": 5, "relinearise_max": 4}):
+        with pytest.raises(ParameterError, match="relinearise"):
+            EstimatorSettings(**kw)
+    runs = [run_closed_loop(case=1, trajectory=TRAJ, load=0.4, feedback="ee", step=2e-3,
+                            estimator=est) for est in
+            (EstimatorSettings(), EstimatorSettings(relinearise=10, relinearise_max=50))]
+    assert runs[0].estimate.meta["relinearise"] == 5
+    # chi-square with 2 degrees of freedom has mean 2: 1.85 measured, 6.7 stale
+    assert runs[0].metrics.estimate_nees < 3.0 < 4.0 < runs[1].metrics.estimate_nees

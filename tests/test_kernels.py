@@ -179,7 +179,7 @@ def test_filter_sample_counts_outliers_and_decides_the_refresh(estimator, compil
     assert status == 1 and (outlying == hold).all()
     filter_sample(fn, est, np.zeros(2), *args, outlying=outlying)  # the default bound
     assert (outlying == 0).all()
-    relin, relin_max = est.settings.relinearise, est.settings.relinearise_max
+    relin, relin_max = est.relinearise, est.relinearise_max
     assert not filter_sample(fn, est, np.zeros(2), *args, since=relin - 1)[5]
     # at the last refresh's pose and E: only the maximum interval refreshes
     ref = est._ref.copy()
@@ -287,7 +287,7 @@ def test_estimator_input_and_e_on_a_refresh(params):
                 np.testing.assert_array_equal(a, b)
     # in the motion every ``relinearise`` samples, exactly
     assert len(refreshed) >= 4
-    assert set(np.diff(refreshed)) == {est.settings.relinearise}
+    assert set(np.diff(refreshed)) == {est.relinearise}
     est.x[est.layout.mass] = np.nan
     assert not est.update(float(ff.t[j0 + 60]), tuple(ff.s[j0 + 60]), 0.0, (0.0, 0.0))
     assert "the estimate is not finite" in est.failure

@@ -168,8 +168,11 @@ def test_case_key_is_stable_and_defaults_aware():
     # None (the default) means 2 without an accelerometer but off with one: not alike
     assert case_key({"feedback": "ee", "estimator.refresh_nis": 2.0}) != \
         case_key({"feedback": "ee"})
-    assert case_key({"feedback": "ee", "estimator.relinearise": 10}) == \
+    assert case_key({"feedback": "ee", "estimator.mass_walk": 0.02}) == \
         case_key({"feedback": "ee"})  # the field's default, as if not given
+    # None (the default) is 10 ms, 10 samples only at the drives' 1 ms: not alike
+    assert case_key({"feedback": "ee", "estimator.relinearise": 10}) != \
+        case_key({"feedback": "ee"})
 
 
 def test_loop_design_fields_checked_together_are_checked_with_the_case():

@@ -91,6 +91,13 @@ MASS_REFRESH = 0.01
 #: seed 0, mean NEES over the motion with 0.8 / 1.0 kg: 1 2.5 / 12 for 13 % more
 #: refreshes with 0.4 kg (145 against 128), 2 5.0 / 21, 3 3.6 / 43, 5 11 / 29
 REFRESH_NIS = 2.0
+#: time between refreshes while the movers or E move, and at most at rest [s], the
+#: defaults of ``EstimatorSettings.relinearise`` / ``relinearise_max`` in samples of
+#: the estimator's own sample time: 10 and 50 samples of the drives' 1 ms. Counted
+#: in samples at 2 ms, 10 let the linearisation go 20 ms stale and the 0.4 kg
+#: estimate read a mean NEES of 6.7 over the motion (1.9 at 10 ms; line-0.5, seed 0)
+RELINEARISE_TIME = 0.01
+RELINEARISE_MAX_TIME = 0.05
 #: loop residual [m] beyond which the linearisation's one Newton step from the
 #: predicted angles is followed by a full solve: a hundredth of the encoder
 #: resolution, the Jacobians at a point that far off the loop are off by 1e-8
@@ -107,6 +114,10 @@ _LOG_OUT, _LOG_NIS, _LOG_X = slice(1, 9), 9, 10
 LOG_ROWS = 4096
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def log_with_row(log: np.ndarray, k: int) -> np.ndarray:
     """``log``, or a copy twice as long when it has no row ``k`` (a sample log that
     grows as the run goes)."""
@@ -119,14 +130,17 @@ class EstimatorSettings:
 
     Attributes
     ----------
-    relinearise : int
-        Samples between refreshes of the linearisation while the movers move. 10
-        estimates as well as 5 at half the refreshes: E within 0.002 mm rms and the
-        mean NEES within 1.2-1.9 at both, on line-0.5 with 0-0.6 kg, a twice as
-        damped and a 5 % stiffer link, line-2 and ellipse-2 with and without
-        0.4 kg (EE feedback, seed 0).
-    relinearise_max : int
-        Samples between refreshes at most while neither the movers nor E move (by
+    relinearise : int, optional
+        Samples between refreshes of the linearisation while the movers move.
+        Default (None): ``RELINEARISE_TIME`` (10 ms) of the sample time, 10 samples
+        at the drives' 1 ms (:meth:`refresh_samples`). 10 estimates as well as 5 at
+        half the refreshes: E within 0.002 mm rms and the mean NEES within 1.2-1.9
+        at both, on line-0.5 with 0-0.6 kg, a twice as damped and a 5 % stiffer
+        link, line-2 and ellipse-2 with and without 0.4 kg (EE feedback, seed 0).
+    relinearise_max : int, optional
+        Default (None): ``RELINEARISE_MAX_TIME`` (50 ms) of the sample time, 50
+        samples at 1 ms. Samples between refreshes at most while neither the movers
+        nor E move (by
         ``REFRESH_MOTION``, ``REFRESH_RATE``). A vibration after the motion moves E
         and refreshes every ``relinearise`` samples (without E in the trigger the
         stale Jacobians of a vibrating 0.4 kg load raised the mean NEES to 51 at 50
@@ -195,8 +209,8 @@ class EstimatorSettings:
         Mounting point of the unknown load [m from P1]; default the rig's.
     """
 
-    relinearise: int = 10
-    relinearise_max: int = 50
+    relinearise: int | None = None
+    relinearise_max: int | None = None
     refresh_nis: float | None = None
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
@@ -213,14 +227,14 @@ class EstimatorSettings:
     load_position: float | None = None
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.relinearise, int) and 1 <= self.relinearise <= 50):
-            raise ParameterError(f"EstimatorSettings.relinearise = {self.relinearise!r}; "
-                                 "allowed: an integer 1..50 samples")
-        if not (isinstance(self.relinearise_max, int)
-                and self.relinearise <= self.relinearise_max <= 1000):
-            raise ParameterError(f"EstimatorSettings.relinearise_max = "
-                                 f"{self.relinearise_max!r}; allowed: an integer "
-                                 f"{self.relinearise}..1000 samples (>= relinearise)")
+        r, r_max = self.relinearise, self.relinearise_max
+        if r is not None and not (_is_int(r) and 1 <= r <= 50):
+            raise ParameterError(f"EstimatorSettings.relinearise = {r!r}; allowed: an "
+                                 "integer 1..50 samples, or None (10 ms)")
+        if r_max is not None and not (_is_int(r_max) and (r or 1) <= r_max <= 1000):
+            raise ParameterError(f"EstimatorSettings.relinearise_max = {r_max!r}; "
+                                 f"allowed: an integer {r or 1}..1000 samples (>= "
+                                 "relinearise), or None (50 ms)")
         o = "EstimatorSettings"
         for name in ("load_force_noise", "mover_force_noise", "modal_noise",
                      "disturbance_walk", "accelerometer_disturbance_walk", "mass_walk"):
@@ -232,6 +246,26 @@ class EstimatorSettings:
             check_range(o, "refresh_nis", self.refresh_nis, high_open=False)
         if self.encoder_std is not None:
             check_range(o, "encoder_std", self.encoder_std)
+
+    def refresh_samples(self, h: float) -> tuple[int, int]:
+        """``relinearise`` and ``relinearise_max`` in effect at the sample time ``h``
+        [s], their defaults resolved (10 and 50 ms in whole samples, at least one).
+
+        Raises
+        ------
+        ParameterError
+            A given ``relinearise`` beyond the resolved ``relinearise_max`` (or the
+            other way round).
+        """
+        r = self.relinearise if self.relinearise is not None else \
+            max(1, round(RELINEARISE_TIME / h))
+        r_max = self.relinearise_max if self.relinearise_max is not None else \
+            max(1, round(RELINEARISE_MAX_TIME / h))
+        if r > r_max:
+            raise ParameterError(f"EstimatorSettings.relinearise = {r} samples exceeds "
+                                 f"relinearise_max = {r_max} samples at the sample time "
+                                 f"{h:g} s; allowed: relinearise <= relinearise_max")
+        return r, r_max
 
     def refresh_bound(self, accelerometer: bool) -> float:
         """``refresh_nis`` in effect, its default resolved [-].
@@ -270,7 +304,8 @@ class EstimateLog:
         accelerometer); the NEES of E is the consistency measure.
     meta : dict
         ``settings`` (the ``EstimatorSettings`` fields), ``channels`` (3, or 5 with
-        the accelerometer) and ``refresh_nis`` in effect, its default resolved.
+        the accelerometer), and ``refresh_nis``, ``relinearise`` and ``relinearise_max``
+        in effect, their defaults resolved.
     """
 
     t: np.ndarray
@@ -369,6 +404,9 @@ class EndEffectorEstimator:
         Why the filter stopped (diverged), with the time and the signal.
     refresh_nis : float
         ``EstimatorSettings.refresh_nis`` in effect (its default resolved) [-].
+    relinearise, relinearise_max : int
+        ``EstimatorSettings.relinearise`` and ``relinearise_max`` in effect at the
+        sample time (:meth:`EstimatorSettings.refresh_samples`) [samples].
 
     The arrays are written in place by every sample (the compiled sample updates
     them without allocating): copy one to keep a sample's value. :meth:`result`
@@ -465,8 +503,9 @@ class EndEffectorEstimator:
         # costs the compiled call about 0.1 us); read-only properties below
         hold = max(1, int(math.ceil(st.divergence_time / h - 1e-9)))
         self.refresh_nis = st.refresh_bound(accelerometer is not None)
+        self.relinearise, self.relinearise_max = st.refresh_samples(h)
         self._const = np.r_[enc if quantise else 0.0, lay.mass, st.divergence_bound, hold,
-                            st.relinearise, st.relinearise_max, friction,
+                            self.relinearise, self.relinearise_max, friction,
                             dyn.geometry,
                             MASS_REFRESH if accelerometer is not None else math.inf,
                             self.refresh_nis * 3]
@@ -719,7 +758,8 @@ class EndEffectorEstimator:
         """The logged estimates as arrays."""
         lay, n = self.layout, self.n
         meta = {"settings": self.settings.__dict__.copy(), "channels": len(self.channels),
-                "refresh_nis": self.refresh_nis}
+                "refresh_nis": self.refresh_nis, "relinearise": self.relinearise,
+                "relinearise_max": self.relinearise_max}
         if not self.k:
             z = np.zeros(0)
             return EstimateLog(z, z.reshape(0, 2), z.reshape(0, 2), z.reshape(0, 2, 2),
