@@ -248,8 +248,13 @@ class EstimatorSettings:
             check_range(o, "encoder_std", self.encoder_std)
 
     def refresh_samples(self, h: float) -> tuple[int, int]:
-        """``relinearise`` and ``relinearise_max`` in effect at the sample time ``h``
-        [s], their defaults resolved (10 and 50 ms in whole samples, at least one).
+        """``relinearise`` and ``relinearise_max`` in effect, their defaults resolved
+        (10 and 50 ms in whole samples, at least one).
+
+        Parameters
+        ----------
+        h : float
+            The estimator's sample time [s].
 
         Raises
         ------
