@@ -242,7 +242,7 @@ def _run_settings(args):
     return RunSettings(**given)
 
 
-def _loop_designs(args, settings) -> dict:
+def _loop_designs(args, settings, params) -> dict:
     """``ee_design`` and ``estimator`` keywords from ``--ee-design`` / ``--estimator``
     FIELD=VALUE options (values as in a sweep spec's TOML: 2.0, inf, 5, true),
     checked as a sweep checks its 'ee_design.<field>' / 'estimator.<field>' keys."""
@@ -270,7 +270,8 @@ def _loop_designs(args, settings) -> dict:
                 raise ParameterError(f"{option}: {err}") from None
             keys[key] = value
     designs = case_designs(keys)
-    check_loop_designs(settings, **designs,
+    h = params.drive.sample_time if settings.step is None else settings.step
+    check_loop_designs(settings, **designs, h=h,
                        names={"ee_design": "--ee-design", "estimator": "--estimator"})
     return designs
 
@@ -284,7 +285,7 @@ def _cmd_simulate(args) -> int:
     if args.out:
         _writable_dir(args.out, "--out")
     settings = _run_settings(args)
-    designs = _loop_designs(args, settings)
+    designs = _loop_designs(args, settings, params)
     match = None
     if args.match_p:
         if settings.curvature != "lqr":

@@ -137,6 +137,9 @@ def test_unwritable_out_is_refused_before_computing(files):
      ["--estimator 'refresh_nis': expected FIELD=VALUE"]),
     (["simulate", "--feedback", "ee", "--estimator", "refresh_nis=-1"],
      ["EstimatorSettings.refresh_nis = -1 is outside the allowed range (0, inf]"]),
+    (["simulate", "--feedback", "ee", "--step", "0.002", "--estimator", "relinearise=30"],
+     ["relinearise = 30 samples exceeds relinearise_max = 25 samples at the sample time "
+      "0.002 s"]),
 ])
 def test_bad_options(tmp_path, args, fragments):
     one_line_error(run_cli(*args, cwd=tmp_path), 2, *fragments)

@@ -122,6 +122,9 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
      "'estimator.<field>' applies to feedback = 'ee' or 'observe' only, not 'off'"),
     ({"base": {"feedback": "observe"}, "grid": {"ee_design.E_error": [5e-4]}},
      "'ee_design.<field>' applies to feedback = 'ee' only, not 'observe'"),
+    ({"base": {"feedback": "ee", "step": 0.002}, "grid": {"estimator.relinearise": [30]}},
+     "relinearise = 30 samples exceeds relinearise_max = 25 samples at the sample time "
+     "0.002 s"),
 ])
 def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
     spec.setdefault("sweep", {})["out"] = str(tmp_path / "never")

@@ -711,9 +711,11 @@ LOOP_DESIGNS = {"ee_design": ("ee",), "estimator": ("ee", "observe")}
 
 def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None = None,
                        estimator: EstimatorSettings | None = None,
-                       names: dict[str, str] | None = None) -> None:
+                       names: dict[str, str] | None = None,
+                       h: float | None = None) -> None:
     """Refuse an end-effector design or estimator settings given for a run whose
-    ``feedback`` does not use them (:data:`LOOP_DESIGNS`).
+    ``feedback`` does not use them (:data:`LOOP_DESIGNS`), and estimator refresh
+    counts that do not hold together at the run's sample time.
 
     Parameters
     ----------
@@ -726,11 +728,15 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
     names : dict, optional
         How the error names them, by "ee_design" and "estimator" (default the
         keywords, ``ee_design=``; a sweep names its keys, the CLI its options).
+    h : float, optional
+        The run's controller sample time [s]; with it a given ``relinearise`` is
+        checked against ``relinearise_max`` resolved there
+        (:meth:`~lambda_exu.estimation.filter.EstimatorSettings.refresh_samples`).
 
     Raises
     ------
     ParameterError
-        Naming the keyword and the feedback it applies to.
+        Naming the keyword and the feedback it applies to, or the refresh counts.
     """
     for name, value in (("ee_design", ee_design), ("estimator", estimator)):
         applies = LOOP_DESIGNS[name]
@@ -739,6 +745,8 @@ def check_loop_designs(settings: RunSettings, ee_design: EEFeedbackDesign | None
             raise ParameterError(f"{what} applies to feedback = "
                                  f"{' or '.join(repr(a) for a in applies)} only, not "
                                  f"{settings.feedback!r}")
+    if estimator is not None and h is not None:
+        estimator.refresh_samples(h)
 
 
 def run_closed_loop(settings: RunSettings | None = None, /, *,
@@ -802,11 +810,11 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise TypeError(f"{name} must be ManipulatorParameters, not "
                             f"{type(value).__name__}")
     st = settings
-    check_loop_designs(st, ee_design, estimator)
+    h = params.drive.sample_time if st.step is None else float(st.step)
+    check_loop_designs(st, ee_design, estimator, h=h)
     t_end = check_run(st, params, plant)
     case = get_case(st.case)
     traj = get_trajectory(st.trajectory)
-    h = params.drive.sample_time if st.step is None else float(st.step)
     window = tracking_window(traj)
     if feedforward is None:
         feedforward = cached_feedforward(params, st.trajectory, case.feedforward, h)

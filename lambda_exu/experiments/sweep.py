@@ -191,7 +191,11 @@ def _check_case(i: int, case: dict, checked: set) -> None:
 
     try:
         st = RunSettings.from_dict({k: v for k, v in case.items() if _is_setting(k)})
-        check_loop_designs(st, **case_designs(case),
+        designs = case_designs(case)
+        h = st.step
+        if h is None and "estimator" in designs:  # the model's drive sample time
+            h = case_params(case).drive.sample_time
+        check_loop_designs(st, **designs, h=h,
                            names={p: f"'{p}.<field>'" for p in DESIGN_PREFIXES})
         key = (tuple(sorted((k, v) for k, v in case.items()
                             if _is_param_key(k))),
