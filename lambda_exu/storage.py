@@ -7,7 +7,9 @@ import json
 import math
 import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 __all__ = ['save_npz_atomic', 'load_npz', 'write_text_atomic', 'write_csv_atomic',
            'versions', 'to_json', 'from_json']
@@ -41,7 +43,8 @@ def _numbers(obj):
     return obj
 
 
-def to_json(obj, **kwargs) -> str:
+def to_json(obj, *, indent: int | str | None = None,
+            default: Callable[[Any], Any] | None = None) -> str:
     """Strict JSON text (RFC 8259) of ``obj``: a float that is not finite is written
     as the string ``"inf"``, ``"-inf"`` or ``"nan"``, since Python's own ``Infinity``
     and ``NaN`` are not JSON and jq, JavaScript and most other readers refuse them.
@@ -50,8 +53,10 @@ def to_json(obj, **kwargs) -> str:
     ----------
     obj
         Dicts, lists, tuples, strings, numbers, booleans and None.
-    **kwargs
-        Passed to :func:`json.dumps` (``indent``, ``default``, ...).
+    indent : int or str, optional
+        As for :func:`json.dumps`; default: one line.
+    default : callable, optional
+        As for :func:`json.dumps`: the JSON value of an object it cannot write.
 
     Raises
     ------
@@ -59,7 +64,7 @@ def to_json(obj, **kwargs) -> str:
         A string value ``"inf"``, ``"-inf"`` or ``"nan"``, which :func:`from_json`
         would read back as a float.
     """
-    return json.dumps(_strict(obj), allow_nan=False, **kwargs)
+    return json.dumps(_strict(obj), allow_nan=False, indent=indent, default=default)
 
 
 def from_json(text: str):

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .._checks import plain_fields
 from ..models.parameters import Drive, check_range
 
 __all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TAU"]
@@ -50,6 +51,7 @@ class CascadeGains:
     Iv: float
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for name in ("Pp", "Pv", "Iv"):
             check_range("CascadeGains", name, getattr(self, name), low_open=False)
 

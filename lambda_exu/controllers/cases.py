@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .._checks import plain_fields
 from ..exceptions import ParameterError
 from .cascade import CascadeGains
 
@@ -34,6 +35,7 @@ class ControlCase:
     feedforward: str
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         if self.feedforward not in ("elastic", "rigid"):
             raise ParameterError(f"feedforward = {self.feedforward!r}; allowed: 'elastic', "
                                  "'rigid'")

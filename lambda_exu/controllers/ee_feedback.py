@@ -71,6 +71,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import eigh
 
+from .._checks import plain_fields
 from .._jit import COMPILED, kernel
 from ..exceptions import ParameterError
 from ..estimation.filter import (LOG_ROWS, EndEffectorEstimator, EstimatorSettings,
@@ -209,6 +210,7 @@ class EEFeedbackDesign:
     release_band: float = 1.5e-4
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         if not isinstance(self.engage_at_motion, bool):
             raise ParameterError(f"EEFeedbackDesign.engage_at_motion = "
                                  f"{self.engage_at_motion!r}; allowed: True or False")

@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
+from .._checks import is_int, is_real, plain
 from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
 from .cascade import CascadeGains
@@ -153,7 +153,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = _plain(getattr(self, f.name))
+            value = plain(getattr(self, f.name))
             object.__setattr__(self, f.name, value)
             _validate(f, value)
         if self.curvature != "off" and not self.flexible:
@@ -272,7 +272,7 @@ def check_setting(name: str, value: Any) -> None:
     fields = RunSettings.__dataclass_fields__
     if name not in fields:
         raise ParameterError(f"unknown setting {name!r}; allowed: {sorted(fields)}")
-    _validate(fields[name], _plain(tuple(value) if isinstance(value, list) else value))
+    _validate(fields[name], plain(value))
 
 
 def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:
@@ -291,7 +291,7 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
         return
     if name == "x_max":
         ok = (isinstance(value, tuple) and len(value) == 2
-              and all(_is_number(v) and math.isfinite(v) and v > 0 for v in value))
+              and all(is_real(v) and math.isfinite(v) and v > 0 for v in value))
         if not ok:
             raise ParameterError(f"x_max = {value!r} must be two finite values > 0 "
                                  "(|q_m|, |q_m'|)")
@@ -307,10 +307,10 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
                                  + ", ".join(repr(c) for c in meta["choices"]))
         return
     if kind is int:
-        if not isinstance(value, int) or isinstance(value, bool):
+        if not is_int(value):
             raise ParameterError(f"{name} = {value!r} must be an integer, not "
                                  f"{type(value).__name__}")
-    elif not _is_number(value):
+    elif not is_real(value):
         raise ParameterError(f"{name} = {value!r} must be a number, not "
                              f"{type(value).__name__}")
     lo, hi, lo_open = meta["low"], meta["high"], meta["low_open"]
@@ -320,16 +320,3 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
         unit = f" {meta['unit']}" if meta["unit"] else ""
         raise ParameterError(f"{name} = {value!r}{unit} is outside the allowed range "
                              f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
-
-
-def _plain(value: Any) -> Any:
-    """Numpy scalars (a grid built with numpy) as plain Python numbers, for JSON."""
-    if isinstance(value, numbers.Integral) and type(value) not in (bool, int):
-        return int(value)
-    if isinstance(value, numbers.Real) and type(value) not in (bool, int, float):
-        return float(value)
-    return value
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)

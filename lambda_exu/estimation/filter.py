@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg.lapack import dposv
 
+from .._checks import is_int, plain_fields
 from ..exceptions import ParameterError
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
@@ -112,10 +113,6 @@ _NO_READING = np.zeros(0)  # the accelerometer reading of an estimator without o
 _LOG_OUT, _LOG_NIS, _LOG_X = slice(1, 9), 9, 10
 #: initial rows of the log (doubled when full): a 4 s run at 1 ms
 LOG_ROWS = 4096
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def log_with_row(log: np.ndarray, k: int) -> np.ndarray:
@@ -227,11 +224,12 @@ class EstimatorSettings:
     load_position: float | None = None
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         r, r_max = self.relinearise, self.relinearise_max
-        if r is not None and not (_is_int(r) and 1 <= r <= 50):
+        if r is not None and not (is_int(r) and 1 <= r <= 50):
             raise ParameterError(f"EstimatorSettings.relinearise = {r!r}; allowed: an "
                                  "integer 1..50 samples, or None (10 ms)")
-        if r_max is not None and not (_is_int(r_max) and (r or 1) <= r_max <= 1000):
+        if r_max is not None and not (is_int(r_max) and (r or 1) <= r_max <= 1000):
             raise ParameterError(f"EstimatorSettings.relinearise_max = {r_max!r}; "
                                  f"allowed: an integer {r or 1}..1000 samples (>= "
                                  "relinearise), or None (50 ms)")

@@ -52,6 +52,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .._checks import is_int, is_real, plain_fields
 from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
@@ -118,12 +119,12 @@ class Perturbation:
     relative: bool = True
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         where = f"perturb.{self.name}"
         if self.distribution not in DISTRIBUTIONS:
             raise SweepSpecError(f"{where}.distribution = {self.distribution!r}; "
                                  f"allowed: {list(DISTRIBUTIONS)}")
-        ok = isinstance(self.size, (int, float)) and not isinstance(self.size, bool) \
-            and math.isfinite(self.size)
+        ok = is_real(self.size) and math.isfinite(self.size)
         if self.distribution == "lognormal":
             if not (ok and 1.0 < self.size <= 10.0):
                 raise SweepSpecError(f"{where}.factor = {self.size!r} is outside the "
@@ -250,13 +251,13 @@ def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
                              "base, grid, list, perturb")
     meta = dict(data.get("robustness", {}))
     samples = meta.pop("samples", 64)
-    if not isinstance(samples, int) or isinstance(samples, bool) or samples < 0:
+    if not is_int(samples) or samples < 0:
         raise SweepSpecError(f"robustness.samples = {samples!r} must be an integer >= 0")
     seed = meta.pop("seed", 0)
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+    if not is_int(seed) or seed < 0:
         raise SweepSpecError(f"robustness.seed = {seed!r} must be an integer >= 0")
     oat = meta.pop("oat", 0.05)
-    if not isinstance(oat, (int, float)) or isinstance(oat, bool) or not 0 <= oat < 1:
+    if not is_real(oat) or not 0 <= oat < 1:
         raise SweepSpecError(f"robustness.oat = {oat!r} is outside the allowed range "
                              "[0, 1)")
     sweep_meta = {k: meta.pop(k) for k in ("out", "backend", "workers", "scheduler")

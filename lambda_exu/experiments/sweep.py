@@ -54,7 +54,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
+
+from .._checks import is_int, is_real, plain
 
 from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
@@ -164,12 +167,12 @@ def check_key(name: str, value: Any) -> None:
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
         _design_field(name)
-        if not isinstance(value, (int, float)):
+        if not (is_real(value) or isinstance(value, bool)):
             raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
         return
     if _is_param_key(name):
         _param_field(name)
-        if not isinstance(value, (int, float)) or isinstance(value, bool):
+        if not is_real(value):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
         return
     if name not in SETTINGS:
@@ -225,7 +228,7 @@ def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
         A file that does not exist or cannot be read, or text that is not TOML.
     """
     if isinstance(spec, dict):
-        return spec, Path.cwd()
+        return _as_toml(spec), Path.cwd()
     text = str(spec)
     is_text = not isinstance(spec, os.PathLike) and ("\n" in text or "=" in text)
     root = Path.cwd()
@@ -245,6 +248,19 @@ def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
     except tomllib.TOMLDecodeError as err:
         where = "" if is_text else f" {str(spec)!r}"
         raise SweepSpecError(f"{what}{where} is not valid TOML: {err}") from None
+
+
+def _as_toml(value: Any) -> Any:
+    """A spec built in Python as TOML would give it: numpy scalars as Python numbers,
+    arrays and tuples as lists (a grid from ``np.linspace`` is a grid), recursively;
+    the sweep's keys hash the values as JSON, which has no numpy types."""
+    if isinstance(value, dict):
+        return {k: _as_toml(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_as_toml(v) for v in value]
+    return plain(value)
 
 
 def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
@@ -274,7 +290,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
     if backend not in BACKENDS:
         raise SweepSpecError(f"sweep.backend = {backend!r}; allowed: {list(BACKENDS)}")
     workers = meta.pop("workers", 2)
-    if not isinstance(workers, int) or workers < 1:
+    if not is_int(workers) or workers < 1:
         raise SweepSpecError(f"sweep.workers = {workers!r} must be an integer >= 1")
     out = meta.pop("out", "results/sweep")
     if not isinstance(out, str) or not out:
@@ -329,7 +345,7 @@ def canonical(settings: dict) -> dict:
     """
     out = {}
     for k, v in settings.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
+        if not is_real(v):
             out[k] = v
         elif _is_param_key(k):
             group, name = _param_field(k)
@@ -833,7 +849,7 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
     if backend not in BACKENDS:
         raise SweepSpecError(f"backend = {backend!r}; allowed: {list(BACKENDS)}")
     workers = workers or sp.workers
-    if not isinstance(workers, int) or workers < 1:
+    if not is_int(workers) or workers < 1:
         raise SweepSpecError(f"workers = {workers!r} must be an integer >= 1")
     scheduler = sp.scheduler if scheduler is None else scheduler
     if scheduler and backend != "dask":

@@ -9,13 +9,13 @@ time derivative and vectorised over time grids.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .._checks import is_real, plain_fields
 from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import TrajectoryError
@@ -107,8 +107,9 @@ class Trajectory:
     kind: str = "custom"
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for field, value in (("T", self.T), ("t0", self.t0), ("rest_after", self.rest_after)):
-            if not (isinstance(value, (int, float)) and np.isfinite(value)):
+            if not (is_real(value) and np.isfinite(value)):
                 raise TrajectoryError(f"{field} = {value!r} s must be a finite number")
         if not self.T > 0:
             raise TrajectoryError(f"T = {self.T!r} s must be > 0")
@@ -152,8 +153,7 @@ class Trajectory:
             (fewer samples would miss the acceleration phases, and the feedforward
             would jump between rests).
         """
-        if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool)
-                and MIN_DT <= dt < math.inf):
+        if not (is_real(dt) and MIN_DT <= dt < math.inf):
             raise TrajectoryError(f"dt = {dt!r} s is outside the allowed range "
                                   f"[{MIN_DT:g}, {self.T / MIN_MOTION_STEPS:g}] s for "
                                   f"{self.name!r}")

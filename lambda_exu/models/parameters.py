@@ -13,10 +13,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
+from .._checks import is_int, is_real, plain, plain_fields
 from ..exceptions import ParameterError
 from ..storage import from_json, to_json
 
@@ -33,7 +33,7 @@ def check_range(owner: str, name: str, value: float, low: float = 0.0,
                 high_open: bool = True) -> None:
     """Raise :class:`ParameterError` naming ``owner.name`` when ``value`` is not a number
     or outside the range (the validation of every parameter and settings set)."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
+    if not is_real(value):
         raise ParameterError(f"{owner}.{name} = {value!r} must be a number, not "
                              f"{type(value).__name__}")
     ok = not math.isnan(value) and \
@@ -46,24 +46,10 @@ def check_range(owner: str, name: str, value: float, low: float = 0.0,
                          f"{lb}{low:g}, {high:g}{hb}")
 
 
-def _plain(value: Any) -> Any:
-    """A value of an override as the parameter sets hold it: numpy scalars as Python
-    numbers (which JSON writes), lists as tuples."""
-    if isinstance(value, (list, tuple)):
-        return tuple(_plain(v) for v in value)
-    if isinstance(value, bool) or type(value) in (int, float):
-        return value
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if isinstance(value, numbers.Real):
-        return float(value)
-    return value
-
-
 def _check_point(owner: str, name: str, value: Any) -> None:
     """A plane point (x, y) [m]: two finite numbers."""
     ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(
-        isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c)
+        is_real(c) and math.isfinite(c)
         for c in value)
     if not ok:
         raise ParameterError(f"{owner}.{name} = {value!r} must be a point (x, y): two "
@@ -71,7 +57,7 @@ def _check_point(owner: str, name: str, value: Any) -> None:
 
 
 def _check_int(owner: str, name: str, value: int, low: int) -> None:
-    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+    if not is_int(value) or value < low:
         raise ParameterError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
 
 
@@ -118,6 +104,7 @@ class LongLink:
     damping_pose: tuple[float, float] = (-0.6, -0.5)
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         o = "LongLink"
         for n in ("length", "youngs_modulus", "density", "thickness", "height"):
             check_range(o, n, getattr(self, n))
@@ -164,6 +151,7 @@ class ShortLink:
     mass: float = 0.25
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         check_range("ShortLink", "length", self.length)
         check_range("ShortLink", "mass", self.mass)
 
@@ -195,6 +183,7 @@ class Rails:
     mover_mass: float = 3.0
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         check_range("Rails", "stroke", self.stroke)
         check_range("Rails", "mover_mass", self.mover_mass)
         if not self.center1 > self.center2:
@@ -218,6 +207,7 @@ class EndEffector:
     marker_spacing: float = 0.040
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         check_range("EndEffector", "mass", self.mass, low_open=False)
         check_range("EndEffector", "marker_spacing", self.marker_spacing)
 
@@ -241,6 +231,7 @@ class ExtraLoad:
     position: float = 0.98
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         check_range("ExtraLoad", "mass", self.mass, low_open=False)
         check_range("ExtraLoad", "position", self.position)
 
@@ -282,6 +273,7 @@ class StrainGauge:
     calibration_strain: float = 5e-4
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for n in ("position", "distance", "gauge_factor", "excitation", "amplifier_gain",
                   "adc_resolution"):
             check_range("StrainGauge", n, getattr(self, n))
@@ -327,6 +319,7 @@ class Accelerometer:
     adc_resolution: float = 16 * STANDARD_GRAVITY / 2**16
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for n in ("noise_density", "bias_std", "bias_walk", "adc_resolution"):
             check_range("Accelerometer", n, getattr(self, n), low_open=False)
         check_range("Accelerometer", "bandwidth", self.bandwidth)
@@ -370,6 +363,7 @@ class Camera:
     rotation: float = 0.02
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for n in ("fps_line", "fps_ellipse", "pixel_size"):
             check_range("Camera", n, getattr(self, n))
         check_range("Camera", "exposure", self.exposure, 0.0, 1.0 / max(self.fps_line,
@@ -404,6 +398,7 @@ class Drive:
     encoder_resolution: float = 1e-6
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         for n in ("force_constant", "current_limit", "sample_time"):
             check_range("Drive", n, getattr(self, n))
         check_range("Drive", "current_time_constant", self.current_time_constant,
@@ -439,6 +434,7 @@ class Friction:
     identified_fraction: float = 0.9
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         o = "Friction"
         check_range(o, "coulomb", self.coulomb, low_open=False)
         check_range(o, "static", self.static, self.coulomb, low_open=False)
@@ -470,6 +466,7 @@ class Reduction:
     n_quadrature: int = 400
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         _check_int("Reduction", "n_elastic", self.n_elastic, 1)
         _check_int("Reduction", "n_fixed_interface", self.n_fixed_interface, 0)
         check_range("Reduction", "f_max", self.f_max)
@@ -492,6 +489,7 @@ class ManipulatorParameters:
     reduction: Reduction = field(default_factory=Reduction)
 
     def __post_init__(self) -> None:
+        plain_fields(self)
         ll, sl, rails = self.long_link, self.short_link, self.rails
         if not sl.length < ll.joint_position:
             raise ParameterError(
@@ -567,7 +565,7 @@ class ManipulatorParameters:
             if unknown:
                 raise ParameterError(f"unknown field(s) {sorted(unknown)} in group "
                                      f"{group!r}; allowed: {sorted(names)}")
-            vals = {k: _plain(v) for k, v in values.items()}
+            vals = {k: plain(v) for k, v in values.items()}
             kwargs[group] = dataclasses.replace(current, **vals)
         return dataclasses.replace(self, **kwargs)
 
@@ -583,17 +581,16 @@ class ManipulatorParameters:
         return {f"{g}.{k}": [a[g][k], b[g][k]] for g in a for k in a[g]
                 if a[g][k] != b[g][k]}
 
-    def to_json(self, **kwargs: Any) -> str:
-        """JSON text of :meth:`to_dict`.
+    def to_json(self, indent: int | str | None = None) -> str:
+        """JSON text of :meth:`to_dict`, as :func:`~lambda_exu.storage.to_json` writes
+        it (strict: a value that is not finite as a string).
 
         Parameters
         ----------
-        **kwargs
-            Passed to :func:`json.dumps` (e.g. ``indent``); JSON as
-            :func:`~lambda_exu.storage.to_json` writes it (strict: a value that is not
-            finite as a string).
+        indent : int or str, optional
+            As for :func:`json.dumps`; default: one line.
         """
-        return to_json(self.to_dict(), **kwargs)
+        return to_json(self.to_dict(), indent=indent)
 
     @classmethod
     def from_json(cls, text: str) -> "ManipulatorParameters":

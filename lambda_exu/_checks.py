@@ -1,0 +1,52 @@
+"""Type predicates and conversions shared by the validation of the parameter and
+settings sets: numpy scalars count as numbers everywhere (a grid built with numpy
+must not be refused by one set and taken by another) and are stored as plain Python
+numbers, which JSON writes and which hash like the literals a user types."""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import fields
+from typing import Any
+
+import numpy as np
+
+__all__ = ["is_int", "is_real", "plain", "plain_fields"]
+
+
+def is_int(value: Any) -> bool:
+    """Whether ``value`` is an integer, Python's or numpy's (not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def is_real(value: Any) -> bool:
+    """Whether ``value`` is a real number, Python's or numpy's (not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def plain(value: Any) -> Any:
+    """``value`` as the sets hold it: numpy scalars as Python numbers and bools, lists,
+    tuples and numpy arrays as tuples of such (recursively); anything else unchanged."""
+    if isinstance(value, np.ndarray) and value.ndim:
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return tuple(plain(v) for v in value)
+    if type(value) in (bool, int, float):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    return value
+
+
+def plain_fields(obj: Any) -> None:
+    """Replace the fields of the frozen dataclass ``obj`` by :func:`plain` values (the
+    first step of its ``__post_init__``, before the validation)."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        new = plain(value)
+        if new is not value:
+            object.__setattr__(obj, f.name, new)

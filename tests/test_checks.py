@@ -1,0 +1,71 @@
+"""Numpy numbers are numbers to every parameter and settings set: a grid built with
+numpy is taken alike by all of them and stored as the Python numbers a user types
+(which JSON writes and the sweep's keys hash); bools are not numbers."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from lambda_exu import RunSettings
+from lambda_exu.controllers.cascade import CascadeGains
+from lambda_exu.controllers.ee_feedback import EEFeedbackDesign
+from lambda_exu.estimation.filter import EstimatorSettings
+from lambda_exu.exceptions import ParameterError
+from lambda_exu.experiments.sweep import _hash, parse_spec
+from lambda_exu.models import parameters
+
+SETS = [getattr(parameters, name) for name in parameters.__all__
+        if dataclasses.is_dataclass(getattr(parameters, name))
+        and name != "ManipulatorParameters"] + [
+    EstimatorSettings, EEFeedbackDesign, RunSettings]
+NUMPY = {bool: np.bool_, int: np.int64, float: np.float64}
+
+
+def _numpy_defaults(cls):
+    """The set's scalar defaults as numpy scalars of their kind."""
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.default is dataclasses.MISSING:
+            continue
+        kind = type(f.default)
+        if kind in NUMPY:
+            kw[f.name] = NUMPY[kind](f.default)
+        elif kind is tuple and all(type(v) is float for v in f.default):
+            kw[f.name] = np.array(f.default)
+    return kw
+
+
+@pytest.mark.parametrize("cls", SETS, ids=lambda c: c.__name__)
+def test_numpy_scalars_are_taken_and_stored_as_python_numbers(cls):
+    kw = _numpy_defaults(cls)
+    assert kw, f"{cls.__name__} has no numeric field to check"
+    obj = cls(**kw)
+    for name, value in kw.items():
+        stored = getattr(obj, name)
+        expected = tuple(value.tolist()) if isinstance(value, np.ndarray) else value.item()
+        assert type(stored) is type(expected) and stored == expected, name
+    json.dumps(dataclasses.asdict(obj))  # no numpy type left for JSON to refuse
+
+
+def test_other_numpy_kinds_too():
+    gains = CascadeGains(Pp=np.float32(18.5), Pv=np.int32(5), Iv=np.uint16(400))
+    assert [type(v) for v in (gains.Pp, gains.Pv, gains.Iv)] == [float, int, int]
+    assert (gains.Pp, gains.Pv, gains.Iv) == (18.5, 5, 400)
+
+
+def test_bools_are_not_integers():
+    with pytest.raises(ParameterError, match=r"relinearise = (np\.)?(True|bool_)"):
+        EstimatorSettings(relinearise=np.bool_(True))
+    with pytest.raises(ParameterError, match="must be a number, not bool"):
+        EEFeedbackDesign(hold_band=True)
+
+
+def test_a_spec_built_with_numpy_is_the_toml_spec():
+    """A dict spec with a numpy grid (an array, numpy integers) gives the cases and
+    keys of the same spec in TOML; before, hashing the case raised TypeError."""
+    built = parse_spec({"grid": {"seed": list(np.arange(2)), "load": np.linspace(0, 0.2, 2)},
+                        "sweep": {"workers": np.int64(2)}})
+    toml = parse_spec("[grid]\nseed = [0, 1]\nload = [0.0, 0.2]\n[sweep]\nworkers = 2\n")
+    assert built.cases == toml.cases and built.workers == toml.workers == 2
+    assert [_hash(c) for c in built.cases] == [_hash(c) for c in toml.cases]
