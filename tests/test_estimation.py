@@ -112,6 +112,25 @@ def test_accelerometer_estimate_is_consistent_with_the_load(params, ff):
     assert est.nees(run.t, run.result.E)[after].mean() < 4.0
 
 
+def test_accelerometer_modal_noise_keeps_a_softer_link_stable(params, ff):
+    """A 5 % softer link, unloaded, EE feedback with an accelerometer: at the default
+    (the runs' modal noise, 1e-4) the loop diverges after the motion (at 2.52 s, the
+    accelerometer's innovation; seeds 1 and 2 at 2.82 and 2.81 s); with
+    ``accelerometer_modal_noise = 3e-3`` it stays stable and consistent (mean NEES
+    over the motion 1.04, measured) and beats no feedback (ideal e_max 0.648 against
+    0.775 mm). The NEES bound 3 as in the loaded test above."""
+    soft = params.updated({"long_link": {"youngs_modulus":
+                                         0.95 * params.long_link.youngs_modulus}})
+    kw = dict(case=1, trajectory=TRAJ, params=params, plant=soft, feedforward=ff)
+    with pytest.raises(ControlError, match="estimator diverged"):
+        run_closed_loop(feedback="ee", accelerometer=True, **kw)
+    run = run_closed_loop(feedback="ee", accelerometer=True,
+                          estimator=EstimatorSettings(accelerometer_modal_noise=3e-3), **kw)
+    assert run.estimate.meta["settings"]["accelerometer_modal_noise"] == 3e-3
+    assert run.metrics.estimate_nees < 3.0
+    assert run.metrics.ideal_e_max < run_closed_loop(**kw).metrics.ideal_e_max
+
+
 def test_accelerometer_on_a_stiffer_link(params, ff):
     """A 5 % stiffer link, unloaded, with an accelerometer: the filter reads the
     stiffness error as a negative load mass, clipped at zero. It is overconfident

@@ -173,7 +173,19 @@ class EstimatorSettings:
         White force on the movers [N/sqrt(Hz)].
     modal_noise : float
         White acceleration on every elastic coordinate (unmodelled higher dynamics)
-        [1/(s^2 sqrt(Hz))].
+        [1/(s^2 sqrt(Hz))] (without an accelerometer).
+    accelerometer_modal_noise : float, optional
+        The same with an accelerometer [1/(s^2 sqrt(Hz))]; default (None):
+        ``modal_noise``. The reading sees the plant's own vibration, which the
+        elastic coordinates must be free to follow when the link is not the model's:
+        at the default EE feedback with an accelerometer diverges after the motion
+        on a 5 % and a 10 % softer link (line-0.5, no load, seeds 0-2; stable at
+        4 %), where 3e-3 is stable and consistent (mean NEES over the motion 0.6-1.4)
+        and reads a 5 % stiffer link's estimate 5.8-6.1 instead of 13-27. The
+        price of 3e-3 on the nominal link: the unloaded estimate 15 um rms off over
+        the motion instead of 8 (observed; 24 without the accelerometer), and after
+        a loaded motion two seeds of six drift 68-71 um off (NEES 6.5) instead of
+        11-15 (docs/ee-feedback.md).
     disturbance_walk : float
         Random walk of the mover disturbances d [N/sqrt(s)] (without an
         accelerometer).
@@ -212,6 +224,7 @@ class EstimatorSettings:
     load_force_noise: float = 0.02
     mover_force_noise: float = 0.3
     modal_noise: float = 1e-4
+    accelerometer_modal_noise: float | None = None
     disturbance_walk: float = 5.0
     accelerometer_disturbance_walk: float = 20.0
     mass_walk: float = 0.02
@@ -244,6 +257,9 @@ class EstimatorSettings:
             check_range(o, "refresh_nis", self.refresh_nis, high_open=False)
         if self.encoder_std is not None:
             check_range(o, "encoder_std", self.encoder_std)
+        if self.accelerometer_modal_noise is not None:
+            check_range(o, "accelerometer_modal_noise", self.accelerometer_modal_noise,
+                        low_open=False)
 
     def refresh_samples(self, h: float) -> tuple[int, int]:
         """``relinearise`` and ``relinearise_max`` in effect, their defaults resolved
@@ -535,7 +551,9 @@ class EndEffectorEstimator:
         self._A[0:ny, ny:2 * ny] = np.eye(ny)
         self._A[lay.bias, lay.bias_rate] = 1.0
         self._Qc = np.diag(self.q_walk)
-        self._Qc[ny + 2:2 * ny, ny + 2:2 * ny] += np.eye(n) * st.modal_noise**2
+        modal = st.modal_noise if accelerometer is None or \
+            st.accelerometer_modal_noise is None else st.accelerometer_modal_noise
+        self._Qc[ny + 2:2 * ny, ny + 2:2 * ny] += np.eye(n) * modal**2
         # process noise: white forces through the model's input sensitivities
         self._noise = np.array([st.mover_force_noise**2, st.load_force_noise**2])
         self._linearise(np.zeros(2))
