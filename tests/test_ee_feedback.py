@@ -228,6 +228,25 @@ def test_stiffer_plant(params, ff):
     assert e_max["ee"][0] < e_max["off"][0] and e_max["ee"][1] < e_max["off"][1]
 
 
+def test_stiffer_plant_with_the_accelerometer(params, ff):
+    """The same 5 % stiffer link with the optional accelerometer at E: the reading
+    sees the link's own E, and the loop gains 0.33-0.40 mm in ideal E (0.37-0.44
+    against 0.77 mm, seeds 0-2) instead of 0.09, which the camera resolves with the
+    paper's 2 mm rule as well: mean e_max over seeds 0-2 0.97 against 1.24 mm on this
+    2.1 s run (lower in each of seeds 0-9; 30 seeds of the 3 s run: -0.15 +- 0.11 mm
+    at 95 %, lower in 25). Ideal bound: 0.65 of no feedback, above the measured
+    0.49-0.57."""
+    stiff = stiffer_plant(params, 1.05)
+    runs = {fb: [run_closed_loop(case=1, trajectory=TRAJ, params=params, plant=stiff,
+                                 feedforward=ff, t_end=T_END, measure="camera",
+                                 seed=seed, **kw) for seed in (0, 1, 2)]
+            for fb, kw in (("off", {}), ("ee", {"feedback": "ee", "accelerometer": True}))}
+    off, ee = runs["off"], runs["ee"]
+    assert np.mean([r.metrics.e_max for r in ee]) < np.mean([r.metrics.e_max for r in off])
+    for r_ee, r_off in zip(ee, off):
+        assert r_ee.metrics.ideal_e_max < 0.65 * r_off.metrics.ideal_e_max
+
+
 def test_in_position_hold_ends_the_limit_cycle_at_rest(params, ff):
     """Unloaded, three gauge-noise seeds, from 0.5 s after the motion: without the
     in-position hold the loop and the rail stiction settle into an 8 Hz limit cycle

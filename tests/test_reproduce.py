@@ -72,8 +72,9 @@ def test_beyond_the_paper_section(paper):
     section = text.split("## Beyond the paper")[1].split("\n## ")[0]
     rows = [ln for ln in section.splitlines() if ln.startswith("| line") or
             ln.startswith("| ellipse")]
-    # 5 loads on line-0.5 and 2 on each other path, 4 controllers, + 2 stiffer-plant rows
-    assert len(rows) == (5 + 2 + 2) * 4 + 2
+    # 5 loads on line-0.5 and 2 on each other path, 4 controllers, + 3 stiffer-plant rows
+    # (off, EE, EE with the accelerometer)
+    assert len(rows) == (5 + 2 + 2) * 4 + 3
     assert "(beyond_error.png)" in section and (paper / "beyond_error.png").stat().st_size > 5000
     with open(paper / "beyond.csv") as fh:
         table = {(r["trajectory"], r["load"], r["controller"], r["plant"]): r
@@ -154,7 +155,9 @@ def test_beyond_uses_the_runs_it_is_given(tmp_path, params):
     given = {("line-0.5", 0.0, label, 0): run(e) for label, e in (("off", 1e-3), ("P", 2e-3))}
     out = beyond.beyond_the_paper(tmp_path, params, loads=(0.0,), other_trajectories=(),
                                   seeds=(0,), figure_load=0.0, pool=Recording(), runs=given)
-    assert sorted(submitted) == [(False, "line-0.5", 0.0, "EE"), (False, "line-0.5", 0.0, "off"),
+    assert sorted(submitted) == [(False, "line-0.5", 0.0, "EE"),
+                                 (False, "line-0.5", 0.0, "EE + accelerometer"),
+                                 (False, "line-0.5", 0.0, "off"),
                                  (True, "line-0.5", 0.0, "EE"), (True, "line-0.5", 0.0, "LQR")]
     rows = {(r["controller"], r["plant"]): r["e_max"] for r in out["rows"]}
     assert rows["off", "nominal"] == 1e-3 and rows["P", "nominal"] == 2e-3
@@ -177,7 +180,9 @@ def test_stiffer_plant_comparison_pairs_the_seeds(tmp_path, params):
     E = np.zeros((t.size, 2))
     # camera e_max of the stiffer rows by (label, seed) [m]; the nominal rows differ
     camera = {("off", 0): 1.4e-3, ("off", 1): 0.7e-3, ("off", 2): 2.0e-3,
-              ("EE", 0): 1.5e-3, ("EE", 1): 0.6e-3, ("EE", 2): 2.3e-3}
+              ("EE", 0): 1.5e-3, ("EE", 1): 0.6e-3, ("EE", 2): 2.3e-3,
+              ("EE + accelerometer", 0): 1.0e-3, ("EE + accelerometer", 1): 0.4e-3,
+              ("EE + accelerometer", 2): 1.5e-3}
 
     class Stand:
         def submit(self, jobs):
@@ -186,8 +191,8 @@ def test_stiffer_plant_comparison_pairs_the_seeds(tmp_path, params):
                 stiff = plant is not params
                 m = SimpleNamespace(e_max=camera[label, seed] if stiff else 5e-3,
                                     end_overshoot=1e-3, e_rms=1e-4,
-                                    ideal_e_max=(0.67e-3 if label == "EE" else 0.77e-3)
-                                    if stiff else 1e-3,
+                                    ideal_e_max={"EE": 0.67e-3, "off": 0.77e-3}.get(
+                                        label, 0.4e-3) if stiff else 1e-3,
                                     ideal_e_rms=5e-5, estimate_e_rms=None,
                                     estimate_nees=None)
                 run = SimpleNamespace(metrics=m, meta={"trajectory": "line-0.5"}, t=t,
@@ -202,10 +207,19 @@ def test_stiffer_plant_comparison_pairs_the_seeds(tmp_path, params):
     assert mean == pytest.approx(d.mean(), rel=1e-12)
     assert se == pytest.approx(d.std(ddof=1) / np.sqrt(3), rel=1e-12)
     assert res["stiffer"]["ideal_e_max"][0] == pytest.approx(-0.1e-3, rel=1e-12)
-    text = beyond.beyond_section(res).lines[-1]
+    lines = beyond.beyond_section(res).lines
+    text = lines[-3]
     # se = 0.2 / sqrt(3) mm, times 4.303
+    assert "EE feedback minus no feedback" in text
     assert "camera e_max +0.100 +- 0.5 mm (95 % confidence over 3 seeds" in text
     assert "does not resolve it" in text and "ideal e_max -0.100 +- 0 mm" in text
+    # with the accelerometer: -0.4, -0.3, -0.5 mm, se 0.1 / sqrt(3) mm: 0.25 mm at 95 %
+    mean, se = res["stiffer_accelerometer"]["e_max"]
+    assert mean == pytest.approx(-0.4e-3, rel=1e-12)
+    text = lines[-1]
+    assert text.startswith("Plant E x 1.05, EE feedback with the accelerometer at E minus")
+    assert "camera e_max -0.400 +- 0.25 mm" in text
+    assert "resolves it: lower with EE feedback with the accelerometer at E" in text
 
 
 @pytest.mark.parametrize("seeds, diff, reading", [
@@ -229,7 +243,8 @@ def test_stiffer_plant_verdict(seeds, diff, reading):
 def test_stiffer_plant_comparison_without_a_failed_run():
     from lambda_exu.experiments.beyond import stiffer_sentence
 
-    assert stiffer_sentence(None, 1.05) == "Stiffer plant: a run failed, no comparison."
+    assert stiffer_sentence(None, 1.05) == \
+        "Stiffer plant, EE feedback: a run failed, no comparison."
 
 
 def test_figure_links_are_relative_to_the_report(tmp_path, monkeypatch):

@@ -8,10 +8,13 @@ control, with the unknown load, over loads, trajectories and a stiffer plant.
 
 scores each with the camera (mean of the seeds) and writes a figure of the E error over
 time (ideal measurement, first seed) and a CSV table; the rows are returned for a
-report section. On the stiffer plant the section also says whether the camera resolves
-the difference EE feedback makes, from the seed-by-seed differences (the camera's
-synchronisation by the paper's 2 mm rule scatters its e_max by more than the 0.09 mm
-the loop gains there in ideal E: -0.02 +- 0.21 mm over 30 seeds, 95 % confidence).
+report section. On the stiffer plant the loop runs with the default sensors and with
+the optional accelerometer at E as well, and the section says whether the camera
+resolves the difference each makes, from the seed-by-seed differences: with the
+default sensors the camera's synchronisation by the paper's 2 mm rule scatters its
+e_max by more than the 0.09 mm the loop gains there in ideal E (-0.02 +- 0.21 mm over
+30 seeds, 95 % confidence); with the accelerometer the loop gains 0.3-0.4 mm in ideal
+E and the camera resolves it (-0.15 +- 0.11 mm over 30 seeds).
 """
 
 from __future__ import annotations
@@ -29,13 +32,19 @@ from ..storage import write_csv_atomic
 from ._pool import Done, Pool
 from .paper import ReportSection
 
-__all__ = ["CONFIDENCE", "CONTROLLERS", "SETTLE_BAND", "beyond_the_paper",
-           "beyond_section", "paired_difference", "settling_time", "stiffer_plant",
-           "stiffer_sentence"]
+__all__ = ["CONFIDENCE", "CONTROLLERS", "SETTLE_BAND", "STIFFER_CONTROLLERS",
+           "beyond_the_paper", "beyond_section", "paired_difference", "settling_time",
+           "stiffer_plant", "stiffer_sentence"]
 
 #: the compared controllers: label -> settings of ``run_closed_loop``
 CONTROLLERS = {"off": {}, "P": {"curvature": "p"}, "LQR": {"curvature": "lqr"},
                "EE": {"feedback": "ee"}}
+#: the stiffer plant's rows: no feedback, and EE feedback without and with the optional
+#: accelerometer at E (which sees the stiffer link's E that the model's gauge reading
+#: misjudges: the loop gains 0.3-0.4 mm in ideal E with it, 0.09 without)
+STIFFER_CONTROLLERS = {"off": CONTROLLERS["off"], "EE": CONTROLLERS["EE"],
+                       "EE + accelerometer": {"feedback": "ee", "accelerometer": True}}
+_SETTINGS = {**CONTROLLERS, **STIFFER_CONTROLLERS}
 #: E is back at the end point once |E - E_d| stays below this [m] (issue 14)
 SETTLE_BAND = 1e-3
 #: two-sided confidence level at which a mean paired difference counts as resolved
@@ -83,7 +92,7 @@ def _job(params, plant, trajectory: str, load: float, label: str, seed: int,
         run = run_closed_loop(case=1, trajectory=trajectory, load=load, params=params,
                               plant=plant, measure="camera", seed=seed,
                               feedforward=cached_feedforward(params, trajectory, "elastic"),
-                              **CONTROLLERS[label])
+                              **_SETTINGS[label])
     except ControlError as err:
         return {"error": str(err)}
     return _summary(run, trace)
@@ -195,6 +204,7 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         numbers. ``figure``: the PNG's path. ``stiffer``: EE minus no feedback on the
         stiffer plant, seed by seed, as (mean, standard error) [m] of the camera
         ``e_max`` and of ``ideal_e_max``, and ``seeds``; None if a run failed.
+        ``stiffer_accelerometer``: the same for EE feedback with the accelerometer.
     """
     import matplotlib
 
@@ -210,7 +220,7 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
                for label in CONTROLLERS]
     configs += [(tr, load, label, params, "nominal") for tr in other_trajectories
                 for load in other_loads for label in CONTROLLERS]
-    configs += [("line-0.5", 0.0, label, stiff, plant_name) for label in ("off", "EE")]
+    configs += [("line-0.5", 0.0, label, stiff, plant_name) for label in STIFFER_CONTROLLERS]
     for tr in {c[0] for c in configs}:
         # here first: workers forked later inherit it, a given pool's workers (forked
         # already) read it from the disk cache instead of inverting once each
@@ -239,7 +249,9 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
         rows.append(_row(tr, load, label, res, plant_name_))
         if "trace" in res[0]:
             traces[label] = res[0]["trace"]
-    stiffer = _stiffer_comparison(results[-2], results[-1])
+    off, ee, ee_acc = results[-3:]
+    stiffer = _stiffer_comparison(off, ee)
+    stiffer_acc = _stiffer_comparison(off, ee_acc)
     write_csv_atomic(out / "beyond.csv", rows)
     fig, ax = plt.subplots(figsize=(8, 3.6))
     names = {"off": "no curvature control", "P": "curvature P", "LQR": "curvature LQR",
@@ -259,10 +271,11 @@ def beyond_the_paper(out_dir: str | Path, params: ManipulatorParameters | None =
     fig.savefig(figure, dpi=110)
     plt.close(fig)
     return {"rows": rows, "figure": figure, "stiffer": stiffer,
-            "stiffness_factor": stiffness_factor}
+            "stiffer_accelerometer": stiffer_acc, "stiffness_factor": stiffness_factor}
 
 
-def stiffer_sentence(stiffer: dict | None, factor: float) -> str:
+def stiffer_sentence(stiffer: dict | None, factor: float, loop: str = "EE feedback"
+                     ) -> str:
     """The report's reading of the stiffer-plant rows: whether the camera resolves the
     difference EE feedback makes, beside the same difference in ideal E.
 
@@ -272,28 +285,31 @@ def stiffer_sentence(stiffer: dict | None, factor: float) -> str:
     Parameters
     ----------
     stiffer, factor : dict or None, float
-        ``stiffer`` and ``stiffness_factor`` of :func:`beyond_the_paper`.
+        ``stiffer`` (or ``stiffer_accelerometer``) and ``stiffness_factor`` of
+        :func:`beyond_the_paper`.
+    loop : str
+        Name of the compared loop in the sentence.
     """
     from scipy.stats import t as student
 
     if stiffer is None:
-        return "Stiffer plant: a run failed, no comparison."
+        return f"Stiffer plant, {loop}: a run failed, no comparison."
     mm, n = 1e3, stiffer["seeds"]
     q = float(student.ppf(0.5 + CONFIDENCE / 2, n - 1)) if n > 1 else float("nan")
     (cam, se), (ideal, ideal_se) = stiffer["e_max"], stiffer["ideal_e_max"]
     if not np.isfinite(q * se):
-        return (f"Plant E x {factor:g}, EE feedback minus no feedback: camera e_max "
+        return (f"Plant E x {factor:g}, {loop} minus no feedback: camera e_max "
                 f"{cam * mm:+.3f} mm, ideal e_max {ideal * mm:+.3f} mm (one seed, no "
                 "confidence interval).")
     if abs(cam) > q * se:
         verdict = "the camera resolves it: " + ("lower" if cam < 0 else "higher") + \
-            " with EE feedback"
+            f" with {loop}"
     else:
         verdict = (f"the interval contains zero, so the camera does not resolve it "
                    f"with {n} seeds: its e_max scatters from seed to seed by more than "
                    "the difference")
     level = f"{CONFIDENCE * 100:g} %"
-    return (f"Plant E x {factor:g}, EE feedback minus no feedback, seed by seed: camera "
+    return (f"Plant E x {factor:g}, {loop} minus no feedback, seed by seed: camera "
             f"e_max {cam * mm:+.3f} +- {q * se * mm:.2g} mm ({level} confidence over {n} "
             f"seeds; {verdict}); ideal e_max {ideal * mm:+.3f} +- {q * ideal_se * mm:.2g}"
             " mm.")
@@ -331,7 +347,10 @@ def beyond_section(result: dict) -> ReportSection:
                      f"{r['controller']} | {r['e_max'] * mm:.2f} | "
                      f"{r['end_overshoot'] * mm:.2f} | {back} | "
                      f"{r['ideal_e_max'] * mm:.3f} | {est} |")
-    lines += ["", stiffer_sentence(result["stiffer"], result["stiffness_factor"])]
+    factor = result["stiffness_factor"]
+    lines += ["", stiffer_sentence(result["stiffer"], factor), "",
+              stiffer_sentence(result["stiffer_accelerometer"], factor,
+                               "EE feedback with the accelerometer at E")]
     return ReportSection("Beyond the paper: end-effector feedback", tuple(lines),
                          ((result["figure"], "E error over time on the loaded line-0.5: "
                            "no curvature control, curvature P and LQR, end-effector "
