@@ -25,10 +25,11 @@ def is_real(value: Any) -> bool:
 
 
 def plain(value: Any) -> Any:
-    """``value`` as the sets hold it: numpy scalars as Python numbers and bools, lists,
-    tuples and numpy arrays as tuples of such (recursively); anything else unchanged."""
-    if isinstance(value, np.ndarray) and value.ndim:
-        value = value.tolist()
+    """``value`` as the sets hold it: numpy scalars as Python numbers and bools (a
+    float32 or float16 as the shortest decimal that reads back as it), lists, tuples
+    and numpy arrays as tuples of such (recursively); anything else unchanged."""
+    if isinstance(value, np.ndarray):
+        value = list(value) if value.ndim else value[()]
     if isinstance(value, (list, tuple)):
         return tuple(plain(v) for v in value)
     if type(value) in (bool, int, float):
@@ -37,6 +38,10 @@ def plain(value: Any) -> Any:
         return bool(value)
     if isinstance(value, numbers.Integral):
         return int(value)
+    if isinstance(value, np.floating) and value.dtype.itemsize < 8:
+        # the decimal the narrow float stands for (float32(0.2) is 0.2, not
+        # 0.20000000298...): the value a user typed, which keys a sweep's case alike
+        return float(str(value))
     if isinstance(value, numbers.Real):
         return float(value)
     return value

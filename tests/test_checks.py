@@ -54,6 +54,16 @@ def test_other_numpy_kinds_too():
     assert (gains.Pp, gains.Pv, gains.Iv) == (18.5, 5, 400)
 
 
+def test_a_narrow_float_is_the_decimal_it_stands_for():
+    """float32(0.2) is 0.2 to the sets (not 0.20000000298...), so a float32 grid keys
+    the cases of the same grid typed in TOML."""
+    assert RunSettings(load=np.float32(0.2)) == RunSettings(load=0.2)
+    assert EEFeedbackDesign(hold_band=np.float16(1e-4)).hold_band == 1e-4
+    built = parse_spec({"grid": {"load": np.array([0.1, 0.2], dtype=np.float32)}})
+    toml = parse_spec("[grid]\nload = [0.1, 0.2]\n")
+    assert [_hash(c) for c in built.cases] == [_hash(c) for c in toml.cases]
+
+
 def test_bools_are_not_integers():
     with pytest.raises(ParameterError, match=r"relinearise = (np\.)?(True|bool_)"):
         EstimatorSettings(relinearise=np.bool_(True))
@@ -69,3 +79,18 @@ def test_a_spec_built_with_numpy_is_the_toml_spec():
     toml = parse_spec("[grid]\nseed = [0, 1]\nload = [0.0, 0.2]\n[sweep]\nworkers = 2\n")
     assert built.cases == toml.cases and built.workers == toml.workers == 2
     assert [_hash(c) for c in built.cases] == [_hash(c) for c in toml.cases]
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"estimator": {"relinearise": 5}}, r"estimator must be EstimatorSettings \(e\.g\. "
+                                        r"EstimatorSettings\(relinearise=5\)\), not dict"),
+    ({"ee_design": {"hold_band": 1e-4}}, "ee_design must be EEFeedbackDesign .*not dict"),
+    ({"plant": "stiff.json"}, "plant must be ManipulatorParameters .*not str")])
+def test_a_set_of_the_wrong_type_is_named_before_the_run(kw, match):
+    """A dict where a settings set is expected (a natural guess: sweep keys are dicts)
+    is refused up front, naming the type; it used to fail inside the run with an
+    AttributeError or 'unhashable type'."""
+    from lambda_exu import run_closed_loop
+
+    with pytest.raises(TypeError, match=match):
+        run_closed_loop(feedback="ee", **kw)

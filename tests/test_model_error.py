@@ -100,7 +100,7 @@ def test_stiffer_plant_closed_loop(stiff_runs):
 
 
 def test_plant_must_be_parameters():
-    with pytest.raises(TypeError, match="plant must be ManipulatorParameters, not dict"):
+    with pytest.raises(TypeError, match="plant must be ManipulatorParameters .*, not dict"):
         lx.run_closed_loop(plant={"long_link": {}})
 
 

@@ -788,7 +788,8 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     Raises
     ------
     TypeError
-        For a keyword that is not a setting.
+        For a keyword that is not a setting, or ``params``, ``plant``, ``ee_design``
+        or ``estimator`` of another type.
     ParameterError
         For a setting outside its range, or one that does not apply (e.g.
         ``aggressiveness`` without the LQR).
@@ -805,9 +806,13 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     settings = (RunSettings() if settings is None else settings).replace(**overrides)
     params = ManipulatorParameters() if params is None else params
     plant = params if plant is None else plant
-    for name, value in (("params", params), ("plant", plant)):
-        if not isinstance(value, ManipulatorParameters):
-            raise TypeError(f"{name} must be ManipulatorParameters, not "
+    for name, value, cls, example in (
+            ("params", params, ManipulatorParameters, "ManipulatorParameters.from_json(text)"),
+            ("plant", plant, ManipulatorParameters, "params.updated({...})"),
+            ("ee_design", ee_design, EEFeedbackDesign, "EEFeedbackDesign(hold_band=1e-4)"),
+            ("estimator", estimator, EstimatorSettings, "EstimatorSettings(relinearise=5)")):
+        if value is not None and not isinstance(value, cls):
+            raise TypeError(f"{name} must be {cls.__name__} (e.g. {example}), not "
                             f"{type(value).__name__}")
     st = settings
     h = params.drive.sample_time if st.step is None else float(st.step)

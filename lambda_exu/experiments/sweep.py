@@ -257,7 +257,7 @@ def _as_toml(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _as_toml(v) for k, v in value.items()}
     if isinstance(value, np.ndarray):
-        value = value.tolist()
+        value = list(value) if value.ndim else value[()]  # numpy scalars for plain()
     if isinstance(value, (list, tuple)):
         return [_as_toml(v) for v in value]
     return plain(value)
