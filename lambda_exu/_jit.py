@@ -10,6 +10,7 @@ few microseconds; without it the same numpy source runs as is. ``NUMBA_DISABLE_J
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 try:
@@ -17,10 +18,11 @@ try:
 except ImportError:  # the optional extra is not installed
     numba = None
 
-__all__ = ["kernel", "COMPILED"]
+__all__ = ["kernel", "COMPILED", "uncached_kernels"]
 
 #: whether :func:`kernel` compiles (numba installed and not disabled)
 COMPILED = numba is not None and not numba.config.DISABLE_JIT
+_KERNELS: list = []  # the compiled kernels of the modules imported so far
 
 
 def kernel(fn: Callable) -> Callable:
@@ -32,4 +34,20 @@ def kernel(fn: Callable) -> Callable:
     from another file does."""
     if not COMPILED:
         return fn
-    return numba.njit(cache=True, nogil=True)(fn)
+    compiled = numba.njit(cache=True, nogil=True)(fn)
+    _KERNELS.append(compiled)
+    return compiled
+
+
+def uncached_kernels() -> int:
+    """How many kernels of the modules imported so far have no compiled copy in
+    numba's disk cache yet: their first call compiles them (some 30-45 s for the
+    end-effector loop's, once per installation). 0 without numba."""
+    n = 0
+    for compiled in _KERNELS:
+        try:  # numba's cache index of the kernel (numba 0.5x-0.6x)
+            index = compiled._cache._cache_file._index_path
+        except AttributeError:
+            continue
+        n += not os.path.exists(index)
+    return n

@@ -242,6 +242,20 @@ def _run_settings(args):
     return RunSettings(**given)
 
 
+def _design_default(prefix: str, name: str, option: str):
+    """The default of field ``name`` of the loop design ``prefix`` ("ee_design" or
+    "estimator"); a one-line error naming the fields for an unknown one."""
+    from .controllers.ee_feedback import EEFeedbackDesign
+    from .estimation.filter import EstimatorSettings
+
+    cls = {"ee_design": EEFeedbackDesign, "estimator": EstimatorSettings}[prefix]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if name not in fields:
+        raise ParameterError(f"{option}: unknown parameter '{prefix}.{name}'; fields of "
+                             f"'{prefix}': {sorted(fields)}")
+    return fields[name].default
+
+
 def _loop_designs(args, settings, params) -> dict:
     """``ee_design`` and ``estimator`` keywords from ``--ee-design`` / ``--estimator``
     FIELD=VALUE options (values as in a sweep spec's TOML: 2.0, inf, 5, true),
@@ -256,14 +270,23 @@ def _loop_designs(args, settings, params) -> dict:
                                   ("estimator", "--estimator", args.estimator)):
         for item in given or ():
             name, sep, text = item.partition("=")
+            key = f"{prefix}.{name.strip()}"
+            if sep and text.strip().lower() == "none":
+                # None is no TOML value: the default of the fields that have one
+                field = _design_default(prefix, name.strip(), option)
+                if field is not None:
+                    raise ParameterError(f"{option} {item!r}: {name.strip()} is not "
+                                         f"optional (default {field!r}); allowed: a "
+                                         "number, inf or true/false")
+                keys.pop(key, None)
+                continue
             try:
                 value = tomllib.loads(f"v = {text.strip()}")["v"] if sep else None
             except tomllib.TOMLDecodeError:
                 value = None
             if value is None:
                 raise ParameterError(f"{option} {item!r}: expected FIELD=VALUE with a "
-                                     "number, inf or true/false")
-            key = f"{prefix}.{name.strip()}"
+                                     "number, inf, true/false or none")
             try:
                 check_key(key, value)
             except LambdaExuError as err:
@@ -302,6 +325,12 @@ def _cmd_simulate(args) -> int:
         match = match_lqr_corrections(params, settings.trajectory, settings.load,
                                       settings.Pcc, plant=plant, **tune)
         settings = settings.replace(aggressiveness=match.aggressiveness)
+    if settings.feedback != "off":
+        from ._jit import uncached_kernels
+
+        if uncached_kernels():
+            print("lambda-exu: compiling the end-effector loop's kernels (once per "
+                  "installation, some 30-45 s)...", file=sys.stderr, flush=True)
     runs = [run_closed_loop(settings, params=params, plant=plant, seed=settings.seed + k,
                             **designs) for k in range(args.seeds)]
     run = runs[0]
@@ -448,9 +477,11 @@ def _cmd_animate(args) -> int:
     import time
     from pathlib import Path
 
-    from .visual.mechanism import RunRecord, animate_run, snapshot
+    from .visual.mechanism import RunRecord, animate_run, check_animation_file, snapshot
 
     _writable_file(args.out, "--out")
+    if args.out and args.snapshot is None:
+        check_animation_file(args.out)  # before the run it would animate
     magnification = "auto" if args.magnification is None else args.magnification
     if args.run:
         if args.case is not None or args.trajectory is not None:
@@ -463,6 +494,13 @@ def _cmd_animate(args) -> int:
         if args.case is None or args.trajectory is None:
             raise ValueError("give --run DIR (a folder written by simulate --out) or "
                              "both --case N and --trajectory T")
+        if args.snapshot is not None:
+            from .inversion.trajectories import get_trajectory
+
+            t_end = get_trajectory(args.trajectory).t_end
+            if not 0.0 <= args.snapshot <= t_end:
+                raise ParameterError(f"--snapshot {args.snapshot:g} s is outside the run "
+                                     f"[0, {t_end:g}] s of {args.trajectory!r}")
         t0 = time.perf_counter()
         print(f"simulating case {args.case} on {args.trajectory}, load {args.load:g} kg "
               "...", flush=True)
@@ -589,10 +627,12 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     c.add_argument("--match-p", action="store_true",
                    help="tune the LQR so that its largest mover correction equals the "
                         "P controller's on this run (the paper's rule; about 5 extra runs)")
-    for option, what in (("--estimator", "EstimatorSettings (feedback ee or observe)"),
-                         ("--ee-design", "EEFeedbackDesign (feedback ee)")):
+    for option, what, example in (
+            ("--estimator", "EstimatorSettings (feedback ee or observe)", "refresh_nis=inf"),
+            ("--ee-design", "EEFeedbackDesign (feedback ee)", "hold_band=1e-4")):
         c.add_argument(option, action="append", metavar="FIELD=VALUE",
-                       help=f"a field of {what}, e.g. refresh_nis=inf; repeatable")
+                       help=f"a field of {what}, e.g. {example} (none: the field's "
+                            "default where it is None); repeatable")
     c.add_argument("--seeds", type=_positive_int, default=1,
                    help="runs with noise seeds seed..seed+N-1 (the paper reports means "
                         "of 3); the text shows the first seed's run and the mean")
@@ -683,9 +723,22 @@ def _stray_arguments(argv: list[str]) -> list[str]:
         return []
 
 
+def _join_negative_paths(argv: list[str]) -> list[str]:
+    """``--path "-0.6,-0.5;..."`` as ``--path=-0.6,-0.5;...``: the reachable points lie
+    at negative coordinates, and argparse takes a value that starts with '-' for an
+    option (it knows negative numbers, not lists of them)."""
+    out: list[str] = []
+    for arg in argv:
+        if out and out[-1] == "--path" and arg.startswith("-") and "," in arg:
+            out[-1] = f"--path={arg}"
+        else:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = _join_negative_paths(sys.argv[1:] if argv is None else list(argv))
     try:
         args = build_parser().parse_args(argv)
     except _UsageError as err:

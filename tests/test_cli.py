@@ -125,3 +125,73 @@ def test_simulate_with_the_estimator_names_the_estimate_s_seed(capsys):
     est = [ln for ln in lines if ln.startswith("  estimate of E")]
     assert len(est) == 1 and est[0].startswith("  estimate of E, seed 0 over the motion:")
     assert "(2 if consistent)" in est[0]
+
+
+def test_a_path_of_negative_coordinates_is_a_value():
+    """The reachable points lie at negative coordinates: --path "-0.6,-0.5;..." is the
+    option's value, not an unknown option (argparse reads '-0.6,...' as one)."""
+    from lambda_exu.cli import _join_negative_paths, build_parser
+
+    path = "-0.6,-0.5;-0.5,-0.55"
+    args = build_parser().parse_args(_join_negative_paths(["workspace", "--path", path]))
+    assert args.path == path
+    # an option after --path stays an option
+    assert _join_negative_paths(["workspace", "--path", "--plot"]) == \
+        ["workspace", "--path", "--plot"]
+
+
+def test_none_gives_an_estimator_field_its_default(capsys):
+    """--estimator relinearise=none: the field's default (None, 10 ms), also after a
+    value; a field whose default is a number is not optional (one line, exit 2)."""
+    from lambda_exu.cli import _loop_designs
+    from lambda_exu.controllers.settings import RunSettings
+    from lambda_exu.models.parameters import ManipulatorParameters
+    from types import SimpleNamespace
+
+    def designs(*items):
+        args = SimpleNamespace(ee_design=None, estimator=list(items))
+        return _loop_designs(args, RunSettings(feedback="ee"), ManipulatorParameters())
+
+    assert designs("relinearise=None") == {}
+    assert designs("relinearise=5", "relinearise=none") == {}
+    assert designs("relinearise=5")["estimator"].relinearise == 5
+    assert main(["simulate", "--feedback", "ee", "--estimator", "load_force_noise=none"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["lambda-exu: error: --estimator 'load_force_noise=none': "
+                   "load_force_noise is not optional (default 0.02); allowed: a number, "
+                   "inf or true/false"]
+
+
+def test_the_first_end_effector_run_says_it_compiles(monkeypatch, capsys):
+    """With kernels not yet in numba's disk cache the command says that it compiles
+    (30-45 s of silence otherwise); with them cached it says nothing."""
+    from lambda_exu import _jit
+    from lambda_exu.controllers import closed_loop
+
+    class Stop(Exception):
+        """Not one the command catches: the run itself is not the test."""
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(closed_loop, "run_closed_loop", stop)
+    for uncached, said in ((3, True), (0, False)):
+        monkeypatch.setattr(_jit, "uncached_kernels", lambda n=uncached: n)
+        with pytest.raises(Stop):
+            main(["simulate", "--feedback", "ee"])
+        assert ("compiling the end-effector loop's kernels" in capsys.readouterr().err) \
+            is said
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--out", "a.avi"], "animation file a.avi must end in .gif or .mp4"),
+    (["--snapshot", "10"], "--snapshot 10 s is outside the run [0, 3] s of 'line-0.5'")])
+def test_animate_refuses_its_output_before_simulating(tmp_path, capsys, extra, message):
+    """An output it cannot write or a time outside the run is refused before the run
+    it would animate (one line, exit 2), not after it."""
+    argv = ["animate", "--case", "1", "--trajectory", "line-0.5"] + [
+        str(tmp_path / e) if e.endswith(".avi") else e for e in extra]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert "simulating" not in captured.out
+    assert message.replace("a.avi", str(tmp_path / "a.avi")) in captured.err

@@ -29,6 +29,16 @@ def test_every_figure_and_table(paper):
             assert len(list(csv.DictReader(fh))) == rows, name
 
 
+def test_one_seed_shows_no_spread(paper):
+    """--quick runs one seed: the Table 1 rows give no standard deviation (it was
+    "+- 0.000", which reads as no scatter), and the header does not promise one."""
+    text = (paper / "REPORT.md").read_text()
+    assert "Seeds per figure: 1." in text and "standard deviation over the" not in text
+    rows = [ln for ln in text.split("## Table 1 cases")[1].split("\n## ")[0].splitlines()
+            if ln.startswith("| line") or ln.startswith("| ellipse")]
+    assert rows and not any("+-" in ln for ln in rows)
+
+
 def test_report_lists_claims_with_numbers(paper):
     text = (paper / "REPORT.md").read_text()
     assert "## Claims of sections 3.2 and 4.2" in text

@@ -598,14 +598,16 @@ def write_report(out: Path, table1, fig5, fig6, fig11, seeds, params,
         return out_lines
     lines = [f"# Reproduction of the paper in simulation (lambda-exu {versions()['lambda-exu']})",
              "", f"Seeds per figure: {len(seeds)}. Errors are camera-measured (emulated "
-             "video tracking) unless marked 'ideal'; +- is the standard deviation over the "
-             "seeds. All numbers in mm.", "",
+             "video tracking) unless marked 'ideal'"
+             + ("; +- is the standard deviation over the seeds" if len(seeds) > 1 else "")
+             + ". All numbers in mm.", "",
              "## Table 1 cases (Fig. 4)", "",
              "| trajectory | case | e_rms | e_max | ideal e_rms | ideal e_max |",
              "|---|---|---|---|---|---|"]
     for r in table1:
-        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f} +- "
-                     f"{r['e_rms_std'] * mm:.3f} | {r['e_max'] * mm:.3f} | "
+        spread = f" +- {r['e_rms_std'] * mm:.3f}" if len(seeds) > 1 else ""  # one: none
+        lines.append(f"| {r['trajectory']} | {r['case']} | {r['e_rms'] * mm:.3f}{spread} | "
+                     f"{r['e_max'] * mm:.3f} | "
                      f"{r['ideal_e_rms'] * mm:.3f} | {r['ideal_e_max'] * mm:.3f} |")
     lines += embed("fig3_line-0.5", "fig3_ellipse-2", "fig4_errors",
                    "fig5_replayed_movers", "fig6_mover_errors")

@@ -32,7 +32,8 @@ from .geometry import (MechanismFrames, magnified_axis, mechanism_frames,  # noq
                        stroke_limits, toggle_height)
 
 __all__ = ["AnimationError", "RunRecord", "MechanismDrawing", "auto_magnification",
-           "frame_indices", "snapshot", "animate_run", "DEFAULT_FPS"]
+           "check_animation_file", "frame_indices", "snapshot", "animate_run",
+           "DEFAULT_FPS"]
 
 #: frames per second of animations (smooth enough for a 0.5 s motion, small files)
 DEFAULT_FPS = 25
@@ -407,7 +408,23 @@ def snapshot(run, t: float, path: str | os.PathLike | None = None, ax=None, *,
     return path
 
 
-def _check_format(path: Path) -> str:
+def check_animation_file(path: str | os.PathLike) -> str:
+    """The animation format of ``path`` (".gif" or ".mp4"), checked before anything is
+    computed.
+
+    Parameters
+    ----------
+    path : path-like
+        File an animation is to be written to.
+
+    Raises
+    ------
+    ParameterError
+        Another suffix.
+    AnimationError
+        An MP4 without ffmpeg on the PATH.
+    """
+    path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".mp4":
         if not animation.FFMpegWriter.isAvailable():
@@ -506,7 +523,7 @@ def animate_run(run, path: str | os.PathLike, *, fps: float = DEFAULT_FPS,
         MP4 without ffmpeg.
     """
     path = Path(path)
-    suffix = _check_format(path)
+    suffix = check_animation_file(path)
     rec = _record(run)
     idx = frame_indices(rec.t, fps, speed, t_range)
     t_start = time.perf_counter()
