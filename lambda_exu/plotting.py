@@ -215,7 +215,9 @@ def _path_panel(ax, runs: dict, magnification: float | str = "auto") -> float:
     m = float(magnification)
     for label, run in runs.items():
         P = magnified_path(run.result.E, run.E_desired, m)
-        ax.plot(P[:, 0], P[:, 1], lw=1.3, label=label)
+        # wider than the desired path drawn over it: a run on the path at this scale
+        # (case 1 beside case 4) shows as a band around the dashes, not under them
+        ax.plot(P[:, 0], P[:, 1], lw=2.4, label=label)
     # the desired path last and thin: it stays visible on top of a close run
     ax.plot(Ed[:, 0], Ed[:, 1], "k--", lw=1, label="desired path")
     ax.plot(*Ed[0], "ko", ms=4)
