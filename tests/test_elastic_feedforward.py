@@ -224,6 +224,20 @@ def test_cli_zero_dynamics(capsys):
     assert len(out["eigenvalues"]) == 12 and len(out["unstable"]) == 3
 
 
+@pytest.mark.parametrize("point, reason", [
+    ((3.0, 3.0), "E = (3, 3) m is unreachable: the working mode needs E below the rails"),
+    ((-0.3, -0.05), "s1 = -0.3987 m exceeds the stroke [-0.3, 0.3] m")])
+def test_zero_dynamics_names_the_point(params, point, reason):
+    """A point outside the workspace is named as the point the user gave, not as the
+    internal hold trajectory at t = 0 it is checked as."""
+    from lambda_exu.exceptions import TrajectoryError
+
+    with pytest.raises(TrajectoryError) as err:
+        zero_dynamics(params, point)
+    assert str(err.value) == f"point {point}: {reason}" + (
+        " (y < 0)" if point[1] > 0 else "")
+
+
 def test_internal_dynamics_jacobian(planar):
     dyn = InternalDynamics(planar, tr.get_trajectory("line-0.5"))
     rng = np.random.default_rng(3)
