@@ -249,6 +249,21 @@ def test_stiffer_plant_seeds_example_pairs_every_seed(tmp_path, monkeypatch):
                     for m in ("camera", "camera-fit")}
 
 
+def test_stiffer_plant_accelerometer_example_has_the_same_seeds(tmp_path, monkeypatch):
+    """Its 30 runs pair seed by seed with the camera runs without feedback of the study
+    above: the same plant, seeds, path and measurement, EE feedback with the
+    accelerometer."""
+    monkeypatch.chdir(tmp_path)
+    acc = parse_spec(ROOT / "examples" / "sweep_stiffer_plant_accelerometer.toml").cases
+    off = [c for c in parse_spec(ROOT / "examples" / "sweep_stiffer_plant_seeds.toml").cases
+           if c["feedback"] == "off" and c["measure"] == "camera"]
+    assert len(acc) == 30 and all(c["accelerometer"] and c["feedback"] == "ee" for c in acc)
+    strip = ("feedback", "accelerometer")
+    assert sorted(tuple(sorted((k, v) for k, v in c.items() if k not in strip))
+                  for c in acc) == \
+        sorted(tuple(sorted((k, v) for k, v in c.items() if k not in strip)) for c in off)
+
+
 def test_relative_out_resolves_against_the_spec_folder(tmp_path, monkeypatch):
     folder = tmp_path / "studies"
     folder.mkdir()
