@@ -94,3 +94,11 @@ def test_a_set_of_the_wrong_type_is_named_before_the_run(kw, match):
 
     with pytest.raises(TypeError, match=match):
         run_closed_loop(feedback="ee", **kw)
+
+
+def test_a_whole_float_is_no_integer_choice():
+    """case = 2.0 passed the membership test (2.0 == 2) and was stored and recorded as
+    the float 2.0, while every integer field refuses 2.0; numpy integers are taken."""
+    with pytest.raises(ParameterError, match=r"case = 2\.0; allowed: an integer, 1, 2, 3, 4"):
+        RunSettings(case=2.0)
+    assert type(RunSettings(case=np.int64(2)).case) is int

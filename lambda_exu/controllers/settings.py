@@ -302,8 +302,12 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
             raise ParameterError(f"{name} = {value!r} must be true or false")
         return
     if meta["choices"]:
-        if value not in meta["choices"] or isinstance(value, bool):
-            raise ParameterError(f"{name} = {value!r}; allowed: "
+        # 2.0 == 2 would pass the membership test and be stored as a float
+        if value not in meta["choices"] or isinstance(value, bool) or \
+                (kind is int and not is_int(value)):
+            kind_text = "an integer, " if kind is int and is_real(value) \
+                and not is_int(value) else ""
+            raise ParameterError(f"{name} = {value!r}; allowed: {kind_text}"
                                  + ", ".join(repr(c) for c in meta["choices"]))
         return
     if kind is int:
