@@ -18,7 +18,8 @@ import matplotlib.ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
 __all__ = ["plot_frequencies_over_stroke", "plot_motion_response", "plot_feedforward",
-           "plot_run", "plot_schedule", "plot_paths", "plot_bars", "plot_mover_bars",
+           "plot_run", "plot_estimate", "plot_schedule", "plot_paths", "plot_bars",
+           "plot_mover_bars",
            "plot_curvature_runs", "plot_curvature_bars", "plot_headline",
            "deviation_magnification", "magnified_path", "CURVATURE_LABELS",
            "error_bar_caption", "run_title"]
@@ -280,17 +281,21 @@ def run_title(meta: dict) -> str:
 
 #: the PNGs of :func:`plot_run`
 RUN_PLOTS = ("path.png", "error.png", "mover_error.png")
+#: the figure a run with the end-effector estimator adds (:func:`plot_run`)
+ESTIMATE_PLOT = "estimate.png"
 
 
 def plot_run(run, out_dir: str | Path | None = None) -> list:
-    """E path vs desired, E error over time and mover errors of a closed-loop run.
+    """E path vs desired, E error over time and mover errors of a closed-loop run, and
+    with the end-effector estimator its error, covariance and NEES.
 
     Parameters
     ----------
     run : Run
     out_dir : path, optional
-        Folder for ``path.png``, ``error.png`` and ``mover_error.png`` (their paths
-        are returned); None returns the three open figures.
+        Folder for ``path.png``, ``error.png`` and ``mover_error.png`` (and
+        ``estimate.png`` with the estimator; their paths are returned); None returns
+        the open figures.
     """
     def where(name):
         return None if out_dir is None else Path(out_dir) / name
@@ -304,7 +309,8 @@ def plot_run(run, out_dir: str | Path | None = None) -> list:
     fig, ax = plt.subplots(figsize=(6, 3.4))
     ax.plot(r.t, run.e * 1e3)
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("|E - E_d| [mm]")
+    measure = run.settings.measure
+    ax.set_ylabel(f"|E - E_d| [mm], {'ideal' if measure == 'ideal' else 'camera'}")
     ax.set_title(f"{title}\nend-effector error")
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, where(RUN_PLOTS[1])))
@@ -321,7 +327,48 @@ def plot_run(run, out_dir: str | Path | None = None) -> list:
     ax.legend()
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, where(RUN_PLOTS[2])))
+    if run.estimate is not None:
+        paths.append(plot_estimate(run, where(ESTIMATE_PLOT)))
     return paths
+
+
+def plot_estimate(run, path: str | Path | None = None):
+    """The online estimate of E against the true E: its error with the filter's own
+    3-sigma bound (largest axis of the covariance of E), the NEES of E against its
+    consistent mean 2 (chi-square, 2 dof), and the estimated load mass.
+
+    Parameters
+    ----------
+    run : Run
+        A run with ``feedback`` "ee" or "observe".
+    path : path, optional
+        PNG to write; None returns the open figure.
+    """
+    est = run.estimate
+    err = est.error(run.t, run.result.E)
+    sigma = np.sqrt(np.linalg.eigvalsh(est.P_E)[:, -1])
+    nees = est.nees(run.t, run.result.E)
+    fig, axs = plt.subplots(3, 1, figsize=(6.4, 6.4), sharex=True)
+    axs[0].semilogy(est.t, np.maximum(err, 1e-9) * 1e6, lw=1, label="|E_est - E|")
+    axs[0].semilogy(est.t, 3 * sigma * 1e6, "k--", lw=1, label="3 sigma (filter)")
+    axs[0].set_ylabel("[um], log")
+    axs[0].legend(fontsize=8, loc="upper right")
+    axs[1].semilogy(est.t, np.maximum(nees, 1e-6), lw=0.8)
+    axs[1].axhline(2.0, color="k", ls="--", lw=1, label="2: consistent mean")
+    axs[1].set_ylabel("NEES of E, log")
+    axs[1].legend(fontsize=8, loc="upper right")
+    axs[2].plot(est.t, est.mass, lw=1, label="estimated")
+    axs[2].axhline(run.settings.load, color="k", ls="--", lw=1, label="true load")
+    axs[2].set_ylabel("load mass [kg]")
+    axs[2].set_xlabel("t [s]")
+    axs[2].legend(fontsize=8, loc="lower right")
+    for ax in axs:
+        ax.grid(True, which="both", alpha=0.3)
+    axs[0].set_title(f"{run_title(run.meta)}\nonline estimate of E (encoders, strain "
+                     "gauge" + (", accelerometer" if run.settings.accelerometer else "")
+                     + ")")
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def plot_schedule(mode, toggle: float, path: str | Path | None) -> Path:

@@ -278,7 +278,8 @@ def test_run_plot_mover_errors_in_um_or_mm(monkeypatch, tmp_path):
         me = np.zeros((11, 2))
         me[5, 1] = peak
         run = SimpleNamespace(result=SimpleNamespace(t=t), e=np.zeros(11),
-                              mover_error=me, meta=meta)
+                              mover_error=me, meta=meta, estimate=None,
+                              settings=SimpleNamespace(measure="ideal"))
         plotting.plot_run(run, tmp_path)
         ax = figs[-1].axes[0]
         assert ax.get_ylabel() == f"s - s_ff [{unit}]"
@@ -296,8 +297,33 @@ def test_run_plot_writes_pngs_or_returns_the_figures(run, tmp_path):
     figs = run.plot()
     try:
         assert all(isinstance(f, plt.Figure) for f in figs) and len(figs) == 3
-        assert figs[1].axes[0].get_ylabel() == "|E - E_d| [mm]"
+        assert figs[1].axes[0].get_ylabel() == "|E - E_d| [mm], ideal"
     finally:
         for f in figs:
             plt.close(f)
     assert sorted(p.name for p in tmp_path.rglob("*")) == sorted(["run", *(p.name for p in paths)])
+
+
+def test_a_run_with_the_estimator_plots_its_estimate(tmp_path):
+    """feedback "observe" (or "ee"): a fourth PNG, the estimate's error against the
+    filter's 3-sigma bound, the NEES against its consistent mean 2 and the learnt load
+    mass against the true one; the error figure names the measurement."""
+    run = run_closed_loop(case=1, trajectory="line-0.5", t_end=2.1, load=0.2,
+                          feedback="observe", measure="camera")
+    paths = run.plot(tmp_path)
+    assert [p.name for p in paths][-1] == "estimate.png" and len(paths) == 4
+    figs = run.plot()
+    try:
+        assert figs[1].axes[0].get_ylabel() == "|E - E_d| [mm], camera"
+        err, nees, mass = figs[3].axes
+        est = run.estimate
+        np.testing.assert_allclose(err.lines[0].get_ydata(),
+                                   np.maximum(est.error(run.t, run.result.E), 1e-9) * 1e6)
+        bound = 3e6 * np.sqrt(np.linalg.eigvalsh(est.P_E)[:, -1])
+        np.testing.assert_allclose(err.lines[1].get_ydata(), bound)
+        assert nees.lines[1].get_ydata()[0] == 2.0
+        assert mass.lines[1].get_ydata()[0] == 0.2
+        np.testing.assert_array_equal(mass.lines[0].get_ydata(), est.mass)
+    finally:
+        for f in figs:
+            plt.close(f)
