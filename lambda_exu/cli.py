@@ -723,6 +723,13 @@ def _stray_arguments(argv: list[str]) -> list[str]:
         return []
 
 
+def _command_names() -> set[str]:
+    """The console script's commands (simulate, sweep, ...)."""
+    sub = next(a for a in build_parser()._actions
+               if isinstance(a, argparse._SubParsersAction))
+    return set(sub.choices)
+
+
 def _join_negative_paths(argv: list[str]) -> list[str]:
     """``--path "-0.6,-0.5;..."`` as ``--path=-0.6,-0.5;...``: the reachable points lie
     at negative coordinates, and argparse takes a value that starts with '-' for an
@@ -753,6 +760,11 @@ def main(argv: list[str] | None = None) -> int:
         if misplaced:
             message += (f"; {misplaced[0]} goes before the command: lambda-exu "
                         f"{misplaced[0]} FILE <command> ...")
+        command = next((a for a in argv if a in _command_names()), None)
+        if command and "unrecognized arguments" in message:
+            # the top-level parser reports a command's strays: point to its own help
+            message = message.replace("(see lambda-exu --help)",
+                                      f"(see lambda-exu {command} --help)")
         return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)
     try:
         if args.plant and args.command not in PLANT_COMMANDS:

@@ -127,6 +127,8 @@ def test_unwritable_out_is_refused_before_computing(files):
     (["zero-dynamics", "--point", "nan", "0"], ["point = (nan, 0.0) must be E's position"]),
     (["simulate", "--plant", "p.json"],
      ["unrecognized arguments: --plant p.json", "--plant goes before the command"]),
+    (["simulate", "--lod", "0.2"],
+     ["unrecognized arguments: --lod 0.2 (see lambda-exu simulate --help)"]),
     (["simulate", "--estimator", "refresh_nis=2"],
      ["--estimator applies to feedback = 'ee' or 'observe' only, not 'off'"]),
     (["simulate", "--feedback", "observe", "--ee-design", "E_error=5e-4"],
