@@ -21,7 +21,7 @@ __all__ = ["plot_frequencies_over_stroke", "plot_motion_response", "plot_feedfor
            "plot_run", "plot_estimate", "plot_schedule", "plot_paths", "plot_bars",
            "plot_mover_bars",
            "plot_curvature_runs", "plot_curvature_bars", "plot_headline",
-           "deviation_magnification", "magnified_path", "CURVATURE_LABELS",
+           "deviation_magnification", "magnified_path", "log_axis", "CURVATURE_LABELS",
            "error_bar_caption", "run_title"]
 
 #: legend names of the curvature-control settings
@@ -41,6 +41,20 @@ def _save(fig, path: str | Path | None, tight: bool = True):
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def log_axis(ax) -> None:
+    """A log y axis labelled at 1, 2 and 5 of each decade in plain numbers (0.5, 2, 10),
+    not matplotlib's 2x10^0 on the minor ticks of a range within a decade or two.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    """
+    ax.set_yscale("log")
+    ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 def _caption(fig, text: str, bottom: float) -> None:
@@ -90,10 +104,7 @@ def plot_frequencies_over_stroke(sums: np.ndarray, freqs: np.ndarray, toggle: fl
     ax.axvline(toggle, color="grey", ls=":", lw=1, label=f"toggle ({toggle:.3f} m)")
     ax.set_xlabel("s1 + s2 [m]")
     ax.set_ylabel("frequency [Hz]")
-    ax.set_yscale("log")
-    ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
-    ax.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
-    ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    log_axis(ax)
     ax.set_title("Eigenfrequencies over s1 + s2: movers locked vs free")
     # under the axes: the curves span the whole width
     ax.legend(fontsize=8, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -0.13))
@@ -431,7 +442,7 @@ def plot_bars(rows: list[dict], key: str, path: str | Path | None, title: str,
         ax.set_xticks(np.arange(len(trajs)) + w * (len(groups) - 1) / 2, trajs,
                       fontsize=8)
         ax.set_ylabel(f"{metric} of |E - E_d| [mm]")
-        ax.set_yscale("log")
+        log_axis(ax)
         ax.grid(True, axis="y", alpha=0.3)
     fig.suptitle(title)
     # one legend under both panels: inside, it covered bars (issue 17)
@@ -467,7 +478,7 @@ def plot_mover_bars(rows: list[dict], path: str | Path | None) -> Path:
                    color=f"C{c_i}", edgecolor="k", lw=0.4)
     ax.set_xticks(np.arange(len(trajs)) + w * (2 * len(cases) - 1) / 2, trajs)
     ax.set_ylabel("mover e_rms, s - s_ff [um]")
-    ax.set_yscale("log")
+    log_axis(ax)
     ax.set_title("Fig. 6: mover tracking errors, cases 1-3\n(deterministic: one run each, "
                  "no error bars)")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))

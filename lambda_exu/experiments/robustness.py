@@ -503,6 +503,8 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..plotting import log_axis
+
     configs = list(dict.fromkeys(r["config"] for r in rows))
     mc = [r for r in rows if r["study"] == "mc" and r["status"] == "done"]
     box = None
@@ -522,7 +524,7 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
                 data.append(v or [math.nan])
             ax.boxplot(data, whis=(1, 99), showfliers=True)
             ax.set_ylabel(f"{title} [mm]")
-            ax.set_yscale("log")
+            log_axis(ax)
             ax.grid(True, which="both", alpha=0.3)
         axes[-1].set_xticks(range(1, len(configs) + 1), configs, rotation=30, ha="right",
                             fontsize=8)
