@@ -41,7 +41,7 @@ def plain(value: Any) -> Any:
     if isinstance(value, np.floating) and value.dtype.itemsize < 8:
         # the decimal the narrow float stands for (float32(0.2) is 0.2, not
         # 0.20000000298...): the value a user typed, which keys a sweep's case alike
-        return float(str(value))
+        return float(np.format_float_positional(value, unique=True))  # not print options
     if isinstance(value, numbers.Real):
         return float(value)
     return value

@@ -723,17 +723,25 @@ def _stray_arguments(argv: list[str]) -> list[str]:
         return []
 
 
-def _command_names() -> set[str]:
-    """The console script's commands (simulate, sweep, ...)."""
+def _command_of(argv: list[str]) -> str | None:
+    """The command in ``argv`` (simulate, sweep, ...): the first argument that names
+    one and is not the value of a global option (``--params sweep``)."""
     sub = next(a for a in build_parser()._actions
                if isinstance(a, argparse._SubParsersAction))
-    return set(sub.choices)
+    after_option = False
+    for arg in argv:
+        if arg in sub.choices and not after_option:
+            return arg
+        after_option = arg in GLOBAL_OPTIONS
+    return None
 
 
 def _join_negative_paths(argv: list[str]) -> list[str]:
     """``--path "-0.6,-0.5;..."`` as ``--path=-0.6,-0.5;...``: the reachable points lie
     at negative coordinates, and argparse takes a value that starts with '-' for an
     option (it knows negative numbers, not lists of them)."""
+    if _command_of(argv) != "workspace":  # the only command with --path
+        return argv
     out: list[str] = []
     for arg in argv:
         if out and out[-1] == "--path" and arg.startswith("-") and "," in arg:
@@ -760,7 +768,7 @@ def main(argv: list[str] | None = None) -> int:
         if misplaced:
             message += (f"; {misplaced[0]} goes before the command: lambda-exu "
                         f"{misplaced[0]} FILE <command> ...")
-        command = next((a for a in argv if a in _command_names()), None)
+        command = _command_of(argv)
         if command and "unrecognized arguments" in message:
             # the top-level parser reports a command's strays: point to its own help
             message = message.replace("(see lambda-exu --help)",

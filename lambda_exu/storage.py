@@ -7,9 +7,7 @@ import json
 import math
 import os
 import threading
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 __all__ = ['save_npz_atomic', 'load_npz', 'write_text_atomic', 'write_csv_atomic',
            'versions', 'to_json', 'from_json']
@@ -43,8 +41,7 @@ def _numbers(obj):
     return obj
 
 
-def to_json(obj, *, indent: int | str | None = None,
-            default: Callable[[Any], Any] | None = None) -> str:
+def to_json(obj, **kwargs) -> str:
     """Strict JSON text (RFC 8259) of ``obj``: a float that is not finite is written
     as the string ``"inf"``, ``"-inf"`` or ``"nan"``, since Python's own ``Infinity``
     and ``NaN`` are not JSON and jq, JavaScript and most other readers refuse them.
@@ -53,18 +50,22 @@ def to_json(obj, *, indent: int | str | None = None,
     ----------
     obj
         Dicts, lists, tuples, strings, numbers, booleans and None.
-    indent : int or str, optional
-        As for :func:`json.dumps`; default: one line.
-    default : callable, optional
-        As for :func:`json.dumps`: the JSON value of an object it cannot write.
+    **kwargs
+        Passed to :func:`json.dumps` (``indent``, ``sort_keys``, ``default``, ...),
+        except ``allow_nan``: the text is always strict.
 
     Raises
     ------
     ParameterError
         A string value ``"inf"``, ``"-inf"`` or ``"nan"``, which :func:`from_json`
         would read back as a float.
+    TypeError
+        ``allow_nan`` given.
     """
-    return json.dumps(_strict(obj), allow_nan=False, indent=indent, default=default)
+    if "allow_nan" in kwargs:
+        raise TypeError("to_json writes strict JSON (a value that is not finite as a "
+                        "string): allow_nan is not an option")
+    return json.dumps(_strict(obj), allow_nan=False, **kwargs)
 
 
 def from_json(text: str):

@@ -58,6 +58,8 @@ def test_a_narrow_float_is_the_decimal_it_stands_for():
     """float32(0.2) is 0.2 to the sets (not 0.20000000298...), so a float32 grid keys
     the cases of the same grid typed in TOML."""
     assert RunSettings(load=np.float32(0.2)) == RunSettings(load=0.2)
+    with np.printoptions(legacy="1.13"):  # 6 digits in str(): not the conversion's
+        assert RunSettings(load=np.float32(0.123456789)).load == 0.12345679
     assert EEFeedbackDesign(hold_band=np.float16(1e-4)).hold_band == 1e-4
     built = parse_spec({"grid": {"load": np.array([0.1, 0.2], dtype=np.float32)}})
     toml = parse_spec("[grid]\nload = [0.1, 0.2]\n")
@@ -96,9 +98,12 @@ def test_a_set_of_the_wrong_type_is_named_before_the_run(kw, match):
         run_closed_loop(feedback="ee", **kw)
 
 
-def test_a_whole_float_is_no_integer_choice():
-    """case = 2.0 passed the membership test (2.0 == 2) and was stored and recorded as
-    the float 2.0, while every integer field refuses 2.0; numpy integers are taken."""
-    with pytest.raises(ParameterError, match=r"case = 2\.0; allowed: an integer, 1, 2, 3, 4"):
-        RunSettings(case=2.0)
+def test_a_whole_float_is_the_integer_choice():
+    """case = 2.0 (TOML's float) is case 2, stored as the integer: it passed the choices'
+    membership test (2.0 == 2) and was stored and recorded as the float 2.0; 2.5 is no
+    case; numpy integers are taken."""
+    assert type(RunSettings(case=2.0).case) is int and RunSettings(case=2.0).case == 2
+    with pytest.raises(ParameterError, match=r"case = 2\.5; allowed: 1, 2, 3, 4"):
+        RunSettings(case=2.5)
     assert type(RunSettings(case=np.int64(2)).case) is int
+    assert len(parse_spec({"grid": {"case": [1.0, 2]}}).cases) == 2

@@ -58,3 +58,12 @@ def test_a_sweep_case_with_inf_is_strict_json_and_found_again(tmp_path, monkeypa
     assert rec["status"] == "done" and rec["settings"]["estimator.refresh_nis"] == "inf"
     again = run_sweep(spec, progress=False)
     assert (first.done, again.done, again.skipped) == (1, 0, 1)
+
+
+def test_to_json_takes_json_dumps_keywords_but_stays_strict():
+    """sort_keys, indent, ... reach json.dumps (as before 0.8.2's first version, which
+    took indent alone); allow_nan would make the text non-strict and is refused."""
+    assert to_json({"b": 1, "a": float("inf")}, sort_keys=True) == '{"a": "inf", "b": 1}'
+    assert ManipulatorParameters().to_json(sort_keys=True).startswith('{"camera"')
+    with pytest.raises(TypeError, match="allow_nan is not an option"):
+        to_json({}, allow_nan=True)

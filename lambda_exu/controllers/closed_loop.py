@@ -301,9 +301,10 @@ class Run:
         return out
 
     def plot(self, out_dir: str | os.PathLike | None = None) -> list:
-        """Path, tracking error and mover errors: PNGs in ``out_dir`` (``path.png``,
-        ``error.png``, ``mover_error.png``; their paths are returned), or without it
-        the three open matplotlib figures (for a notebook or ``plt.show()``).
+        """Path, tracking error and mover errors, and with the estimator its estimate:
+        PNGs in ``out_dir`` (``path.png``, ``error.png``, ``mover_error.png``,
+        ``estimate.png``; their paths are returned), or without it the open matplotlib
+        figures (for a notebook or ``plt.show()``).
 
         Parameters
         ----------

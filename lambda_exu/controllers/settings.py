@@ -153,7 +153,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = plain(getattr(self, f.name))
+            value = _whole(f, plain(getattr(self, f.name)))
             object.__setattr__(self, f.name, value)
             _validate(f, value)
         if self.curvature != "off" and not self.flexible:
@@ -272,13 +272,23 @@ def check_setting(name: str, value: Any) -> None:
     fields = RunSettings.__dataclass_fields__
     if name not in fields:
         raise ParameterError(f"unknown setting {name!r}; allowed: {sorted(fields)}")
-    _validate(fields[name], plain(value))
+    _validate(fields[name], _whole(fields[name], plain(value)))
 
 
 def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:
     """The fields of :class:`RunSettings` (those with a command-line option only)."""
     return [f for f in dataclasses.fields(RunSettings)
             if not cli_only or f.metadata["cli"]]
+
+
+def _whole(f: dataclasses.Field, value: Any) -> Any:
+    """A whole float as the integer of a field of integer choices: ``case = 2.0`` is
+    case 2 (TOML writes it so; as the float it was recorded as 2.0), as a sweep keys it
+    (:func:`~lambda_exu.experiments.sweep.canonical`)."""
+    if (f.metadata["choices"] and type(f.default) is int and isinstance(value, float)
+            and value.is_integer()):
+        return int(value)
+    return value
 
 
 def _validate(f: dataclasses.Field, value: Any) -> None:
@@ -302,12 +312,8 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
             raise ParameterError(f"{name} = {value!r} must be true or false")
         return
     if meta["choices"]:
-        # 2.0 == 2 would pass the membership test and be stored as a float
-        if value not in meta["choices"] or isinstance(value, bool) or \
-                (kind is int and not is_int(value)):
-            kind_text = "an integer, " if kind is int and is_real(value) \
-                and not is_int(value) else ""
-            raise ParameterError(f"{name} = {value!r}; allowed: {kind_text}"
+        if value not in meta["choices"] or isinstance(value, bool):
+            raise ParameterError(f"{name} = {value!r}; allowed: "
                                  + ", ".join(repr(c) for c in meta["choices"]))
         return
     if kind is int:

@@ -348,9 +348,10 @@ def beyond_section(result: dict) -> ReportSection:
                      f"{r['end_overshoot'] * mm:.2f} | {back} | "
                      f"{r['ideal_e_max'] * mm:.3f} | {est} |")
     factor = result["stiffness_factor"]
-    lines += ["", stiffer_sentence(result["stiffer"], factor), "",
-              stiffer_sentence(result["stiffer_accelerometer"], factor,
-                               "EE feedback with the accelerometer at E")]
+    lines += ["", stiffer_sentence(result["stiffer"], factor)]
+    if "stiffer_accelerometer" in result:  # a result of 0.8.1 or before has none
+        lines += ["", stiffer_sentence(result["stiffer_accelerometer"], factor,
+                                       "EE feedback with the accelerometer at E")]
     return ReportSection("Beyond the paper: end-effector feedback", tuple(lines),
                          ((result["figure"], "E error over time on the loaded line-0.5: "
                            "no curvature control, curvature P and LQR, end-effector "

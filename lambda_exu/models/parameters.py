@@ -581,16 +581,17 @@ class ManipulatorParameters:
         return {f"{g}.{k}": [a[g][k], b[g][k]] for g in a for k in a[g]
                 if a[g][k] != b[g][k]}
 
-    def to_json(self, indent: int | str | None = None) -> str:
+    def to_json(self, **kwargs: Any) -> str:
         """JSON text of :meth:`to_dict`, as :func:`~lambda_exu.storage.to_json` writes
         it (strict: a value that is not finite as a string).
 
         Parameters
         ----------
-        indent : int or str, optional
-            As for :func:`json.dumps`; default: one line.
+        **kwargs
+            Passed to :func:`json.dumps` (e.g. ``indent``, ``sort_keys``), except
+            ``allow_nan``.
         """
-        return to_json(self.to_dict(), indent=indent)
+        return to_json(self.to_dict(), **kwargs)
 
     @classmethod
     def from_json(cls, text: str) -> "ManipulatorParameters":
