@@ -32,8 +32,8 @@ from .collocation import solve_collocation
 from .feedforward import Feedforward
 from .planar import N_RIGID, PlanarModel, PoseTerms, first_mode
 from .rigid import check_current, rigid_feedforward
-from .trajectories import Trajectory, check_workspace, get_trajectory
-from ..exceptions import InversionError, ParameterError, TrajectoryError
+from .trajectories import Trajectory, check_point, get_trajectory
+from ..exceptions import InversionError, ParameterError
 
 __all__ = ['N_TAU', 'InternalDynamics', 'ZeroDynamics', 'zero_dynamics', 'Tail',
            'stable_tail', 'BVPReport', 'elastic_feedforward']
@@ -418,13 +418,8 @@ def zero_dynamics(params: ManipulatorParameters, point, model: PlanarModel | Non
     if xy.shape != (2,) or not np.isfinite(xy).all():
         raise ParameterError(f"point = {point!r} must be E's position (x, y): two finite "
                              "numbers [m]")
+    check_point(params, xy)
     hold = line(point, point, T=1.0, name="hold")
-    try:
-        check_workspace(params, hold)
-    except TrajectoryError as err:
-        # the point, not the internal hold trajectory and its time, is the user's input
-        text = str(err).removeprefix("trajectory 'hold': ").replace(" at t = 0 s", "")
-        raise TrajectoryError(f"point {tuple(float(v) for v in xy)}: {text}") from None
     return ZeroDynamics.from_matrix(InternalDynamics(pm, hold).linearise(0.0))
 
 

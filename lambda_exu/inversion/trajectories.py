@@ -22,7 +22,8 @@ from ..exceptions import TrajectoryError
 
 __all__ = ['REST_BEFORE', 'REST_AFTER', 'rest_to_rest', 'line_path', 'ellipse_path',
            'MIN_MOTION_STEPS', 'Trajectory', 'line', 'ellipse', 'REFERENCE_LINE',
-           'REFERENCE_ELLIPSE', 'TRAJECTORY_NAMES', 'get_trajectory', 'check_workspace']
+           'REFERENCE_ELLIPSE', 'TRAJECTORY_NAMES', 'get_trajectory', 'check_workspace',
+           'check_point']
 
 #: default rest before the motion [s] (the motion starts at t0)
 REST_BEFORE = 1.0
@@ -333,11 +334,40 @@ def check_workspace(params: ManipulatorParameters, traj: Trajectory, dt: float =
         Naming the time, the point and the violated limit.
     """
     t = traj.time_grid(dt)
-    E = traj.position(t)
+    return _check_poses(params, traj.position(t), t, margin, f"trajectory {traj.name!r}")
+
+
+def check_point(params: ManipulatorParameters, point, margin: float = 0.01
+                ) -> kinematics.Pose:
+    """Check that E at ``point`` is a feasible pose, as :func:`check_workspace` checks
+    every point of a trajectory.
+
+    Parameters
+    ----------
+    params : ManipulatorParameters
+        The model.
+    point : (float, float)
+        End-effector position [m].
+    margin : float
+        Distance [m] the mover distance keeps from the toggle and the stretched pose.
+
+    Raises
+    ------
+    TrajectoryError
+        Naming the point and the violated limit.
+    """
+    E = np.asarray(point, dtype=float).reshape(1, 2)
+    return _check_poses(params, E, None, margin, f"point {tuple(float(v) for v in E[0])}")
+
+
+def _check_poses(params, E: np.ndarray, t: np.ndarray | None, margin: float,
+                 subject: str) -> kinematics.Pose:
+    """The checks of :func:`check_workspace` on the points ``E`` at times ``t`` (None:
+    points without a time), errors prefixed by ``subject``."""
     try:
         pose = kinematics.inverse(params, E, t=t)
     except kinematics.KinematicsError as err:
-        raise TrajectoryError(f"trajectory {traj.name!r}: {err}") from None
+        raise TrajectoryError(f"{subject}: {err}") from None
     d = kinematics.mover_distance(params, pose.s1 + pose.s2)
     d_rev = kinematics.toggle_distance(params)
     d_max = params.long_link.joint_position + params.short_link.length
@@ -345,8 +375,8 @@ def check_workspace(params: ManipulatorParameters, traj: Trajectory, dt: float =
                       (d > d_max - margin, f"stretched pose d = {d_max:.4f} m")):
         if np.any(bad):
             k = int(np.argmax(bad))
+            when = "" if t is None else f" at t = {t[k]:.4g} s"
             raise TrajectoryError(
-                f"trajectory {traj.name!r}: E = ({E[k, 0]:.4g}, {E[k, 1]:.4g}) m at "
-                f"t = {t[k]:.4g} s has mover distance d = {d[k]:.4f} m within the margin "
-                f"{margin} m of the {what}")
+                f"{subject}: E = ({E[k, 0]:.4g}, {E[k, 1]:.4g}) m{when} has mover "
+                f"distance d = {d[k]:.4f} m within the margin {margin} m of the {what}")
     return pose
