@@ -378,7 +378,6 @@ def plot_estimate(run, path: str | Path | None = None):
     axs[0].set_title(f"{run_title(run.meta)}\nonline estimate of E (encoders, strain "
                      "gauge" + (", accelerometer" if run.settings.accelerometer else "")
                      + ")")
-    fig.tight_layout()
     return _save(fig, path)
 
 
