@@ -242,20 +242,6 @@ def _run_settings(args):
     return RunSettings(**given)
 
 
-def _design_default(prefix: str, name: str, option: str):
-    """The default of field ``name`` of the loop design ``prefix`` ("ee_design" or
-    "estimator"); a one-line error naming the fields for an unknown one."""
-    from .controllers.ee_feedback import EEFeedbackDesign
-    from .estimation.filter import EstimatorSettings
-
-    cls = {"ee_design": EEFeedbackDesign, "estimator": EstimatorSettings}[prefix]
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    if name not in fields:
-        raise ParameterError(f"{option}: unknown parameter '{prefix}.{name}'; fields of "
-                             f"'{prefix}': {sorted(fields)}")
-    return fields[name].default
-
-
 def _loop_designs(args, settings, params) -> dict:
     """``ee_design`` and ``estimator`` keywords from ``--ee-design`` / ``--estimator``
     FIELD=VALUE options (values as in a sweep spec's TOML: 2.0, inf, 5, true),
@@ -263,7 +249,7 @@ def _loop_designs(args, settings, params) -> dict:
     import tomllib
 
     from .controllers.closed_loop import check_loop_designs
-    from .experiments.sweep import case_designs, check_key
+    from .experiments.sweep import case_designs, check_key, design_field
 
     keys = {}
     for prefix, option, given in (("ee_design", "--ee-design", args.ee_design),
@@ -273,10 +259,13 @@ def _loop_designs(args, settings, params) -> dict:
             key = f"{prefix}.{name.strip()}"
             if sep and text.strip().lower() == "none":
                 # None is no TOML value: the default of the fields that have one
-                field = _design_default(prefix, name.strip(), option)
-                if field is not None:
+                try:
+                    default = design_field(key)[1].default
+                except LambdaExuError as err:
+                    raise ParameterError(f"{option}: {err}") from None
+                if default is not None:
                     raise ParameterError(f"{option} {item!r}: {name.strip()} is not "
-                                         f"optional (default {field!r}); allowed: a "
+                                         f"optional (default {default!r}); allowed: a "
                                          "number, inf or true/false")
                 keys.pop(key, None)
                 continue
@@ -723,11 +712,10 @@ def _stray_arguments(argv: list[str]) -> list[str]:
         return []
 
 
-def _command_of(argv: list[str]) -> str | None:
+def _command_of(argv: list[str], parser: argparse.ArgumentParser) -> str | None:
     """The command in ``argv`` (simulate, sweep, ...): the first argument that names
-    one and is not the value of a global option (``--params sweep``)."""
-    sub = next(a for a in build_parser()._actions
-               if isinstance(a, argparse._SubParsersAction))
+    one of ``parser``'s and is not the value of a global option (``--params sweep``)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     after_option = False
     for arg in argv:
         if arg in sub.choices and not after_option:
@@ -736,11 +724,11 @@ def _command_of(argv: list[str]) -> str | None:
     return None
 
 
-def _join_negative_paths(argv: list[str]) -> list[str]:
+def _join_negative_paths(argv: list[str], command: str | None) -> list[str]:
     """``--path "-0.6,-0.5;..."`` as ``--path=-0.6,-0.5;...``: the reachable points lie
     at negative coordinates, and argparse takes a value that starts with '-' for an
     option (it knows negative numbers, not lists of them)."""
-    if _command_of(argv) != "workspace":  # the only command with --path
+    if command != "workspace":  # the only command with --path
         return argv
     out: list[str] = []
     for arg in argv:
@@ -753,9 +741,12 @@ def _join_negative_paths(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
-    argv = _join_negative_paths(sys.argv[1:] if argv is None else list(argv))
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    command = _command_of(argv, parser)
+    argv = _join_negative_paths(argv, command)
     try:
-        args = build_parser().parse_args(argv)
+        args = parser.parse_args(argv)
     except _UsageError as err:
         message = str(err)
         if "arguments are required" in message:  # argparse names strays only after
@@ -768,7 +759,6 @@ def main(argv: list[str] | None = None) -> int:
         if misplaced:
             message += (f"; {misplaced[0]} goes before the command: lambda-exu "
                         f"{misplaced[0]} FILE <command> ...")
-        command = _command_of(argv)
         if command and "unrecognized arguments" in message:
             # the top-level parser reports a command's strays: point to its own help
             message = message.replace("(see lambda-exu --help)",

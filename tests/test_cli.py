@@ -133,10 +133,11 @@ def test_a_path_of_negative_coordinates_is_a_value():
     from lambda_exu.cli import _join_negative_paths, build_parser
 
     path = "-0.6,-0.5;-0.5,-0.55"
-    args = build_parser().parse_args(_join_negative_paths(["workspace", "--path", path]))
+    args = build_parser().parse_args(
+        _join_negative_paths(["workspace", "--path", path], "workspace"))
     assert args.path == path
     # an option after --path stays an option
-    assert _join_negative_paths(["workspace", "--path", "--plot"]) == \
+    assert _join_negative_paths(["workspace", "--path", "--plot"], "workspace") == \
         ["workspace", "--path", "--plot"]
 
 

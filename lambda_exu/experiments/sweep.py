@@ -58,7 +58,6 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import is_int, is_real, plain
-
 from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..estimation.filter import EstimatorSettings
@@ -83,7 +82,8 @@ DESIGN_PREFIXES = {"ee_design": EEFeedbackDesign, "estimator": EstimatorSettings
 __all__ = ["BACKENDS", "CHOICES", "DEFAULTS", "SETTINGS", "SweepInterrupted",
            "SweepSpec", "SweepSpecError", "SweepSummary", "canonical", "case_key",
            "check_key",
-           "case_designs", "case_params", "case_plant", "parse_spec", "read_spec",
+           "case_designs", "case_params", "case_plant", "design_field", "parse_spec",
+           "read_spec",
            "run_case", "run_sweep",
            "write_table"]
 
@@ -113,7 +113,25 @@ def _param_field(name: str) -> tuple[str, str]:
     return parts[1], parts[2]
 
 
-def _design_field(name: str) -> tuple[str, dataclasses.Field]:
+def design_field(name: str) -> tuple[str, dataclasses.Field]:
+    """The loop design and field of an end-effector loop's key.
+
+    Parameters
+    ----------
+    name : str
+        ``'ee_design.<field>'`` or ``'estimator.<field>'``.
+
+    Returns
+    -------
+    (str, dataclasses.Field)
+        The prefix and the field of :class:`EEFeedbackDesign` or
+        :class:`EstimatorSettings`.
+
+    Raises
+    ------
+    SweepSpecError
+        An unknown field, naming the fields of that design.
+    """
     parts = name.split(".")
     if len(parts) != 2:
         raise SweepSpecError(f"unknown parameter {name!r}; the end-effector loop's are "
@@ -166,7 +184,7 @@ def check_key(name: str, value: Any) -> None:
     if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
-        _design_field(name)
+        design_field(name)
         if not (is_real(value) or isinstance(value, bool)):
             raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
         return
@@ -256,11 +274,9 @@ def _as_toml(value: Any) -> Any:
     the sweep's keys hash the values as JSON, which has no numpy types."""
     if isinstance(value, dict):
         return {k: _as_toml(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        value = list(value) if value.ndim else value[()]  # numpy scalars for plain()
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple)) or isinstance(value, np.ndarray) and value.ndim:
         return [_as_toml(v) for v in value]
-    return plain(value)
+    return plain(value)  # a 0-d array as its scalar too
 
 
 def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
@@ -352,7 +368,7 @@ def canonical(settings: dict) -> dict:
             default = getattr(getattr(ManipulatorParameters(), group), name)
             out[k] = float(v) if isinstance(default, float) else v
         elif _is_design_key(k):
-            kind = str(_design_field(k)[1].type)
+            kind = str(design_field(k)[1].type)
             out[k] = float(v) if "float" in kind else v
         elif k in _FLOAT_SETTINGS:
             out[k] = float(v)
@@ -375,7 +391,7 @@ def case_key(settings: dict) -> str:
     """
     full = {**DEFAULTS, **canonical(settings)}
     for k in [k for k in full if _is_design_key(k)]:
-        if full[k] == _design_field(k)[1].default:
+        if full[k] == design_field(k)[1].default:
             del full[k]
     return _hash(full)
 
@@ -431,7 +447,7 @@ def case_designs(settings: dict) -> dict:
     fields: dict[str, dict] = {}
     for k, v in settings.items():
         if _is_design_key(k):
-            prefix, f = _design_field(k)
+            prefix, f = design_field(k)
             fields.setdefault(prefix, {})[f.name] = v
     return {prefix: DESIGN_PREFIXES[prefix](**vals) for prefix, vals in fields.items()}
 
