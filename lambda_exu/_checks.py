@@ -5,13 +5,16 @@ numbers, which JSON writes and which hash like the literals a user types."""
 
 from __future__ import annotations
 
+import functools
 import numbers
 from dataclasses import fields
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["is_int", "is_real", "plain", "plain_fields"]
+__all__ = ["is_int", "is_real", "named_fields", "plain", "plain_fields"]
+
+_T = TypeVar("_T", bound=type)
 
 
 def is_int(value: Any) -> bool:
@@ -55,3 +58,26 @@ def plain_fields(obj: Any) -> None:
         new = plain(value)
         if new is not value:
             object.__setattr__(obj, f.name, new)
+
+
+def named_fields(cls: _T) -> _T:
+    """Class decorator (above ``@dataclass``): a misspelt keyword to the constructor
+    raises a TypeError that lists the allowed fields, not only Python's "unexpected
+    keyword argument". The names are checked only when the constructor fails, so a
+    valid construction costs what it did."""
+    init = cls.__init__
+
+    @functools.wraps(init)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        try:
+            init(self, *args, **kwargs)
+        except TypeError:
+            allowed = [f.name for f in fields(cls) if f.init]
+            unknown = sorted(set(kwargs) - set(allowed))
+            if unknown:
+                raise TypeError(f"{cls.__name__}: unknown field(s) {unknown}; "
+                                f"allowed: {sorted(allowed)}") from None
+            raise
+
+    cls.__init__ = __init__
+    return cls

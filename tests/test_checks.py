@@ -12,7 +12,7 @@ from lambda_exu.controllers.cascade import CascadeGains
 from lambda_exu.controllers.ee_feedback import EEFeedbackDesign
 from lambda_exu.estimation.filter import EstimatorSettings
 from lambda_exu.exceptions import ParameterError
-from lambda_exu.experiments.sweep import _hash, parse_spec
+from lambda_exu.experiments.sweep import _hash, case_key, check_key, parse_spec
 from lambda_exu.models import parameters
 
 SETS = [getattr(parameters, name) for name in parameters.__all__
@@ -66,6 +66,16 @@ def test_a_narrow_float_is_the_decimal_it_stands_for():
     assert [_hash(c) for c in built.cases] == [_hash(c) for c in toml.cases]
 
 
+def test_the_public_key_functions_take_numpy_values_too():
+    """check_key and case_key called directly (not through parse_spec) take numpy
+    values as the Python ones: a numpy bool is a boolean, a float32 keys as the
+    decimal it stands for."""
+    check_key("ee_design.engage_at_motion", np.True_)
+    check_key("estimator.relinearise_max", np.int64(50))
+    assert case_key({"load": np.float32(0.2)}) == case_key({"load": 0.2})
+    assert case_key({"case": np.int64(2), "seed": np.int32(1)}) == case_key({"case": 2, "seed": 1})
+
+
 def test_bools_are_not_integers():
     with pytest.raises(ParameterError, match=r"relinearise = (np\.)?(True|bool_)"):
         EstimatorSettings(relinearise=np.bool_(True))
@@ -107,3 +117,15 @@ def test_a_whole_float_is_the_integer_choice():
         RunSettings(case=2.5)
     assert type(RunSettings(case=np.int64(2)).case) is int
     assert len(parse_spec({"grid": {"case": [1.0, 2]}}).cases) == 2
+
+
+@pytest.mark.parametrize("cls", SETS + [parameters.ManipulatorParameters, CascadeGains],
+                         ids=lambda c: c.__name__)
+def test_a_misspelt_field_lists_the_allowed_ones(cls):
+    name = dataclasses.fields(cls)[0].name
+    with pytest.raises(TypeError, match=rf"^{cls.__name__}: unknown field\(s\) "
+                       rf"\['{name}x'\]; allowed: \[.*'{name}'"):
+        cls(**{name + "x": 1})
+    # a TypeError that is not about a name is Python's own
+    with pytest.raises(TypeError, match="positional argument"):
+        cls(*range(len(dataclasses.fields(cls)) + 1))

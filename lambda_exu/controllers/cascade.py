@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .._checks import plain_fields
+from .._checks import named_fields, plain_fields
 from ..models.parameters import Drive, check_range
 
 __all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TAU"]
@@ -32,6 +32,7 @@ __all__ = ["CascadeGains", "CurrentLoop", "DriveController", "VELOCITY_FILTER_TA
 VELOCITY_FILTER_TAU = 1e-3
 
 
+@named_fields
 @dataclass(frozen=True)
 class CascadeGains:
     """Gains of the cascade.

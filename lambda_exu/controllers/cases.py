@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .._checks import plain_fields
+from .._checks import named_fields, plain_fields
 from ..exceptions import ParameterError
 from .cascade import CascadeGains
 
 __all__ = ['ControlCase', 'CASES', 'get_case']
 
 
+@named_fields
 @dataclass(frozen=True)
 class ControlCase:
     """A drive-control configuration.

@@ -71,7 +71,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import eigh
 
-from .._checks import plain_fields
+from .._checks import named_fields, plain_fields
 from .._jit import COMPILED, kernel
 from ..exceptions import ParameterError
 from ..estimation.filter import (LOG_ROWS, EndEffectorEstimator, EstimatorSettings,
@@ -107,6 +107,7 @@ REST_SPEED = 2e-3
 MOTION_SPEED = 1e-2
 
 
+@named_fields
 @dataclass(frozen=True)
 class EEFeedbackDesign:
     """Bryson scales of the LQR (largest acceptable values, SI units).

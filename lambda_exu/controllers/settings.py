@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .._checks import is_int, is_real, plain
+from .._checks import is_int, is_real, named_fields, plain
 from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
 from .cascade import CascadeGains
@@ -47,6 +47,7 @@ def _setting(default: Any, help: str, *, unit: str = "", choices: tuple = (),
         "low_open": low_open, "cli": cli})
 
 
+@named_fields
 @dataclass(frozen=True)
 class RunSettings:
     """What a closed-loop run simulates, besides the two parameter sets.

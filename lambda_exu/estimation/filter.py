@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg.lapack import dposv
 
-from .._checks import is_int, plain_fields
+from .._checks import is_int, named_fields, plain_fields
 from ..exceptions import ParameterError
 from .._jit import COMPILED, kernel
 from ..inversion.feedforward import Feedforward
@@ -121,6 +121,7 @@ def log_with_row(log: np.ndarray, k: int) -> np.ndarray:
     return log if k < len(log) else np.concatenate([log, np.empty_like(log)])
 
 
+@named_fields
 @dataclass(frozen=True)
 class EstimatorSettings:
     """Noise model and options of :class:`EndEffectorEstimator` (SI units).

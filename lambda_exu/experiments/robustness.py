@@ -52,7 +52,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .._checks import is_int, is_real, plain_fields
+from .._checks import is_int, is_real, named_fields, plain_fields
 from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
@@ -94,6 +94,7 @@ METRICS = ("e_rms", "e_max", "end_overshoot", "mover_e_rms_1", "mover_e_rms_2",
 _LABELS = ("study", "sample", "parameter", "delta", "config")
 
 
+@named_fields
 @dataclass(frozen=True)
 class Perturbation:
     """Error model of one parameter.

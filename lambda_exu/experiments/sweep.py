@@ -181,6 +181,7 @@ def check_key(name: str, value: Any) -> None:
     SweepSpecError
         Naming the key and, for an unknown one, the allowed keys.
     """
+    value = plain(value)  # numpy scalars as the Python values TOML gives
     if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
@@ -361,6 +362,7 @@ def canonical(settings: dict) -> dict:
     """
     out = {}
     for k, v in settings.items():
+        v = plain(v)  # a float32 keys as the decimal it stands for, as in parse_spec
         if not is_real(v):
             out[k] = v
         elif _is_param_key(k):

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._checks import is_real, plain_fields
+from .._checks import is_real, named_fields, plain_fields
 from ..models import kinematics
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import TrajectoryError
@@ -80,6 +80,7 @@ MIN_MOTION_STEPS = 10
 MIN_DT = 1e-5
 
 
+@named_fields
 @dataclass(frozen=True)
 class Trajectory:
     """A timed end-effector trajectory.

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .._checks import is_int, is_real, plain, plain_fields
+from .._checks import is_int, is_real, named_fields, plain, plain_fields
 from ..exceptions import ParameterError
 from ..storage import from_json, to_json
 
@@ -61,6 +61,7 @@ def _check_int(owner: str, name: str, value: int, low: int) -> None:
         raise ParameterError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
 
 
+@named_fields
 @dataclass(frozen=True)
 class LongLink:
     """Flexible aluminium flat bar from the P1 joint through J to the end-effector E.
@@ -135,6 +136,7 @@ class LongLink:
         return self.youngs_modulus * self.height * self.thickness**3 / 12.0
 
 
+@named_fields
 @dataclass(frozen=True)
 class ShortLink:
     """Rigid short link from the mover-2 joint P2 to J (uniform slender bar).
@@ -161,6 +163,7 @@ class ShortLink:
         return self.mass * self.length**2 / 12.0
 
 
+@named_fields
 @dataclass(frozen=True)
 class Rails:
     """Two parallel linear drives on the x axis (y = 0).
@@ -191,6 +194,7 @@ class Rails:
                              f"Rails.center2 = {self.center2} (drive 1 right of drive 2)")
 
 
+@named_fields
 @dataclass(frozen=True)
 class EndEffector:
     """End-effector point mass at E with two tracking markers on the link axis.
@@ -212,6 +216,7 @@ class EndEffector:
         check_range("EndEffector", "marker_spacing", self.marker_spacing)
 
 
+@named_fields
 @dataclass(frozen=True)
 class ExtraLoad:
     """Uncertain load of the paper's section 4.2 (never in the design models).
@@ -236,6 +241,7 @@ class ExtraLoad:
         check_range("ExtraLoad", "position", self.position)
 
 
+@named_fields
 @dataclass(frozen=True)
 class StrainGauge:
     """Full Wheatstone bridge on both faces of the long link.
@@ -282,6 +288,7 @@ class StrainGauge:
         check_range("StrainGauge", "calibration_strain", self.calibration_strain)
 
 
+@named_fields
 @dataclass(frozen=True)
 class Accelerometer:
     """Two-axis MEMS accelerometer at the end-effector E (optional sensor).
@@ -336,6 +343,7 @@ class Accelerometer:
         return self.noise_density * math.sqrt(1.0 / (2.0 * h))
 
 
+@named_fields
 @dataclass(frozen=True)
 class Camera:
     """Video tracking of the two end-effector markers (camera above the plane).
@@ -373,6 +381,7 @@ class Camera:
         check_range("Camera", "rotation", self.rotation, -math.pi, math.pi)
 
 
+@named_fields
 @dataclass(frozen=True)
 class Drive:
     """Linear direct drive of one mover.
@@ -406,6 +415,7 @@ class Drive:
         check_range("Drive", "encoder_resolution", self.encoder_resolution, low_open=False)
 
 
+@named_fields
 @dataclass(frozen=True)
 class Friction:
     """Stribeck rail friction F(v) = [Fc + (Fs - Fc) exp(-(v/vs)^2)] sgn(v) + dv v.
@@ -444,6 +454,7 @@ class Friction:
         check_range(o, "identified_fraction", self.identified_fraction, 0.0, 2.0)
 
 
+@named_fields
 @dataclass(frozen=True)
 class Reduction:
     """Settings of the Craig-Bampton + Gramian reduction of the long link.
@@ -473,6 +484,7 @@ class Reduction:
         _check_int("Reduction", "n_quadrature", self.n_quadrature, 10)
 
 
+@named_fields
 @dataclass(frozen=True)
 class ManipulatorParameters:
     """Complete parameter set of the lambda manipulator (reference rig by default)."""
