@@ -1,6 +1,8 @@
 """End-effector estimator (EKF on the reduced flexible model): model, accuracy,
 consistency, convergence, divergence detection."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -12,6 +14,7 @@ from lambda_exu.estimation import (ConstrainedDynamics, EndEffectorEstimator,
 from lambda_exu.estimation.filter import chord_end_effector
 from lambda_exu.exceptions import ParameterError
 from lambda_exu.models.sensors import StrainGaugeBridge
+from lambda_exu.plotting import plot_estimate
 
 TRAJ = "line-0.5"
 MOTION = (1.0, 1.5)  # line-0.5: 1 s rest, 0.5 s motion
@@ -334,6 +337,24 @@ def test_nees_and_error_refuse_a_true_E_that_does_not_span_the_log(unloaded):
             f(t[:-5], E)
         with pytest.raises(ParameterError, match="not finite and non-decreasing"):
             f(swapped, E)
+
+
+def test_a_covariance_that_is_not_positive_definite_has_no_nees(unloaded, tmp_path):
+    """A singular or indefinite covariance of E (what a diverged filter leaves) reads
+    NaN at its samples and the others are unchanged; the batched solve raised for the
+    whole log before, and plot_estimate with it."""
+    est, t, E = unloaded.estimate, unloaded.t, unloaded.result.E
+    P = est.P_E.copy()
+    P[5] = 0.0
+    P[6] = [[1e-8, 2e-8], [2e-8, 1e-8]]  # indefinite
+    broken = dataclasses.replace(est, P_E=P)
+    nees = broken.nees(t, E)
+    assert np.isnan(nees[[5, 6]]).all()
+    keep = np.ones(nees.size, dtype=bool)
+    keep[[5, 6]] = False
+    np.testing.assert_array_equal(nees[keep], est.nees(t, E)[keep])
+    plot_estimate(dataclasses.replace(unloaded, estimate=broken), tmp_path / "e.png")
+    assert (tmp_path / "e.png").stat().st_size > 0
 
 
 def test_refreshing_twice_as_often_carries_the_estimate_to_a_heavier_load(params, ff):

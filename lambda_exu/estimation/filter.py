@@ -349,9 +349,22 @@ class EstimateLog:
             is interpolated onto them), e.g. ``run.t``.
         E_true : ndarray, shape (n, 2)
             True E [m], e.g. ``run.result.E``.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            NEES at the log's m samples; NaN where the covariance is not positive
+            definite (a filter that diverged), which has no NEES.
         """
         err = self.E - self._true_at_samples(t, E_true)
-        return np.einsum("ni,ni->n", err, np.linalg.solve(self.P_E, err[..., None])[..., 0])
+        P = self.P_E
+        a, b, d = P[:, 0, 0], P[:, 0, 1], P[:, 1, 1]
+        det = a * d - b * P[:, 1, 0]
+        ok = (a > 0.0) & (det > 0.0) & np.isfinite(det)
+        out = np.full(len(err), np.nan)
+        out[ok] = np.einsum("ni,ni->n", err[ok], np.linalg.solve(
+            P[ok], err[ok, :, None])[..., 0])
+        return out
 
     def error(self, t: np.ndarray, E_true: np.ndarray) -> np.ndarray:
         """|E_est - E_true| at the log's samples [m].
