@@ -10,19 +10,18 @@ few microseconds; without it the same numpy source runs as is. ``NUMBA_DISABLE_J
 
 from __future__ import annotations
 
-import os
-from typing import Callable
+import contextlib
+from typing import Callable, Iterator
 
 try:
     import numba
 except ImportError:  # the optional extra is not installed
     numba = None
 
-__all__ = ["kernel", "COMPILED", "uncached_kernels"]
+__all__ = ["kernel", "COMPILED", "compile_notice"]
 
 #: whether :func:`kernel` compiles (numba installed and not disabled)
 COMPILED = numba is not None and not numba.config.DISABLE_JIT
-_KERNELS: list = []  # the compiled kernels of the modules imported so far
 
 
 def kernel(fn: Callable) -> Callable:
@@ -35,19 +34,30 @@ def kernel(fn: Callable) -> Callable:
     if not COMPILED:
         return fn
     compiled = numba.njit(cache=True, nogil=True)(fn)
-    _KERNELS.append(compiled)
     return compiled
 
 
-def uncached_kernels() -> int:
-    """How many kernels of the modules imported so far have no compiled copy in
-    numba's disk cache yet: their first call compiles them (some 30-45 s for the
-    end-effector loop's, once per installation). 0 without numba."""
-    n = 0
-    for compiled in _KERNELS:
-        try:  # numba's cache index of the kernel (numba 0.5x-0.6x)
-            index = compiled._cache._cache_file._index_path
-        except AttributeError:
-            continue
-        n += not os.path.exists(index)
-    return n
+@contextlib.contextmanager
+def compile_notice(say: Callable[[], None]) -> Iterator[None]:
+    """Within the block, call ``say()`` once when numba first compiles a kernel (some
+    30-45 s for the end-effector loop's, once per installation); a kernel loaded from
+    numba's disk cache calls nothing. Numba's compile event fires on a cache miss
+    only, for exactly the signatures a run needs. Without numba a no-op."""
+    if not COMPILED:
+        yield
+        return
+    from numba.core import event
+
+    class _Once(event.Listener):
+        said = False
+
+        def on_start(self, ev: event.Event) -> None:
+            if not self.said:
+                self.said = True
+                say()
+
+        def on_end(self, ev: event.Event) -> None:
+            pass
+
+    with event.install_listener("numba:compile", _Once()):
+        yield

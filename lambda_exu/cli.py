@@ -314,12 +314,6 @@ def _cmd_simulate(args) -> int:
         match = match_lqr_corrections(params, settings.trajectory, settings.load,
                                       settings.Pcc, plant=plant, **tune)
         settings = settings.replace(aggressiveness=match.aggressiveness)
-    if settings.feedback != "off":
-        from ._jit import uncached_kernels
-
-        if uncached_kernels():
-            print("lambda-exu: compiling the end-effector loop's kernels (once per "
-                  "installation, some 30-45 s)...", file=sys.stderr, flush=True)
     runs = [run_closed_loop(settings, params=params, plant=plant, seed=settings.seed + k,
                             **designs) for k in range(args.seeds)]
     run = runs[0]
@@ -739,6 +733,11 @@ def _join_negative_paths(argv: list[str], command: str | None) -> list[str]:
     return out
 
 
+def _say_compiling() -> None:
+    print("lambda-exu: compiling the online loop's kernels (once per installation, "
+          "some 30-45 s)...", file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the console script; returns the exit code (see ``EXIT_CODES``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -768,7 +767,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.plant and args.command not in PLANT_COMMANDS:
             raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "
                              f"{args.command!r} (sweeps and studies take plant.* keys)")
-        with warnings.catch_warnings():
+        from ._jit import compile_notice  # after parsing: --help does not load numba
+
+        with warnings.catch_warnings(), compile_notice(_say_compiling):
             # the toolkit's warnings (a cache not written, a sweep mixing versions)
             # as one line each, like its errors
             warnings.showwarning = _show_warning

@@ -163,25 +163,34 @@ def test_none_gives_an_estimator_field_its_default(capsys):
                    "inf or true/false"]
 
 
-def test_the_first_end_effector_run_says_it_compiles(monkeypatch, capsys):
-    """With kernels not yet in numba's disk cache the command says that it compiles
-    (30-45 s of silence otherwise); with them cached it says nothing."""
+def test_a_command_says_when_it_compiles(monkeypatch, capsys):
+    """When numba compiles a kernel during a command (not in its disk cache: 30-45 s
+    of silence otherwise) the command says so, once; a command that compiles nothing
+    says nothing. The compile is a fresh uncached function, not the toolkit's
+    kernels, whose cache state the suite does not control."""
+    numba = pytest.importorskip("numba")
     from lambda_exu import _jit
     from lambda_exu.controllers import closed_loop
+
+    if not _jit.COMPILED:
+        pytest.skip("numba's JIT is disabled")
 
     class Stop(Exception):
         """Not one the command catches: the run itself is not the test."""
 
+    def compile_and_stop(*args, **kwargs):
+        for k in range(2):  # two compiles, one notice
+            numba.njit(lambda x, k=k: x + k)(1.0)
+        raise Stop
+
     def stop(*args, **kwargs):
         raise Stop
 
-    monkeypatch.setattr(closed_loop, "run_closed_loop", stop)
-    for uncached, said in ((3, True), (0, False)):
-        monkeypatch.setattr(_jit, "uncached_kernels", lambda n=uncached: n)
+    for run, said in ((compile_and_stop, 1), (stop, 0)):
+        monkeypatch.setattr(closed_loop, "run_closed_loop", run)
         with pytest.raises(Stop):
             main(["simulate", "--feedback", "ee"])
-        assert ("compiling the end-effector loop's kernels" in capsys.readouterr().err) \
-            is said
+        assert capsys.readouterr().err.count("compiling the online loop's kernels") == said
 
 
 @pytest.mark.parametrize("extra, message", [
