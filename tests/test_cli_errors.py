@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 from types import SimpleNamespace
 
 import numpy as np
@@ -235,3 +236,46 @@ def test_damaged_run_file(tmp_path, damage):
         path.write_bytes(data)
     one_line_error(run_cli("animate", "--run", str(path), "--out", str(tmp_path / "a.gif")),
                    2, f"{path} is not a lambda-exu .npz file")
+
+
+def test_ctrl_c_inside_the_integration_is_an_interrupt(tmp_path):
+    """A SIGINT that lands in the controller's pre-step (Python called from Exudyn's
+    C++) reached the user as Exudyn's model error or pybind11's SystemError: exit 1
+    with a traceback and Exudyn's failure banner on stdout (into --json). Now it is
+    the CLI's interrupt (exit 130): its JSON error object alone on stdout."""
+    script = tmp_path / "interrupted.py"
+    script.write_text(textwrap.dedent("""
+        import os, signal, sys
+        from lambda_exu.controllers import closed_loop
+        from lambda_exu.cli import main
+
+        call = closed_loop.CascadePair.__call__
+        def interrupting(self, model, t):
+            if t > 0.05:  # a real signal, raised wherever the interpreter is next
+                os.kill(os.getpid(), signal.SIGINT)
+            return call(self, model, t)
+        closed_loop.CascadePair.__call__ = interrupting
+        sys.exit(main(["simulate", "--t-end", "2", "--json"]))
+    """))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 130, proc.stderr
+    # --json: the error object is the whole of stdout, nothing else is printed
+    assert json.loads(proc.stdout)["error"] == "interrupted by the user", proc.stdout
+    assert proc.stderr == "", proc.stderr
+
+
+def test_ctrl_c_in_a_user_function_is_a_keyboard_interrupt(monkeypatch):
+    """In the API the interrupt is a KeyboardInterrupt. A SIGINT pending while the
+    pre-step calls into Exudyn (``mbs.sys[...]``) comes out of pybind11 as a
+    SystemError caused by the interrupt, which Exudyn passed on and ``except
+    KeyboardInterrupt`` missed (seen in a new-user trial: 5 of 6 Ctrl-Cs)."""
+    from lambda_exu.controllers import closed_loop
+
+    def interrupting(self, model, t):
+        raise SystemError("<built-in method> returned a result with an exception "
+                          "set") from KeyboardInterrupt()
+
+    monkeypatch.setattr(closed_loop.CascadePair, "__call__", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        lx.run_closed_loop(t_end=2.0)

@@ -250,22 +250,49 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     ------
     RuntimeError
         If Exudyn's solver does not converge.
+    KeyboardInterrupt
+        Ctrl-C during the integration, also from inside a user function (where
+        Exudyn would report it as a model error).
     """
     ss = solver_settings(t_end, step, spectral_radius, t_start,
                          newton_tolerance=newton_tolerance, linear_solver=linear_solver)
+    # Exudyn prints its failure banner to stdout (into a --json output too); the
+    # failures are raised here with their reason instead
+    console, exu.config.printToConsole = exu.config.printToConsole, False
     try:
         ok = model.mbs.SolveDynamic(ss)
     except exu.SolverError as err:
+        if _interrupted(err):
+            raise KeyboardInterrupt from None
         ok = False
         reason = str(err)
+    except Exception as err:
+        # Ctrl-C inside a user function reaches here wrapped in Exudyn's ModelError or
+        # a SystemError of pybind11: an interrupt, not a model or solver failure
+        if _interrupted(err):
+            raise KeyboardInterrupt from None
+        raise
     else:
         reason = ""
+    finally:
+        exu.config.printToConsole = console
     if ok is False:
         raise RuntimeError(f"time integration did not converge (step {step} s, "
                            f"t_end {t_end} s) {reason}".strip())
     res = collect(model, meta=run_meta(model, step=step, t_end=t_end))
     res.solver = SolverStatistics.of(model.mbs.sys["dynamicSolver"])
     return res
+
+
+def _interrupted(err: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is among the causes of ``err``."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, KeyboardInterrupt):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
 
 
 def collect(model: Model, meta: dict | None = None) -> SimulationResult:
