@@ -28,6 +28,9 @@ __all__ = ["main", "build_parser", "EXIT_CODES"]
 GLOBAL_OPTIONS = ("--params", "--plant")
 #: the commands that simulate a plant apart from the model (``--plant``)
 PLANT_COMMANDS = ("simulate", "animate")
+#: commands a spec drives: their model is the spec's (``params.*`` keys in each case,
+#: which key its result), so a ``--params`` file would be silently left out
+SPEC_COMMANDS = ("sweep", "robustness")
 #: exit codes of the console script
 EXIT_CODES = {"ok": 0, "failed cases": 1, "bad input": 2, "run failed": 3,
               "interrupted": 130}
@@ -562,7 +565,8 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
-                                    "as written by ManipulatorParameters.to_json)")
+                                    "as written by ManipulatorParameters.to_json); "
+                                    "sweeps and studies take params.* keys instead")
     p.add_argument("--plant", help="JSON file with plant overrides on top of the model "
                                    "(partial): what Exudyn simulates, unknown to the "
                                    "feedforward and the controllers")
@@ -764,6 +768,10 @@ def main(argv: list[str] | None = None) -> int:
                                       f"(see lambda-exu {command} --help)")
         return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)
     try:
+        if args.params and args.command in SPEC_COMMANDS:
+            raise InputError(f"--params does not apply to {args.command!r}: its model is "
+                             "the spec's (params.<group>.<field> keys in [base] or "
+                             "[grid])")
         if args.plant and args.command not in PLANT_COMMANDS:
             raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "
                              f"{args.command!r} (sweeps and studies take plant.* keys)")

@@ -279,3 +279,14 @@ def test_ctrl_c_in_a_user_function_is_a_keyboard_interrupt(monkeypatch):
     monkeypatch.setattr(closed_loop.CascadePair, "__call__", interrupting)
     with pytest.raises(KeyboardInterrupt):
         lx.run_closed_loop(t_end=2.0)
+
+
+@pytest.mark.parametrize("command", ["sweep", "robustness"])
+def test_params_file_is_refused_where_the_spec_is_the_model(tmp_path, command):
+    """A sweep or study takes its model from the spec's params.* keys (they key its
+    results); a --params file was silently left out (the study ran the reference rig
+    and exited 0, even for a file that does not exist)."""
+    spec = tmp_path / "spec.toml"
+    spec.write_text('[base]\ntrajectory = "line-0.5"\n')
+    r = run_cli("--params", str(tmp_path / "missing.json"), command, str(spec))
+    one_line_error(r, 2, f"--params does not apply to {command!r}", "params.<group>.<field>")
