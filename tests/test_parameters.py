@@ -88,3 +88,13 @@ def test_from_json_says_it_takes_text():
     with pytest.raises(ParameterError) as err:  # JSON text: no hint
         ManipulatorParameters.from_json("{nope")
     assert "from_json takes" not in str(err.value)
+
+
+@pytest.mark.parametrize("group", ["rails", "drive", "long_link"])
+def test_a_group_of_another_type_is_a_type_error(params, group):
+    """replace() takes whole groups: a dict of fields there raised an AttributeError
+    from the loop-closure check ('dict' object has no attribute 'center1'); now a
+    TypeError naming the group's class and updated()."""
+    with pytest.raises(TypeError, match=rf"^ManipulatorParameters\.{group} must be "
+                       rf"{type(getattr(params, group)).__name__} .*not dict; .*updated"):
+        params.replace(**{group: {"stroke": 0.2}})

@@ -502,6 +502,13 @@ class ManipulatorParameters:
 
     def __post_init__(self) -> None:
         plain_fields(self)
+        for f in dataclasses.fields(self):
+            value, group = getattr(self, f.name), f.default_factory
+            if not isinstance(value, group):  # a dict here failed later, on an attribute
+                raise TypeError(
+                    f"ManipulatorParameters.{f.name} must be {group.__name__} (e.g. "
+                    f"{f.name}={group.__name__}(...)), not {type(value).__name__}; a "
+                    f"dict of fields goes to updated({{{f.name!r}: {{...}}}})")
         ll, sl, rails = self.long_link, self.short_link, self.rails
         if not sl.length < ll.joint_position:
             raise ParameterError(
@@ -634,5 +641,11 @@ class ManipulatorParameters:
         ----------
         **groups
             Parameter groups by name (``long_link``, ``rails``, ...); :meth:`updated` changes single fields.
+
+        Raises
+        ------
+        TypeError
+            For a name that is not a group, or a group of another type (a dict: use
+            :meth:`updated`).
         """
         return dataclasses.replace(self, **groups)
