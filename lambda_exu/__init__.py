@@ -20,11 +20,11 @@ the end-effector loop's :class:`EEFeedbackDesign`, :class:`EstimatorSettings` an
 exceptions (:class:`LambdaExuError` and its subclasses).
 """
 
-from importlib.metadata import PackageNotFoundError, version
+import importlib.metadata as _metadata
 
 try:
-    __version__ = version("lambda-exu")
-except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = _metadata.version("lambda-exu")
+except _metadata.PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
 # first: chooses Exudyn's compiled module (LAMBDA_EXU_EXUDYN) before anything imports it

@@ -47,6 +47,10 @@ def test_top_level_api():
     # one name per concept: the plain integration and the closed-loop run differ
     assert lx.integrate is not lx.run_closed_loop
     assert not hasattr(lx, "simulate")
+    # nothing public beside __all__ but the subpackages (PackageNotFoundError was)
+    extra = [n for n in dir(lx) if not n.startswith("_") and n not in lx.__all__
+             and not inspect.ismodule(getattr(lx, n))]
+    assert extra == [], extra
 
 
 def test_every_public_name_resolves_first_in_a_fresh_interpreter():
@@ -295,3 +299,13 @@ def test_numpy_scalars_in_overrides_become_python_numbers():
     assert type(p.long_link.n_length) is int and p.long_link.n_length == 50
     assert type(p.long_link.youngs_modulus) is float
     json.dumps(p.to_dict())  # what a run records
+
+
+def test_a_run_prints_as_one_line_of_what_was_run_and_its_scores():
+    """repr(Run) was the dataclass's: every signal array and the parameters three
+    times, hundreds of lines in a notebook."""
+    run = lx.run_closed_loop(case=2, trajectory="line-0.5", t_end=2.0)
+    text = repr(run)
+    assert "\n" not in text and len(text) < 300, text
+    assert text.startswith("Run(case=2, trajectory='line-0.5', load=0.0,")
+    assert f"e_max={run.metrics.e_max:.4g} m" in text and "2001 samples" in text

@@ -260,6 +260,17 @@ class Run:
     s_cc: np.ndarray | None = None
     estimate: EstimateLog | None = None
 
+    def __repr__(self) -> str:
+        # the dataclass's own repr printed every signal and the parameters three times
+        st, m = self.settings, self.metrics
+        case = st.case if isinstance(st.case, int) else st.case.number
+        traj = st.trajectory if isinstance(st.trajectory, str) else st.trajectory.name
+        return (f"Run(case={case!r}, trajectory={traj!r}, load={st.load!r}, "
+                f"measure={st.measure!r}, curvature={st.curvature!r}, "
+                f"feedback={st.feedback!r}, seed={st.seed!r}; e_rms={m.e_rms:.4g} m, "
+                f"e_max={m.e_max:.4g} m, end_overshoot={m.end_overshoot:.4g} m; "
+                f"{self.t.size} samples over [{self.t[0]:g}, {self.t[-1]:g}] s)")
+
     @property
     def t(self) -> np.ndarray:
         """Time [s]."""
