@@ -119,6 +119,21 @@ def test_a_whole_float_is_the_integer_choice():
     assert len(parse_spec({"grid": {"case": [1.0, 2]}}).cases) == 2
 
 
+@pytest.mark.parametrize("name", ["seed", "substeps"])
+def test_every_integer_setting_takes_a_whole_float(name):
+    """seed = 2.0 was refused ("must be an integer") while case = 2.0 was taken and a
+    sweep keys both as integers; 2.5 stays refused."""
+    value = RunSettings(**{name: 2.0})
+    assert type(getattr(value, name)) is int and getattr(value, name) == 2
+    with pytest.raises(ParameterError, match=rf"{name} = 2\.5 must be an integer"):
+        RunSettings(**{name: 2.5})
+
+
+def test_an_unbounded_range_reads_open():
+    with pytest.raises(ParameterError, match=r"allowed range \[0, inf\)$"):
+        RunSettings(seed=-1)
+
+
 @pytest.mark.parametrize("cls", SETS + [parameters.ManipulatorParameters, CascadeGains],
                          ids=lambda c: c.__name__)
 def test_a_misspelt_field_lists_the_allowed_ones(cls):

@@ -627,3 +627,13 @@ def test_a_scheduler_without_the_dask_backend_is_said_to_be_ignored(tmp_path):
     with pytest.warns(RuntimeWarning, match="scheduler 'tcp://x:8786' is ignored: it "
                                             "applies to the dask backend, not 'serial'"):
         run_sweep(spec, progress=False, runner=_toy_runner, backend="serial")
+
+
+@pytest.mark.parametrize("study", ["run_sweep", "run_robustness"])
+def test_a_spec_of_another_type_is_named(study):
+    """run_sweep(42) was os.fspath's "expected str, bytes or os.PathLike object"."""
+    import lambda_exu as lx
+
+    with pytest.raises(TypeError, match=r"spec must be a dict, TOML text or a file "
+                                        r"path, not int$"):
+        getattr(lx, study)(42)

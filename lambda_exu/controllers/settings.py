@@ -283,10 +283,10 @@ def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:
 
 
 def _whole(f: dataclasses.Field, value: Any) -> Any:
-    """A whole float as the integer of a field of integer choices: ``case = 2.0`` is
-    case 2 (TOML writes it so; as the float it was recorded as 2.0), as a sweep keys it
-    (:func:`~lambda_exu.experiments.sweep.canonical`)."""
-    if (f.metadata["choices"] and type(f.default) is int and isinstance(value, float)
+    """A whole float as the integer of an integer field: ``case = 2.0`` is case 2 and
+    ``seed = 2.0`` seed 2 (TOML writes them so; as floats they were recorded as 2.0),
+    as a sweep keys them (:func:`~lambda_exu.experiments.sweep.canonical`)."""
+    if (type(f.default) is int and isinstance(value, float) and math.isfinite(value)
             and value.is_integer()):
         return int(value)
     return value
@@ -330,4 +330,5 @@ def _validate(f: dataclasses.Field, value: Any) -> None:
     if math.isnan(value) or value > hi or value < lo or (lo_open and value == lo):
         unit = f" {meta['unit']}" if meta["unit"] else ""
         raise ParameterError(f"{name} = {value!r}{unit} is outside the allowed range "
-                             f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
+                             f"{'(' if lo_open else '['}{lo:g}, {hi:g}"
+                             f"{')' if math.isinf(hi) else ']'}")

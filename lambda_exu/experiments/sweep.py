@@ -243,11 +243,16 @@ def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
 
     Raises
     ------
+    TypeError
+        For a spec of another type.
     SweepSpecError
         A file that does not exist or cannot be read, or text that is not TOML.
     """
     if isinstance(spec, dict):
         return _as_toml(spec), Path.cwd()
+    if not isinstance(spec, (str, os.PathLike)):
+        raise TypeError(f"{what} must be a dict, TOML text or a file path, not "
+                        f"{type(spec).__name__}")
     text = str(spec)
     is_text = not isinstance(spec, os.PathLike) and ("\n" in text or "=" in text)
     root = Path.cwd()
