@@ -122,8 +122,12 @@ def _writable_dir(path: str | os.PathLike, option: str) -> Path:
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
             pass
     except OSError as err:
-        raise InputError(f"cannot write to {option} {str(folder)!r}: "
-                         f"{err.strerror or err}") from None
+        reason = err.strerror or str(err)
+        blocker = next((p for p in (folder, *folder.parents)
+                        if p.exists() and not p.is_dir()), None)
+        if blocker is not None:  # mkdir says only "File exists"
+            reason = f"{str(blocker)!r} is a file, not a folder"
+        raise InputError(f"cannot write to {option} {str(folder)!r}: {reason}") from None
     return folder
 
 
@@ -548,8 +552,12 @@ def _add_setting_options(parser: argparse.ArgumentParser) -> None:
 def _add_study_options(parser: argparse.ArgumentParser, spec_help: str) -> None:
     """The options of the commands that run a study on the sweep driver."""
     parser.add_argument("spec", help=spec_help)
-    parser.add_argument("--backend", choices=["serial", "processes", "dask"], default=None)
-    parser.add_argument("--workers", type=_positive_int, default=None)
+    parser.add_argument("--backend", choices=["serial", "processes", "dask"], default=None,
+                        help="where the runs go (default: the spec's backend, else "
+                             "serial); results do not depend on it")
+    parser.add_argument("--workers", type=_positive_int, default=None,
+                        help="local processes or LocalCluster workers (default: the "
+                             "spec's, else 2)")
     parser.add_argument("--scheduler", default=None,
                         help="Dask scheduler address (default: a LocalCluster)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -562,7 +570,9 @@ def _add_study_options(parser: argparse.ArgumentParser, spec_help: str) -> None:
 def build_parser(required: bool = True) -> argparse.ArgumentParser:
     """The argument parser of the console script; ``required=False`` makes every
     option optional (to find the arguments no option takes)."""
-    p = _Parser(prog="lambda-exu", description=__doc__.split("\n")[0], epilog=EPILOG,
+    p = _Parser(prog="lambda-exu", description="Model, invert and control the flexible "
+                "lambda manipulator: the paper's cases,\nend-effector feedback, sweeps "
+                "and robustness studies (SI units throughout).", epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--params", help="JSON file with model parameter overrides (partial, "
                                     "as written by ManipulatorParameters.to_json); "
@@ -573,7 +583,8 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="run the headline demonstration, results under --out")
-    d.add_argument("--out", default="results")
+    d.add_argument("--out", default="results",
+                   help="folder for the results and plots (default: results)")
     d.add_argument("--json", action="store_true", help=JSON_HELP)
     d.set_defaults(func=_cmd_demo)
 
@@ -649,7 +660,9 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     rb.set_defaults(func=_cmd_robustness)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: figures, tables, REPORT")
-    rp.add_argument("--out", default="results/paper")
+    rp.add_argument("--out", default="results/paper",
+                    help="folder for the figures, tables and REPORT.md (default: "
+                         "results/paper)")
     rp.add_argument("--quick", action="store_true", help="one seed instead of three")
     rp.add_argument("--workers", type=_positive_int, default=None,
                     help="processes the runs are spread over (default: the cores, at "

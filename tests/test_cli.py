@@ -205,3 +205,18 @@ def test_animate_refuses_its_output_before_simulating(tmp_path, capsys, extra, m
     captured = capsys.readouterr()
     assert "simulating" not in captured.out
     assert message.replace("a.avi", str(tmp_path / "a.avi")) in captured.err
+
+
+def test_every_option_of_every_command_says_what_it_does():
+    """--out, --backend and --workers of several commands had no help text."""
+    import argparse
+
+    from lambda_exu.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    missing = [f"{name} {action.option_strings[0]}"
+               for name, command in [("", parser), *sub.choices.items()]
+               for action in command._actions
+               if action.option_strings and action.help is None]
+    assert missing == []

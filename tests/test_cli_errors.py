@@ -90,13 +90,18 @@ def test_errors_as_json(files):
 
 
 def test_unwritable_out_is_refused_before_computing(files):
+    """Refused before the run, naming the file in the way (mkdir said "Not a
+    directory", or only "File exists" when the folder itself is the file)."""
     blocked = files["blocked"]
+    in_the_way = f"{str(blocked.parent)!r} is a file, not a folder"
     for args in (["simulate", "--case", "4", "--out", str(blocked)],
                  ["demo", "--out", str(blocked)],
                  ["reproduce", "--quick", "--out", str(blocked)],
-                 ["modes", "--s1", "0", "--s2", "0", "--plot", str(blocked / "f.png")]):
+                 ["modes", "--s1", "0", "--s2", "0", "--plot", str(blocked / "f.png")],
+                 ["modes", "--s1", "0", "--s2", "0", "--plot",
+                  str(blocked.parent / "f.png")]):
         r = run_cli(*args)
-        one_line_error(r, 2, "cannot write to", str(blocked), "Not a directory")
+        one_line_error(r, 2, "cannot write to", in_the_way)
     assert not blocked.parent.is_dir()
 
 
