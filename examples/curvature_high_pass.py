@@ -4,7 +4,7 @@ Line-0.5, case 1, with the 0.4 kg load that neither the feedforward nor the cont
 knows. For each corner the LQR is matched again to the P controller's largest mover
 correction (the paper's rule), so both controllers are compared at the same correction.
 
-Run:  python examples/curvature_high_pass.py   (about 30 s; prints a Markdown table)
+Run:  python examples/curvature_high_pass.py   (30-60 s; prints a Markdown table)
 """
 
 import numpy as np

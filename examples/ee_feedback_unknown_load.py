@@ -13,7 +13,8 @@ three runs at the heaviest load, the estimate's error and its NEES (whether the
 filter's covariance is consistent with the error it makes).
 
 Run:  python examples/ee_feedback_unknown_load.py [load ...]
-      (loads in kg, default 0.2 0.4; about 10 s a load once the kernels are compiled)
+      (loads in kg, default 0.2 0.4; about 10 s a load; the first run on a machine
+      first compiles the estimator's kernels with numba, some 45 s without output)
 """
 
 import sys

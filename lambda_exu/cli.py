@@ -2,7 +2,8 @@
 
 Every number the commands print as JSON (``--json``) is in SI units (m, s, kg, A, Hz
 where a key says ``_hz``), the same as the Python API. Expected failures print one line
-(``lambda-exu: error: ...``, or ``{"error": ..., "kind": ..., "exit_code": ...}`` with
+(``lambda-exu: error: ...`` for bad input, ``lambda-exu: failed: ...`` for a failed
+computation or an interrupt, or ``{"error": ..., "kind": ..., "exit_code": ...}`` with
 ``--json``) and exit with the code below; no traceback.
 """
 
