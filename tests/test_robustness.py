@@ -249,3 +249,14 @@ def test_a_named_perturbation_reaches_the_plant(name, size, _nominal_line2):
     # 1e-9 m: far above the run's round-off (bit-identical reruns), far below the
     # effect of a 5-10 % error (um to mm)
     assert abs(e - _nominal_line2) > 1e-9
+
+
+def test_progress_counts_plants_and_is_silent_with_nothing_to_do(tmp_path, capsys):
+    """The study's bar said "sweep" and "case"; resumed with every sample finished it
+    printed an empty "sweep: 0case" bar twice."""
+    out = tmp_path / "p"
+    run_robustness(_spec(out, samples=2), runner=_synthetic)
+    err = capsys.readouterr().err
+    assert "robustness:" in err and "plant" in err and "sweep:" not in err, err
+    run_robustness(_spec(out, samples=2), runner=_synthetic)
+    assert capsys.readouterr().err == ""

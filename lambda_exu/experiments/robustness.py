@@ -624,7 +624,8 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
             for kind in sorted(kinds):
                 cached_feedforward(case_params(config), s["trajectory"], kind)
     summary = run_sweep(sp, backend, workers, scheduler, progress,
-                        retry_failed=retry_failed, runner=runner)
+                        retry_failed=retry_failed, runner=runner, label="robustness",
+                        unit="plant")
     rows = _read_rows(sp)
     pct = percentiles(rows)
     torn = tornado(rows) if rs.oat > 0 else []

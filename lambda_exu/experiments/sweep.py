@@ -838,7 +838,8 @@ class SweepSummary:
 def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = None,
               workers: int | None = None, scheduler: str | None = None,
               progress: bool = True, *, retry_failed: bool = False,
-              runner: Callable[[dict], dict] = run_case) -> SweepSummary:
+              runner: Callable[[dict], dict] = run_case, label: str = "sweep",
+              unit: str = "case") -> SweepSummary:
     """Run (or resume) a sweep.
 
     Parameters
@@ -858,6 +859,9 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         ``runner(settings) -> dict`` of scalar metrics for one case; default
         :func:`run_case`. Must be picklable (a module-level function) for the process
         backend without fork and for Dask.
+    label, unit : str
+        What the progress bar and the interrupt message call the study and one of its
+        runs (a robustness study: "robustness", "plant").
 
     Raises
     ------
@@ -909,7 +913,8 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
                       f"are kept beside new ones of {current}; use a new out folder for "
                       "a table of one version", RuntimeWarning, stacklevel=2)
     done = failed = 0
-    bar = tqdm(total=len(todo), desc="sweep", disable=not progress, unit="case")
+    # no bar for nothing to do: tqdm would print its empty bar twice
+    bar = tqdm(total=len(todo), desc=label, disable=not progress or not todo, unit=unit)
 
     def record(key, settings, result):
         nonlocal done, failed
@@ -946,7 +951,7 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         write_table(sp)
         total = len(sp.cases)
         kept = skipped + done + failed
-        raise SweepInterrupted(f"stopped by Ctrl-C: {kept} of {total} cases finished and "
+        raise SweepInterrupted(f"stopped by Ctrl-C: {kept} of {total} {unit}s finished and "
                                f"kept in {sp.out}; run the same command again to resume"
                                ) from None
     table = write_table(sp)
