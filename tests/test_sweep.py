@@ -637,3 +637,15 @@ def test_a_spec_of_another_type_is_named(study):
     with pytest.raises(TypeError, match=r"spec must be a dict, TOML text or a file "
                                         r"path, not int$"):
         getattr(lx, study)(42)
+
+
+@pytest.mark.parametrize("spec, where", [
+    ({"base": {"load": -0.2}, "grid": {"seed": [0]}}, r"\[base\]"),
+    ({"grid": {"load": [0.0, -0.2]}}, r"\[grid\]"),
+    ({"list": [{"load": 0.1}, {"load": -0.2}]}, "list entry 1")])
+def test_a_bad_value_names_its_section(spec, where):
+    """A value outside its range said only 'load = -0.2 kg ...', not where in the spec."""
+    from lambda_exu.experiments.sweep import parse_spec
+
+    with pytest.raises(SweepSpecError, match=rf"^{where}: load = -0\.2 kg is outside"):
+        parse_spec(spec)

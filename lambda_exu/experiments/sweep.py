@@ -324,7 +324,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
                              "backend, workers, scheduler")
     base = dict(spec.get("base", {}))
     for k, v in base.items():
-        check_key(k, v)
+        _check_in(k, v, "[base]")
     grid = spec.get("grid", {})
     lists = spec.get("list", [])
     if not grid and not lists:
@@ -336,7 +336,7 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
                 raise SweepSpecError(f"grid entry {k!r} must be a non-empty list, got "
                                      f"{vals!r}")
             for v in vals:
-                check_key(k, v)
+                _check_in(k, v, "[grid]")
         keys = list(grid)
         for combo in itertools.product(*(grid[k] for k in keys)):
             cases.append({**base, **dict(zip(keys, combo))})
@@ -344,12 +344,20 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         if not isinstance(entry, dict) or not entry:
             raise SweepSpecError(f"list entry {i} must be a non-empty table")
         for k, v in entry.items():
-            check_key(k, v)
+            _check_in(k, v, f"list entry {i}")
         cases.append({**base, **entry})
     checked: set = set()
     for i, case in enumerate(cases):
         _check_case(i, case, checked)
     return SweepSpec(tuple(cases), out, backend, workers, scheduler)
+
+
+def _check_in(name: str, value: Any, where: str) -> None:
+    """:func:`check_key`, its message naming the spec's section."""
+    try:
+        check_key(name, value)
+    except SweepSpecError as err:
+        raise SweepSpecError(f"{where}: {err}") from None
 
 
 _FLOAT_SETTINGS = {f.name for f in setting_fields() if "float" in str(f.type)}
