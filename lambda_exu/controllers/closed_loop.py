@@ -570,7 +570,8 @@ FEEDFORWARD_FIELDS = ("long_link.", "short_link.", "rails.", "end_effector.",
 MODEL_ONLY_FIELDS = {
     "drive.sample_time": "the controllers' sample time (or RunSettings.step)",
     "friction.identified_fraction": "how much of the friction the controllers know",
-    "extra_load.mass": "the default of load=True; a run's load is RunSettings.load",
+    "extra_load.mass": ("the mass build_model(load=True) mounts; a run's load is "
+                        "RunSettings.load (--load)"),
 }
 
 
