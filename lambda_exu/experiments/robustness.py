@@ -553,16 +553,20 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
                     left=nom, color="C0", label=f"-{100 * oat:g} %")
             ax.barh(y + 0.2, [1e3 * r["plus"] - nom for r in lines], height=0.4,
                     left=nom, color="C3", label=f"+{100 * oat:g} %")
-            ax.axvline(nom, color="k", lw=0.8, label="nominal plant")
+            ax.axvline(nom, color="k", lw=1.2, label="nominal plant")
+            ax.margins(x=0.12)  # the nominal line off the frame when all bars go one way
             ax.set_yticks(y, [r["parameter"] for r in lines], fontsize=8)
-            ax.set_title(c, fontsize=9)
+            if n > 1:  # one configuration is labelled "nominal": not the nominal plant
+                ax.set_title(c, fontsize=9)
             ax.set_xlabel("e_max [mm]", fontsize=8)
         for ax in list(axes.flat)[n:]:
             ax.set_visible(False)
-        axes[0, 0].legend(fontsize=8)
+        # below the panels: inside, the legend covered bars
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=3,
+                   fontsize=8, frameon=False)
         fig.suptitle(f"One at a time: each plant parameter\n{100 * oat:g} % below and "
                      "above the model's", fontsize=9)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.06 / nrows + 0.03, 1, 1))
         tor = out / "tornado.png"
         fig.savefig(tor, dpi=110)
         plt.close(fig)
