@@ -115,6 +115,13 @@ def _parameter_set(path: str, option: str, base: ManipulatorParameters
         raise InputError(f"{option} file {path!r}: {err}") from None
 
 
+def _is_file(path: Path) -> bool:
+    try:
+        return path.exists() and not path.is_dir()
+    except OSError:  # an unreadable parent: not known to be a file
+        return False
+
+
 def _writable_dir(path: str | os.PathLike, option: str) -> Path:
     """Create ``path`` and check that a file can be written there, before computing."""
     folder = Path(path)
@@ -124,8 +131,7 @@ def _writable_dir(path: str | os.PathLike, option: str) -> Path:
             pass
     except OSError as err:
         reason = err.strerror or str(err)
-        blocker = next((p for p in (folder, *folder.parents)
-                        if p.exists() and not p.is_dir()), None)
+        blocker = next((p for p in (folder, *folder.parents) if _is_file(p)), None)
         if blocker is not None:  # mkdir says only "File exists"
             reason = f"{str(blocker)!r} is a file, not a folder"
         raise InputError(f"cannot write to {option} {str(folder)!r}: {reason}") from None
@@ -477,6 +483,12 @@ def _cmd_animate(args) -> int:
     if args.run:
         if args.case is not None or args.trajectory is not None:
             raise ValueError("give either --run DIR or --case/--trajectory, not both")
+        given = [o for o, v in (("--params", args.params), ("--plant", args.plant)) if v]
+        if given:  # they would be left out without a word
+            raise InputError(f"{' and '.join(given)} "
+                             f"{'does' if len(given) == 1 else 'do'} not apply to "
+                             "animate --run: the "
+                             "run folder holds the model and plant it was simulated with")
         record = RunRecord.load(args.run)
         default = Path(args.run) / "animation.gif"
     else:
@@ -784,8 +796,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.params and args.command in SPEC_COMMANDS:
             raise InputError(f"--params does not apply to {args.command!r}: its model is "
-                             "the spec's (params.<group>.<field> keys in [base] or "
-                             "[grid])")
+                             "the spec's (params.<group>.<field> keys in [base], [grid] "
+                             "or [[list]])")
         if args.plant and args.command not in PLANT_COMMANDS:
             raise InputError(f"--plant applies to {' and '.join(PLANT_COMMANDS)} only, not "
                              f"{args.command!r} (sweeps and studies take plant.* keys)")

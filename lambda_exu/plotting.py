@@ -357,7 +357,9 @@ def plot_estimate(run, path: str | Path | None = None):
     """
     est = run.estimate
     err = est.error(run.t, run.result.E)
-    sigma = np.sqrt(np.linalg.eigvalsh(est.P_E)[:, -1])
+    largest = np.linalg.eigvalsh(est.P_E)[:, -1]
+    # no sigma (NaN, not drawn) where the covariance is not positive semi-definite
+    sigma = np.sqrt(np.where(largest >= 0.0, largest, np.nan))
     nees = est.nees(run.t, run.result.E)
     fig, axs = plt.subplots(3, 1, figsize=(6.4, 6.4), sharex=True)
     axs[0].semilogy(est.t, np.maximum(err, 1e-9) * 1e6, lw=1, label="|E_est - E|")

@@ -184,7 +184,7 @@ def test_unknown_keywords_raise():
     (dict(curvature="lqr", flexible=False), "needs the flexible plant"),
     (dict(load="0.4"), "load = '0.4' must be a number, not str"),
     (dict(case=7), "case = 7; allowed: 1, 2, 3, 4"),
-    (dict(seed=-1), r"seed = -1 is outside the allowed range \[0, inf\]"),
+    (dict(seed=-1), r"seed = -1 is outside the allowed range \[0, inf\)"),
     (dict(trajectory="circle"), "trajectory = 'circle'; allowed: 'line-0.5'"),
     (dict(friction=1), "friction = 1 must be true or false"),
 ])
@@ -309,3 +309,7 @@ def test_a_run_prints_as_one_line_of_what_was_run_and_its_scores():
     assert "\n" not in text and len(text) < 300, text
     assert text.startswith("Run(case=2, trajectory='line-0.5', load=0.0,")
     assert f"e_max={run.metrics.e_max:.4g} m" in text and "2001 samples" in text
+    # a custom ControlCase is not Table 1's case of its number
+    custom = dataclasses.replace(run, settings=run.settings.replace(
+        case=lx.ControlCase(2, True, True, lx.CASES[1].gains, "rigid")))
+    assert repr(custom).startswith("Run(case='custom 2',")

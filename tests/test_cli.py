@@ -220,3 +220,27 @@ def test_every_option_of_every_command_says_what_it_does():
                for action in command._actions
                if action.option_strings and action.help is None]
     assert missing == []
+
+
+def test_a_forked_worker_does_not_repeat_the_compile_notice(capfd):
+    """Workers forked inside a command inherit numba's listeners: each said that it
+    compiled, into the parent's progress bar. The notice is the command's own."""
+    numba = pytest.importorskip("numba")
+    import multiprocessing
+
+    from lambda_exu import _jit
+
+    if not _jit.COMPILED:
+        pytest.skip("numba's JIT is disabled")
+
+    def compile_one():
+        numba.njit(lambda x: x + 2.0)(1.0)
+
+    with _jit.compile_notice(lambda: print("NOTICE", file=sys.stderr, flush=True)):
+        child = multiprocessing.get_context("fork").Process(target=compile_one)
+        child.start()
+        child.join(60)
+        assert child.exitcode == 0
+        assert "NOTICE" not in capfd.readouterr().err
+        compile_one()  # the command's own process still says it
+    assert capfd.readouterr().err.count("NOTICE") == 1

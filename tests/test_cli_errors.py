@@ -295,3 +295,29 @@ def test_params_file_is_refused_where_the_spec_is_the_model(tmp_path, command):
     spec.write_text('[base]\ntrajectory = "line-0.5"\n')
     r = run_cli("--params", str(tmp_path / "missing.json"), command, str(spec))
     one_line_error(r, 2, f"--params does not apply to {command!r}", "params.<group>.<field>")
+
+
+def test_only_a_failure_raised_from_an_interrupt_is_one():
+    """A SystemError raised *from* the interrupt (pybind11's) is the interrupt; a
+    solver failure raised while an interrupt was being handled (its __context__) is
+    that failure, not a bare KeyboardInterrupt."""
+    from lambda_exu.models.simulation import _interrupted
+
+    try:
+        raise SystemError("returned a result with an exception set") from KeyboardInterrupt()
+    except SystemError as err:
+        assert _interrupted(err)
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("did not converge")
+    except RuntimeError as err:
+        assert isinstance(err.__context__, KeyboardInterrupt) and not _interrupted(err)
+
+
+def test_animate_run_refuses_the_parameter_files(tmp_path):
+    """animate --run shows the run folder's own model and plant: --params and --plant
+    were left out without a word."""
+    r = run_cli("--params", "p.json", "animate", "--run", str(tmp_path))
+    one_line_error(r, 2, "--params does not apply to animate --run")

@@ -2,6 +2,7 @@
 consistency, convergence, divergence detection."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -347,13 +348,16 @@ def test_a_covariance_that_is_not_positive_definite_has_no_nees(unloaded, tmp_pa
     P = est.P_E.copy()
     P[5] = 0.0
     P[6] = [[1e-8, 2e-8], [2e-8, 1e-8]]  # indefinite
+    P[7] = -np.eye(2) * 1e-8  # negative definite: no sigma either
     broken = dataclasses.replace(est, P_E=P)
     nees = broken.nees(t, E)
-    assert np.isnan(nees[[5, 6]]).all()
+    assert np.isnan(nees[[5, 6, 7]]).all()
     keep = np.ones(nees.size, dtype=bool)
-    keep[[5, 6]] = False
+    keep[[5, 6, 7]] = False
     np.testing.assert_array_equal(nees[keep], est.nees(t, E)[keep])
-    plot_estimate(dataclasses.replace(unloaded, estimate=broken), tmp_path / "e.png")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the CLI prints a warning as its own line
+        plot_estimate(dataclasses.replace(unloaded, estimate=broken), tmp_path / "e.png")
     assert (tmp_path / "e.png").stat().st_size > 0
 
 

@@ -98,3 +98,21 @@ def test_a_group_of_another_type_is_a_type_error(params, group):
     with pytest.raises(TypeError, match=rf"^ManipulatorParameters\.{group} must be "
                        rf"{type(getattr(params, group)).__name__} .*not dict; .*updated"):
         params.replace(**{group: {"stroke": 0.2}})
+
+
+def test_a_subclass_keeps_its_own_defaults_and_fields():
+    """The group check reads the groups of ManipulatorParameters itself: a subclass
+    with a lambda default or a field of its own is no group to check."""
+    from dataclasses import dataclass, field
+
+    from lambda_exu.models.parameters import ManipulatorParameters, Rails
+
+    @dataclass(frozen=True)
+    class MyRig(ManipulatorParameters):
+        rails: Rails = field(default_factory=lambda: Rails(stroke=0.12))
+        label: str = "rig B"
+
+    rig = MyRig()
+    assert rig.rails.stroke == 0.12 and rig.label == "rig B"
+    with pytest.raises(TypeError, match=r"ManipulatorParameters\.rails must be Rails"):
+        MyRig(rails={"stroke": 0.2})

@@ -251,12 +251,14 @@ def test_a_named_perturbation_reaches_the_plant(name, size, _nominal_line2):
     assert abs(e - _nominal_line2) > 1e-9
 
 
-def test_progress_counts_plants_and_is_silent_with_nothing_to_do(tmp_path, capsys):
+def test_progress_counts_runs_and_is_silent_with_nothing_to_do(tmp_path, capsys):
     """The study's bar said "sweep" and "case"; resumed with every sample finished it
-    printed an empty "sweep: 0case" bar twice."""
+    printed an empty "sweep: 0case" bar twice. It counts runs (a plant in a
+    configuration): 2 configurations x (nominal + 2 samples + 6 one-at-a-time)."""
     out = tmp_path / "p"
     run_robustness(_spec(out, samples=2), runner=_synthetic)
     err = capsys.readouterr().err
-    assert "robustness:" in err and "plant" in err and "sweep:" not in err, err
+    assert "robustness:" in err and "18/18" in err and "run/s" in err, err
+    assert "sweep:" not in err and "case" not in err, err
     run_robustness(_spec(out, samples=2), runner=_synthetic)
     assert capsys.readouterr().err == ""

@@ -649,3 +649,10 @@ def test_a_bad_value_names_its_section(spec, where):
 
     with pytest.raises(SweepSpecError, match=rf"^{where}: load = -0\.2 kg is outside"):
         parse_spec(spec)
+
+
+def test_a_list_where_a_number_belongs_reads_as_written():
+    """The message shows the TOML list as the user wrote it, not as a tuple."""
+    with pytest.raises(SweepSpecError, match=r"params\.rails\.stroke = \[0\.1, 0\.2\] "
+                                             r"must be a number"):
+        parse_spec({"grid": {"params.rails.stroke": [[0.1, 0.2]]}})

@@ -154,7 +154,9 @@ class RunMetrics:
         Mean normalised estimation error of E (2 if the covariance is consistent) and
         mean normalised innovation squared over the motion (about 0.6 in a consistent
         run, 1.5 with the accelerometer: the encoders' noise model is wider than
-        their quantisation, :class:`~lambda_exu.estimation.EstimateLog`) [-].
+        their quantisation, :class:`~lambda_exu.estimation.EstimateLog`) [-]; the
+        NEES is NaN if the covariance of E was not positive definite at a sample of
+        the motion (:meth:`EstimateLog.nees`: no NEES there, not a number left out).
     estimate_mass_end : float or None
         Load mass the estimator found by the end of the run [kg].
     off_grid_samples : int
@@ -263,7 +265,7 @@ class Run:
     def __repr__(self) -> str:
         # the dataclass's own repr printed every signal and the parameters three times
         st, m = self.settings, self.metrics
-        case = st.case if isinstance(st.case, int) else st.case.number
+        case = st.case if isinstance(st.case, int) else f"custom {st.case.number}"
         traj = st.trajectory if isinstance(st.trajectory, str) else st.trajectory.name
         return (f"Run(case={case!r}, trajectory={traj!r}, load={st.load!r}, "
                 f"measure={st.measure!r}, curvature={st.curvature!r}, "

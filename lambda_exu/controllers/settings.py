@@ -286,8 +286,8 @@ def _whole(f: dataclasses.Field, value: Any) -> Any:
     """A whole float as the integer of an integer field: ``case = 2.0`` is case 2 and
     ``seed = 2.0`` seed 2 (TOML writes them so; as floats they were recorded as 2.0),
     as a sweep keys them (:func:`~lambda_exu.experiments.sweep.canonical`)."""
-    if (type(f.default) is int and isinstance(value, float) and math.isfinite(value)
-            and value.is_integer()):
+    if (type(f.default) is int and isinstance(value, float) and abs(value) < 2.0**53
+            and value.is_integer()):  # floats beyond 2^53 stand for no one integer
         return int(value)
     return value
 

@@ -629,7 +629,7 @@ def run_robustness(spec: dict | str | os.PathLike | RobustnessSpec,
                 cached_feedforward(case_params(config), s["trajectory"], kind)
     summary = run_sweep(sp, backend, workers, scheduler, progress,
                         retry_failed=retry_failed, runner=runner, label="robustness",
-                        unit="plant")
+                        unit="run")  # a plant in a configuration
     rows = _read_rows(sp)
     pct = percentiles(rows)
     torn = tornado(rows) if rs.oat > 0 else []

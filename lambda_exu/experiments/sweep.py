@@ -181,7 +181,8 @@ def check_key(name: str, value: Any) -> None:
     SweepSpecError
         Naming the key and, for an unknown one, the allowed keys.
     """
-    value = plain(value)  # numpy scalars as the Python values TOML gives
+    if isinstance(value, np.generic):  # as the Python value TOML gives (a list stays
+        value = plain(value)           # a list: the messages show what was written)
     if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
@@ -375,7 +376,8 @@ def canonical(settings: dict) -> dict:
     """
     out = {}
     for k, v in settings.items():
-        v = plain(v)  # a float32 keys as the decimal it stands for, as in parse_spec
+        if isinstance(v, np.generic):  # a float32 keys as its decimal, as in parse_spec
+            v = plain(v)
         if not is_real(v):
             out[k] = v
         elif _is_param_key(k):
@@ -869,7 +871,7 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
         backend without fork and for Dask.
     label, unit : str
         What the progress bar and the interrupt message call the study and one of its
-        runs (a robustness study: "robustness", "plant").
+        cases (a robustness study: "robustness", "run").
 
     Raises
     ------

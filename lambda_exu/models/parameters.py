@@ -502,8 +502,8 @@ class ManipulatorParameters:
 
     def __post_init__(self) -> None:
         plain_fields(self)
-        for f in dataclasses.fields(self):
-            value, group = getattr(self, f.name), f.default_factory
+        for f in dataclasses.fields(ManipulatorParameters):  # a subclass's own defaults
+            value, group = getattr(self, f.name), f.default_factory  # and fields aside
             if not isinstance(value, group):  # a dict here failed later, on an attribute
                 raise TypeError(
                     f"ManipulatorParameters.{f.name} must be {group.__name__} (e.g. "

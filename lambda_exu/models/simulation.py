@@ -7,9 +7,12 @@ constraint offsets).
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 from ..exceptions import ParameterError
 from ..exudyn_module import exu  # first: it chooses the compiled module  # isort: skip
@@ -253,29 +256,32 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     KeyboardInterrupt
         Ctrl-C during the integration, also from inside a user function (where
         Exudyn would report it as a model error).
+
+    Notes
+    -----
+    Exudyn's console output is off while it integrates (``exudyn.config.
+    printToConsole``, also for ``exudyn.Print`` in a user's callback): it printed a
+    failure banner on stdout, into ``--json`` output, for failures raised here with
+    their reason anyway.
     """
     ss = solver_settings(t_end, step, spectral_radius, t_start,
                          newton_tolerance=newton_tolerance, linear_solver=linear_solver)
-    # Exudyn prints its failure banner to stdout (into a --json output too); the
-    # failures are raised here with their reason instead
-    console, exu.config.printToConsole = exu.config.printToConsole, False
-    try:
-        ok = model.mbs.SolveDynamic(ss)
-    except exu.SolverError as err:
-        if _interrupted(err):
-            raise KeyboardInterrupt from None
-        ok = False
-        reason = str(err)
-    except Exception as err:
-        # Ctrl-C inside a user function reaches here wrapped in Exudyn's ModelError or
-        # a SystemError of pybind11: an interrupt, not a model or solver failure
-        if _interrupted(err):
-            raise KeyboardInterrupt from None
-        raise
-    else:
-        reason = ""
-    finally:
-        exu.config.printToConsole = console
+    with _quiet_console():
+        try:
+            ok = model.mbs.SolveDynamic(ss)
+        except exu.SolverError as err:
+            if _interrupted(err):
+                raise KeyboardInterrupt from None
+            ok = False
+            reason = str(err)
+        except Exception as err:
+            # Ctrl-C inside a user function reaches here wrapped in Exudyn's ModelError
+            # or a SystemError of pybind11: an interrupt, not a model or solver failure
+            if _interrupted(err):
+                raise KeyboardInterrupt from None
+            raise
+        else:
+            reason = ""
     if ok is False:
         raise RuntimeError(f"time integration did not converge (step {step} s, "
                            f"t_end {t_end} s) {reason}".strip())
@@ -284,14 +290,39 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     return res
 
 
+#: integrations running in this process (threads of one Dask worker, say) and the
+#: console setting before the first: Exudyn's switch is one for the process
+_CONSOLE = {"running": 0, "before": True}
+_CONSOLE_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _quiet_console() -> Iterator[None]:
+    """Exudyn's console output off (its failure banner went to stdout) until the last
+    integration running in this process ends, then as it was."""
+    with _CONSOLE_LOCK:
+        if not _CONSOLE["running"]:
+            _CONSOLE["before"] = exu.config.printToConsole
+            exu.config.printToConsole = False
+        _CONSOLE["running"] += 1
+    try:
+        yield
+    finally:
+        with _CONSOLE_LOCK:
+            _CONSOLE["running"] -= 1
+            if not _CONSOLE["running"]:
+                exu.config.printToConsole = _CONSOLE["before"]
+
+
 def _interrupted(err: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is among the causes of ``err``."""
+    """Whether ``err`` is, or was raised from, a KeyboardInterrupt (its explicit causes
+    only: a failure raised while an interrupt was being handled is that failure)."""
     seen = set()
     while err is not None and id(err) not in seen:
         if isinstance(err, KeyboardInterrupt):
             return True
         seen.add(id(err))
-        err = err.__cause__ or err.__context__
+        err = err.__cause__
     return False
 
 
