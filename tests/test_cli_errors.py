@@ -254,6 +254,10 @@ def test_ctrl_c_inside_the_integration_is_an_interrupt(tmp_path):
         from lambda_exu.controllers import closed_loop
         from lambda_exu.cli import main
 
+        # Python's own handler even where the test runs with SIGINT ignored (a
+        # background job of a shell, which the child would inherit)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
         call = closed_loop.CascadePair.__call__
         def interrupting(self, model, t):
             if t > 0.05:  # a real signal, raised wherever the interpreter is next
