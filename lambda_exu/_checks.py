@@ -12,7 +12,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["is_int", "is_real", "named_fields", "plain", "plain_fields"]
+__all__ = ["is_int", "is_real", "named_fields", "plain", "plain_fields", "plain_scalar"]
 
 _T = TypeVar("_T", bound=type)
 
@@ -47,6 +47,14 @@ def plain(value: Any) -> Any:
         return float(np.format_float_positional(value, unique=True))  # not print options
     if isinstance(value, numbers.Real):
         return float(value)
+    return value
+
+
+def plain_scalar(value: Any) -> Any:
+    """:func:`plain` for a numpy scalar or 0-d array; anything else (a list, an array)
+    as it is, so that the message refusing it shows what was written."""
+    if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        return plain(value)
     return value
 
 

@@ -11,7 +11,6 @@ few microseconds; without it the same numpy source runs as is. ``NUMBA_DISABLE_J
 from __future__ import annotations
 
 import contextlib
-import os
 from typing import Callable, Iterator
 
 try:
@@ -43,21 +42,20 @@ def compile_notice(say: Callable[[], None]) -> Iterator[None]:
     """Within the block, call ``say()`` once when numba first compiles a kernel (some
     30-45 s for the end-effector loop's, once per installation); a kernel loaded from
     numba's disk cache calls nothing. Numba's compile event fires on a cache miss
-    only, for exactly the signatures a run needs. In this process only: workers forked
-    inside the block inherit numba's listeners, and would each say it into the
-    parent's progress bar. Without numba a no-op."""
+    only, for exactly the signatures a run needs. Workers forked inside the block
+    inherit the listener and say it once each when they compile (a sweep's workers
+    compile in parallel, the parent nothing; spawned and Dask workers say nothing).
+    Without numba a no-op."""
     if not COMPILED:
         yield
         return
     from numba.core import event
 
-    pid = os.getpid()
-
     class _Once(event.Listener):
         said = False
 
         def on_start(self, ev: event.Event) -> None:
-            if not self.said and os.getpid() == pid:
+            if not self.said:
                 self.said = True
                 say()
 

@@ -358,7 +358,7 @@ def plot_estimate(run, path: str | Path | None = None):
     est = run.estimate
     err = est.error(run.t, run.result.E)
     largest = np.linalg.eigvalsh(est.P_E)[:, -1]
-    # no sigma (NaN, not drawn) where the covariance is not positive semi-definite
+    # no sigma (NaN, not drawn) where even the largest eigenvalue is negative
     sigma = np.sqrt(np.where(largest >= 0.0, largest, np.nan))
     nees = est.nees(run.t, run.result.E)
     fig, axs = plt.subplots(3, 1, figsize=(6.4, 6.4), sharex=True)

@@ -71,7 +71,30 @@ def test_the_public_key_functions_take_numpy_values_too():
     values as the Python ones: a numpy bool is a boolean, a float32 keys as the
     decimal it stands for."""
     check_key("ee_design.engage_at_motion", np.True_)
+    check_key("estimator.relinearise_max", np.int64(50))
     assert case_key({"load": np.float32(0.2)}) == case_key({"load": 0.2})
+    assert case_key({"case": np.int64(2), "seed": np.int32(1)}) == case_key({"case": 2, "seed": 1})
+    # 0-d arrays are scalars too (as parse_spec takes them)
+    check_key("params.rails.stroke", np.array(0.2))
+    check_key("ee_design.engage_at_motion", np.array(True))
+    assert case_key({"load": np.array(0.2)}) == case_key({"load": 0.2})
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("[grid]\nload = [[0.1, 0.2]]\n", r"load = \[0\.1, 0\.2\] must be a number, not list"),
+    ("[[list]]\nseed = [1, 2]\n", r"seed = \[1, 2\] must be an integer, not list"),
+    ('[grid]\n"params.rails.stroke" = [[0.1, 0.2]]\n', r"= \[0\.1, 0\.2\] must be a number")])
+def test_a_list_where_a_number_belongs_is_shown_as_written(spec, message):
+    """Settings' values were shown as tuples ("(0.1, 0.2) ... not tuple")."""
+    with pytest.raises(ParameterError, match=message):
+        parse_spec(spec)
+
+
+def test_an_array_where_a_number_belongs_is_named_as_one():
+    with pytest.raises(ParameterError, match=r"load = array\(\[0\.4\]\) must be a "
+                                             r"number, not ndarray"):
+        RunSettings(load=np.array([0.4]))
+    assert RunSettings(curvature="lqr", x_max=np.array([1e-3, 1e-2])).x_max == (1e-3, 1e-2)
 
 
 def test_bools_are_not_integers():

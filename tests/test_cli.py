@@ -222,9 +222,9 @@ def test_every_option_of_every_command_says_what_it_does():
     assert missing == []
 
 
-def test_a_forked_worker_does_not_repeat_the_compile_notice(capfd):
-    """Workers forked inside a command inherit numba's listeners: each said that it
-    compiled, into the parent's progress bar. The notice is the command's own."""
+def test_a_forked_worker_says_once_that_it_compiles(capfd):
+    """A sweep's forked workers compile, the parent nothing: each worker that compiles
+    says so once (the notice only in the parent left the bar at 0 for 40 s)."""
     numba = pytest.importorskip("numba")
     import multiprocessing
 
@@ -233,14 +233,17 @@ def test_a_forked_worker_does_not_repeat_the_compile_notice(capfd):
     if not _jit.COMPILED:
         pytest.skip("numba's JIT is disabled")
 
-    def compile_one():
-        numba.njit(lambda x: x + 2.0)(1.0)
+    def compile_two():
+        for k in range(2):
+            numba.njit(lambda x, k=k: x + k)(1.0)
 
     with _jit.compile_notice(lambda: print("NOTICE", file=sys.stderr, flush=True)):
-        child = multiprocessing.get_context("fork").Process(target=compile_one)
+        child = multiprocessing.get_context("fork").Process(target=compile_two)
         child.start()
         child.join(60)
+        if child.is_alive():
+            child.kill()
         assert child.exitcode == 0
-        assert "NOTICE" not in capfd.readouterr().err
-        compile_one()  # the command's own process still says it
-    assert capfd.readouterr().err.count("NOTICE") == 1
+        assert capfd.readouterr().err.count("NOTICE") == 1  # the worker's own, once
+        compile_two()
+    assert capfd.readouterr().err.count("NOTICE") == 1  # the parent's, once

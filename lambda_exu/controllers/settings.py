@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .._checks import is_int, is_real, named_fields, plain
+from .._checks import is_int, is_real, named_fields, plain, plain_scalar
 from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
 from .cascade import CascadeGains
@@ -154,7 +154,7 @@ class RunSettings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = _whole(f, plain(getattr(self, f.name)))
+            value = _whole(f, _plain_setting(f.name, getattr(self, f.name)))
             object.__setattr__(self, f.name, value)
             _validate(f, value)
         if self.curvature != "off" and not self.flexible:
@@ -273,7 +273,14 @@ def check_setting(name: str, value: Any) -> None:
     fields = RunSettings.__dataclass_fields__
     if name not in fields:
         raise ParameterError(f"unknown setting {name!r}; allowed: {sorted(fields)}")
-    _validate(fields[name], _whole(fields[name], plain(value)))
+    _validate(fields[name], _whole(fields[name], _plain_setting(name, value)))
+
+
+def _plain_setting(name: str, value: Any) -> Any:
+    """A setting's value as the set holds it: x_max's pair as a tuple, numpy scalars as
+    Python numbers; a list or array where a scalar belongs as it is (the message
+    refusing it shows it as written)."""
+    return plain(value) if name == "x_max" else plain_scalar(value)
 
 
 def setting_fields(cli_only: bool = False) -> list[dataclasses.Field]:

@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from .._checks import is_int, is_real, plain
+from .._checks import is_int, is_real, plain, plain_scalar
 from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..estimation.filter import EstimatorSettings
@@ -181,8 +181,7 @@ def check_key(name: str, value: Any) -> None:
     SweepSpecError
         Naming the key and, for an unknown one, the allowed keys.
     """
-    if isinstance(value, np.generic):  # as the Python value TOML gives (a list stays
-        value = plain(value)           # a list: the messages show what was written)
+    value = plain_scalar(value)  # numpy scalars as TOML's values; a list as written
     if _is_design_key(name):
         # the range with the case's other fields of the same object (some are checked
         # together, release_band >= hold_band): _check_case builds them whole
@@ -376,8 +375,7 @@ def canonical(settings: dict) -> dict:
     """
     out = {}
     for k, v in settings.items():
-        if isinstance(v, np.generic):  # a float32 keys as its decimal, as in parse_spec
-            v = plain(v)
+        v = plain_scalar(v)  # a float32 keys as its decimal, as in parse_spec
         if not is_real(v):
             out[k] = v
         elif _is_param_key(k):
