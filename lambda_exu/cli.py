@@ -483,12 +483,12 @@ def _cmd_animate(args) -> int:
     if args.run:
         if args.case is not None or args.trajectory is not None:
             raise ValueError("give either --run DIR or --case/--trajectory, not both")
-        given = [o for o, v in (("--params", args.params), ("--plant", args.plant)) if v]
+        given = [o for o, v in (("--params", args.params), ("--plant", args.plant),
+                                 ("--load", args.load is not None)) if v]
         if given:  # they would be left out without a word
-            raise InputError(f"{' and '.join(given)} "
-                             f"{'does' if len(given) == 1 else 'do'} not apply to "
-                             "animate --run: the "
-                             "run folder holds the model and plant it was simulated with")
+            raise InputError(f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} "
+                             "not apply to animate --run: the run folder holds the "
+                             "model, plant and load it was simulated with")
         record = RunRecord.load(args.run)
         default = Path(args.run) / "animation.gif"
     else:
@@ -505,14 +505,15 @@ def _cmd_animate(args) -> int:
                 raise ParameterError(f"--snapshot {args.snapshot:g} s is outside the run "
                                      f"[0, {t_end:g}] s of {args.trajectory!r}")
         t0 = time.perf_counter()
-        print(f"simulating case {args.case} on {args.trajectory}, load {args.load:g} kg "
+        load = 0.0 if args.load is None else args.load
+        print(f"simulating case {args.case} on {args.trajectory}, load {load:g} kg "
               "...", flush=True)
         params = _params(args)
-        run = run_closed_loop(case=args.case, trajectory=args.trajectory, load=args.load,
+        run = run_closed_loop(case=args.case, trajectory=args.trajectory, load=load,
                               params=params, plant=_plant(args, params))
         print(f"  done in {time.perf_counter() - t0:.1f} s")
         record = RunRecord.from_run(run)
-        load = f"-load{args.load:g}" if args.load else ""
+        load = f"-load{load:g}" if load else ""
         default = Path("results") / f"animation_case{args.case}_{args.trajectory}{load}.gif"
     if args.snapshot is not None:
         out = Path(args.out or default.with_name(default.stem + f"_t{args.snapshot:g}.png"))
@@ -694,7 +695,8 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     an.add_argument("--case", type=int, choices=[1, 2, 3, 4],
                     help="simulate this Table 1 case instead of reading --run")
     an.add_argument("--trajectory", help="line-0.5, line-2 or ellipse-2 (with --case)")
-    an.add_argument("--load", type=float, default=0.0, help="extra load at 0.98 m [kg]")
+    an.add_argument("--load", type=float, default=None,
+                    help="extra load at 0.98 m [kg] (default 0; not with --run)")
     an.add_argument("--out", help="output .gif / .mp4 (default: animation.gif in the run "
                     "folder, or under results/)")
     an.add_argument("--fps", type=float, default=25.0, help="frames per second")

@@ -320,8 +320,13 @@ def test_only_a_failure_raised_from_an_interrupt_is_one():
         assert isinstance(err.__context__, KeyboardInterrupt) and not _interrupted(err)
 
 
-def test_animate_run_refuses_the_parameter_files(tmp_path):
-    """animate --run shows the run folder's own model and plant: --params and --plant
-    were left out without a word."""
-    r = run_cli("--params", "p.json", "animate", "--run", str(tmp_path))
-    one_line_error(r, 2, "--params does not apply to animate --run")
+@pytest.mark.parametrize("argv, said", [
+    (["--params", "p.json", "animate", "--run", "DIR"], "--params does not apply"),
+    (["--params", "p.json", "--plant", "q.json", "animate", "--run", "DIR"],
+     "--params, --plant do not apply"),
+    (["animate", "--run", "DIR", "--load", "0.4"], "--load does not apply")])
+def test_animate_run_refuses_what_it_would_leave_out(tmp_path, argv, said):
+    """animate --run shows the run folder's own model, plant and load: --params,
+    --plant and --load were left out without a word."""
+    r = run_cli(*[str(tmp_path) if a == "DIR" else a for a in argv])
+    one_line_error(r, 2, f"{said} to animate --run")
