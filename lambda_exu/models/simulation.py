@@ -254,8 +254,9 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
     RuntimeError
         If Exudyn's solver does not converge.
     KeyboardInterrupt
-        Ctrl-C during the integration, also from inside a user function (where
-        Exudyn would report it as a model error).
+        Ctrl-C during the integration, also from inside a user function (which
+        Exudyn passes on as its ModelError or pybind11's SystemError, depending on
+        the compiled module and where the signal lands).
 
     Notes
     -----
