@@ -33,8 +33,7 @@ def kernel(fn: Callable) -> Callable:
     from another file does."""
     if not COMPILED:
         return fn
-    compiled = numba.njit(cache=True, nogil=True)(fn)
-    return compiled
+    return numba.njit(cache=True, nogil=True)(fn)
 
 
 @contextlib.contextmanager

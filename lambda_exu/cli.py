@@ -296,8 +296,7 @@ def _loop_designs(args, settings, params) -> dict:
                 raise ParameterError(f"{option}: {err}") from None
             keys[key] = value
     designs = case_designs(keys)
-    h = params.drive.sample_time if settings.step is None else settings.step
-    check_loop_designs(settings, **designs, h=h,
+    check_loop_designs(settings, **designs, h=settings.sample_time(params),
                        names={"ee_design": "--ee-design", "estimator": "--estimator"})
     return designs
 

@@ -830,7 +830,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
             raise TypeError(f"{name} must be {cls.__name__} (e.g. {example}), not "
                             f"{type(value).__name__}")
     st = settings
-    h = params.drive.sample_time if st.step is None else float(st.step)
+    h = st.sample_time(params)
     check_loop_designs(st, ee_design, estimator, h=h)
     t_end = check_run(st, params, plant)
     case = get_case(st.case)

@@ -16,8 +16,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+if TYPE_CHECKING:
+    from ..models.parameters import ManipulatorParameters
 from .._checks import is_int, is_real, named_fields, plain, plain_scalar
 from ..exceptions import ParameterError
 from ..inversion.trajectories import TRAJECTORY_NAMES, Trajectory
@@ -195,6 +197,17 @@ class RunSettings:
         if not unknown:
             return None
         return f"unknown setting(s) {unknown}; allowed: {sorted(cls.__dataclass_fields__)}"
+
+    def sample_time(self, params: ManipulatorParameters) -> float:
+        """The controllers' sample time of this run [s]: ``step``, else the model's
+        ``drive.sample_time``.
+
+        Parameters
+        ----------
+        params : ManipulatorParameters
+            The model the run is designed on.
+        """
+        return params.drive.sample_time if self.step is None else float(self.step)
 
     def replace(self, **changes: Any) -> "RunSettings":
         """Validated copy with some fields changed.

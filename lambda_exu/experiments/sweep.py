@@ -214,9 +214,8 @@ def _check_case(i: int, case: dict, checked: set) -> None:
     try:
         st = RunSettings.from_dict({k: v for k, v in case.items() if _is_setting(k)})
         designs = case_designs(case)
-        h = st.step
-        if h is None and "estimator" in designs:  # the model's drive sample time
-            h = case_params(case).drive.sample_time
+        # only the estimator's refresh counts depend on it; the model only then
+        h = st.sample_time(case_params(case)) if "estimator" in designs else None
         check_loop_designs(st, **designs, h=h,
                            names={p: f"'{p}.<field>'" for p in DESIGN_PREFIXES})
         key = (tuple(sorted((k, v) for k, v in case.items()

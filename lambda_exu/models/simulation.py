@@ -269,20 +269,15 @@ def integrate(model: Model, t_end: float, step: float = DEFAULT_STEP,
                          newton_tolerance=newton_tolerance, linear_solver=linear_solver)
     with _quiet_console():
         try:
-            ok = model.mbs.SolveDynamic(ss)
-        except exu.SolverError as err:
-            if _interrupted(err):
-                raise KeyboardInterrupt from None
-            ok = False
-            reason = str(err)
+            ok, reason = model.mbs.SolveDynamic(ss), ""
         except Exception as err:
             # Ctrl-C inside a user function reaches here wrapped in Exudyn's ModelError
             # or a SystemError of pybind11: an interrupt, not a model or solver failure
             if _interrupted(err):
                 raise KeyboardInterrupt from None
-            raise
-        else:
-            reason = ""
+            if not isinstance(err, exu.SolverError):
+                raise
+            ok, reason = False, str(err)
     if ok is False:
         raise RuntimeError(f"time integration did not converge (step {step} s, "
                            f"t_end {t_end} s) {reason}".strip())
