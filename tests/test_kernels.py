@@ -540,13 +540,15 @@ def test_ee_sample_compiled_equals_python(controller, case):
                ctrl.y_ff, j, *state, *s_ff, sum(s_ff), ctrl._at_rest, case != "idle",
                ctrl._im, log, 1, 0.5)
         assert np.isnan(log[[0, 2]]).all()
-        np.testing.assert_array_equal(log[1], [0.5, *c])
+        np.testing.assert_array_equal(log[1], [0.5, *c[:2]])
+        # the returned a and v_c are the arrays' values after the sample
+        np.testing.assert_array_equal(c[2:], [*state[3], *state[2]])
         results.append((np.array(c), *state))
     for a, b in zip(*results):
         # the LQR step's two products (BLAS in both, in another order): round-off
         np.testing.assert_allclose(a, b, rtol=RTOL, atol=ATOL)
     c, x, s_c, v_c, a, clipped, hold = results[0]
-    np.testing.assert_array_equal(c, s_c)  # the corrections it returns are s_c
+    np.testing.assert_array_equal(c[:2], s_c)  # the corrections it returns are s_c
     if case == "clip":  # the first axis at the bound, still, and counted
         assert s_ff[0] + s_c[0] == pytest.approx(ctrl.stroke, abs=1e-15)
         assert v_c[0] == a[0] == 0.0 and tuple(clipped) == (1, 0)

@@ -471,7 +471,7 @@ class CascadePair:
                 self.failure = f"{self.ee.failure}; stopped"
                 return None
             r1, r2 = r1 + c[0], r2 + c[1]
-            a1, a2 = self.ee.a.tolist()
+            a1, a2, v_c1, v_c2 = self.ee.drive_terms
             f1 += self.mass_over_kF[0] * a1
             f2 += self.mass_over_kF[1] * a2
         if self.friction is not None:
@@ -485,11 +485,10 @@ class CascadePair:
                 # into a growing limit cycle (E 0.18 mm off on average 1-1.5 s after
                 # an unloaded motion, against 0.07 with it); slower corrections are
                 # left out, as their rate changes sign on the estimate's noise
-                c1, c2 = self.ee.v_c.tolist()
-                if abs(c1) > CORRECTION_FRICTION_RATE:
-                    w1 += c1
-                if abs(c2) > CORRECTION_FRICTION_RATE:
-                    w2 += c2
+                if abs(v_c1) > CORRECTION_FRICTION_RATE:
+                    w1 += v_c1
+                if abs(v_c2) > CORRECTION_FRICTION_RATE:
+                    w2 += v_c2
             f1 += self.fc_scale * stribeck_scalar(self.friction, w1)
             f2 += self.fc_scale * stribeck_scalar(self.friction, w2)
             if self.ee is not None:

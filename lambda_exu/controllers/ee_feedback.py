@@ -422,6 +422,10 @@ class EEFeedbackController:
     s_c, v_c, a : ndarray, shape (2,)
         Corrections of the mover references at the last sample [m], their rates
         [m/s] and accelerations [m/s^2].
+    drive_terms : tuple of float
+        (a1, a2, v_c1, v_c2) of the last sample as plain floats: the drives' current
+        feedforward of the corrections' accelerations and their friction
+        compensation's rates.
     clipped : ndarray of int, shape (2,)
         Number of samples at which a correction was clipped at the stroke, per mover.
     failure : str or None
@@ -481,6 +485,7 @@ class EEFeedbackController:
         self.s_c = np.zeros(2)  # commanded corrections and their rates
         self.v_c = np.zeros(2)
         self.a = np.zeros(2)
+        self.drive_terms = (0.0, 0.0, 0.0, 0.0)
         self._design = design
         self._stroke = params.rails.stroke - STROKE_MARGIN
         self.clipped = np.zeros(2, dtype=np.int64)
@@ -552,7 +557,7 @@ class EEFeedbackController:
             return None
         k = self._n
         self._log = log_with_row(self._log, k)
-        c1, c2 = _ee_sample(self._table, self._const, self._hold_omega[0],
+        c1, c2, a1, a2, v1, v2 = _ee_sample(self._table, self._const, self._hold_omega[0],
                             self._hold_omega[1], est.x, est.P, est._out,
                             self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,
                             self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
@@ -560,7 +565,9 @@ class EEFeedbackController:
                             bool(self.close_loop and t >= self._t_engage), self._im,
                             self._log, k, t)
         self._n = k + 1
-        return float(c1), float(c2)  # plain floats for the drives, also in Python
+        # plain floats for the drives, also in Python
+        self.drive_terms = (float(a1), float(a2), float(v1), float(v2))
+        return float(c1), float(c2)
 
 
 def _split(x):
@@ -645,7 +652,8 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, out, E_d, y_f
     stroke and the conditional integration of the E error. Updates the feedback
     state x, the corrections s_c, their rates v_c, the accelerations a, the clip
     counts, hold = [holding, released once in this rest] and row k of ``log`` = [t,
-    s_c] in place and returns s_c as two floats. ``const`` = [s0, 1/ds, last sum
+    s_c] in place and returns s_c, a and v_c as six floats (reading
+    the arrays back costs the caller more). ``const`` = [s0, 1/ds, last sum
     cell, load step, last load cell, kf, cf, h, stroke bound, hold band, release
     band, integral deadband, load margin]; the estimate (x_est, P_est and ``out`` =
     [E, E', cov E row by row] of the estimator); the feedforward's E_d, [y, y'] and
@@ -694,7 +702,7 @@ def _ee_sample(table, const, hold_loads, hold_omega, x_est, P_est, out, E_d, y_f
     log[k, 0] = t
     log[k, 1] = s_c[0]
     log[k, 2] = s_c[1]
-    return s_c[0], s_c[1]
+    return s_c[0], s_c[1], a[0], a[1], v_c[0], v_c[1]
 
 
 @kernel
