@@ -102,17 +102,29 @@ def _params(args) -> ManipulatorParameters:
 def _plant(args, model: ManipulatorParameters) -> ManipulatorParameters:
     """The plant (``--plant``, partial JSON over the model); default the model."""
     if getattr(args, "plant", None):
-        return _parameter_set(args.plant, "--plant", model)
+        return _parameter_set(args.plant, "--plant", model, plant=True)
     return model
 
 
-def _parameter_set(path: str, option: str, base: ManipulatorParameters
-                   ) -> ManipulatorParameters:
+def _parameter_set(path: str, option: str, base: ManipulatorParameters,
+                   plant: bool = False) -> ManipulatorParameters:
     data = _read_json(path, option)
     try:
-        return base.updated(data)
+        params = base.updated(data)
     except ParameterError as err:
         raise InputError(f"{option} file {path!r}: {err}") from None
+    if plant:
+        from .controllers.closed_loop import MODEL_ONLY_FIELDS
+
+        # refused whatever the value: the model's own value passed the run's check
+        # and the run went ahead without the change the file seemed to ask for
+        given = [(f"{g}.{k}", v) for g, fields in data.items() for k, v in fields.items()]
+        for key, value in given:
+            if key in MODEL_ONLY_FIELDS:
+                raise InputError(f"{option} file {path!r}: plant {key} = {value!r}, but "
+                                 f"a run takes it from the model: "
+                                 f"{MODEL_ONLY_FIELDS[key]}; leave it out of {option}")
+    return params
 
 
 def _is_file(path: Path) -> bool:

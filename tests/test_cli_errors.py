@@ -214,10 +214,12 @@ def test_sweep_spec_that_does_not_exist(tmp_path):
 
 @pytest.mark.parametrize("field,value", [("drive", {"sample_time": 2e-3}),
                                          ("friction", {"identified_fraction": 1.0}),
-                                         ("extra_load", {"mass": 0.0})])
+                                         ("extra_load", {"mass": 0.0}),
+                                         ("extra_load", {"mass": 0.4})])
 def test_plant_field_a_run_takes_from_the_model(tmp_path, field, value):
     """A plant override the simulation would ignore is refused, not recorded as a model
-    error that was never simulated."""
+    error that was never simulated; the model's own value too (0.4 kg: it ran with the
+    run's load 0 without a word)."""
     path = tmp_path / "plant.json"
     path.write_text(json.dumps({field: value}))
     key = f"{field}.{next(iter(value))}"

@@ -110,6 +110,10 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
     ({"base": {"curvature": "off"}, "grid": {"Pcc": [2.0]}},
      "Pcc = 2.0 applies to curvature control only"),
     ({"grid": {"params.rails.strok": [0.2]}}, "unknown parameter 'params.rails.strok'"),
+    # the model's own value too: it ran, with load 0, as if it had been simulated
+    ({"grid": {"plant.extra_load.mass": [0.4]}},
+     r"plant.extra_load.mass: a run takes extra_load.mass from the model, not the plant "
+     r"\(.*RunSettings.load"),
     ({"base": {"case": 1}}, "neither a \\[grid\\] nor"),
     ({"sweep": {"backend": "mpi"}, "grid": {"load": [0.0]}}, "backend = 'mpi'"),
     ({"grid": {"load": [0.0]}, "extra": {}}, "unknown section"),
@@ -138,6 +142,7 @@ def test_invalid_specs_rejected_before_running(spec, match, tmp_path):
     ("load", "heavy", "load = 'heavy' must be a number, not str"),
     ("params.rails.strok", 0.2, "unknown parameter 'params.rails.strok'; fields of 'rails'"),
     ("plant.long_link.youngs_modulus", "stiff", "must be a number"),
+    ("plant.drive.sample_time", 1e-3, "a run takes drive.sample_time from the model"),
     ("estimator.refresh_ni", 2.0, "unknown parameter 'estimator.refresh_ni'; fields of"),
     ("ee_design.E_error", "1 mm", "ee_design.E_error = '1 mm' must be a number"),
     ("lod", 0.1, "unknown parameter 'lod'; allowed: .*'ee_design.<field>'"),

@@ -205,12 +205,13 @@ def _perturbation(name: str, entry: Any) -> Perturbation:
     if name in PERTURBATIONS:
         fields = PERTURBATIONS[name]
     elif name.startswith("plant."):
-        check_key(name, 0.0)  # a known plant.<group>.<field>
+        try:
+            check_key(name, 0.0)  # a known plant.<group>.<field> a run takes
+        except SweepSpecError as err:
+            msg = str(err)  # the model's fields named as the study's keys
+            raise SweepSpecError(f"perturb.{msg}" if msg.startswith(name) else msg
+                                 ) from None
         fields = (name.removeprefix("plant."),)
-        if fields[0] in MODEL_ONLY_FIELDS:
-            raise SweepSpecError(f"perturb.{name}: a run takes {fields[0]} from the "
-                                 f"model ({MODEL_ONLY_FIELDS[fields[0]]}), not from "
-                                 "the plant; allowed: the other plant.<group>.<field>")
     else:
         raise SweepSpecError(f"unknown perturbation {name!r}; allowed: "
                              f"{sorted(PERTURBATIONS)} or 'plant.<group>.<field>'")

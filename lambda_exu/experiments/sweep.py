@@ -58,6 +58,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import is_int, is_real, plain, plain_scalar
+from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..estimation.filter import EstimatorSettings
@@ -190,7 +191,13 @@ def check_key(name: str, value: Any) -> None:
             raise SweepSpecError(f"{name} = {value!r} must be a number or a boolean")
         return
     if _is_param_key(name):
-        _param_field(name)
+        field = ".".join(_param_field(name))
+        if name.startswith("plant.") and field in MODEL_ONLY_FIELDS:
+            # refused whatever its value: the model's value passed the run's own
+            # check and ran silently without the plant change it seemed to ask for
+            raise SweepSpecError(f"{name}: a run takes {field} from the model, not the "
+                                 f"plant ({MODEL_ONLY_FIELDS[field]}); allowed: the "
+                                 "other plant.<group>.<field>")
         if not is_real(value):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
         return
