@@ -56,7 +56,13 @@ JSON_HELP = "print the result (or the error) as one JSON object on stdout"
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with its errors raised, so that they print as one line (or JSON)."""
+    """argparse with its errors raised, so that they print as one line (or JSON), and
+    options spelt out: an abbreviation that works today (``--curvatur``) would stop
+    working, or mean another option, once a new option shares its prefix."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         raise _UsageError(f"{message} (see {self.prog} --help)")
@@ -749,6 +755,21 @@ def _stray_arguments(argv: list[str]) -> list[str]:
         return []
 
 
+def _unknown_global_option(argv: list[str]) -> str | None:
+    """The first option before the command that the top level does not take
+    (``--param``): argparse then reports its value as an invalid command."""
+    i = 0
+    while i < len(argv) and argv[i].startswith("-"):
+        name = argv[i].split("=")[0]
+        if name in GLOBAL_OPTIONS:
+            i += 1 if "=" in argv[i] else 2
+        elif name in ("-h", "--help"):
+            i += 1
+        else:
+            return name
+    return None
+
+
 def _command_of(argv: list[str], parser: argparse.ArgumentParser) -> str | None:
     """The command in ``argv`` (simulate, sweep, ...): the first argument that names
     one of ``parser``'s and is not the value of a global option (``--params sweep``)."""
@@ -805,6 +826,13 @@ def main(argv: list[str] | None = None) -> int:
             # the top-level parser reports a command's strays: point to its own help
             message = message.replace("(see lambda-exu --help)",
                                       f"(see lambda-exu {command} --help)")
+        # one before the command: argparse takes its value for the command, or reports
+        # it as the command's
+        stray = _unknown_global_option(argv) if any(
+            m in message for m in ("invalid choice", "unrecognized", "required")) else None
+        if stray:
+            message = (f"unrecognized arguments: {stray} (see lambda-exu --help); before "
+                       f"the command: {', '.join(GLOBAL_OPTIONS)}")
         return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)
     try:
         if args.params and args.command in SPEC_COMMANDS:

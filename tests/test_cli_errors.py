@@ -135,6 +135,15 @@ def test_unwritable_out_is_refused_before_computing(files):
      ["unrecognized arguments: --plant p.json", "--plant goes before the command"]),
     (["simulate", "--lod", "0.2"],
      ["unrecognized arguments: --lod 0.2 (see lambda-exu simulate --help)"]),
+    # abbreviations are not options: a new option sharing the prefix would change them
+    (["simulate", "--curvatur", "p"],
+     ["unrecognized arguments: --curvatur p (see lambda-exu simulate --help)"]),
+    # before the command: argparse took its value for the command ("invalid choice")
+    (["--param", "p.json", "simulate"],
+     ["unrecognized arguments: --param (see lambda-exu --help); before the command: "
+      "--params, --plant"]),
+    (["--param=p.json", "simulate"], ["unrecognized arguments: --param (see lambda-exu "
+                                      "--help)"]),
     (["simulate", "--estimator", "refresh_nis=2"],
      ["--estimator applies to feedback = 'ee' or 'observe' only, not 'off'"]),
     (["simulate", "--feedback", "observe", "--ee-design", "E_error=5e-4"],
