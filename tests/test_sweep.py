@@ -480,7 +480,8 @@ def test_rerun_with_a_recorded_failure_exits_1(tmp_path, capsys):
      r"LongLink.density = -2700.0 is outside the allowed range"),
     ('"plant.long_link.density" = [nan]', r"LongLink.density = nan is outside"),
     ('t_end = [1.0]', r"t_end = 1 s ends before the evaluation window"),
-    ('"plant.drive.sample_time" = [2e-3]', r"plant drive.sample_time = 0.002 differs"),
+    ('"plant.drive.sample_time" = [2e-3]',
+     r"\[grid\]: plant.drive.sample_time: a run takes drive.sample_time from the model"),
 ])
 def test_values_a_run_would_refuse_are_refused_when_parsing(entry, match):
     """Checked before any computing, as the other spec errors (exit 2 from the CLI)."""
