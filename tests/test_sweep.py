@@ -190,7 +190,7 @@ def test_loop_design_fields_checked_together_are_checked_with_the_case():
     both = {"feedback": "ee", "ee_design.hold_band": 2e-4, "ee_design.release_band": 3e-4,
             "estimator.relinearise": 5, "estimator.relinearise_max": 8}
     assert len(parse_spec({"list": [both]}).cases) == 1
-    with pytest.raises(SweepSpecError, match=r"case 0 .*release_band = 0.00015 m is below "
+    with pytest.raises(SweepSpecError, match=r"^sweep case 1 of 1 .*release_band = 0.00015 m is below "
                                              r"hold_band = 0.0002 m"):
         parse_spec({"list": [{"feedback": "ee", "ee_design.hold_band": 2e-4}]})
 
@@ -324,6 +324,38 @@ def _rows(out):
         return {int(r["seed"]): r for r in csv.DictReader(f)}
 
 
+def _quick_runner(settings):
+    return {"twice": 2.0 * settings.get("seed", 0)}
+
+
+def test_table_has_every_list_entrys_keys_before_the_metrics(tmp_path):
+    """The keys a later [[list]] entry sets (curvature, seed) came after the metrics
+    and the error, where a reader of the table's first columns missed them."""
+    out = tmp_path / "t"
+    spec = {"sweep": {"out": str(out)}, "base": {"trajectory": "line-0.5"},
+            "list": [{"case": 1}, {"case": 1, "curvature": "p", "seed": 3}]}
+    run_sweep(spec, progress=False, runner=_quick_runner)
+    with open(out / "results.csv") as f:
+        header, *rows = list(csv.reader(f))
+    assert header == ["key", "status", "trajectory", "case", "curvature", "seed", "twice",
+                      "error"]
+    assert [r[2:6] for r in rows] == [["line-0.5", "1", "", ""], ["line-0.5", "1", "p", "3"]]
+    assert [r[6] for r in rows] == ["0.0", "6.0"]
+
+
+@pytest.mark.parametrize("spec", [
+    {"list": [{"load": 0}, {"load": 0.0}]},
+    {"list": [{"case": 1}, {"case": 1, "load": 0.0}]},  # a default written out
+    {"base": {"case": 1}, "grid": {"seed": [0, 1]}, "list": [{"seed": 1}]}])
+def test_the_same_run_twice_is_refused(spec, tmp_path):
+    """Filed once under its key, it was listed twice in the table and counted once."""
+    spec["sweep"] = {"out": str(tmp_path / "never")}
+    with pytest.raises(SweepSpecError, match=r"^sweep cases \d and \d of \d are the same "
+                                             r"run .*; remove one$"):
+        run_sweep(spec, progress=False, runner=_quick_runner)
+    assert not (tmp_path / "never").exists()
+
+
 def test_killed_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     out = tmp_path / "k"
     monkeypatch.setenv("LX_TEST_KILL_SEED", "3")
@@ -418,7 +450,8 @@ def test_failed_cases_count_as_finished_on_rerun(tmp_path, monkeypatch):
 def test_cases_filed_under_the_old_keys_are_found(tmp_path):
     """A folder of 0.6.1 filed ``load = 0`` under the hash of the integer; a rerun finds
     that result, moves it to the key of 0.0 and computes nothing, and ``load = 0``
-    beside ``load = 0.0`` in one spec is one run."""
+    beside ``load = 0.0`` in one spec is the same run (refused since 0.8.4: it was
+    listed twice in the table)."""
     import hashlib
 
     from lambda_exu.experiments.sweep import DEFAULTS
@@ -439,7 +472,8 @@ def test_cases_filed_under_the_old_keys_are_found(tmp_path):
     assert [p.stem for p in (out / "cases").glob("*.json")] == [new_key]
     both = {"sweep": {"out": str(tmp_path / "both")},
             "list": [{"seed": 2, "load": 0}, {"seed": 2, "load": 0.0}]}
-    assert run_sweep(both, progress=False, runner=_toy_runner, backend="serial").done == 1
+    with pytest.raises(SweepSpecError, match="sweep cases 1 and 2 of 2 are the same run"):
+        run_sweep(both, progress=False, runner=_toy_runner, backend="serial")
 
 
 def test_summary_names_the_first_failure_also_on_rerun(tmp_path, monkeypatch):
@@ -648,7 +682,7 @@ def test_a_spec_of_another_type_is_named(study):
 @pytest.mark.parametrize("spec, where", [
     ({"base": {"load": -0.2}, "grid": {"seed": [0]}}, r"\[base\]"),
     ({"grid": {"load": [0.0, -0.2]}}, r"\[grid\]"),
-    ({"list": [{"load": 0.1}, {"load": -0.2}]}, "list entry 1")])
+    ({"list": [{"load": 0.1}, {"load": -0.2}]}, r"\[\[list\]\] entry 2")])
 def test_a_bad_value_names_its_section(spec, where):
     """A value outside its range said only 'load = -0.2 kg ...', not where in the spec."""
     from lambda_exu.experiments.sweep import parse_spec

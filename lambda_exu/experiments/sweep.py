@@ -211,7 +211,7 @@ def check_key(name: str, value: Any) -> None:
         raise SweepSpecError(str(err)) from None
 
 
-def _check_case(i: int, case: dict, checked: set) -> None:
+def _check_case(i: int, n: int, case: dict, checked: set) -> None:
     """A whole case together, before any computing: settings that do not apply to each
     other, parameter values out of range, what a run refuses up front
     (:func:`~lambda_exu.controllers.closed_loop.check_run`, once per distinct
@@ -233,7 +233,8 @@ def _check_case(i: int, case: dict, checked: set) -> None:
             check_run(st, params, _with_overrides(params, case, "plant"))
             checked.add(key)
     except ValueError as err:
-        raise SweepSpecError(f"case {i} {case}: {err}") from None
+        # counted from 1, "of n": not a Table 1 case
+        raise SweepSpecError(f"sweep case {i + 1} of {n} {case}: {err}") from None
 
 
 def read_spec(spec: dict | str | os.PathLike, what: str = "sweep spec"
@@ -346,15 +347,23 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         keys = list(grid)
         for combo in itertools.product(*(grid[k] for k in keys)):
             cases.append({**base, **dict(zip(keys, combo))})
-    for i, entry in enumerate(lists):
+    for i, entry in enumerate(lists, 1):  # counted as read: the first [[list]] is 1
         if not isinstance(entry, dict) or not entry:
-            raise SweepSpecError(f"list entry {i} must be a non-empty table")
+            raise SweepSpecError(f"[[list]] entry {i} must be a non-empty table")
         for k, v in entry.items():
-            _check_in(k, v, f"list entry {i}")
+            _check_in(k, v, f"[[list]] entry {i}")
         cases.append({**base, **entry})
     checked: set = set()
+    seen: dict[str, int] = {}
     for i, case in enumerate(cases):
-        _check_case(i, case, checked)
+        _check_case(i, len(cases), case, checked)
+        # the same run twice (load = 0 and 0.0, or a default written out) would be
+        # filed once and listed twice
+        first = seen.setdefault(case_key(case), i)
+        if first != i:
+            raise SweepSpecError(f"sweep cases {first + 1} and {i + 1} of {len(cases)} "
+                                 f"are the same run ({cases[first]} and {case}, defaults "
+                                 "filled in); remove one")
     return SweepSpec(tuple(cases), out, backend, workers, scheduler)
 
 
@@ -978,19 +987,23 @@ def run_sweep(spec: dict | str | os.PathLike | SweepSpec, backend: str | None = 
 
 def write_table(sp: SweepSpec) -> Path:
     """Aggregate all finished case files of a sweep, done and failed, into
-    ``results.csv`` (atomic), in the spec's order.
+    ``results.csv`` (atomic), in the spec's order: key, status, the keys any case
+    sets (empty where a case leaves one at its default), the metrics, the error.
 
     Parameters
     ----------
     sp : SweepSpec
     """
+    # every case's keys before the metrics (a [[list]] entry's own keys came after
+    # them); a key a case does not set is empty there: its default
+    columns = dict.fromkeys(k for settings in sp.cases for k in settings)
     rows = []
     for settings in sp.cases:
         key = case_key(settings)
         rec = _load_result(sp.out / "cases" / f"{key}.json", key)
         if rec is None:
             continue
-        row = {"key": key, "status": rec["status"], **settings,
-               **rec.get("metrics", {}), "error": rec.get("error", "")}
+        row = {"key": key, "status": rec["status"], **dict.fromkeys(columns, ""),
+               **settings, **rec.get("metrics", {}), "error": rec.get("error", "")}
         rows.append(row)
     return write_csv_atomic(sp.out / "results.csv", rows)
