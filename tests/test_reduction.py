@@ -80,3 +80,22 @@ def test_modal_truncation_is_not_static_complete(params, systems, pose_s):
     ccb = systems[0]["cb", "locked"].static_compliance()
     c6 = systems[0]["g6", "locked"].static_compliance()
     assert np.abs(c6 - ccb).max() < np.abs(cm - ccb).max()
+
+
+def test_more_elastic_coordinates_than_resolved_are_refused(params):
+    """n_elastic beyond what the Gramians resolve was cut to that many without a word
+    (20 and 30 both gave 11 coordinates); the bound the message names is the real one:
+    that many are built."""
+    import re
+
+    from lambda_exu.exceptions import ParameterError
+
+    with pytest.raises(ParameterError, match=r"^Reduction.n_elastic = 40: .* the Gramians "
+                                             r"resolve \d+; allowed: 1\.\.\d+") as err:
+        reduce_link(params.updated({"reduction": {"n_elastic": 40}}))
+    most = int(re.search(r"allowed: 1\.\.(\d+)", str(err.value)).group(1))
+    assert 6 <= most < 40
+    assert reduce_link(params.updated({"reduction": {"n_elastic": most}})).n_modes == most
+    cb = reduce_link(params, "cb").n_modes
+    with pytest.raises(ParameterError, match=rf"exceeds the Craig-Bampton basis of {cb} "):
+        reduce_link(params.updated({"reduction": {"n_elastic": cb + 1}}), "modal")

@@ -180,7 +180,8 @@ def gramian_reduce(Mr: np.ndarray, Kr: np.ndarray, B: np.ndarray, C: np.ndarray,
                    n: int, f_max: float, n_quadrature: int) -> np.ndarray:
     """Balanced truncation of a second-order model on position Gramians.
 
-    Returns T (m x n), M-orthonormal, spanning the n leading balanced directions.
+    Returns T (m x n), M-orthonormal, spanning the n leading balanced directions;
+    raises ParameterError for more directions than the Gramians resolve.
     """
     w, V = sla.eigh(Kr, Mr)
     Dr = Mr @ V @ np.diag(2 * _GRAMIAN_DAMPING * np.sqrt(np.abs(w))) @ V.T @ Mr
@@ -189,6 +190,9 @@ def gramian_reduce(Mr: np.ndarray, Kr: np.ndarray, B: np.ndarray, C: np.ndarray,
     Lp = _psd_factor(P)
     Lq = _psd_factor(Q)
     U, s, Wt = np.linalg.svd(Lq.T @ Lp)
+    if n > s.size:  # slicing would return fewer columns without a word
+        raise ParameterError(f"n = {n} balanced directions; the Gramians resolve "
+                             f"{s.size}; allowed: 1..{s.size}")
     T = Lp @ Wt[:n].T / np.sqrt(s[:n])
     # M-orthonormalise; the span is what matters to the FFRF body
     Lm = np.linalg.cholesky(T.T @ Mr @ T)
@@ -252,6 +256,11 @@ def _reduce_link(params: ManipulatorParameters, method: str,
     if method == "cb":
         basis = Vcb
     elif method == "modal":
+        if red.n_elastic > Vcb.shape[1]:
+            raise ParameterError(f"Reduction.n_elastic = {red.n_elastic} exceeds the "
+                                 f"Craig-Bampton basis of {Vcb.shape[1]} coordinates "
+                                 f"(n_fixed_interface = {n_fixed_interface}); allowed: "
+                                 f"1..{Vcb.shape[1]}")
         w, Y = sla.eigh(Kr, Mr)
         basis = Vcb @ Y[:, :red.n_elastic]
     else:
@@ -259,7 +268,11 @@ def _reduce_link(params: ManipulatorParameters, method: str,
                       + [Vcb.T @ (M @ rigid_fields(mesh))])
         C = np.vstack([_interface_operator(mesh, interfaces[n]) @ Vcb for n in ("J", "E")]
                       + [link.length**2 * (g @ Vcb)])
-        T = gramian_reduce(Mr, Kr, B, C, red.n_elastic, red.f_max, red.n_quadrature)
+        try:
+            T = gramian_reduce(Mr, Kr, B, C, red.n_elastic, red.f_max, red.n_quadrature)
+        except ParameterError as err:
+            raise ParameterError(f"Reduction.n_elastic = {red.n_elastic}: {err} "
+                                 f"(n_fixed_interface = {n_fixed_interface})") from None
         basis = Vcb @ T
     basis = _fix_signs(mesh, basis)
     gauge_row = np.asarray(g @ basis).ravel()
