@@ -118,15 +118,20 @@ def test_a_spec_built_with_numpy_is_the_toml_spec():
     ({"estimator": {"relinearise": 5}}, r"estimator must be EstimatorSettings \(e\.g\. "
                                         r"EstimatorSettings\(relinearise=5\)\), not dict"),
     ({"ee_design": {"hold_band": 1e-4}}, "ee_design must be EEFeedbackDesign .*not dict"),
-    ({"plant": "stiff.json"}, "plant must be ManipulatorParameters .*not str")])
+    ({"plant": "stiff.json"}, "plant must be ManipulatorParameters .*not str"),
+    # positional settings: a dict or a case number failed on .replace
+    ({"settings": {"case": 1}}, r"settings must be RunSettings \(e\.g\. RunSettings\."
+                                r"from_dict\(d\) or run_closed_loop\(\*\*d\)\), not dict"),
+    ({"settings": 1}, "settings must be RunSettings .*not int")])
 def test_a_set_of_the_wrong_type_is_named_before_the_run(kw, match):
     """A dict where a settings set is expected (a natural guess: sweep keys are dicts)
     is refused up front, naming the type; it used to fail inside the run with an
     AttributeError or 'unhashable type'."""
     from lambda_exu import run_closed_loop
 
+    settings = kw.pop("settings", None)
     with pytest.raises(TypeError, match=match):
-        run_closed_loop(feedback="ee", **kw)
+        run_closed_loop(settings, feedback="ee", **kw)
 
 
 def test_a_whole_float_is_the_integer_choice():

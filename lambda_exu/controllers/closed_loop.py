@@ -817,6 +817,12 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     >>> run = run_closed_loop(case=1, trajectory="line-0.5")       # doctest: +SKIP
     >>> run.metrics.e_max                                          # doctest: +SKIP
     """
+    if settings is not None and not isinstance(settings, RunSettings):
+        # a dict or a case number read as settings failed on .replace
+        hint = ("RunSettings.from_dict(d) or run_closed_loop(**d)" if isinstance(
+            settings, dict) else "RunSettings(case=1), or case=... as a keyword")
+        raise TypeError(f"settings must be RunSettings (e.g. {hint}), not "
+                        f"{type(settings).__name__}")
     settings = (RunSettings() if settings is None else settings).replace(**overrides)
     params = ManipulatorParameters() if params is None else params
     plant = params if plant is None else plant
