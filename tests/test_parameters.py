@@ -49,6 +49,20 @@ def test_bad_values_name_field_and_range(factory, field, value):
     assert field in msg and "range" in msg
 
 
+def test_a_bound_from_another_field_is_named():
+    """'Friction.static = 15.0 is outside [500, inf)' after setting coulomb = 500 did not
+    say where 500 came from."""
+    from lambda_exu.models.parameters import Camera
+
+    with pytest.raises(ParameterError, match=r"^Friction.static = 15.0 is outside the "
+                                             r"allowed range \[500, inf\) \(static friction "
+                                             r"is at least coulomb = 500 N\)$"):
+        Friction(coulomb=500.0)
+    with pytest.raises(ParameterError, match=r"Camera.exposure = 0.02 .* \(at most a frame "
+                                             r"at the faster rate, 100 fps\)$"):
+        Camera(exposure=0.02)
+
+
 def test_short_link_that_cannot_close_the_loop():
     with pytest.raises(ValueError, match="cannot close the loop"):
         ManipulatorParameters(short_link=ShortLink(length=0.05),

@@ -30,9 +30,10 @@ STANDARD_GRAVITY = 9.80665
 
 def check_range(owner: str, name: str, value: float, low: float = 0.0,
                 high: float = math.inf, low_open: bool = True,
-                high_open: bool = True) -> None:
+                high_open: bool = True, why: str = "") -> None:
     """Raise :class:`ParameterError` naming ``owner.name`` when ``value`` is not a number
-    or outside the range (the validation of every parameter and settings set)."""
+    or outside the range (the validation of every parameter and settings set);
+    ``why`` says where a bound comes from (another field)."""
     if not is_real(value):
         raise ParameterError(f"{owner}.{name} = {value!r} must be a number, not "
                              f"{type(value).__name__}")
@@ -43,7 +44,7 @@ def check_range(owner: str, name: str, value: float, low: float = 0.0,
         lb = "(" if low_open else "["
         hb = ")" if high_open else "]"
         raise ParameterError(f"{owner}.{name} = {value!r} is outside the allowed range "
-                         f"{lb}{low:g}, {high:g}{hb}")
+                             f"{lb}{low:g}, {high:g}{hb}" + (f" ({why})" if why else ""))
 
 
 def _check_point(owner: str, name: str, value: Any) -> None:
@@ -374,9 +375,9 @@ class Camera:
         plain_fields(self)
         for n in ("fps_line", "fps_ellipse", "pixel_size"):
             check_range("Camera", n, getattr(self, n))
-        check_range("Camera", "exposure", self.exposure, 0.0, 1.0 / max(self.fps_line,
-                                                                    self.fps_ellipse),
-               low_open=False)
+        fps = max(self.fps_line, self.fps_ellipse)
+        check_range("Camera", "exposure", self.exposure, 0.0, 1.0 / fps, low_open=False,
+                    why=f"at most a frame at the faster rate, {fps:g} fps")
         check_range("Camera", "centroid_noise", self.centroid_noise, low_open=False)
         check_range("Camera", "rotation", self.rotation, -math.pi, math.pi)
 
@@ -447,7 +448,8 @@ class Friction:
         plain_fields(self)
         o = "Friction"
         check_range(o, "coulomb", self.coulomb, low_open=False)
-        check_range(o, "static", self.static, self.coulomb, low_open=False)
+        check_range(o, "static", self.static, self.coulomb, low_open=False,
+                    why=f"static friction is at least coulomb = {self.coulomb:g} N")
         check_range(o, "stribeck_velocity", self.stribeck_velocity)
         check_range(o, "viscous", self.viscous, low_open=False)
         check_range(o, "regularisation", self.regularisation)
