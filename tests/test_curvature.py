@@ -196,8 +196,22 @@ def test_bad_curvature_settings(params):
     with pytest.raises(ValueError, match="x_max = .*two finite values > 0"):
         run_closed_loop(case=1, trajectory="line-2", curvature="lqr", x_max=(1e-3, -1.0), params=params)
     # a rigid feedforward has no curvature trajectory to take Bryson's scales from
+    ff = cached_feedforward(params, "line-2", "rigid", params.drive.sample_time)
     with pytest.raises(ValueError, match="rigid feedforward has no curvature.*pass x_max"):
-        run_closed_loop(case=4, trajectory="line-2", curvature="lqr", params=params)
+        state_maxima(design_mode(params), ff)
+
+
+def test_lqr_on_a_rigid_feedforward_takes_the_elastic_ones_scales(params):
+    """A run with the rigid feedforward designs its LQR on the elastic feedforward's
+    first-mode maxima (same model and path), as a sweep did, and records them; the
+    API and ``simulate`` refused it while a sweep ran it."""
+    x_max = state_maxima(design_mode(params), cached_feedforward(
+        params, "line-2", "elastic", params.drive.sample_time))
+    run = run_closed_loop(case=4, trajectory="line-2", curvature="lqr", params=params)
+    assert tuple(run.meta["settings"]["x_max"]) == x_max
+    given = run_closed_loop(case=4, trajectory="line-2", curvature="lqr", params=params,
+                            x_max=x_max)
+    assert run.metrics == given.metrics
 
 
 def test_cli_schedule(tmp_path, capsys):

@@ -35,7 +35,7 @@ from ..storage import save_npz_atomic, to_json, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from ..estimation.filter import EstimateLog, EstimatorSettings
-from .curvature import CurvatureController
+from .curvature import CurvatureController, design_mode, state_maxima
 from .ee_feedback import REST_SPEED, EEFeedbackController, EEFeedbackDesign
 from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
@@ -845,6 +845,13 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         feedforward = cached_feedforward(params, st.trajectory, case.feedforward, h)
     check_feedforward(feedforward, params, case, traj)
     ff = feedforward
+    if st.curvature == "lqr" and st.x_max is None and (ff.kappa is None
+                                                       or not np.any(ff.kappa)):
+        # a rigid feedforward has no curvature to take Bryson's scales from: the LQR
+        # is designed as with the elastic one (the same model and path), and the run
+        # records them
+        st = st.replace(x_max=state_maxima(design_mode(params), cached_feedforward(
+            params, st.trajectory, "elastic", h)))
     cc = None
     if st.curvature != "off":
         bridge = gauge_bridge(params, plant, st.seed, 1, h)

@@ -88,7 +88,9 @@ class RunSettings:
     high_pass : float
         Corner of the curvature corrections' drift high-pass [Hz].
     x_max : (float, float) or None
-        LQR's Bryson scales (|q_m|, |q_m'|); None: the feedforward's first-mode maxima.
+        LQR's Bryson scales (|q_m|, |q_m'|); None: the feedforward's first-mode maxima
+        (with a rigid feedforward, which has no curvature, those of the elastic
+        feedforward of the same model and path).
     feedback : {"off", "ee", "observe"}
         End-effector feedback from the online estimate of E (encoders, gauge bridge,
         current commands), instead of curvature control; "observe" runs the estimator
@@ -136,7 +138,7 @@ class RunSettings:
                                 low_open=True)
     x_max: tuple[float, float] | None = _setting(
         None, "LQR Bryson scales |q_m|, |q_m'| (lqr only; default the feedforward's "
-        "first-mode maxima, needed with a rigid feedforward)")
+        "first-mode maxima, with a rigid feedforward the elastic one's)")
     feedback: str = _setting("off", "end-effector feedback from the online estimate of "
                              "E (ee), or the estimator alone (observe)",
                              choices=("off", "ee", "observe"))

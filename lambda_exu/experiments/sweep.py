@@ -509,9 +509,6 @@ def run_case(settings: dict) -> dict:
 
     The feedforward comes from the model (``params.*``) through the feedforward
     cache, so it is computed once per model however many plants (``plant.*``) run it.
-    The LQR of a case with the rigid feedforward takes its Bryson scales from the
-    elastic feedforward of the same model and trajectory (the rigid one has no
-    curvature).
 
     Parameters
     ----------
@@ -537,14 +534,6 @@ def run_case(settings: dict) -> dict:
     plant = _with_overrides(params, settings, "plant")
     st = RunSettings.from_dict({k: v for k, v in settings.items() if _is_setting(k)})
     ff = cached_feedforward(params, st.trajectory, get_case(st.case).feedforward, st.step)
-    if st.curvature == "lqr" and st.x_max is None and ff.kappa is None:
-        # a rigid feedforward has no curvature to take Bryson's scales from: the LQR is
-        # designed as with the elastic one (the same path, the same model)
-        from ..controllers.curvature import design_mode, state_maxima
-
-        st = st.replace(x_max=state_maxima(
-            design_mode(params), cached_feedforward(params, st.trajectory, "elastic",
-                                                    st.step)))
     run = run_closed_loop(st, params=params, plant=plant, feedforward=ff,
                           **case_designs(settings))
     out = run.metrics.flat()
