@@ -37,6 +37,43 @@ def runs(params, ff):
     return out
 
 
+def test_a_saved_run_loads_back_whole(runs, tmp_path):
+    """Run.load gives back what Run.save wrote: every signal bit for bit, the
+    estimate, the metrics and settings, the feedforward (computed again on the
+    recorded model), the meta as JSON holds it; it plots. Before 0.8.4 a saved run
+    could be read only as arrays (storage.load_npz) or drawn (animate --run)."""
+    import lambda_exu as lx
+    from lambda_exu.exceptions import ParameterError
+    from lambda_exu.storage import from_json, load_npz, save_npz_atomic, to_json
+
+    run = runs[0.4, "ee"]
+    folder = run.save(tmp_path / "run", plots=False)
+    back = lx.Run.load(folder)
+    for name in ("t", "E", "J", "J_short", "marker1", "marker2", "s", "v", "F",
+                 "q_modal", "kappa"):
+        np.testing.assert_array_equal(getattr(back.result, name), getattr(run.result, name))
+    for name in ("E_desired", "e", "s_ff", "i", "s_cc"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(run, name))
+    for name in ("t", "E", "E_t", "P_E", "q_e", "mass", "bias", "nis"):
+        np.testing.assert_array_equal(getattr(back.estimate, name),
+                                      getattr(run.estimate, name))
+    assert back.estimate.meta == from_json(to_json(run.estimate.meta))
+    assert back.metrics == run.metrics and back.settings == run.settings
+    assert back.meta == from_json(to_json(run.meta))  # tuples as JSON's lists
+    assert back.result.meta == from_json(to_json(run.result.meta))
+    np.testing.assert_array_equal(back.ff.s, run.ff.s)
+    assert back.result.solver is None and repr(back) == repr(run)
+    assert len(back.plot(tmp_path / "plots")) == 4
+    with pytest.raises(ParameterError, match=r"holds no run.npz; allowed: a folder "):
+        lx.Run.load(tmp_path / "plots")
+    arrays, meta = load_npz(folder / "run.npz")  # as 0.8.3 wrote it
+    del arrays["J"], arrays["J_short"], meta["simulation"]
+    save_npz_atomic(tmp_path / "old" / "run.npz", arrays, meta)
+    with pytest.raises(ParameterError, match=r"lacks \['J', 'J_short', 'simulation'\]: "
+                                             r"saved before 0.8.4"):
+        lx.Run.load(tmp_path / "old")
+
+
 def test_a_run_records_the_loops_settings(runs):
     """run.meta (and so run.json) holds the estimator's settings and the design an EE
     run used; a run without the loop has neither."""

@@ -298,20 +298,73 @@ class Run:
         arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
                   "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
                   "kappa": r.kappa, "q_modal": r.q_modal, "marker1": r.marker1,
-                  "marker2": r.marker2}
+                  "marker2": r.marker2, "J": r.J, "J_short": r.J_short}
         if self.s_cc is not None:
             arrays["s_cc"] = self.s_cc
+        meta = dict(self.meta, metrics=self.metrics.to_dict(), simulation=r.meta)
         if self.estimate is not None:
             est = self.estimate
             arrays.update({"estimate_t": est.t, "E_est": est.E, "E_est_t": est.E_t,
                            "P_E": est.P_E, "q_e_est": est.q_e, "mass_est": est.mass,
                            "bias_est": est.bias, "nis": est.nis})
-        meta = dict(self.meta, metrics=self.metrics.to_dict())
+            meta["estimate_meta"] = est.meta
         save_npz_atomic(out / RUN_FILES[0], arrays, meta)
         write_text_atomic(out / RUN_FILES[1], to_json(meta, indent=2))
         if plots:
             self.plot(out)
         return out
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike) -> "Run":
+        """A run written by :meth:`save` (or ``lambda-exu simulate --out``): its signals,
+        metrics, settings and meta as saved, its feedforward computed again (through the
+        cache) on the recorded model, trajectory and sample time. ``result.solver`` is
+        None: a file does not keep the solver's statistics.
+
+        Parameters
+        ----------
+        folder : path
+            The folder :meth:`save` wrote (``run.npz`` inside).
+
+        Raises
+        ------
+        ParameterError
+            A folder without a complete ``run.npz``, or one of a run this version cannot
+            rebuild (a custom case or trajectory, a run saved before 0.8.4).
+        """
+        from ..storage import load_npz
+
+        path = Path(folder) / RUN_FILES[0]
+        if not path.is_file():
+            raise ParameterError(f"{str(folder)!r} holds no {RUN_FILES[0]}; allowed: a "
+                                 "folder written by Run.save or simulate --out")
+        a, meta = load_npz(path)
+        missing = [k for k in ("J", "J_short") if k not in a] + [
+            k for k in ("settings", "metrics", "params", "trajectory", "feedforward",
+                        "step", "simulation") if k not in meta]
+        if missing:
+            raise ParameterError(f"{str(path)!r} lacks {missing}: saved before 0.8.4 "
+                                 "(lambda_exu.storage.load_npz reads its arrays and meta)")
+        if not isinstance(meta["settings"]["case"], int):
+            raise ParameterError(f"{str(path)!r} is a run of a custom case, which a file "
+                                 "does not rebuild; lambda_exu.storage.load_npz reads it")
+        meta = dict(meta)
+        metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
+                                for k, v in meta.pop("metrics").items()})
+        settings = RunSettings.from_dict(meta["settings"])
+        params = ManipulatorParameters.from_dict(meta["params"])
+        ff = cached_feedforward(params, meta["trajectory"], meta["feedforward"],
+                                meta["step"])
+        result = SimulationResult(a["t"], a["E"], a["J"], a["J_short"], a["marker1"],
+                                  a["marker2"], a["s"], a["v"], a["F"], a["q_modal"],
+                                  a["kappa"], meta.pop("simulation"))
+        estimate = None
+        if "estimate_t" in a:
+            estimate = EstimateLog(a["estimate_t"], a["E_est"], a["E_est_t"], a["P_E"],
+                                   a["q_e_est"], a["mass_est"], a["bias_est"], a["nis"],
+                                   meta.pop("estimate_meta"))
+        return cls(result, ff, a["E_desired"], a["e"], a["s_ff"], a["i"], metrics,
+                   settings, meta, a.get("s_cc"), estimate)
 
     def plot(self, out_dir: str | os.PathLike | None = None) -> list:
         """Path, tracking error and mover errors, and with the estimator its estimate:
