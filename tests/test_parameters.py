@@ -130,3 +130,19 @@ def test_a_subclass_keeps_its_own_defaults_and_fields():
     assert rig.rails.stroke == 0.12 and rig.label == "rig B"
     with pytest.raises(TypeError, match=r"ManipulatorParameters\.rails must be Rails"):
         MyRig(rails={"stroke": 0.2})
+
+
+def test_every_group_replaces_its_fields(params):
+    """p.rails.replace(stroke=0.2) was an AttributeError (RunSettings and the whole set
+    have replace); a group's copy is validated like its construction."""
+    for f in dataclasses.fields(params):
+        group = getattr(params, f.name)
+        name = dataclasses.fields(group)[0].name
+        assert group.replace() == group
+        assert group.replace(**{name: getattr(group, name)}) == group
+    q = params.replace(rails=params.rails.replace(stroke=0.2))
+    assert q.difference(params) == {"rails.stroke": [0.2, 0.3]}
+    with pytest.raises(TypeError, match=r"^Rails: unknown field\(s\) \['strok'\]; allowed"):
+        params.rails.replace(strok=0.2)
+    with pytest.raises(ParameterError, match="Rails.stroke = -0.1 is outside"):
+        params.rails.replace(stroke=-0.1)

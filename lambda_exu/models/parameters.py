@@ -62,9 +62,29 @@ def _check_int(owner: str, name: str, value: int, low: int) -> None:
         raise ParameterError(f"{owner}.{name} = {value!r} must be an integer >= {low}")
 
 
+class _Group:
+    """What every parameter group has besides its fields."""
+
+    __slots__ = ()
+
+    def replace(self, **fields: Any) -> Any:
+        """Validated copy with some fields changed, e.g. ``p.rails.replace(stroke=0.2)``
+        (then ``p.replace(rails=...)``; :meth:`ManipulatorParameters.updated` changes
+        fields of several groups from a dict).
+
+        Raises
+        ------
+        TypeError
+            For a name that is not a field (the message lists them).
+        ParameterError
+            For a value outside its range.
+        """
+        return dataclasses.replace(self, **fields)
+
+
 @named_fields
 @dataclass(frozen=True)
-class LongLink:
+class LongLink(_Group):
     """Flexible aluminium flat bar from the P1 joint through J to the end-effector E.
 
     Attributes
@@ -139,7 +159,7 @@ class LongLink:
 
 @named_fields
 @dataclass(frozen=True)
-class ShortLink:
+class ShortLink(_Group):
     """Rigid short link from the mover-2 joint P2 to J (uniform slender bar).
 
     Attributes
@@ -166,7 +186,7 @@ class ShortLink:
 
 @named_fields
 @dataclass(frozen=True)
-class Rails:
+class Rails(_Group):
     """Two parallel linear drives on the x axis (y = 0).
 
     Attributes
@@ -197,7 +217,7 @@ class Rails:
 
 @named_fields
 @dataclass(frozen=True)
-class EndEffector:
+class EndEffector(_Group):
     """End-effector point mass at E with two tracking markers on the link axis.
 
     Attributes
@@ -219,7 +239,7 @@ class EndEffector:
 
 @named_fields
 @dataclass(frozen=True)
-class ExtraLoad:
+class ExtraLoad(_Group):
     """Uncertain load of the paper's section 4.2 (never in the design models).
 
     Attributes
@@ -244,7 +264,7 @@ class ExtraLoad:
 
 @named_fields
 @dataclass(frozen=True)
-class StrainGauge:
+class StrainGauge(_Group):
     """Full Wheatstone bridge on both faces of the long link.
 
     Attributes
@@ -291,7 +311,7 @@ class StrainGauge:
 
 @named_fields
 @dataclass(frozen=True)
-class Accelerometer:
+class Accelerometer(_Group):
     """Two-axis MEMS accelerometer at the end-effector E (optional sensor).
 
     The axes are fixed to the E cross-section of the long link: x along the link axis
@@ -346,7 +366,7 @@ class Accelerometer:
 
 @named_fields
 @dataclass(frozen=True)
-class Camera:
+class Camera(_Group):
     """Video tracking of the two end-effector markers (camera above the plane).
 
     Attributes
@@ -384,7 +404,7 @@ class Camera:
 
 @named_fields
 @dataclass(frozen=True)
-class Drive:
+class Drive(_Group):
     """Linear direct drive of one mover.
 
     Attributes
@@ -418,7 +438,7 @@ class Drive:
 
 @named_fields
 @dataclass(frozen=True)
-class Friction:
+class Friction(_Group):
     """Stribeck rail friction F(v) = [Fc + (Fs - Fc) exp(-(v/vs)^2)] sgn(v) + dv v.
 
     Attributes
@@ -458,7 +478,7 @@ class Friction:
 
 @named_fields
 @dataclass(frozen=True)
-class Reduction:
+class Reduction(_Group):
     """Settings of the Craig-Bampton + Gramian reduction of the long link.
 
     Attributes
