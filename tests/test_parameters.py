@@ -89,6 +89,16 @@ def test_frozen(params):
 
 
 @pytest.mark.parametrize("pose", [(1.0,), (0.1, float("nan")), "ab", (0.1, True)])
+@pytest.mark.parametrize("pose, why", [((5.0, 5.0), "below the rails"),
+                                       ((-0.6, -0.95), "toggle limit")])
+def test_an_unreachable_damping_pose_is_named(pose, why):
+    """It was accepted and failed in build_model as 'E = (5, 5) m is unreachable',
+    naming no field."""
+    with pytest.raises(ParameterError, match=rf"^LongLink.damping_pose = .*: E = .* is "
+                                             rf"unreachable: .*{why}"):
+        ManipulatorParameters().updated({"long_link": {"damping_pose": pose}})
+
+
 def test_damping_pose_is_a_point(pose):
     with pytest.raises(ParameterError, match=r"LongLink.damping_pose = .* must be a point "
                                              r"\(x, y\): two finite numbers"):

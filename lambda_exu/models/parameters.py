@@ -550,6 +550,13 @@ class ManipulatorParameters:
                high_open=False)
         check_range("StrainGauge", "distance", self.gauge.distance, 0.0, ll.thickness / 2,
                high_open=False)
+        from .kinematics import inverse  # closed form; a module beside this one
+
+        try:  # the pose the damping and the gain schedule's masses are taken at
+            inverse(self, ll.damping_pose)
+        except ParameterError as err:  # otherwise named as an E far from this field
+            raise ParameterError(f"LongLink.damping_pose = {ll.damping_pose}: {err}"
+                                 ) from None
 
     # -- serialisation -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
