@@ -88,7 +88,6 @@ def test_frozen(params):
         params.rails.stroke = 0.5
 
 
-@pytest.mark.parametrize("pose", [(1.0,), (0.1, float("nan")), "ab", (0.1, True)])
 @pytest.mark.parametrize("pose, why", [((5.0, 5.0), "below the rails"),
                                        ((-0.6, -0.95), "toggle limit")])
 def test_an_unreachable_damping_pose_is_named(pose, why):
@@ -99,6 +98,7 @@ def test_an_unreachable_damping_pose_is_named(pose, why):
         ManipulatorParameters().updated({"long_link": {"damping_pose": pose}})
 
 
+@pytest.mark.parametrize("pose", [(1.0,), (0.1, float("nan")), "ab", (0.1, True)])
 def test_damping_pose_is_a_point(pose):
     with pytest.raises(ParameterError, match=r"LongLink.damping_pose = .* must be a point "
                                              r"\(x, y\): two finite numbers"):
