@@ -236,9 +236,13 @@ def _cmd_feedforward(args) -> int:
     if args.json:
         _print_json(summary)
     else:
-        pk = summary["peak"]
+        pk = {k: " / ".join(f"{v:.4g}" for v in pair)
+              for k, pair in summary["peak"].items()}  # movers 1 / 2
         print(f"{ff.model} feedforward of {ff.trajectory}: peak |s| {pk['s']} m, "
-              f"|v| {pk['v']} m/s, |F| {pk['F']} N, |i| {pk['i']} A")
+              f"|v| {pk['v']} m/s, |F| {pk['F']} N, |i| {pk['i']} A (movers 1 / 2)")
+        for option, path in (("--out", args.out), ("--plot", args.plot)):
+            if path:
+                print(f"  {option}: {path}")
     return 0
 
 

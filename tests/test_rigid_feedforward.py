@@ -112,6 +112,14 @@ def test_cli_feedforward(tmp_path):
     peak = json.loads(r.stdout)["peak"]
     assert set(peak) == {"s", "v", "a", "F", "i"}
     assert Feedforward.load(out).trajectory == "line-0.5"
+    # the text: peaks to 4 digits per mover, and where the file went
+    r = _cli("feedforward", "--trajectory", "line-0.5", "--model", "rigid", "--out",
+             str(out))
+    assert r.returncode == 0, r.stderr
+    first, second = r.stdout.splitlines()
+    s1, s2 = peak["s"]
+    assert f"peak |s| {s1:.4g} / {s2:.4g} m," in first and first.endswith("(movers 1 / 2)")
+    assert second == f"  --out: {out}"
 
 
 @pytest.mark.parametrize("traj", ["line-9", "nan"])
