@@ -42,7 +42,10 @@ def test_toggle(params):
 @pytest.mark.parametrize("E, match", [((-0.6, 0.1), "below the rails"),
                                       ((-0.6, -1.2), "unreachable"),
                                       ((-0.3, -0.2), "stroke"),
-                                      ((np.nan, -0.3), "NaN")])
+                                      ((np.nan, -0.3), "NaN"),
+                                      # numpy's conversion error, an IndexError before
+                                      ("a", r"^E = 'a' must be numbers \(x, y\) \[m\]$"),
+                                      (3.0, r"shape \(\.\.\., 2\), got shape \(\)$")])
 def test_unreachable_points(params, E, match):
     with pytest.raises(kin.KinematicsError, match=match):
         kin.inverse(params, E)

@@ -140,8 +140,11 @@ def inverse(params: ManipulatorParameters, E: ArrayLike, check: bool = True,
         Unreachable point (E farther than L from the rail, or beyond the toggle where
         the short link cannot reach J), or a mover outside the stroke.
     """
-    E = np.asarray(E, dtype=float)
-    if E.shape[-1] != 2 or not np.all(np.isfinite(E)):
+    try:
+        E = np.asarray(E, dtype=float)
+    except (TypeError, ValueError):  # numpy's "could not convert string to float: 'a'"
+        raise KinematicsError(f"E = {E!r} must be numbers (x, y) [m]") from None
+    if E.ndim == 0 or E.shape[-1] != 2 or not np.all(np.isfinite(E)):
         raise KinematicsError(f"E must be finite with shape (..., 2), got shape {E.shape}"
                               + ("" if np.all(np.isfinite(E)) else " with NaN/inf"))
     a, b = params.long_link.joint_position, params.short_link.length
