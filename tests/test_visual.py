@@ -140,6 +140,8 @@ def test_mp4_without_ffmpeg_and_bad_names_are_clear_errors(monkeypatch, tmp_path
         mech.animate_run(run, tmp_path / "a.avi")
     with pytest.raises(ValueError, match="outside the run"):
         mech.snapshot(run, 99.0)
+    with pytest.raises(ValueError, match=r"^t = '1.2' must be a number \[s\], not str$"):
+        mech.snapshot(run, "1.2")  # numpy's UFuncTypeError before
     assert main(["animate", "--run", str(tmp_path / "none")]) == 2
 
 

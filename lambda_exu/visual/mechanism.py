@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from matplotlib import animation  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
+from .._checks import is_real  # noqa: E402
 from ..exceptions import LambdaExuError, ParameterError  # noqa: E402
 from ..models.parameters import ManipulatorParameters  # noqa: E402
 from ..storage import load_npz  # noqa: E402
@@ -390,6 +391,8 @@ def snapshot(run, t: float, path: str | os.PathLike | None = None, ax=None, *,
     MechanismDrawing, or the written path when ``path`` is given.
     """
     rec = _record(run)
+    if not is_real(t):  # a string compared with the times raised numpy's UFuncTypeError
+        raise ParameterError(f"t = {t!r} must be a number [s], not {type(t).__name__}")
     if not rec.t[0] <= t <= rec.t[-1]:
         raise ParameterError(f"t = {t} s is outside the run [{rec.t[0]:g}, {rec.t[-1]:g}] s")
     k = int(np.argmin(np.abs(rec.t - t)))
