@@ -559,8 +559,7 @@ def _cmd_workspace(args) -> int:
     _writable_file(args.plot, "--plot")
     params = _params(args)
     user = {"user path": parse_path(args.path)} if args.path else None
-    out = plot_workspace(params, args.plot, user, progress=True)
-    print(f"workspace figure: {out}")
+    plot_workspace(params, args.plot, user, progress=True)  # says where and how long
     return 0
 
 

@@ -242,8 +242,11 @@ def test_workspace_map_against_the_inverse_kinematics(params):
     i = int(np.argmin(np.abs(wmap.y + 0.5)))
     j = int(np.argmin(np.abs(wmap.x + 0.6)))
     assert wmap.f1[i, j] == pytest.approx(f_direct, rel=0.03)
-    fig = plot_workspace(params, None, {"mine": np.array([[-0.6, -0.5], [0.0, -0.3]])},
-                         wmap=wmap)
+    # said: a point beyond the axes shows no cross
+    with pytest.warns(UserWarning, match=r"^mine: 1 of 2 points outside the workspace "
+                                         r"\(crossed in the figure\), the first \(0, -0.3\) m$"):
+        fig = plot_workspace(params, None, {"mine": np.array([[-0.6, -0.5], [0.0, -0.3]])},
+                             wmap=wmap)
     ax = fig.axes[0]
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "mine: outside the workspace" in labels

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -220,6 +221,11 @@ def plot_workspace(params: ManipulatorParameters, path: str | os.PathLike | None
             out, = ax.plot(pts[~inside, 0], pts[~inside, 1], "x", color="tab:red", ms=9,
                            mew=2, label=f"{label}: outside the workspace")
             handles.append(out)
+            # a point beyond the axes' limits shows neither line nor cross
+            first = pts[~inside][0]
+            warnings.warn(f"{label}: {int((~inside).sum())} of {len(pts)} points outside "
+                          f"the workspace (crossed in the figure), the first "
+                          f"({first[0]:g}, {first[1]:g}) m", stacklevel=2)
     ax.set_xlim(wmap.x[0], wmap.x[-1])
     ax.set_ylim(wmap.y[0], 0.05)
     ax.set_aspect("equal")
