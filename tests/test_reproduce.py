@@ -269,3 +269,15 @@ def test_figure_links_are_relative_to_the_report(tmp_path, monkeypatch):
     for image in (out / "fig3.png", "fig3.png", (tmp_path / out / "fig3.png")):
         assert figure_markdown(out, image, "c")[1] == "![c](fig3.png)", image
     assert figure_markdown(tmp_path / out, "sub/f.png", "c")[1] == "![c](sub/f.png)"
+
+
+def test_a_single_worker_runs_each_job_when_its_result_is_asked_for():
+    """With workers = 1 every job ran at submission, so the progress bars over the
+    results finished at once after a silent wait."""
+    from lambda_exu.experiments._pool import Pool
+
+    ran = []
+    futures = Pool(1).submit([(ran.append, (k,)) for k in range(3)])
+    assert ran == []
+    assert futures[1].result() is None and ran == [1]
+    assert [f.result() for f in futures] == [None] * 3 and ran == [1, 0, 2]  # each once

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from threadpoolctl import threadpool_limits
 
-__all__ = ["Pool", "Done"]
+__all__ = ["Pool", "Deferred", "Done"]
 
 
 def _call(job):
@@ -19,7 +19,8 @@ def _call(job):
 
 class Pool:
     """Jobs on forked worker processes (they inherit the warm caches), or in this
-    process with ``workers=1``; results in submission order."""
+    process with ``workers=1`` (each run when its result is asked for, so that a
+    progress bar over the results moves with them); results in submission order."""
 
     def __init__(self, workers: int) -> None:
         self.executor = None
@@ -34,13 +35,25 @@ class Pool:
     def submit(self, jobs: list) -> list:
         """Futures (``.result()``) of ``(function, args)`` jobs, in order."""
         if self.executor is None:
-            return [Done(_call(j)) for j in jobs]
+            return [Deferred(j) for j in jobs]
         return [self.executor.submit(_call, j) for j in jobs]
 
     def close(self) -> None:
         """Stop the workers; jobs not yet started are cancelled."""
         if self.executor is not None:
             self.executor.shutdown(cancel_futures=True)
+
+
+class Deferred:
+    """A job run in this process at the first ``.result()``, as a future's."""
+
+    def __init__(self, job) -> None:
+        self._job, self._done, self._value = job, False, None
+
+    def result(self):
+        if not self._done:
+            self._value, self._done, self._job = _call(self._job), True, None
+        return self._value
 
 
 @dataclass
