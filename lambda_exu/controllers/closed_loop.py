@@ -293,7 +293,7 @@ class Run:
         plots : bool
             Also write the PNGs of :meth:`plot`.
         """
-        out = Path(out_dir)
+        out = _run_folder(out_dir, "Run.save", "run.npz, run.json, PNGs")
         r = self.result
         arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
                   "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
@@ -379,7 +379,8 @@ class Run:
         """
         from ..plotting import plot_run
 
-        return plot_run(self, out_dir)
+        folder = None if out_dir is None else _run_folder(out_dir, "Run.plot", "PNGs")
+        return plot_run(self, folder)
 
     def animate(self, path: str | os.PathLike, **kw) -> Path:
         """Animate this run (mechanism, bent link, E trace, |E - E_d|).
@@ -395,6 +396,17 @@ class Run:
         from ..visual.mechanism import animate_run
 
         return animate_run(self, path, **kw)
+
+
+def _run_folder(path: str | os.PathLike, what: str, files: str) -> Path:
+    """The folder a run's files go to; a file's name there (``run.save("x.npz")``)
+    would become a folder."""
+    out = Path(path)
+    if out.suffix.lower() in (".npz", ".json", ".png", ".csv", ".gif", ".mp4"):
+        raise ParameterError(f"{what} writes a folder ({files} inside), but "
+                             f"{str(path)!r} names a {out.suffix} file; allowed: a folder "
+                             "name")
+    return out
 
 
 class CascadePair:
