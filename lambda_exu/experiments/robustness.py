@@ -53,7 +53,6 @@ from typing import Any, Callable
 import numpy as np
 
 from .._checks import is_int, is_real, named_fields, plain_fields
-from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..exceptions import SweepSpecError
 from ..models.parameters import ManipulatorParameters
 from ..storage import from_json, to_json, versions, write_csv_atomic, write_text_atomic
