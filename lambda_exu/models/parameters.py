@@ -555,7 +555,8 @@ class ManipulatorParameters:
         try:  # the pose the damping and the gain schedule's masses are taken at
             inverse(self, ll.damping_pose)
         except ParameterError as err:  # otherwise named as an E far from this field
-            raise ParameterError(f"LongLink.damping_pose = {ll.damping_pose}: {err}"
+            raise ParameterError(f"LongLink.damping_pose = {ll.damping_pose}: {err}; "
+                                 "move it with the geometry, in one updated({...})"
                                  ) from None
 
     # -- serialisation -------------------------------------------------------------
