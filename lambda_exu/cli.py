@@ -329,12 +329,14 @@ def _loop_designs(args, settings, params) -> dict:
 
 
 def _cmd_simulate(args) -> int:
-    from .controllers.closed_loop import run_closed_loop
+    from .controllers.closed_loop import check_run_folder, run_closed_loop
     from .experiments.scoring import score
 
     params = _params(args)
     plant = _plant(args, params)
     if args.out:
+        # before any computing: a file's name would have become an empty folder
+        check_run_folder(args.out, "--out", "run.npz, run.json, PNGs")
         _writable_dir(args.out, "--out")
     settings = _run_settings(args)
     designs = _loop_designs(args, settings, params)
@@ -360,7 +362,9 @@ def _cmd_simulate(args) -> int:
     if args.out:
         run.save(args.out)
     m = run.metrics.to_dict()
-    out = {"settings": settings.to_dict(), "metrics": m,
+    # the run's own: with what it derived (x_max of an LQR on a rigid feedforward)
+    settings_out = run.meta["settings"]
+    out = {"settings": settings_out, "metrics": m,
            "plant_difference": run.meta["plant_difference"], "out": args.out}
     for name, value in designs.items():
         out[name] = dataclasses.asdict(value)
@@ -370,7 +374,7 @@ def _cmd_simulate(args) -> int:
         out["score"] = score(runs)
         if args.out:
             write_text_atomic(Path(args.out) / "score.json", to_json(
-                {"settings": settings.to_dict(), "score": out["score"],
+                {"settings": settings_out, "score": out["score"],
                  **{name: out[name] for name in designs},
                  "params": run.meta["params"],
                  "plant_difference": run.meta["plant_difference"],

@@ -214,6 +214,16 @@ def test_lqr_on_a_rigid_feedforward_takes_the_elastic_ones_scales(params):
     assert run.metrics == given.metrics
 
 
+
+def test_cli_reports_the_scales_a_run_derived(capsys):
+    """simulate --json printed x_max = null for an LQR on the rigid feedforward while
+    the run used the elastic feedforward's scales."""
+    assert main(["simulate", "--case", "4", "--trajectory", "line-2", "--curvature",
+                 "lqr", "--json"]) == 0
+    x_max = json.loads(capsys.readouterr().out)["settings"]["x_max"]
+    assert len(x_max) == 2 and all(v > 0 for v in x_max)
+
+
 def test_cli_schedule(tmp_path, capsys):
     png = tmp_path / "fig8.png"
     assert main(["schedule", "--json", "--plot", str(png)]) == 0

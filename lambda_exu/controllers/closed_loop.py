@@ -42,7 +42,7 @@ from .settings import RunSettings
 
 __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError",
            "LOOP_DESIGNS", "MODEL_ONLY_FIELDS", "check_feedforward", "check_loop_designs",
-           "check_plant", "check_run",
+           "check_plant", "check_run", "check_run_folder",
            "camera_error", "camera_tail", "error_metrics", "tracking_window",
            "gauge_bridge"]
 
@@ -293,7 +293,7 @@ class Run:
         plots : bool
             Also write the PNGs of :meth:`plot`.
         """
-        out = _run_folder(out_dir, "Run.save", "run.npz, run.json, PNGs")
+        out = check_run_folder(out_dir, "Run.save", "run.npz, run.json, PNGs")
         r = self.result
         arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
                   "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
@@ -379,8 +379,9 @@ class Run:
         """
         from ..plotting import plot_run
 
-        folder = None if out_dir is None else _run_folder(out_dir, "Run.plot", "PNGs")
-        return plot_run(self, folder)
+        if out_dir is not None:
+            out_dir = check_run_folder(out_dir, "Run.plot", "PNGs")
+        return plot_run(self, out_dir)
 
     def animate(self, path: str | os.PathLike, **kw) -> Path:
         """Animate this run (mechanism, bent link, E trace, |E - E_d|).
@@ -398,9 +399,10 @@ class Run:
         return animate_run(self, path, **kw)
 
 
-def _run_folder(path: str | os.PathLike, what: str, files: str) -> Path:
-    """The folder a run's files go to; a file's name there (``run.save("x.npz")``)
-    would become a folder."""
+def check_run_folder(path: str | os.PathLike, what: str, files: str) -> Path:
+    """``path`` as the folder a run's files go to, refused if it names a file
+    (``run.save("x.npz")`` would make a folder of that name); ``what`` and ``files``
+    (what goes inside) for the message."""
     out = Path(path)
     if out.suffix.lower() in (".npz", ".json", ".png", ".csv", ".gif", ".mp4"):
         raise ParameterError(f"{what} writes a folder ({files} inside), but "
