@@ -122,11 +122,15 @@ def _parameter_set(path: str, option: str, base: ManipulatorParameters,
     if plant:
         from .controllers.closed_loop import MODEL_ONLY_FIELDS
 
-        # refused whatever the value: the model's own value passed the run's check
-        # and the run went ahead without the change the file seemed to ask for
+        # named in a partial file, refused whatever the value: the model's own value
+        # passed the run's check and the run went ahead without the change the file
+        # seemed to ask for; a whole set (to_json) names every field, and the run
+        # refuses those that differ from the model's
         given = [(f"{g}.{k}", v) for g, fields in data.items() for k, v in fields.items()]
+        whole = {key for key, _ in given} == {
+            f"{g}.{k}" for g, fields in params.to_dict().items() for k in fields}
         for key, value in given:
-            if key in MODEL_ONLY_FIELDS:
+            if key in MODEL_ONLY_FIELDS and not whole:
                 raise InputError(f"{option} file {path!r}: plant {key} = {value!r}, but "
                                  f"a run takes it from the model: "
                                  f"{MODEL_ONLY_FIELDS[key]}; leave it out of {option}")

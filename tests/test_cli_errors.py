@@ -243,6 +243,21 @@ def test_plant_field_a_run_takes_from_the_model(tmp_path, field, value):
                    f"plant {key} = ", "a run takes it from the model")
 
 
+def test_a_whole_plant_file_names_the_model_only_fields_and_runs(tmp_path):
+    """A file from to_json names every field, the model-only ones at the model's
+    values: a run, unlike a partial file that names one (refused above)."""
+    import lambda_exu as lx
+
+    plant = lx.ManipulatorParameters().updated({"long_link": {"youngs_modulus": 7.35e10}})
+    path = tmp_path / "plant.json"
+    path.write_text(plant.to_json())
+    r = run_cli("--plant", str(path), "simulate", "--case", "4", "--trajectory", "line-2",
+                "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["plant_difference"] == {
+        "long_link.youngs_modulus": [7.35e10, 7e10]}
+
+
 @pytest.mark.parametrize("damage", ["empty", "cut", "noise", "pickled"])
 def test_damaged_run_file(tmp_path, damage):
     """A run file that is not a complete archive of arrays: one line naming the file."""
