@@ -76,9 +76,24 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
     arrays, meta = load_npz(folder / "run.npz")  # as 0.8.3 wrote it
     del arrays["J"], arrays["J_short"], meta["simulation"]
     save_npz_atomic(tmp_path / "old" / "run.npz", arrays, meta)
-    with pytest.raises(ParameterError, match=r"lacks \['J', 'J_short', 'simulation'\]: "
-                                             r"saved before 0.8.4"):
+    with pytest.raises(ParameterError, match=r"lacks \['J', 'J_short', 'simulation', "
+                                             r"'feedforward.npz'\]: saved before 0.8.4"):
         lx.Run.load(tmp_path / "old")
+    assert repr(lx.Run.load(folder / "run.npz")) == repr(run)  # the file itself too
+    # a feedforward of its own (a finer grid): the one the run followed, not the cache's
+    ff = lx.rigid_feedforward(lx.ManipulatorParameters(), "line-2", dt=5e-4)
+    own = run_closed_loop(case=4, trajectory="line-2", feedforward=ff)
+    back = lx.Run.load(own.save(tmp_path / "own", plots=False))
+    np.testing.assert_array_equal(back.ff.t, ff.t)
+    np.testing.assert_array_equal(back.ff.i, ff.i)
+    arrays, meta = load_npz(folder / "run.npz")  # a trajectory of its own
+    meta["trajectory"] = meta["settings"]["trajectory"] = "line-0.6"
+    save_npz_atomic(tmp_path / "mine" / "run.npz", arrays, meta)
+    (tmp_path / "mine" / "feedforward.npz").write_bytes((folder / "feedforward.npz")
+                                                        .read_bytes())
+    with pytest.raises(ParameterError, match=r"is a run of a trajectory of its own, which "
+                                             r"a file does not rebuild; .*load_npz"):
+        lx.Run.load(tmp_path / "mine")
 
 
 def test_a_run_records_the_loops_settings(runs):

@@ -47,7 +47,7 @@ __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError"
            "gauge_bridge"]
 
 #: the files of :meth:`Run.save` besides the PNGs of :meth:`Run.plot`
-RUN_FILES = ("run.npz", "run.json")
+RUN_FILES = ("run.npz", "run.json", "feedforward.npz")
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
 #: the evaluation window ends this long after the motion [s] (docs/parameters.md)
@@ -284,7 +284,8 @@ class Run:
         return self.result.s - self.s_ff
 
     def save(self, out_dir: str | os.PathLike, plots: bool = True) -> Path:
-        """Write ``run.npz`` (atomic, meta inside), ``run.json`` and PNGs to a folder.
+        """Write ``run.npz`` (atomic, meta inside), ``run.json``, the feedforward
+        (``feedforward.npz``) and PNGs to a folder.
 
         Parameters
         ----------
@@ -310,6 +311,9 @@ class Run:
             meta["estimate_meta"] = est.meta
         save_npz_atomic(out / RUN_FILES[0], arrays, meta)
         write_text_atomic(out / RUN_FILES[1], to_json(meta, indent=2))
+        # the one the run followed (its grid, friction compensation): the cache's for
+        # the model need not be it
+        self.ff.save(out / RUN_FILES[2])
         if plots:
             self.plot(out)
         return out
@@ -317,44 +321,48 @@ class Run:
     @classmethod
     def load(cls, folder: str | os.PathLike) -> "Run":
         """A run written by :meth:`save` (or ``lambda-exu simulate --out``): its signals,
-        metrics, settings and meta as saved, its feedforward computed again (through the
-        cache) on the recorded model, trajectory and sample time. ``result.solver`` is
-        None: a file does not keep the solver's statistics.
+        metrics, settings, meta and feedforward as saved. ``result.solver`` is None: a
+        file does not keep the solver's statistics.
 
         Parameters
         ----------
         folder : path
-            The folder :meth:`save` wrote (``run.npz`` inside).
+            The folder :meth:`save` wrote, or its ``run.npz``.
 
         Raises
         ------
         ParameterError
-            A folder without a complete ``run.npz``, or one of a run this version cannot
+            A folder without a complete run, or one of a run this version cannot
             rebuild (a custom case or trajectory, a run saved before 0.8.4).
         """
+        from ..inversion.trajectories import TRAJECTORY_NAMES
         from ..storage import load_npz
 
-        path = Path(folder) / RUN_FILES[0]
+        folder = Path(folder)
+        if folder.name == RUN_FILES[0] and folder.is_file():
+            folder = folder.parent
+        path = folder / RUN_FILES[0]
         if not path.is_file():
             raise ParameterError(f"{str(folder)!r} holds no {RUN_FILES[0]}; allowed: a "
                                  "folder written by Run.save or simulate --out")
         a, meta = load_npz(path)
         missing = [k for k in ("J", "J_short") if k not in a] + [
-            k for k in ("settings", "metrics", "params", "trajectory", "feedforward",
-                        "step", "simulation") if k not in meta]
+            k for k in ("settings", "metrics", "params", "trajectory", "simulation")
+            if k not in meta] + [f for f in RUN_FILES[2:] if not (folder / f).is_file()]
         if missing:
-            raise ParameterError(f"{str(path)!r} lacks {missing}: saved before 0.8.4 "
+            raise ParameterError(f"{str(folder)!r} lacks {missing}: saved before 0.8.4 "
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
-        if not isinstance(meta["settings"]["case"], int):
-            raise ParameterError(f"{str(path)!r} is a run of a custom case, which a file "
-                                 "does not rebuild; lambda_exu.storage.load_npz reads it")
+        own = ("case" if not isinstance(meta["settings"]["case"], int) else
+               "trajectory" if meta["trajectory"] not in TRAJECTORY_NAMES else None)
+        if own:
+            raise ParameterError(f"{str(folder)!r} is a run of a {own} of its own, which a "
+                                 "file does not rebuild; lambda_exu.storage.load_npz "
+                                 "reads its arrays and meta")
         meta = dict(meta)
         metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in meta.pop("metrics").items()})
         settings = RunSettings.from_dict(meta["settings"])
-        params = ManipulatorParameters.from_dict(meta["params"])
-        ff = cached_feedforward(params, meta["trajectory"], meta["feedforward"],
-                                meta["step"])
+        ff = Feedforward.load(folder / RUN_FILES[2])
         result = SimulationResult(a["t"], a["E"], a["J"], a["J_short"], a["marker1"],
                                   a["marker2"], a["s"], a["v"], a["F"], a["q_modal"],
                                   a["kappa"], meta.pop("simulation"))
