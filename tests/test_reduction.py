@@ -90,8 +90,9 @@ def test_more_elastic_coordinates_than_resolved_are_refused(params):
 
     from lambda_exu.exceptions import ParameterError
 
-    with pytest.raises(ParameterError, match=r"^Reduction.n_elastic = 40: .* the Gramians "
-                                             r"resolve \d+; allowed: 1\.\.\d+") as err:
+    with pytest.raises(ParameterError, match=r"^Reduction.n_elastic = 40: the Gramians "
+                                             r"resolve \d+ balanced directions; allowed: "
+                                             r"1\.\.\d+ \(n_fixed_interface = 14\)$") as err:
         reduce_link(params.updated({"reduction": {"n_elastic": 40}}))
     most = int(re.search(r"allowed: 1\.\.(\d+)", str(err.value)).group(1))
     assert 6 <= most < 40

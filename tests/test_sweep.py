@@ -351,7 +351,8 @@ def test_the_same_run_twice_is_refused(spec, tmp_path):
     """Filed once under its key, it was listed twice in the table and counted once."""
     spec["sweep"] = {"out": str(tmp_path / "never")}
     with pytest.raises(SweepSpecError, match=r"^sweep cases \d and \d of \d are the same "
-                                             r"run .*; remove one$"):
+                                             r"run once the defaults are filled in .*; "
+                                             r"remove one$"):
         run_sweep(spec, progress=False, runner=_quick_runner)
     assert not (tmp_path / "never").exists()
 

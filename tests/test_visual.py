@@ -244,7 +244,8 @@ def test_workspace_map_against_the_inverse_kinematics(params):
     assert wmap.f1[i, j] == pytest.approx(f_direct, rel=0.03)
     # said: a point beyond the axes shows no cross
     with pytest.warns(UserWarning, match=r"^mine: 1 of 2 points outside the workspace "
-                                         r"\(crossed in the figure\), the first \(0, -0.3\) m$"):
+                                         r"\(crossed in the figure within its axes\), the first "
+                                         r"\(0, -0.3\) m$"):
         fig = plot_workspace(params, None, {"mine": np.array([[-0.6, -0.5], [0.0, -0.3]])},
                              wmap=wmap)
     ax = fig.axes[0]

@@ -362,8 +362,8 @@ def parse_spec(spec: dict | str | os.PathLike) -> SweepSpec:
         first = seen.setdefault(case_key(case), i)
         if first != i:
             raise SweepSpecError(f"sweep cases {first + 1} and {i + 1} of {len(cases)} "
-                                 f"are the same run ({cases[first]} and {case}, defaults "
-                                 "filled in); remove one")
+                                 f"are the same run once the defaults are filled in "
+                                 f"({cases[first]} and {case}); remove one")
     return SweepSpec(tuple(cases), out, backend, workers, scheduler)
 
 

@@ -556,8 +556,8 @@ class ManipulatorParameters:
             inverse(self, ll.damping_pose)
         except ParameterError as err:  # otherwise named as an E far from this field
             raise ParameterError(f"LongLink.damping_pose = {ll.damping_pose}: {err}; "
-                                 "move it with the geometry, in one updated({...})"
-                                 ) from None
+                                 "move it with the geometry (both in one parameter file "
+                                 "or updated() call)") from None
 
     # -- serialisation -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -191,8 +191,8 @@ def gramian_reduce(Mr: np.ndarray, Kr: np.ndarray, B: np.ndarray, C: np.ndarray,
     Lq = _psd_factor(Q)
     U, s, Wt = np.linalg.svd(Lq.T @ Lp)
     if n > s.size:  # slicing would return fewer columns without a word
-        raise ParameterError(f"n = {n} balanced directions; the Gramians resolve "
-                             f"{s.size}; allowed: 1..{s.size}")
+        raise ParameterError(f"the Gramians resolve {s.size} balanced directions; "
+                             f"allowed: 1..{s.size}")
     T = Lp @ Wt[:n].T / np.sqrt(s[:n])
     # M-orthonormalise; the span is what matters to the FFRF body
     Lm = np.linalg.cholesky(T.T @ Mr @ T)

@@ -224,8 +224,8 @@ def plot_workspace(params: ManipulatorParameters, path: str | os.PathLike | None
             # a point beyond the axes' limits shows neither line nor cross
             first = pts[~inside][0]
             warnings.warn(f"{label}: {int((~inside).sum())} of {len(pts)} points outside "
-                          f"the workspace (crossed in the figure), the first "
-                          f"({first[0]:g}, {first[1]:g}) m", stacklevel=2)
+                          f"the workspace (crossed in the figure within its axes), the "
+                          f"first ({first[0]:g}, {first[1]:g}) m", stacklevel=2)
     ax.set_xlim(wmap.x[0], wmap.x[-1])
     ax.set_ylim(wmap.y[0], 0.05)
     ax.set_aspect("equal")
