@@ -281,3 +281,14 @@ def test_a_single_worker_runs_each_job_when_its_result_is_asked_for():
     assert ran == []
     assert futures[1].result() is None and ran == [1]
     assert [f.result() for f in futures] == [None] * 3 and ran == [1, 0, 2]  # each once
+    calls = []
+
+    def fails():
+        calls.append(1)
+        raise ValueError("no")
+
+    (future,) = Pool(1).submit([(fails, ())])
+    for _ in range(2):  # the same error again, not a second run
+        with pytest.raises(ValueError, match="no"):
+            future.result()
+    assert calls == [1]

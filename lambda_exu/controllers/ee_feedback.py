@@ -557,13 +557,12 @@ class EEFeedbackController:
             return None
         k = self._n
         self._log = log_with_row(self._log, k)
-        c1, c2, a1, a2, v1, v2 = _ee_sample(self._table, self._const, self._hold_omega[0],
-                            self._hold_omega[1], est.x, est.P, est._out,
-                            self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,
-                            self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]),
-                            float(s_sum), self._at_rest,
-                            bool(self.close_loop and t >= self._t_engage), self._im,
-                            self._log, k, t)
+        c1, c2, a1, a2, v1, v2 = _ee_sample(
+            self._table, self._const, self._hold_omega[0], self._hold_omega[1], est.x,
+            est.P, est._out, self.E_d, self.y_ff, j, self.x, self.s_c, self.v_c, self.a,
+            self.clipped, self._hold, float(s_ff[0]), float(s_ff[1]), float(s_sum),
+            self._at_rest, bool(self.close_loop and t >= self._t_engage), self._im,
+            self._log, k, t)
         self._n = k + 1
         # plain floats for the drives, also in Python
         self.drive_terms = (float(a1), float(a2), float(v1), float(v2))

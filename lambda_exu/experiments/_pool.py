@@ -45,14 +45,21 @@ class Pool:
 
 
 class Deferred:
-    """A job run in this process at the first ``.result()``, as a future's."""
+    """A job run in this process at the first ``.result()``; as a future's, a later
+    call returns the same value or raises the same exception."""
 
     def __init__(self, job) -> None:
-        self._job, self._done, self._value = job, False, None
+        self._job, self._value, self._error = job, None, None
 
     def result(self):
-        if not self._done:
-            self._value, self._done, self._job = _call(self._job), True, None
+        if self._job is not None:
+            job, self._job = self._job, None
+            try:
+                self._value = _call(job)
+            except Exception as err:
+                self._error = err
+        if self._error is not None:
+            raise self._error
         return self._value
 
 
