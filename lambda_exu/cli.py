@@ -786,6 +786,11 @@ def _unknown_global_option(argv: list[str]) -> str | None:
     return None
 
 
+def _subparser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[command]
+
+
 def _command_of(argv: list[str], parser: argparse.ArgumentParser) -> str | None:
     """The command in ``argv`` (simulate, sweep, ...): the first argument that names
     one of ``parser``'s and is not the value of a global option (``--params sweep``)."""
@@ -846,7 +851,12 @@ def main(argv: list[str] | None = None) -> int:
         # it as the command's
         stray = _unknown_global_option(argv) if any(
             m in message for m in ("invalid choice", "unrecognized", "required")) else None
-        if stray:
+        if stray and command and \
+                stray in _subparser(parser, command)._option_string_actions:
+            message = (f"unrecognized arguments: {stray} before the command; an option of "
+                       f"{command}, it goes after it: lambda-exu {command} {stray} ... "
+                       f"(see lambda-exu {command} --help)")
+        elif stray:
             message = (f"unrecognized arguments: {stray} (see lambda-exu --help); before "
                        f"the command: {', '.join(GLOBAL_OPTIONS)}")
         return _fail(argparse.Namespace(json="--json" in argv), "usage", message, 2)

@@ -148,6 +148,10 @@ def test_unwritable_out_is_refused_before_computing(files):
       "--params, --plant"]),
     (["--param=p.json", "simulate"], ["unrecognized arguments: --param (see lambda-exu "
                                       "--help)"]),
+    # a command's own option before it (it pointed to the top level's options)
+    (["--load", "0.4", "simulate"],
+     ["unrecognized arguments: --load before the command; an option of simulate, it goes "
+      "after it: lambda-exu simulate --load ... (see lambda-exu simulate --help)"]),
     (["simulate", "--estimator", "refresh_nis=2"],
      ["--estimator applies to feedback = 'ee' or 'observe' only, not 'off'"]),
     (["simulate", "--feedback", "observe", "--ee-design", "E_error=5e-4"],
