@@ -375,6 +375,9 @@ def _check_in(name: str, value: Any, where: str) -> None:
         raise SweepSpecError(f"{where}: {err}") from None
 
 
+#: the reference set, whose values give each parameter's type (built once: a set's
+#: construction checks its geometry, 0.1-0.3 ms)
+_REFERENCE = ManipulatorParameters()
 _FLOAT_SETTINGS = {f.name for f in setting_fields() if "float" in str(f.type)}
 _INT_SETTINGS = {f.name for f in setting_fields() if str(f.type).startswith("int")}
 
@@ -395,7 +398,7 @@ def canonical(settings: dict) -> dict:
             out[k] = v
         elif _is_param_key(k):
             group, name = _param_field(k)
-            default = getattr(getattr(ManipulatorParameters(), group), name)
+            default = getattr(getattr(_REFERENCE, group), name)
             out[k] = float(v) if isinstance(default, float) else v
         elif _is_design_key(k):
             kind = str(design_field(k)[1].type)
