@@ -294,14 +294,9 @@ def _loop_designs(args, settings, params) -> dict:
     keys = {}
     for prefix, option, given in (("ee_design", "--ee-design", args.ee_design),
                                   ("estimator", "--estimator", args.estimator)):
-        named: dict[str, str] = {}
         for item in given or ():
             name, sep, text = item.partition("=")
             key = f"{prefix}.{name.strip()}"
-            if key in named:  # the last would win without a word
-                raise ParameterError(f"{option} {name.strip()} given twice ({named[key]!r} "
-                                     f"and {item!r}); allowed: each field once")
-            named[key] = item
             if sep and text.strip().lower() == "none":
                 # None is no TOML value: the default of the fields that have one
                 try:

@@ -158,9 +158,6 @@ def test_unwritable_out_is_refused_before_computing(files):
      ["--ee-design applies to feedback = 'ee' only, not 'observe'"]),
     (["simulate", "--feedback", "ee", "--estimator", "refresh_ni=2"],
      ["--estimator: unknown parameter 'estimator.refresh_ni'"]),
-    (["simulate", "--feedback", "ee", "--estimator", "relinearise=5", "--estimator",
-      "relinearise = 8"],  # the last won without a word
-     ["--estimator relinearise given twice ('relinearise=5' and 'relinearise = 8')"]),
     (["simulate", "--feedback", "ee", "--estimator", "refresh_nis"],
      ["--estimator 'refresh_nis': expected FIELD=VALUE"]),
     (["simulate", "--feedback", "ee", "--estimator", "refresh_nis=-1"],
