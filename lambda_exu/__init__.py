@@ -37,6 +37,7 @@ from .exceptions import (ControlError, FeedforwardMismatch, InversionError,
 # and the command line stay light (numpy only), and python-control, scipy.signal and
 # numba load only where a command needs them (importing everything took 2.5 s)
 _LAZY_MODULES = {
+    "controllers.cascade": ("CascadeGains",),
     "controllers.cases": ("CASES", "ControlCase"),
     "controllers.closed_loop": ("Run", "RunMetrics", "run_closed_loop"),
     "controllers.ee_feedback": ("EEFeedbackDesign",),
@@ -91,7 +92,8 @@ __all__ = [
     "rigid_feedforward", "elastic_feedforward", "zero_dynamics", "cached_feedforward",
     "replay", "path_error", "Feedforward", "BVPReport",
     # closed loop
-    "RunSettings", "run_closed_loop", "Run", "RunMetrics", "ControlCase", "CASES",
+    "RunSettings", "run_closed_loop", "Run", "RunMetrics", "ControlCase", "CascadeGains",
+    "CASES",
     "match_lqr_corrections", "LqrMatch",
     # end-effector feedback: its settings and the estimate's log
     "EEFeedbackDesign", "EstimatorSettings", "EstimateLog",

@@ -144,6 +144,15 @@ def test_bad_case_is_rejected():
         get_case(7)
     with pytest.raises(ValueError, match="Pv"):
         CascadeGains(Pp=1.0, Pv=-1.0, Iv=0.0)
+    # a case of one's own: a dict of gains ran until the cascade asked it for .Pv
+    with pytest.raises(TypeError, match=r"^ControlCase.gains must be CascadeGains \(e\.g\. "
+                                        r"CascadeGains\(Pp=18.33, Pv=5.0, Iv=400.0\)\), "
+                                        r"not dict$"):
+        ControlCase(7, True, True, {"Pp": 1.0, "Pv": 1.0, "Iv": 1.0}, "elastic")
+    with pytest.raises(TypeError, match=r"^ControlCase.gain_scheduling = 1 must be a bool$"):
+        ControlCase(7, 1, True, CASES[1].gains, "elastic")
+    with pytest.raises(ValueError, match=r"^ControlCase.number = 'a' must be an integer$"):
+        ControlCase("a", True, True, CASES[1].gains, "elastic")
 
 
 def test_run_save_and_cli(tmp_path, capsys, runs):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .._checks import named_fields, plain_fields
+from .._checks import is_int, named_fields, plain_fields
 from ..exceptions import ParameterError
 from .cascade import CascadeGains
 
@@ -40,6 +40,16 @@ class ControlCase:
         if self.feedforward not in ("elastic", "rigid"):
             raise ParameterError(f"feedforward = {self.feedforward!r}; allowed: 'elastic', "
                                  "'rigid'")
+        # a dict of gains ran until the cascade asked it for .Pv
+        if not is_int(self.number):
+            raise ParameterError(f"ControlCase.number = {self.number!r} must be an integer")
+        for name in ("gain_scheduling", "friction_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"ControlCase.{name} = {getattr(self, name)!r} must be a "
+                                "bool")
+        if not isinstance(self.gains, CascadeGains):
+            raise TypeError(f"ControlCase.gains must be CascadeGains (e.g. CascadeGains("
+                            f"Pp=18.33, Pv=5.0, Iv=400.0)), not {type(self.gains).__name__}")
 
 
 _WELL_TUNED = CascadeGains(Pp=18.33, Pv=5.0, Iv=400.0)
