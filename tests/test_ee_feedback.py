@@ -80,10 +80,17 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
                                              r"'feedforward.npz'\]: saved before 0.8.4"):
         lx.Run.load(tmp_path / "old")
     assert repr(lx.Run.load(folder / "run.npz")) == repr(run)  # the file itself too
+    # the plain result's loader named neither the file nor Run.load
+    with pytest.raises(ParameterError, match=r"run.npz' is a closed-loop run's file: "
+                                             r"lambda_exu.Run.load reads its folder$"):
+        lx.SimulationResult.load(folder / "run.npz")
     # a feedforward of its own (a finer grid): the one the run followed, not the cache's
     ff = lx.rigid_feedforward(lx.ManipulatorParameters(), "line-2", dt=5e-4)
-    own = run_closed_loop(case=4, trajectory="line-2", feedforward=ff)
+    # ... and a case of its own
+    case = lx.ControlCase(9, True, True, lx.CascadeGains(Pp=20.0, Pv=5.0, Iv=300.0), "rigid")
+    own = run_closed_loop(case=case, trajectory="line-2", feedforward=ff)
     back = lx.Run.load(own.save(tmp_path / "own", plots=False))
+    assert back.settings == own.settings and back.metrics == own.metrics
     np.testing.assert_array_equal(back.ff.t, ff.t)
     np.testing.assert_array_equal(back.ff.i, ff.i)
     arrays, meta = load_npz(folder / "run.npz")  # a trajectory of its own
@@ -91,8 +98,9 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
     save_npz_atomic(tmp_path / "mine" / "run.npz", arrays, meta)
     (tmp_path / "mine" / "feedforward.npz").write_bytes((folder / "feedforward.npz")
                                                         .read_bytes())
-    with pytest.raises(ParameterError, match=r"is a run of a trajectory of its own, which "
-                                             r"a file does not rebuild; .*load_npz"):
+    with pytest.raises(ParameterError, match=r"is a run of a trajectory of its own "
+                                             r"\('line-0.6'\), which a file does not "
+                                             r"rebuild; .*load_npz"):
         lx.Run.load(tmp_path / "mine")
 
 

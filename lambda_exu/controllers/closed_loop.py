@@ -333,7 +333,7 @@ class Run:
         ------
         ParameterError
             A folder without a complete run, or one of a run this version cannot
-            rebuild (a custom case or trajectory, a run saved before 0.8.4).
+            rebuild (a trajectory of one's own, a run saved before 0.8.4).
         """
         from ..inversion.trajectories import TRAJECTORY_NAMES
         from ..storage import load_npz
@@ -352,12 +352,10 @@ class Run:
         if missing:
             raise ParameterError(f"{str(folder)!r} lacks {missing}: saved before 0.8.4 "
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
-        own = ("case" if not isinstance(meta["settings"]["case"], int) else
-               "trajectory" if meta["trajectory"] not in TRAJECTORY_NAMES else None)
-        if own:
-            raise ParameterError(f"{str(folder)!r} is a run of a {own} of its own, which a "
-                                 "file does not rebuild; lambda_exu.storage.load_npz "
-                                 "reads its arrays and meta")
+        if meta["trajectory"] not in TRAJECTORY_NAMES:  # a case of one's own is a dict
+            raise ParameterError(f"{str(folder)!r} is a run of a trajectory of its own "
+                                 f"({meta['trajectory']!r}), which a file does not rebuild; "
+                                 "lambda_exu.storage.load_npz reads its arrays and meta")
         meta = dict(meta)
         metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in meta.pop("metrics").items()})

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Iterator
 
@@ -196,6 +196,13 @@ class SimulationResult:
             File written by :meth:`save`.
         """
         arrays, meta = load_npz(path)
+        names = {f.name for f in fields(cls)}
+        if not names >= set(arrays) or not names - {"meta", "solver"} <= set(arrays):
+            # a closed-loop run's file raised "unexpected keyword argument 'E_desired'"
+            what = ("a closed-loop run's file: lambda_exu.Run.load reads its folder"
+                    if "E_desired" in arrays else f"not a SimulationResult's file (arrays "
+                    f"{sorted(arrays)})")
+            raise ParameterError(f"{str(path)!r} is {what}")
         return cls(meta=meta, **arrays)
 
     def plot(self, path: str | os.PathLike, E_desired: np.ndarray | None = None) -> Path:
