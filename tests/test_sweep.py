@@ -357,6 +357,24 @@ def test_the_same_run_twice_is_refused(spec, tmp_path):
     assert not (tmp_path / "never").exists()
 
 
+def test_a_case_or_trajectory_of_ones_own_is_named(tmp_path):
+    """A Trajectory or ControlCase object in a dict spec raised json's "Object of type
+    Trajectory is not JSON serializable" from the case's hash."""
+    import lambda_exu as lx
+
+    traj = lx.line((-0.62, -0.45), (-0.72, -0.30), 0.6)
+    for spec, where, kind in (({"base": {"trajectory": traj}, "grid": {"case": [1]}},
+                               r"\[base\]: trajectory", "Trajectory"),
+                              ({"grid": {"case": [lx.CASES[1]]}}, r"\[grid\]: case",
+                               "ControlCase")):
+        spec["sweep"] = {"out": str(tmp_path / "never")}
+        with pytest.raises(SweepSpecError, match=rf"^{where} = {kind}\(\.\.\.\): a sweep "
+                                                 r"takes a Table 1 case number and a "
+                                                 r"trajectory's name"):
+            run_sweep(spec, progress=False, runner=_quick_runner)
+
+
+
 def test_killed_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     out = tmp_path / "k"
     monkeypatch.setenv("LX_TEST_KILL_SEED", "3")

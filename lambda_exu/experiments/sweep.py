@@ -201,6 +201,13 @@ def check_key(name: str, value: Any) -> None:
         if not is_real(value):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
         return
+    if name in ("case", "trajectory") and not isinstance(value, (int, float, str)):
+        # a case is keyed by its settings as a spec writes them (json.dumps raised a
+        # TypeError for a Trajectory or ControlCase object)
+        kind = type(value).__name__
+        raise SweepSpecError(f"{name} = {kind}(...): a sweep takes a Table 1 case number "
+                             f"and a trajectory's name, as a spec writes them; a {kind} of "
+                             "your own runs with run_closed_loop (in a loop of your own)")
     if name not in SETTINGS:
         raise SweepSpecError(f"unknown parameter {name!r}; allowed: {sorted(SETTINGS)} "
                              "or 'params.<group>.<field>', 'plant.<group>.<field>', "
