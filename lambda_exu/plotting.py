@@ -43,16 +43,28 @@ def _save(fig, path: str | Path | None, tight: bool = True):
     return path
 
 
+class _PlainLogLocator(matplotlib.ticker.LogLocator):
+    """Ticks at 1, 2 and 5 of each decade; at every integer multiple on a range of less
+    than a factor 5, which holds one such tick or none (0.062-0.108 showed only 0.1)."""
+
+    def tick_values(self, vmin, vmax):
+        lo, hi = sorted((vmin, vmax))
+        narrow = lo > 0 and hi / lo < 5
+        self.set_params(subs=tuple(range(1, 10)) if narrow else (1.0, 2.0, 5.0))
+        return super().tick_values(vmin, vmax)
+
+
 def log_axis(ax) -> None:
     """A log y axis labelled at 1, 2 and 5 of each decade in plain numbers (0.5, 2, 10),
-    not matplotlib's 2x10^0 on the minor ticks of a range within a decade or two.
+    not matplotlib's 2x10^0 on the minor ticks of a range within a decade or two; a
+    range within a factor 5 at every integer multiple (0.06, 0.07, ...).
 
     Parameters
     ----------
     ax : matplotlib Axes
     """
     ax.set_yscale("log")
-    ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_locator(_PlainLogLocator(subs=(1.0, 2.0, 5.0)))
     ax.yaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
     ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 

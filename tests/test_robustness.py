@@ -262,3 +262,28 @@ def test_progress_counts_runs_and_is_silent_with_nothing_to_do(tmp_path, capsys)
     assert "sweep:" not in err and "case" not in err, err
     run_robustness(_spec(out, samples=2), runner=_synthetic)
     assert capsys.readouterr().err == ""
+
+
+def test_the_figures_can_be_read(tmp_path, monkeypatch):
+    """The tornado's nominal line sat on the frame when every bar went one way (the
+    bars' base is a sticky edge margins do not pass); a box panel within a factor of
+    two showed one tick label (0.062-0.108 mm: only 0.1)."""
+    import matplotlib.pyplot as plt
+
+    figures = []
+    close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig=None: figures.append(fig) or close(fig))
+    spec = _spec(tmp_path / "f", samples=6)
+    spec["perturb"] = {"friction": {"relative": 0.2}}  # raises e_max both ways
+    run_robustness(spec, runner=_synthetic, progress=False)
+    box, tor = figures[-2:]
+    for ax in tor.axes:
+        if ax.get_visible():
+            nominal = ax.lines[0].get_xdata()[0]
+            lo, hi = ax.get_xlim()
+            assert lo < nominal - 0.05 * (hi - lo)
+    ax = box.axes[0]  # e_max over 1-1.3 mm (case 1) and 2-2.6 mm (case 4)
+    lo, hi = ax.get_ylim()
+    box.canvas.draw()
+    shown = [v for v in ax.yaxis.get_majorticklocs() if lo <= v <= hi]
+    assert len(shown) >= 3, (lo, hi, shown)

@@ -554,7 +554,10 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
             ax.barh(y + 0.2, [1e3 * r["plus"] - nom for r in lines], height=0.4,
                     left=nom, color="C3", label=f"+{100 * oat:g} %")
             ax.axvline(nom, color="k", lw=1.2, label="nominal plant")
-            ax.margins(x=0.12)  # the nominal line off the frame when all bars go one way
+            # the nominal line off the frame when all bars go one way: the bars' base is
+            # a sticky edge, which margins do not pass without this
+            ax.use_sticky_edges = False
+            ax.margins(x=0.12)
             ax.set_yticks(y, [r["parameter"] for r in lines], fontsize=8)
             if n > 1:  # one configuration is labelled "nominal": not the nominal plant
                 ax.set_title(c, fontsize=9)
