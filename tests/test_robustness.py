@@ -71,6 +71,10 @@ def _read(path):
     ({"plant.drive.sample_time": {"relative": 0.1}},
      r"perturb.plant.drive.sample_time: a run takes drive.sample_time from the model"),
     ({}, r"no \[perturb\] entries"),
+    # scaled, zero stays zero: the study ranked it, with no effect, first
+    ({"load_mass": {"relative": 0.1}},
+     r"^perturb.load_mass: load = 0 in case=1, which a relative spread leaves at 0; "
+     r"allowed: 'absolute'"),
 ])
 def test_invalid_perturbations_rejected_in_one_line(perturb, match, tmp_path):
     spec = _spec(tmp_path / "never")

@@ -280,6 +280,17 @@ def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
     # relative paths resolve against the spec's folder, as in a sweep
     sweep["sweep"]["out"] = str(root / sweep_meta["out"])
     sp = parse_spec(sweep)
+    for config in sp.cases:
+        model = case_params(config)
+        for pert in perts:
+            if (pert.relative or pert.distribution == "lognormal") and all(
+                    _nominal(model, config, f) == 0.0 for f in pert.fields):
+                # scaled, zero stays zero: the study ranked it, with no effect, first
+                raise SweepSpecError(
+                    f"perturb.{pert.name}: {' and '.join(pert.fields)} = 0 in "
+                    f"{_config_label(config, list(config)) if config else 'the model'}, "
+                    "which a relative spread leaves at 0; allowed: 'absolute' (a spread "
+                    "in the field's unit) or a configuration where it is not 0")
     if samples == 0 and oat == 0:
         raise SweepSpecError("robustness.samples = 0 and robustness.oat = 0: nothing "
                              "to run")
