@@ -67,6 +67,30 @@ def test_invalid_trajectories(make, match):
         make()
 
 
+def _arc(wrong):
+    """A quarter arc of 0.1 m; ``wrong`` names the derivative it returns as zeros."""
+    def path(sigma):
+        a = 0.5 * np.pi * np.asarray(sigma, dtype=float)
+        c, s = np.cos(a), np.sin(a)
+        k = 0.5 * np.pi
+        out = [np.stack([-0.6 + 0.1 * c, -0.5 + 0.1 * s], -1),
+               0.1 * k * np.stack([-s, c], -1), 0.1 * k**2 * np.stack([-c, -s], -1),
+               0.1 * k**3 * np.stack([s, -c], -1)]
+        if wrong is not None:
+            out[wrong] = np.zeros_like(out[0])
+        return tuple(out)
+    return path
+
+
+@pytest.mark.parametrize("wrong, name", [(1, "r'"), (2, "r''"), (3, "r'''")])
+def test_wrong_path_derivatives_are_refused(wrong, name):
+    """Zeros for r' ran without a word (e_max 1.94 against 0.153 mm, case 1)."""
+    tr.Trajectory("arc", _arc(None), T=1.0)  # the exact derivatives pass
+    with pytest.raises(TrajectoryError, match=rf"^path of 'arc': {name} at sigma = 0.13 is "
+                                              r"\(0, 0\) m, the difference quotient of"):
+        tr.Trajectory("arc", _arc(wrong), T=1.0)
+
+
 def test_workspace_errors_name_time_point_and_limit(params):
     far = tr.line((-0.6, -0.5), (-0.3, -0.2), T=1.0, name="far")
     with pytest.raises(TrajectoryError, match=r"'far'.*s1 = .* m at t = .* s exceeds the "

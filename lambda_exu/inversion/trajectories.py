@@ -122,6 +122,7 @@ class Trajectory:
         if r.shape != (11, 2) or not np.all(np.isfinite(r)):
             raise TrajectoryError(f"path of {self.name!r} must return finite (n, 2) "
                                   f"points, got shape {r.shape}")
+        self._check_derivatives()
         ref = _REFERENCES.get(self.name)
         if ref is not None:
             # a run, a cache entry or a report names its trajectory: a reference name
@@ -134,6 +135,32 @@ class Trajectory:
                 raise TrajectoryError(f"name {self.name!r} is a reference trajectory's, "
                                       "and this path, timing or kind differs from it; "
                                       "give the trajectory another name")
+
+    def _check_derivatives(self) -> None:
+        """r', r'' and r''' against central differences of the next lower one at a few
+        inner points: a path returning zeros for them ran without a word, at ten times
+        the tracking error."""
+        sigma, h = np.array([0.13, 0.37, 0.61, 0.83]), 1e-4
+        at, below, above = (tuple(np.asarray(v, dtype=float) for v in self.path(x))
+                            for x in (sigma, sigma - h, sigma + h))
+        if any(v.shape != (sigma.size, 2) or not np.all(np.isfinite(v))
+               for v in at + below + above) or len(at) != 4:
+            raise TrajectoryError(f"path of {self.name!r} must return r, r', r'' and r''' "
+                                  "as finite (n, 2) arrays")
+        names = ("r", "r'", "r''", "r'''")
+        for k in (1, 2, 3):
+            quotient = (above[k - 1] - below[k - 1]) / (2 * h)
+            # 1e-3 of the derivative's size: the quotient's error is h^2 / 6 of the next
+            # derivative, some 1e-8 of it on the reference paths
+            bad = np.abs(quotient - at[k]).max(axis=1) > 1e-3 * max(
+                np.abs(quotient).max(), np.abs(at[k]).max(), 1e-9)
+            if bad.any():
+                i = int(np.argmax(bad))
+                given, wanted = (f"({v[i, 0]:.4g}, {v[i, 1]:.4g}) m" for v in (at[k], quotient))
+                raise TrajectoryError(
+                    f"path of {self.name!r}: {names[k]} at sigma = {sigma[i]:g} is {given}, "
+                    f"the difference quotient of {names[k - 1]} {wanted}; path(sigma) must "
+                    "return r and its first three derivatives with respect to sigma")
 
     @property
     def window(self) -> tuple[float, float]:
