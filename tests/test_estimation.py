@@ -300,7 +300,9 @@ def test_divergence_stops_the_closed_loop(params, ff):
 
     wrong = replace(params, gauge=replace(params.gauge, position=0.2))
     with pytest.raises(ControlError, match=r"estimator diverged at t = 1\.[0-4][0-9]* s: "
-                                           r"gauge curvature innovation beyond 6 standard"):
+                                           r"gauge curvature innovation beyond 6 standard"
+                                           r" deviations for \d+ ms \(last [+-][\d.e+-]+ "
+                                           r"standard deviations\); stopped$"):
         run_closed_loop(case=1, trajectory=TRAJ, load=0.4, params=wrong, plant=params,
                         feedforward=ff, feedback="observe")
 

@@ -743,7 +743,7 @@ class EndEffectorEstimator:
             ch = status - 1
             self._diverged(t, f"{self.channels[ch]} innovation beyond {self.bound:g} "
                               f"standard deviations for {self.hold * self.h * 1e3:.3g} ms "
-                              f"(last {self._r[ch]:+.3g})")
+                              f"(last {self._r[ch]:+.3g} standard deviations)")
         if not math.isfinite(nis):
             # NaN compares false with every bound: caught here before it reaches the
             # corrections or a refresh
