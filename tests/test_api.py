@@ -313,3 +313,8 @@ def test_a_run_prints_as_one_line_of_what_was_run_and_its_scores():
     custom = dataclasses.replace(run, settings=run.settings.replace(
         case=lx.ControlCase(2, True, True, lx.CASES[1].gains, "rigid")))
     assert repr(custom).startswith("Run(case='custom 2',")
+    # and its feedforward's (every array before)
+    assert repr(run.ff) == (f"Feedforward(model='elastic', trajectory='line-0.5', "
+                            f"{run.ff.t.size} samples over [0, {run.ff.t[-1]:g}] s, dt = "
+                            f"0.001 s; peak |s| {abs(run.ff.s).max():.4g} m, |i| "
+                            f"{abs(run.ff.i).max():.4g} A)")

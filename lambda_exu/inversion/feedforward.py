@@ -68,6 +68,13 @@ class Feedforward:
     q_m: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        # the dataclass's printed every array and the parameters
+        t = self.t
+        return (f"Feedforward(model={self.model!r}, trajectory={self.trajectory!r}, "
+                f"{t.size} samples over [{t[0]:g}, {t[-1]:g}] s, dt = {t[1] - t[0]:g} s; "
+                f"peak |s| {np.abs(self.s).max():.4g} m, |i| {np.abs(self.i).max():.4g} A)")
+
     def _arrays(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)
                 if isinstance(getattr(self, f.name), np.ndarray)}
