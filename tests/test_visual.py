@@ -142,6 +142,10 @@ def test_mp4_without_ffmpeg_and_bad_names_are_clear_errors(monkeypatch, tmp_path
         mech.snapshot(run, 99.0)
     with pytest.raises(ValueError, match=r"^t = '1.2' must be a number \[s\], not str$"):
         mech.snapshot(run, "1.2")  # numpy's UFuncTypeError before
+    drawing = mech.snapshot(run, 1.2)  # without a path: a drawing that saves itself
+    with Image.open(drawing.savefig(tmp_path / "still.png", dpi=50)) as im:
+        assert im.size[0] > 100
+    plt.close(drawing.figure)
     assert main(["animate", "--run", str(tmp_path / "none")]) == 2
 
 

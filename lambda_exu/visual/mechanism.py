@@ -317,6 +317,18 @@ class MechanismDrawing:
             error_ax.grid(True, which="both", alpha=0.25)
             self.cursor = error_ax.axvline(record.t[0], color="k", lw=1)
 
+    @property
+    def figure(self):
+        """The matplotlib figure the drawing is on."""
+        return self.ax.figure
+
+    def savefig(self, path: str | os.PathLike, **kw) -> Path:
+        """Write the figure (``Figure.savefig`` keywords, e.g. ``dpi``); returns the
+        path. ``snapshot(run, t)`` without a path returned a drawing that could not."""
+        path = Path(path)
+        self.figure.savefig(path, **kw)
+        return path
+
     def update(self, k: int) -> list:
         """Draw one sample of the run; returns the changed artists.
 
