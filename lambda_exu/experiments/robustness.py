@@ -334,7 +334,9 @@ def _apply(config: dict, values: dict[str, float]) -> dict:
 
 
 def _config_label(config: dict, varying: list[str]) -> str:
-    return " ".join(f"{k}={config[k]}" for k in varying) or "nominal"
+    # one configuration: "base" (it was "nominal", beside the nominal plant's study and
+    # column)
+    return " ".join(f"{k}={config[k]}" for k in varying) or "base"
 
 
 def _cases(rs: RobustnessSpec) -> list[dict]:
@@ -570,7 +572,7 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
             ax.use_sticky_edges = False
             ax.margins(x=0.12)
             ax.set_yticks(y, [r["parameter"] for r in lines], fontsize=8)
-            if n > 1:  # one configuration is labelled "nominal": not the nominal plant
+            if n > 1:  # a lone configuration's label, "base", says nothing
                 ax.set_title(c, fontsize=9)
             ax.set_xlabel("e_max [mm]", fontsize=8)
         for ax in list(axes.flat)[n:]:
