@@ -267,3 +267,18 @@ def test_the_plants_encoders_are_what_the_drives_and_the_estimator_read(params,
         rounding.update(0.0, s, 0.0, (0.0, 0.0))
         raw.update(0.0, tuple(round(x / q) * q for x in s), 0.0, (0.0, 0.0))
         np.testing.assert_array_equal(rounding.x, raw.x)
+
+
+def test_a_trajectory_that_ends_too_soon_is_named(params):
+    """t_end was blamed when the user had set none: the trajectory's own rest after the
+    motion is shorter than the evaluation window's tail."""
+    import lambda_exu as lx
+    from lambda_exu.controllers.closed_loop import check_run
+
+    traj = lx.Trajectory("short", lx.get_trajectory("line-0.5").path, 0.5, rest_after=0.0)
+    with pytest.raises(ValueError, match=r"^t_end = 1.5 s \(the trajectory's end: its "
+                                         r"rest_after = 0 s is shorter than the window's "
+                                         r"0.5 s after the motion\) ends before"):
+        check_run(lx.RunSettings(trajectory=traj), params, params)
+    with pytest.raises(ValueError, match=r"^t_end = 1.5 s ends before"):  # one's own
+        check_run(lx.RunSettings(t_end=1.5), params, params)

@@ -697,7 +697,11 @@ def check_run(settings: RunSettings, params: ManipulatorParameters,
     window = tracking_window(traj)
     t_end = traj.t_end if settings.t_end is None else settings.t_end
     if t_end < window[1]:
-        raise ParameterError(f"t_end = {t_end:g} s ends before the evaluation window "
+        # not set, t_end is the trajectory's own end: a rest shorter than the tail
+        own = "" if settings.t_end is not None else (
+            f" (the trajectory's end: its rest_after = {traj.rest_after:g} s is shorter "
+            f"than the window's {EVALUATION_TAIL:g} s after the motion)")
+        raise ParameterError(f"t_end = {t_end:g} s{own} ends before the evaluation window "
                              f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
                              f"allowed: t_end >= {window[1]:g} s")
     need = window[1] + camera_tail(plant, traj)
