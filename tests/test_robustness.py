@@ -73,8 +73,8 @@ def _read(path):
     ({}, r"no \[perturb\] entries"),
     # scaled, zero stays zero: the study ranked it, with no effect, first
     ({"load_mass": {"relative": 0.1}},
-     r"^perturb.load_mass: load = 0 in case=1, which a relative spread leaves at 0; "
-     r"allowed: 'absolute'"),
+     r"^perturb.load_mass: load = 0 in every configuration, which a relative spread "
+     r"leaves at 0; allowed: a configuration where it is not 0$"),
 ])
 def test_invalid_perturbations_rejected_in_one_line(perturb, match, tmp_path):
     spec = _spec(tmp_path / "never")

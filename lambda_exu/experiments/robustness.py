@@ -280,17 +280,16 @@ def parse_robustness(spec: dict | str | os.PathLike) -> RobustnessSpec:
     # relative paths resolve against the spec's folder, as in a sweep
     sweep["sweep"]["out"] = str(root / sweep_meta["out"])
     sp = parse_spec(sweep)
-    for config in sp.cases:
-        model = case_params(config)
-        for pert in perts:
-            if (pert.relative or pert.distribution == "lognormal") and all(
-                    _nominal(model, config, f) == 0.0 for f in pert.fields):
-                # scaled, zero stays zero: the study ranked it, with no effect, first
-                raise SweepSpecError(
-                    f"perturb.{pert.name}: {' and '.join(pert.fields)} = 0 in "
-                    f"{_config_label(config, list(config)) if config else 'the model'}, "
-                    "which a relative spread leaves at 0; allowed: 'absolute' (a spread "
-                    "in the field's unit) or a configuration where it is not 0")
+    models = [case_params(config) for config in sp.cases]
+    for pert in perts:
+        # scaled, zero stays zero: the study ranked it, with no effect, first
+        if (pert.relative or pert.distribution == "lognormal") and all(
+                _nominal(model, config, f) == 0.0
+                for model, config in zip(models, sp.cases) for f in pert.fields):
+            raise SweepSpecError(
+                f"perturb.{pert.name}: {' and '.join(pert.fields)} = 0 in every "
+                "configuration, which a relative spread leaves at 0; allowed: a "
+                "configuration where it is not 0")
     if samples == 0 and oat == 0:
         raise SweepSpecError("robustness.samples = 0 and robustness.oat = 0: nothing "
                              "to run")
@@ -334,9 +333,9 @@ def _apply(config: dict, values: dict[str, float]) -> dict:
 
 
 def _config_label(config: dict, varying: list[str]) -> str:
-    # one configuration: "base" (it was "nominal", beside the nominal plant's study and
-    # column)
-    return " ".join(f"{k}={config[k]}" for k in varying) or "base"
+    # a lone configuration's label is part of its cases' keys: renamed, a rerun would
+    # not find what an earlier run wrote
+    return " ".join(f"{k}={config[k]}" for k in varying) or "nominal"
 
 
 def _cases(rs: RobustnessSpec) -> list[dict]:
@@ -572,7 +571,7 @@ def _plots(rows: list[dict], torn: list[dict], oat: float,
             ax.use_sticky_edges = False
             ax.margins(x=0.12)
             ax.set_yticks(y, [r["parameter"] for r in lines], fontsize=8)
-            if n > 1:  # a lone configuration's label, "base", says nothing
+            if n > 1:  # one configuration is labelled "nominal": not the nominal plant
                 ax.set_title(c, fontsize=9)
             ax.set_xlabel("e_max [mm]", fontsize=8)
         for ax in list(axes.flat)[n:]:
