@@ -44,13 +44,22 @@ def _save(fig, path: str | Path | None, tight: bool = True):
 
 
 class _PlainLogLocator(matplotlib.ticker.LogLocator):
-    """Ticks at 1, 2 and 5 of each decade; at every integer multiple on a range of less
-    than a factor 5, which holds one such tick or none (0.062-0.108 showed only 0.1)."""
+    """Ticks at 1, 2 and 5 of each decade, or on a narrow range the coarsest of every
+    integer multiple, every 0.5 and every 0.1 that puts three ticks in view (1, 2 and 5
+    left one or none: 0.062-0.108 showed only 0.1, 0.98-1.32 only 1)."""
+
+    _STEPS = ((1.0, 2.0, 5.0), tuple(range(1, 10)), tuple(np.arange(1.0, 10.0, 0.5)),
+              tuple(np.arange(1.0, 10.0, 0.1)))
 
     def tick_values(self, vmin, vmax):
         lo, hi = sorted((vmin, vmax))
-        narrow = lo > 0 and hi / lo < 5
-        self.set_params(subs=tuple(range(1, 10)) if narrow else (1.0, 2.0, 5.0))
+        if lo > 0 and np.isfinite(hi):
+            decades = 10.0 ** np.arange(np.floor(np.log10(lo)), np.ceil(np.log10(hi)) + 1)
+            for subs in self._STEPS:
+                ticks = np.outer(decades, subs).ravel()
+                if ((ticks >= lo) & (ticks <= hi)).sum() >= 3:
+                    break
+            self.set_params(subs=subs)
         return super().tick_values(vmin, vmax)
 
 

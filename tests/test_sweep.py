@@ -107,6 +107,7 @@ def test_failing_case_is_recorded_and_others_go_on(tmp_path):
     ({"grid": {"load": []}}, "grid entry 'load' must be a non-empty list"),
     ({"grid": {"load": ["heavy"]}}, "load = 'heavy' must be a number, not str"),
     ({"grid": {"case": [5]}}, "case = 5; allowed: 1, 2, 3, 4"),
+    ({"grid": {"case": [None]}}, "case = None; allowed: 1, 2, 3, 4"),  # not an object of one's own
     ({"base": {"curvature": "off"}, "grid": {"Pcc": [2.0]}},
      "Pcc = 2.0 applies to curvature control only"),
     ({"grid": {"params.rails.strok": [0.2]}}, "unknown parameter 'params.rails.strok'"),

@@ -337,3 +337,21 @@ def test_a_run_with_the_estimator_plots_its_estimate(tmp_path):
     finally:
         for f in figs:
             plt.close(f)
+
+
+@pytest.mark.parametrize("lim", [(0.98, 1.32), (9.5, 19.0), (0.062, 0.108), (0.05, 20.0)])
+def test_a_log_axis_labels_a_narrow_range(lim):
+    """1, 2 and 5 of each decade left one label on 0.98-1.32 (a one-configuration
+    robustness panel) and on 0.062-0.108; a wide range keeps them."""
+    from lambda_exu.plotting import log_axis
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1], lim)
+    log_axis(ax)
+    ax.set_ylim(*lim)
+    fig.canvas.draw()
+    shown = [v for v in ax.get_yticks() if lim[0] <= v <= lim[1]]
+    assert len(shown) >= 3, shown
+    if lim == (0.05, 20.0):
+        assert shown == pytest.approx([0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20])
+    plt.close(fig)

@@ -58,10 +58,12 @@ import numpy as np
 from tqdm import tqdm
 
 from .._checks import is_int, is_real, plain, plain_scalar
+from ..controllers.cases import ControlCase
 from ..controllers.closed_loop import MODEL_ONLY_FIELDS
 from ..controllers.ee_feedback import EEFeedbackDesign
 from ..controllers.settings import RunSettings, check_setting, setting_fields
 from ..estimation.filter import EstimatorSettings
+from ..inversion.trajectories import Trajectory
 from ..models.parameters import ManipulatorParameters
 from ..exceptions import SweepInterrupted, SweepSpecError
 from ..storage import from_json, to_json, versions, write_csv_atomic, write_text_atomic
@@ -201,7 +203,7 @@ def check_key(name: str, value: Any) -> None:
         if not is_real(value):
             raise SweepSpecError(f"{name} = {value!r} must be a number")
         return
-    if name in ("case", "trajectory") and not isinstance(value, (int, float, str)):
+    if name in ("case", "trajectory") and isinstance(value, (ControlCase, Trajectory)):
         # a case is keyed by its settings as a spec writes them (json.dumps raised a
         # TypeError for a Trajectory or ControlCase object)
         kind = type(value).__name__
