@@ -86,6 +86,16 @@ def _arc(wrong):
 def test_wrong_path_derivatives_are_refused(wrong, name):
     """Zeros for r' ran without a word (e_max 1.94 against 0.153 mm, case 1)."""
     tr.Trajectory("arc", _arc(None), T=1.0)  # the exact derivatives pass
+    # so do a spline's, whose r''' jumps at the knots (which fall on the checked points),
+    # and constants as (2,) arrays, which the trajectory broadcasts
+    from scipy.interpolate import CubicSpline
+
+    x = np.linspace(0.0, 1.0, 101)
+    cs = CubicSpline(x, _arc(None)(x)[0])
+    tr.Trajectory("spline", lambda s: tuple(cs(s, k) for k in range(4)), T=1.0)
+    zero = np.zeros(2)
+    tr.Trajectory("still", lambda s: (np.zeros((np.size(s), 2)) + [-0.6, -0.5], zero, zero,
+                                      zero), T=1.0)
     with pytest.raises(TrajectoryError, match=rf"^path of 'arc': {name} at sigma = 0.13 is "
                                               r"\(0, 0\) m, the difference quotient of"):
         tr.Trajectory("arc", _arc(wrong), T=1.0)

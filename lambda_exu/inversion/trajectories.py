@@ -137,30 +137,39 @@ class Trajectory:
                                       "give the trajectory another name")
 
     def _check_derivatives(self) -> None:
-        """r', r'' and r''' against central differences of the next lower one at a few
+        """r', r'' and r''' against difference quotients of the next lower one at a few
         inner points: a path returning zeros for them ran without a word, at ten times
-        the tracking error."""
+        the tracking error. Central or one-sided: a spline's r''' jumps at its knots."""
         sigma, h = np.array([0.13, 0.37, 0.61, 0.83]), 1e-4
-        at, below, above = (tuple(np.asarray(v, dtype=float) for v in self.path(x))
-                            for x in (sigma, sigma - h, sigma + h))
-        if any(v.shape != (sigma.size, 2) or not np.all(np.isfinite(v))
-               for v in at + below + above) or len(at) != 4:
+        try:  # constants as (2,) arrays broadcast, as the trajectory uses them
+            at, below, above = (tuple(np.broadcast_to(np.asarray(v, dtype=float),
+                                                      (sigma.size, 2)) for v in self.path(x))
+                                for x in (sigma, sigma - h, sigma + h))
+        except (TypeError, ValueError):
+            at = ()
+        if len(at) != 4 or not all(np.all(np.isfinite(v)) for v in at + below + above):
             raise TrajectoryError(f"path of {self.name!r} must return r, r', r'' and r''' "
                                   "as finite (n, 2) arrays")
         names = ("r", "r'", "r''", "r'''")
         for k in (1, 2, 3):
-            quotient = (above[k - 1] - below[k - 1]) / (2 * h)
-            # 1e-3 of the derivative's size: the quotient's error is h^2 / 6 of the next
-            # derivative, some 1e-8 of it on the reference paths
-            bad = np.abs(quotient - at[k]).max(axis=1) > 1e-3 * max(
-                np.abs(quotient).max(), np.abs(at[k]).max(), 1e-9)
+            quotients = ((above[k - 1] - below[k - 1]) / (2 * h),
+                         (at[k - 1] - below[k - 1]) / h, (above[k - 1] - at[k - 1]) / h)
+            # 1e-3 of the derivative's size for the central quotient (its error is h^2 / 6
+            # of the next derivative, some 1e-8 on the reference paths), 1e-2 for the
+            # one-sided ones (h / 2 of it)
+            size = max(np.abs(quotients[0]).max(), np.abs(at[k]).max(), 1e-9)
+            bad = np.ones(sigma.size, dtype=bool)
+            for q, tol in zip(quotients, (1e-3, 1e-2, 1e-2)):
+                bad &= np.abs(q - at[k]).max(axis=1) > tol * size
             if bad.any():
                 i = int(np.argmax(bad))
-                given, wanted = (f"({v[i, 0]:.4g}, {v[i, 1]:.4g}) m" for v in (at[k], quotient))
+                given, wanted = (f"({v[i, 0]:.4g}, {v[i, 1]:.4g}) m"
+                                 for v in (at[k], quotients[0]))
                 raise TrajectoryError(
-                    f"path of {self.name!r}: {names[k]} at sigma = {sigma[i]:g} is {given}, "
-                    f"the difference quotient of {names[k - 1]} {wanted}; path(sigma) must "
-                    "return r and its first three derivatives with respect to sigma")
+                    f"path of {self.name!r}: {names[k]} at sigma = {sigma[i]:g} is "
+                    f"{given}, the difference quotient of {names[k - 1]} {wanted}; "
+                    "path(sigma) must return r and its first three derivatives with "
+                    "respect to sigma")
 
     @property
     def window(self) -> tuple[float, float]:
