@@ -76,9 +76,13 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
     arrays, meta = load_npz(folder / "run.npz")  # as 0.8.3 wrote it
     del arrays["J"], arrays["J_short"], meta["simulation"]
     save_npz_atomic(tmp_path / "old" / "run.npz", arrays, meta)
-    with pytest.raises(ParameterError, match=r"lacks \['J', 'J_short', 'simulation', "
-                                             r"'feedforward.npz'\]: saved before 0.8.4"):
+    with pytest.raises(ParameterError, match=r"lacks \['J', 'J_short', 'simulation'\]: "
+                                             r"saved before 0.8.4"):
         lx.Run.load(tmp_path / "old")
+    # run.npz copied alone: the cache's feedforward, which is the one it followed here
+    (tmp_path / "alone").mkdir()
+    (tmp_path / "alone" / "run.npz").write_bytes((folder / "run.npz").read_bytes())
+    np.testing.assert_array_equal(lx.Run.load(tmp_path / "alone").ff.s, run.ff.s)
     assert repr(lx.Run.load(folder / "run.npz")) == repr(run)  # the file itself too
     # the plain result's loader named neither the file nor Run.load
     with pytest.raises(ParameterError, match=r"run.npz' is a closed-loop run's file: "
@@ -91,6 +95,10 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
     own = run_closed_loop(case=case, trajectory="line-2", feedforward=ff)
     back = lx.Run.load(own.save(tmp_path / "own", plots=False))
     assert back.settings == own.settings and back.metrics == own.metrics
+    (tmp_path / "own" / "feedforward.npz").unlink()  # ... which the cache does not give
+    with pytest.raises(ParameterError, match=r"lacks feedforward.npz, and the cache's "
+                                             r"feedforward for the run's model is not"):
+        lx.Run.load(tmp_path / "own")
     np.testing.assert_array_equal(back.ff.t, ff.t)
     np.testing.assert_array_equal(back.ff.i, ff.i)
     arrays, meta = load_npz(folder / "run.npz")  # a trajectory of its own

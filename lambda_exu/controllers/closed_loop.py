@@ -333,7 +333,9 @@ class Run:
         ------
         ParameterError
             A folder without a complete run, or one of a run this version cannot
-            rebuild (a trajectory of one's own, a run saved before 0.8.4).
+            rebuild (a trajectory of one's own, a run saved before 0.8.4, a
+            ``run.npz`` without its ``feedforward.npz`` whose feedforward the cache
+            does not give).
         """
         from ..inversion.trajectories import TRAJECTORY_NAMES
         from ..storage import load_npz
@@ -347,10 +349,10 @@ class Run:
                                  "folder written by Run.save or simulate --out")
         a, meta = load_npz(path)
         missing = [k for k in ("J", "J_short") if k not in a] + [
-            k for k in ("settings", "metrics", "params", "trajectory", "simulation")
-            if k not in meta] + [f for f in RUN_FILES[2:] if not (folder / f).is_file()]
+            k for k in ("settings", "metrics", "params", "trajectory", "feedforward",
+                        "step", "simulation") if k not in meta]
         if missing:
-            raise ParameterError(f"{str(folder)!r} lacks {missing}: saved before 0.8.4 "
+            raise ParameterError(f"{str(path)!r} lacks {missing}: saved before 0.8.4 "
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
         if meta["trajectory"] not in TRAJECTORY_NAMES:  # a case of one's own is a dict
             raise ParameterError(f"{str(folder)!r} is a run of a trajectory of its own "
@@ -360,7 +362,23 @@ class Run:
         metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in meta.pop("metrics").items()})
         settings = RunSettings.from_dict(meta["settings"])
-        ff = Feedforward.load(folder / RUN_FILES[2])
+        ff_path = folder / RUN_FILES[2]
+        if ff_path.is_file():
+            ff = Feedforward.load(ff_path)
+            if (ff.trajectory, ff.model) != (meta["trajectory"], meta["feedforward"]):
+                raise ParameterError(f"{str(ff_path)!r} is the {ff.model} feedforward of "
+                                     f"{ff.trajectory!r}, but the run followed the "
+                                     f"{meta['feedforward']} one of {meta['trajectory']!r}")
+        else:
+            # run.npz alone: the cache's for the model, if it is the one the run followed
+            # (its references at the run's samples, bit for bit)
+            ff = cached_feedforward(ManipulatorParameters.from_dict(meta["params"]),
+                                    meta["trajectory"], meta["feedforward"], meta["step"])
+            s_ff = np.column_stack([np.interp(a["t"], ff.t, ff.s[:, k]) for k in range(2)])
+            if not np.array_equal(s_ff, a["s_ff"]):
+                raise ParameterError(f"{str(folder)!r} lacks {RUN_FILES[2]}, and the "
+                                     "cache's feedforward for the run's model is not the "
+                                     "one it followed (another grid or friction)")
         result = SimulationResult(a["t"], a["E"], a["J"], a["J_short"], a["marker1"],
                                   a["marker2"], a["s"], a["v"], a["F"], a["q_modal"],
                                   a["kappa"], meta.pop("simulation"))
