@@ -277,8 +277,14 @@ def test_a_trajectory_that_ends_too_soon_is_named(params):
 
     traj = lx.Trajectory("short", lx.get_trajectory("line-0.5").path, 0.5, rest_after=0.0)
     with pytest.raises(ValueError, match=r"^t_end = 1.5 s \(the trajectory's end: its "
-                                         r"rest_after = 0 s is shorter than the window's "
-                                         r"0.5 s after the motion\) ends before"):
+                                         r"rest_after = 0 s is shorter than the 0.5 s "
+                                         r"needed after the motion\) ends before"):
         check_run(lx.RunSettings(trajectory=traj), params, params)
+    traj = lx.Trajectory("short", lx.get_trajectory("line-0.5").path, 0.5, rest_after=0.5)
+    with pytest.raises(ValueError, match=r"^t_end = 2 s \(the trajectory's end: its "
+                                         r"rest_after = 0.5 s is shorter than the 0.5\d* s "
+                                         r"needed after the motion\) with measure = "
+                                         r"'camera'"):
+        check_run(lx.RunSettings(trajectory=traj, measure="camera"), params, params)
     with pytest.raises(ValueError, match=r"^t_end = 1.5 s ends before"):  # one's own
         check_run(lx.RunSettings(t_end=1.5), params, params)

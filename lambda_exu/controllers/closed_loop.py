@@ -714,21 +714,27 @@ def check_run(settings: RunSettings, params: ManipulatorParameters,
     traj = get_trajectory(settings.trajectory)
     window = tracking_window(traj)
     t_end = traj.t_end if settings.t_end is None else settings.t_end
-    if t_end < window[1]:
-        # not set, t_end is the trajectory's own end: a rest shorter than the tail
-        own = "" if settings.t_end is not None else (
+    motion_end = traj.window[1]
+
+    def whose(after: float) -> str:
+        # not set, t_end is the trajectory's own end: its rest after the motion is short
+        return "" if settings.t_end is not None else (
             f" (the trajectory's end: its rest_after = {traj.rest_after:g} s is shorter "
-            f"than the window's {EVALUATION_TAIL:g} s after the motion)")
-        raise ParameterError(f"t_end = {t_end:g} s{own} ends before the evaluation window "
-                             f"[{window[0]:g}, {window[1]:g}] s of {traj.name!r}; "
-                             f"allowed: t_end >= {window[1]:g} s")
+            f"than the {after:.4g} s needed after the motion)")
+
+    if t_end < window[1]:
+        raise ParameterError(f"t_end = {t_end:g} s{whose(window[1] - motion_end)} ends "
+                             f"before the evaluation window [{window[0]:g}, "
+                             f"{window[1]:g}] s of {traj.name!r}; allowed: t_end >= "
+                             f"{window[1]:g} s")
     need = window[1] + camera_tail(plant, traj)
     if settings.measure != "ideal" and t_end < need:
         # rounded up, so that the bound printed is one that passes
-        raise ParameterError(f"t_end = {t_end:g} s with measure = {settings.measure!r}: "
-                             f"the camera's last frame must come after the evaluation "
-                             f"window's end {window[1]:g} s; allowed: t_end >= "
-                             f"{math.ceil(need * 1e3) / 1e3:g} s")
+        need = math.ceil(need * 1e3) / 1e3
+        raise ParameterError(f"t_end = {t_end:g} s{whose(need - motion_end)} with measure "
+                             f"= {settings.measure!r}: the camera's last frame must come "
+                             f"after the evaluation window's end {window[1]:g} s; allowed: "
+                             f"t_end >= {need:g} s")
     return t_end
 
 

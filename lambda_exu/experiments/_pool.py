@@ -56,7 +56,7 @@ class Deferred:
             job, self._job = self._job, None
             try:
                 self._value = _call(job)
-            except Exception as err:
+            except BaseException as err:  # an interrupt too: not a result of None later
                 self._error = err
         if self._error is not None:
             raise self._error
