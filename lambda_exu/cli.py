@@ -133,7 +133,8 @@ def _parameter_set(path: str, option: str, base: ManipulatorParameters,
             if key in MODEL_ONLY_FIELDS and not whole:
                 raise InputError(f"{option} file {path!r}: plant {key} = {value!r}, but "
                                  f"a run takes it from the model: "
-                                 f"{MODEL_ONLY_FIELDS[key]}; leave it out of {option}")
+                                 f"{MODEL_ONLY_FIELDS[key]}; leave it out of a partial "
+                                 f"{option} file (a whole one, from to_json, may hold it)")
     return params
 
 
@@ -328,14 +329,14 @@ def _loop_designs(args, settings, params) -> dict:
 
 
 def _cmd_simulate(args) -> int:
-    from .controllers.closed_loop import check_run_folder, run_closed_loop
+    from .controllers.closed_loop import RUN_FILES, check_run_folder, run_closed_loop
     from .experiments.scoring import score
 
     params = _params(args)
     plant = _plant(args, params)
     if args.out:
         # before any computing: a file's name would have become an empty folder
-        check_run_folder(args.out, "--out", "run.npz, run.json, PNGs")
+        check_run_folder(args.out, "--out", f"{', '.join(RUN_FILES)}, PNGs")
         _writable_dir(args.out, "--out")
     settings = _run_settings(args)
     designs = _loop_designs(args, settings, params)
@@ -676,8 +677,9 @@ def build_parser(required: bool = True) -> argparse.ArgumentParser:
     c.add_argument("--seeds", type=_positive_int, default=1,
                    help="runs with noise seeds seed..seed+N-1 (the paper reports means "
                         "of 3); the text shows the first seed's run and the mean")
-    c.add_argument("--out", help="folder for run.npz, run.json and PNGs (first seed) and, "
-                                 "with --seeds, score.json (the mean over the seeds)")
+    c.add_argument("--out", help="folder for run.npz, run.json, feedforward.npz and PNGs "
+                   "(first seed; lambda_exu.Run.load reads it back) and, with --seeds, "
+                   "score.json (the mean over the seeds)")
     c.add_argument("--json", action="store_true", help=JSON_HELP)
     c.set_defaults(func=_cmd_simulate)
 

@@ -137,7 +137,7 @@ def test_unwritable_out_is_refused_before_computing(files):
      ["unrecognized arguments: --lod 0.2 (see lambda-exu simulate --help)"]),
     # before any computing: the run was simulated, then refused, an empty folder left
     (["simulate", "--out", "z.npz"],
-     ["--out writes a folder (run.npz, run.json, PNGs inside), but 'z.npz' names a .npz "
+     ["--out writes a folder (run.npz, run.json, feedforward.npz, PNGs inside), but 'z.npz' names a .npz "
       "file; allowed: a folder name"]),
     # abbreviations are not options: a new option sharing the prefix would change them
     (["simulate", "--curvatur", "p"],

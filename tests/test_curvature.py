@@ -214,7 +214,6 @@ def test_lqr_on_a_rigid_feedforward_takes_the_elastic_ones_scales(params):
     assert run.metrics == given.metrics
 
 
-
 def test_cli_reports_the_scales_a_run_derived(capsys):
     """simulate --json printed x_max = null for an LQR on the rigid feedforward while
     the run used the elastic feedforward's scales."""

@@ -151,7 +151,7 @@ def test_bad_case_is_rejected():
         ControlCase(7, True, True, {"Pp": 1.0, "Pv": 1.0, "Iv": 1.0}, "elastic")
     with pytest.raises(TypeError, match=r"^ControlCase.gain_scheduling = 1 must be a bool$"):
         ControlCase(7, 1, True, CASES[1].gains, "elastic")
-    with pytest.raises(ValueError, match=r"^ControlCase.number = 'a' must be an integer$"):
+    with pytest.raises(TypeError, match=r"^ControlCase.number = 'a' must be an integer$"):
         ControlCase("a", True, True, CASES[1].gains, "elastic")
 
 

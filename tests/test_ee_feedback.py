@@ -68,11 +68,13 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
         lx.Run.load(tmp_path / "plots")
     # a file's name would have become a folder
     with pytest.raises(ParameterError, match=r"^Run.save writes a folder \(run.npz, run.json, "
-                                             r"PNGs inside\), but '.*x.npz' names a .npz file"):
+                                             r"feedforward.npz, PNGs inside\), but '.*x.npz' "
+                                             r"names a .npz file"):
         run.save(tmp_path / "x.npz")
     with pytest.raises(ParameterError, match=r"^Run.plot writes a folder \(PNGs inside\)"):
         run.plot(tmp_path / "plots.png")
     assert not (tmp_path / "x.npz").exists() and not (tmp_path / "plots.png").exists()
+    assert run.save(f"{tmp_path / 'v.png'}/", plots=False).is_dir()  # a slash: a folder
     arrays, meta = load_npz(folder / "run.npz")  # as 0.8.3 wrote it
     del arrays["J"], arrays["J_short"], meta["simulation"]
     save_npz_atomic(tmp_path / "old" / "run.npz", arrays, meta)

@@ -375,7 +375,6 @@ def test_a_case_or_trajectory_of_ones_own_is_named(tmp_path):
             run_sweep(spec, progress=False, runner=_quick_runner)
 
 
-
 def test_killed_worker_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch):
     out = tmp_path / "k"
     monkeypatch.setenv("LX_TEST_KILL_SEED", "3")

@@ -42,7 +42,7 @@ class ControlCase:
                                  "'rigid'")
         # a dict of gains ran until the cascade asked it for .Pv
         if not is_int(self.number):
-            raise ParameterError(f"ControlCase.number = {self.number!r} must be an integer")
+            raise TypeError(f"ControlCase.number = {self.number!r} must be an integer")
         for name in ("gain_scheduling", "friction_compensation"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"ControlCase.{name} = {getattr(self, name)!r} must be a "

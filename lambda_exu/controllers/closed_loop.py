@@ -294,7 +294,7 @@ class Run:
         plots : bool
             Also write the PNGs of :meth:`plot`.
         """
-        out = check_run_folder(out_dir, "Run.save", "run.npz, run.json, PNGs")
+        out = check_run_folder(out_dir, "Run.save", f"{', '.join(RUN_FILES)}, PNGs")
         r = self.result
         arrays = {"t": r.t, "E": r.E, "E_desired": self.E_desired, "e": self.e,
                   "s": r.s, "s_ff": self.s_ff, "v": r.v, "i": self.i, "F": r.F,
@@ -356,8 +356,9 @@ class Run:
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
         if meta["trajectory"] not in TRAJECTORY_NAMES:  # a case of one's own is a dict
             raise ParameterError(f"{str(folder)!r} is a run of a trajectory of its own "
-                                 f"({meta['trajectory']!r}), which a file does not rebuild; "
-                                 "lambda_exu.storage.load_npz reads its arrays and meta")
+                                 f"({meta['trajectory']!r}), which a file does not "
+                                 "rebuild; lambda_exu.storage.load_npz reads its arrays "
+                                 "and meta")
         meta = dict(meta)
         metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in meta.pop("metrics").items()})
@@ -428,7 +429,9 @@ def check_run_folder(path: str | os.PathLike, what: str, files: str) -> Path:
     (``run.save("x.npz")`` would make a folder of that name); ``what`` and ``files``
     (what goes inside) for the message."""
     out = Path(path)
-    if out.suffix.lower() in (".npz", ".json", ".png", ".csv", ".gif", ".mp4"):
+    trailing = str(path).endswith(("/", os.sep))  # "a.png/" is meant as a folder
+    if not trailing and out.suffix.lower() in (".npz", ".json", ".png", ".csv", ".gif",
+                                                ".mp4"):
         raise ParameterError(f"{what} writes a folder ({files} inside), but "
                              f"{str(path)!r} names a {out.suffix} file; allowed: a folder "
                              "name")

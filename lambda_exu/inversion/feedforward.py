@@ -72,7 +72,8 @@ class Feedforward:
         # the dataclass's printed every array and the parameters
         t = self.t
         return (f"Feedforward(model={self.model!r}, trajectory={self.trajectory!r}, "
-                f"{t.size} samples over [{t[0]:g}, {t[-1]:g}] s, dt = {t[1] - t[0]:g} s; "
+                f"{t.size} samples over [{t[0]:g}, {t[-1]:g}] s"
+                + (f", dt = {t[1] - t[0]:g} s" if t.size > 1 else "") + "; "
                 f"peak |s| {np.abs(self.s).max():.4g} m, |i| {np.abs(self.i).max():.4g} A)")
 
     def _arrays(self) -> dict:

@@ -142,9 +142,9 @@ class Trajectory:
         the tracking error. Central or one-sided: a spline's r''' jumps at its knots."""
         sigma, h = np.array([0.13, 0.37, 0.61, 0.83]), 1e-4
         try:  # constants as (2,) arrays broadcast, as the trajectory uses them
-            at, below, above = (tuple(np.broadcast_to(np.asarray(v, dtype=float),
-                                                      (sigma.size, 2)) for v in self.path(x))
-                                for x in (sigma, sigma - h, sigma + h))
+            at, below, above = (
+                tuple(np.broadcast_to(np.asarray(v, dtype=float), (sigma.size, 2))
+                      for v in self.path(x)) for x in (sigma, sigma - h, sigma + h))
         except (TypeError, ValueError):
             at = ()
         if len(at) != 4 or not all(np.all(np.isfinite(v)) for v in at + below + above):

@@ -323,8 +323,21 @@ class MechanismDrawing:
         return self.ax.figure
 
     def savefig(self, path: str | os.PathLike, **kw) -> Path:
-        """Write the figure (``Figure.savefig`` keywords, e.g. ``dpi``); returns the
-        path. ``snapshot(run, t)`` without a path returned a drawing that could not."""
+        """Write the figure (``snapshot(run, t)`` without a path returned a drawing that
+        could not).
+
+        Parameters
+        ----------
+        path : path
+            Image file (PNG, PDF, ... by its suffix).
+        **kw
+            Keywords of matplotlib's ``Figure.savefig``, e.g. ``dpi``.
+
+        Returns
+        -------
+        Path
+            ``path``.
+        """
         path = Path(path)
         self.figure.savefig(path, **kw)
         return path
