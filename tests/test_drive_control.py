@@ -177,7 +177,9 @@ def test_a_weaker_plant_amplifier_clips_the_applied_current(params):
     the motors' force stays within the plant's limit (the current loop lags a clipped
     command, so the mean current over a step never exceeds it)."""
     weak = params.updated({"drive": {"current_limit": 0.5}})
-    run = run_closed_loop(case=1, trajectory="line-0.5", params=params, plant=weak)
+    # the controller winds up against the weak amplifier to its own 15 A limit
+    with pytest.warns(RuntimeWarning, match=r"^drive 2 at its current limit in \d+ of 3000"):
+        run = run_closed_loop(case=1, trajectory="line-0.5", params=params, plant=weak)
     nominal = run_closed_loop(case=1, trajectory="line-0.5", params=params)
     assert np.abs(run.i).max() > 0.6  # the command: the controller's clip is 15 A
     # the applied force, kF i with |i| <= 0.5 A (1e-9 N: round-off of the lag)
@@ -288,3 +290,18 @@ def test_a_trajectory_that_ends_too_soon_is_named(params):
         check_run(lx.RunSettings(trajectory=traj, measure="camera"), params, params)
     with pytest.raises(ValueError, match=r"^t_end = 1.5 s ends before"):  # one's own
         check_run(lx.RunSettings(t_end=1.5), params, params)
+
+
+def test_a_loop_that_runs_saturated_says_so(params):
+    """A case of one's own with high gains sat at the current limit in most samples and
+    ran 0.45 m off without a word; Table 1's cases never saturate (none warns)."""
+    import warnings
+
+    hot = ControlCase(7, True, True, CascadeGains(Pp=300.0, Pv=60.0, Iv=2000.0), "elastic")
+    with pytest.warns(RuntimeWarning, match=r"^drive [12] at its current limit in \d+ of 4500 "
+                                            r"controller samples \(\d+ %\): the cascade ran "
+                                            r"open there"):
+        run_closed_loop(case=hot, trajectory="line-2", params=params)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        run_closed_loop(case=1, trajectory="line-2", params=params, load=0.4)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,9 @@ __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError"
 RUN_FILES = ("run.npz", "run.json", "feedforward.npz")
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
+#: a run warns when a drive's current command sat at its limit in more than this share of
+#: the controller samples (no Table 1 run, loaded or not, saturates in a single one)
+SATURATION_SHARE = 0.1
 #: the evaluation window ends this long after the motion [s] (docs/parameters.md)
 EVALUATION_TAIL = 0.5
 #: residual vibration has settled once |kappa - kappa_rest| stays below this share of
@@ -1045,6 +1049,15 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         clipped_corrections=clipped, off_grid_samples=int(ctrl.off_grid_samples),
         amplifier_clipped_steps=tuple(d.amplifier_clipped_steps for d in ctrl.drive),
         **extra)
+    samples = len(ctrl.log_t)
+    for k, n in enumerate(metrics.saturated_steps, 1):
+        if n > SATURATION_SHARE * samples:
+            # the scores are then the saturated loop's: a case of one's own with high
+            # gains ran 0.45 m off without a word (no Table 1 run saturates at all)
+            warnings.warn(f"drive {k} at its current limit in {n} of {samples} controller "
+                          f"samples ({100 * n / samples:.0f} %): the cascade ran open "
+                          "there, and the scores are the saturated loop's", RuntimeWarning,
+                          stacklevel=2)
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
