@@ -305,3 +305,20 @@ def test_a_loop_that_runs_saturated_says_so(params):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         run_closed_loop(case=1, trajectory="line-2", params=params, load=0.4)
+
+
+def test_the_own_path_example_runs(tmp_path, monkeypatch, capsys):
+    """examples/own_path_and_case.py: a path and a case of one's own, the stiffer gains
+    track closer, the run loads back with its trajectory and is drawn."""
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "examples" / "own_path_and_case.py"
+    monkeypatch.chdir(tmp_path)
+    g = runpy.run_path(str(script), run_name="__main__")
+    case1, stiff = (g["runs"][k].metrics for k in ("Table 1 case 1", "stiffer gains"))
+    assert stiff.e_max < case1.e_max  # what the script shows
+    assert g["back"].metrics == case1 and g["back"].settings.trajectory is g["path"]
+    assert (tmp_path / "results" / "own_path" / "middle.png").stat().st_size > 10_000
+    assert "loaded results/own_path/case1: Run(case=1, trajectory='quarter-arc'" in \
+        capsys.readouterr().out

@@ -103,15 +103,25 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
         lx.Run.load(tmp_path / "own")
     np.testing.assert_array_equal(back.ff.t, ff.t)
     np.testing.assert_array_equal(back.ff.i, ff.i)
-    arrays, meta = load_npz(folder / "run.npz")  # a trajectory of its own
-    meta["trajectory"] = meta["settings"]["trajectory"] = "line-0.6"
-    save_npz_atomic(tmp_path / "mine" / "run.npz", arrays, meta)
+    # a trajectory of its own: a file keeps its name, not its path function
+    mine = lx.line((-0.62, -0.45), (-0.72, -0.30), 0.6, name="line-0.6")
+    run_mine = run_closed_loop(case=4, trajectory=mine)
+    run_mine.save(tmp_path / "mine", plots=False)
+    with pytest.raises(ParameterError, match=r"is a run of a trajectory of its own "
+                                             r"\('line-0.6'\); pass it: Run.load\(folder, "
+                                             r"trajectory=\.\.\.\)$"):
+        lx.Run.load(tmp_path / "mine")
+    with pytest.raises(ParameterError, match=r"the run followed 'line-0.6'"):
+        lx.Run.load(tmp_path / "mine", trajectory=lx.get_trajectory("line-2"))
+    back = lx.Run.load(tmp_path / "mine", trajectory=mine)
+    assert back.settings.trajectory is mine and back.metrics == run_mine.metrics
+    # a feedforward.npz of another path is not the run's
     (tmp_path / "mine" / "feedforward.npz").write_bytes((folder / "feedforward.npz")
                                                         .read_bytes())
-    with pytest.raises(ParameterError, match=r"is a run of a trajectory of its own "
-                                             r"\('line-0.6'\), which a file does not "
-                                             r"rebuild; .*load_npz"):
-        lx.Run.load(tmp_path / "mine")
+    with pytest.raises(ParameterError, match=r"feedforward.npz' is the elastic feedforward "
+                                             r"of 'line-0.5', but the run followed the "
+                                             r"rigid one of 'line-0.6'"):
+        lx.Run.load(tmp_path / "mine", trajectory=mine)
 
 
 def test_a_run_records_the_loops_settings(runs):

@@ -323,7 +323,8 @@ class Run:
         return out
 
     @classmethod
-    def load(cls, folder: str | os.PathLike) -> "Run":
+    def load(cls, folder: str | os.PathLike, trajectory: Trajectory | None = None
+             ) -> "Run":
         """A run written by :meth:`save` (or ``lambda-exu simulate --out``): its signals,
         metrics, settings, meta and feedforward as saved. ``result.solver`` is None: a
         file does not keep the solver's statistics.
@@ -332,12 +333,15 @@ class Run:
         ----------
         folder : path
             The folder :meth:`save` wrote, or its ``run.npz``.
+        trajectory : Trajectory, optional
+            For a run on a trajectory of one's own (a file keeps its name, not its
+            path function): that trajectory, of the recorded name.
 
         Raises
         ------
         ParameterError
             A folder without a complete run, or one of a run this version cannot
-            rebuild (a trajectory of one's own, a run saved before 0.8.4, a
+            rebuild (a trajectory of one's own not given, a run saved before 0.8.4, a
             ``run.npz`` without its ``feedforward.npz`` whose feedforward the cache
             does not give).
         """
@@ -358,15 +362,19 @@ class Run:
         if missing:
             raise ParameterError(f"{str(path)!r} lacks {missing}: saved before 0.8.4 "
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
-        if meta["trajectory"] not in TRAJECTORY_NAMES:  # a case of one's own is a dict
+        name = meta["trajectory"]
+        if trajectory is not None and getattr(trajectory, "name", None) != name:
+            raise ParameterError(f"trajectory = {trajectory!r}: the run followed {name!r}")
+        if trajectory is None and name not in TRAJECTORY_NAMES:  # a case of one's own
+            # is kept whole, a path as its name only
             raise ParameterError(f"{str(folder)!r} is a run of a trajectory of its own "
-                                 f"({meta['trajectory']!r}), which a file does not "
-                                 "rebuild; lambda_exu.storage.load_npz reads its arrays "
-                                 "and meta")
+                                 f"({name!r}); pass it: Run.load(folder, trajectory=...)")
         meta = dict(meta)
         metrics = RunMetrics(**{k: tuple(v) if isinstance(v, list) else v
                                 for k, v in meta.pop("metrics").items()})
-        settings = RunSettings.from_dict(meta["settings"])
+        settings = RunSettings.from_dict(
+            meta["settings"] if trajectory is None else
+            {**meta["settings"], "trajectory": trajectory})
         ff_path = folder / RUN_FILES[2]
         if ff_path.is_file():
             ff = Feedforward.load(ff_path)
@@ -378,7 +386,7 @@ class Run:
             # run.npz alone: the cache's for the model, if it is the one the run followed
             # (its references at the run's samples, bit for bit)
             ff = cached_feedforward(ManipulatorParameters.from_dict(meta["params"]),
-                                    meta["trajectory"], meta["feedforward"], meta["step"])
+                                    trajectory or name, meta["feedforward"], meta["step"])
             s_ff = np.column_stack([np.interp(a["t"], ff.t, ff.s[:, k]) for k in range(2)])
             if not np.array_equal(s_ff, a["s_ff"]):
                 raise ParameterError(f"{str(folder)!r} lacks {RUN_FILES[2]}, and the "
