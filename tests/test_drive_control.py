@@ -177,8 +177,9 @@ def test_a_weaker_plant_amplifier_clips_the_applied_current(params):
     the motors' force stays within the plant's limit (the current loop lags a clipped
     command, so the mean current over a step never exceeds it)."""
     weak = params.updated({"drive": {"current_limit": 0.5}})
-    # the controller winds up against the weak amplifier to its own 15 A limit
-    with pytest.warns(RuntimeWarning, match=r"^drive 2 at its current limit in \d+ of 3000"):
+    # said: the amplifier clips most of the motion
+    with pytest.warns(RuntimeWarning, match=r"^drive [12]: current at the plant amplifier's "
+                                            r"limit for \d+ ms"):
         run = run_closed_loop(case=1, trajectory="line-0.5", params=params, plant=weak)
     nominal = run_closed_loop(case=1, trajectory="line-0.5", params=params)
     assert np.abs(run.i).max() > 0.6  # the command: the controller's clip is 15 A
@@ -294,14 +295,23 @@ def test_a_trajectory_that_ends_too_soon_is_named(params):
 
 def test_a_loop_that_runs_saturated_says_so(params):
     """A case of one's own with high gains sat at the current limit in most samples and
-    ran 0.45 m off without a word; Table 1's cases never saturate (none warns)."""
+    ran 0.45 m off without a word, and a plant amplifier's limit went unsaid; Table 1's
+    cases never saturate (none warns)."""
     import warnings
 
     hot = ControlCase(7, True, True, CascadeGains(Pp=300.0, Pv=60.0, Iv=2000.0), "elastic")
-    with pytest.warns(RuntimeWarning, match=r"^drive [12] at its current limit in \d+ of 4500 "
-                                            r"controller samples \(\d+ %\): the cascade ran "
-                                            r"open there"):
+    with pytest.warns(RuntimeWarning, match=r"^drive [12]: current at the controller's "
+                                            r"limit for \d+ ms \(\d+ samples\): the cascade "
+                                            r"ran open there"):
         run_closed_loop(case=hot, trajectory="line-2", params=params)
+    # 50 ms of a 3 s run (e_max 6.95 against 0.03 mm) was below a share of the run
+    brief = ControlCase(8, True, True, CascadeGains(Pp=150.0, Pv=30.0, Iv=1200.0), "elastic")
+    with pytest.warns(RuntimeWarning, match=r"controller's limit for \d+ ms"):
+        run_closed_loop(case=brief, trajectory="line-0.5", params=params)
+    # and the plant amplifier's limit (0.65 A with 0.4 kg: 61 % of the run, e_max 75 mm)
+    weak = params.updated({"drive": {"current_limit": 0.65}})
+    with pytest.warns(RuntimeWarning, match=r"the plant amplifier's limit for \d+ ms"):
+        run_closed_loop(case=1, trajectory="line-0.5", params=params, plant=weak, load=0.4)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         run_closed_loop(case=1, trajectory="line-2", params=params, load=0.4)

@@ -111,8 +111,14 @@ def test_a_saved_run_loads_back_whole(runs, tmp_path):
                                              r"\('line-0.6'\); pass it: Run.load\(folder, "
                                              r"trajectory=\.\.\.\)$"):
         lx.Run.load(tmp_path / "mine")
-    with pytest.raises(ParameterError, match=r"the run followed 'line-0.6'"):
-        lx.Run.load(tmp_path / "mine", trajectory=lx.get_trajectory("line-2"))
+    with pytest.raises(ParameterError, match=r"^trajectory 'line-2' is not the one the run "
+                                             r"followed \('line-0.6'\)$"):
+        lx.Run.load(tmp_path / "mine", trajectory="line-2")
+    other = lx.line((-0.62, -0.45), (-0.72, -0.40), 0.9, name="line-0.6")  # the name only
+    with pytest.raises(ParameterError, match=r"^trajectory 'line-0.6' is not the one the run "
+                                             r"followed \('line-0.6', its desired E [\d.]+ mm "
+                                             r"off\)$"):
+        lx.Run.load(tmp_path / "mine", trajectory=other)
     back = lx.Run.load(tmp_path / "mine", trajectory=mine)
     assert back.settings.trajectory is mine and back.metrics == run_mine.metrics
     # a feedforward.npz of another path is not the run's

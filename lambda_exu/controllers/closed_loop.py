@@ -51,9 +51,11 @@ __all__ = ["run_closed_loop", "Run", "RunMetrics", "CascadePair", "ControlError"
 RUN_FILES = ("run.npz", "run.json", "feedforward.npz")
 #: a mover error beyond this is an unstable or hopeless control loop [m]
 UNSTABLE_ERROR = 0.05
-#: a run warns when a drive's current command sat at its limit in more than this share of
-#: the controller samples (no Table 1 run, loaded or not, saturates in a single one)
-SATURATION_SHARE = 0.1
+#: a run warns when a drive's current sat at a limit (the controller's or the plant
+#: amplifier's) for this long [s]: no Table 1 run, loaded or not, saturates in a single
+#: sample, and a share of the run would be diluted by its rests (50 ms of a 3 s run
+#: set e_max 6.95 mm against 0.03)
+SATURATION_TIME = 0.01
 #: the evaluation window ends this long after the motion [s] (docs/parameters.md)
 EVALUATION_TAIL = 0.5
 #: residual vibration has settled once |kappa - kappa_rest| stays below this share of
@@ -333,9 +335,9 @@ class Run:
         ----------
         folder : path
             The folder :meth:`save` wrote, or its ``run.npz``.
-        trajectory : Trajectory, optional
+        trajectory : Trajectory or str, optional
             For a run on a trajectory of one's own (a file keeps its name, not its
-            path function): that trajectory, of the recorded name.
+            path function): that trajectory (checked: its name and desired E).
 
         Raises
         ------
@@ -363,8 +365,20 @@ class Run:
             raise ParameterError(f"{str(path)!r} lacks {missing}: saved before 0.8.4 "
                                  "(lambda_exu.storage.load_npz reads its arrays and meta)")
         name = meta["trajectory"]
-        if trajectory is not None and getattr(trajectory, "name", None) != name:
-            raise ParameterError(f"trajectory = {trajectory!r}: the run followed {name!r}")
+        if isinstance(trajectory, str):
+            trajectory = get_trajectory(trajectory)
+        if trajectory is not None and not isinstance(trajectory, Trajectory):
+            raise TypeError(f"trajectory must be a Trajectory or a reference name, not "
+                            f"{type(trajectory).__name__}")
+        if trajectory is not None:
+            # the name, and the path: another line of the same name loaded silently
+            off = (float(np.abs(trajectory.position(a["t"]) - a["E_desired"]).max())
+                   if trajectory.name == name else math.inf)
+            if not off <= PATH_TOLERANCE:
+                raise ParameterError(
+                    f"trajectory {trajectory.name!r} is not the one the run followed "
+                    f"({name!r}" + ("" if off == math.inf else
+                                   f", its desired E {off * 1e3:.3g} mm off") + ")")
         if trajectory is None and name not in TRAJECTORY_NAMES:  # a case of one's own
             # is kept whole, a path as its name only
             raise ParameterError(f"{str(folder)!r} is a run of a trajectory of its own "
@@ -1057,15 +1071,16 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         clipped_corrections=clipped, off_grid_samples=int(ctrl.off_grid_samples),
         amplifier_clipped_steps=tuple(d.amplifier_clipped_steps for d in ctrl.drive),
         **extra)
-    samples = len(ctrl.log_t)
-    for k, n in enumerate(metrics.saturated_steps, 1):
-        if n > SATURATION_SHARE * samples:
+    for k, (n, m) in enumerate(zip(metrics.saturated_steps,
+                                    metrics.amplifier_clipped_steps), 1):
+        if max(n, m) * h >= SATURATION_TIME - 1e-12:
             # the scores are then the saturated loop's: a case of one's own with high
-            # gains ran 0.45 m off without a word (no Table 1 run saturates at all)
-            warnings.warn(f"drive {k} at its current limit in {n} of {samples} controller "
-                          f"samples ({100 * n / samples:.0f} %): the cascade ran open "
-                          "there, and the scores are the saturated loop's", RuntimeWarning,
-                          stacklevel=2)
+            # gains ran 0.45 m off without a word
+            which = (f"the controller's limit for {n * h * 1e3:.0f} ms" if n >= m else
+                     f"the plant amplifier's limit for {m * h * 1e3:.0f} ms")
+            warnings.warn(f"drive {k}: current at {which} ({max(n, m)} samples): the "
+                          "cascade ran open there, and the scores are the saturated "
+                          "loop's", RuntimeWarning, stacklevel=2)
     meta = {"settings": st.to_dict(), "case": case.number, "trajectory": traj.name,
             "lqr": None if cc is None or cc.schedule is None else
             {"R": cc.schedule.R, "x_max": list(cc.schedule.x_max)},
