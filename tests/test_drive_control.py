@@ -124,8 +124,9 @@ def test_saturation_and_anti_windup(params):
     assert np.abs(ff.i).max() > params.drive.current_limit
     case = get_case(4)
     kw = dict(params=params, feedforward=ff, flexible=False, friction=False)
-    with_aw = run_closed_loop(case=case, trajectory=fast, **kw)
-    without = run_closed_loop(case=case, trajectory=fast, anti_windup=False, **kw)
+    with pytest.warns(RuntimeWarning, match="current at the controller's limit"):  # said
+        with_aw = run_closed_loop(case=case, trajectory=fast, **kw)
+        without = run_closed_loop(case=case, trajectory=fast, anti_windup=False, **kw)
     assert max(with_aw.metrics.saturated_steps) > 5
     assert np.abs(with_aw.i).max() == pytest.approx(params.drive.current_limit)
     e_aw = max(with_aw.metrics.mover_e_max)
