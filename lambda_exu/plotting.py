@@ -66,7 +66,7 @@ class _PlainLogLocator(matplotlib.ticker.LogLocator):
 def log_axis(ax) -> None:
     """A log y axis labelled at 1, 2 and 5 of each decade in plain numbers (0.5, 2, 10),
     not matplotlib's 2x10^0 on the minor ticks of a range within a decade or two; a
-    range within a factor 5 at every integer multiple (0.06, 0.07, ...).
+    narrow range at the coarsest finer step that shows three ticks (0.06, 0.07, ...).
 
     Parameters
     ----------

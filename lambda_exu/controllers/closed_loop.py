@@ -36,7 +36,7 @@ from ..storage import save_npz_atomic, to_json, versions, write_text_atomic
 from .cascade import CascadeGains, DriveController
 from .cases import ControlCase, get_case
 from ..estimation.filter import EstimateLog, EstimatorSettings
-from .curvature import CurvatureController, design_mode, state_maxima
+from .curvature import CurvatureController, design_mode, has_curvature, state_maxima
 from .ee_feedback import REST_SPEED, EEFeedbackController, EEFeedbackDesign
 from .scheduling import GainTable, gain_schedule
 from .settings import RunSettings
@@ -401,8 +401,7 @@ class Run:
             # (its references at the run's samples, bit for bit)
             ff = cached_feedforward(ManipulatorParameters.from_dict(meta["params"]),
                                     trajectory or name, meta["feedforward"], meta["step"])
-            s_ff = np.column_stack([np.interp(a["t"], ff.t, ff.s[:, k]) for k in range(2)])
-            if not np.array_equal(s_ff, a["s_ff"]):
+            if not np.array_equal(_references(ff, a["t"]), a["s_ff"]):
                 raise ParameterError(f"{str(folder)!r} lacks {RUN_FILES[2]}, and the "
                                      "cache's feedforward for the run's model is not the "
                                      "one it followed (another grid or friction)")
@@ -448,6 +447,12 @@ class Run:
         from ..visual.mechanism import animate_run
 
         return animate_run(self, path, **kw)
+
+
+def _references(ff: Feedforward, t: np.ndarray) -> np.ndarray:
+    """The feedforward's mover references at the times ``t``, shape (n, 2) [m]: a run's
+    ``s_ff``, which :meth:`Run.load` compares bit for bit."""
+    return np.column_stack([np.interp(t, ff.t, ff.s[:, k]) for k in range(2)])
 
 
 def check_run_folder(path: str | os.PathLike, what: str, files: str) -> Path:
@@ -975,8 +980,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         feedforward = cached_feedforward(params, st.trajectory, case.feedforward, h)
     check_feedforward(feedforward, params, case, traj)
     ff = feedforward
-    if st.curvature == "lqr" and st.x_max is None and (ff.kappa is None
-                                                       or not np.any(ff.kappa)):
+    if st.curvature == "lqr" and st.x_max is None and not has_curvature(ff):
         # a rigid feedforward has no curvature to take Bryson's scales from: the LQR
         # is designed as with the elastic one (the same model and path), and the run
         # records them
@@ -1022,7 +1026,7 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
     t = res.t
     E_d = traj.position(t)
     e = np.linalg.norm(res.E - E_d, axis=1)
-    s_ff = np.column_stack([np.interp(t, ff.t, ff.s[:, k]) for k in range(2)])
+    s_ff = _references(ff, t)
     # current commands are held from each sample: align to the result's time grid
     log_t = np.asarray(ctrl.log_t)
     log_i = np.asarray(ctrl.log_i)
@@ -1071,9 +1075,10 @@ def run_closed_loop(settings: RunSettings | None = None, /, *,
         clipped_corrections=clipped, off_grid_samples=int(ctrl.off_grid_samples),
         amplifier_clipped_steps=tuple(d.amplifier_clipped_steps for d in ctrl.drive),
         **extra)
+    saturated = math.ceil(SATURATION_TIME / h - 1e-9)  # samples
     for k, (n, m) in enumerate(zip(metrics.saturated_steps,
                                     metrics.amplifier_clipped_steps), 1):
-        if max(n, m) * h >= SATURATION_TIME - 1e-12:
+        if max(n, m) >= saturated:
             # the scores are then the saturated loop's: a case of one's own with high
             # gains ran 0.45 m off without a word
             which = (f"the controller's limit for {n * h * 1e3:.0f} ms" if n >= m else

@@ -54,7 +54,8 @@ if TYPE_CHECKING:
     import control
 
 __all__ = ['N_SCHEDULE', 'BAND', 'STROKE_MARGIN', 'CurvatureSchedule', 'design_system',
-           'p_closed_loop_damping', 'design_mode', 'state_maxima', 'curvature_schedule',
+           'p_closed_loop_damping', 'design_mode', 'has_curvature', 'state_maxima',
+           'curvature_schedule',
            'CurvatureController']
 
 #: number of design points over s1 + s2 (paper: 101)
@@ -120,6 +121,12 @@ def design_mode(params: ManipulatorParameters) -> FirstMode:
     return first_mode(PlanarModel.from_params(params), np.linspace(lo, hi, N_SCHEDULE))
 
 
+def has_curvature(ff: Feedforward) -> bool:
+    """Whether ``ff`` has a curvature trajectory to take the LQR's scales from (a rigid
+    feedforward has none)."""
+    return ff.kappa is not None and bool(np.any(ff.kappa))
+
+
 def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
     """Largest |q_m| [-] and |q_m'| [1/s] of the feedforward's first-mode trajectory
     q_m = kappa_ff / c_m(s1 + s2): Bryson's scales for the LQR weights.
@@ -129,7 +136,7 @@ def state_maxima(mode: FirstMode, ff: Feedforward) -> tuple[float, float]:
     ValueError
         The feedforward has no curvature trajectory (a rigid one): pass ``x_max``.
     """
-    if ff.kappa is None or not np.any(ff.kappa):
+    if not has_curvature(ff):
         raise ParameterError(f"the {ff.model} feedforward has no curvature trajectory, so "
                              "the LQR's largest expected states are unknown: pass x_max")
     q = ff.kappa / np.interp(ff.s.sum(axis=1), mode.sums, mode.c_m)
